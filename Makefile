@@ -1,0 +1,33 @@
+# Every target creates the virtual environment on first use, so each works alone on a fresh clone.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: test report report-quick bench lint baseline regress clean
+
+$(STAMP): pyproject.toml tests/plugin_example/pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	$(PY) -m pip install --quiet -e tests/plugin_example
+	touch $(STAMP)
+
+test: $(STAMP)
+	$(PY) -m pytest tests
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check estimators datasets eval tests
+	$(VENV)/bin/mypy
+
+bench: $(STAMP)
+	$(PY) -m eval.bench
+
+report: $(STAMP)
+	$(VENV)/bin/slac report reports/default.toml
+
+report-quick: $(STAMP)
+	$(VENV)/bin/slac report reports/default.toml --quick
+
+clean:
+	rm -rf $(VENV) .pytest_cache .mypy_cache

@@ -1,0 +1,1 @@
+"""slacbench datasets: the recording type, the simulator, scenarios and real-data loaders."""

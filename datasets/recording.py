@@ -1,0 +1,457 @@
+"""The immutable recording every estimator reads: odometry, sensor measurements, priors, truth.
+
+A recording has T frames at increasing timestamps. Frame k carries the odometry increment from
+frame k-1 to k (row 0 is zero) and the measurements taken at frame k. Sensor kinds sit side by
+side and each is optional: pixel detections from environmental cameras, ranges to beacons, and
+laser scans for map-based localization.
+
+Arrays are stored read-only; constructing a recording validates shapes, finiteness and time
+order and raises :class:`RecordingError` with a one-line message.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from estimators.models import CameraIntrinsics, OdometryNoise, StateLayout
+
+FORMAT_VERSION = 1
+
+
+class RecordingError(ValueError):
+    """A recording (or a file that should hold one) is malformed."""
+
+
+def _frozen(a: Any, dtype: Any = float) -> NDArray[Any]:
+    arr = np.array(a, dtype=dtype, copy=True)
+    arr.setflags(write=False)
+    return arr
+
+
+def _check_shape(name: str, arr: NDArray[Any], shape: tuple[int | None, ...]) -> None:
+    ok = arr.ndim == len(shape) and all(s is None or s == d for s, d in zip(shape, arr.shape, strict=True))
+    if not ok:
+        want = "x".join("?" if s is None else str(s) for s in shape)
+        got = "x".join(str(d) for d in arr.shape)
+        raise RecordingError(f"{name} must have shape {want}, got {got}")
+
+
+def _check_finite(name: str, arr: NDArray[Any]) -> None:
+    if not np.all(np.isfinite(arr)):
+        raise RecordingError(f"{name} contains NaN or infinite values")
+
+
+def _check_cov(name: str, cov: NDArray[Any]) -> None:
+    _check_finite(name, cov)
+    if not np.allclose(cov, np.swapaxes(cov, -1, -2), atol=1e-12):
+        raise RecordingError(f"{name} must be symmetric")
+    if np.any(np.linalg.eigvalsh(cov) <= 0):
+        raise RecordingError(f"{name} must be positive definite")
+
+
+@dataclass(frozen=True)
+class CameraRig:
+    """Fixed environmental cameras and their per-frame detections of the robot.
+
+    intrinsics: one per camera; heights: ``(n,)`` camera height above the robot's detected point
+    (m); pixel_cov: ``(n, 2, 2)`` px^2, the Σ of eq. 16 assumed by estimators;
+    detections: ``(T, n, 2)`` px (NaN where not detected); detected: ``(T, n)`` bool.
+    """
+
+    intrinsics: tuple[CameraIntrinsics, ...]
+    heights: NDArray[np.float64]
+    pixel_cov: NDArray[np.float64]
+    detections: NDArray[np.float64]
+    detected: NDArray[np.bool_]
+
+    def __post_init__(self) -> None:
+        n = len(self.intrinsics)
+        object.__setattr__(self, "intrinsics", tuple(self.intrinsics))
+        object.__setattr__(self, "heights", _frozen(self.heights))
+        object.__setattr__(self, "pixel_cov", _frozen(self.pixel_cov))
+        object.__setattr__(self, "detected", _frozen(self.detected, bool))
+        det = np.array(self.detections, dtype=float, copy=True)
+        _check_shape("camera heights", self.heights, (n,))
+        _check_finite("camera heights", self.heights)
+        _check_shape("pixel covariance", self.pixel_cov, (n, 2, 2))
+        _check_cov("pixel covariance", self.pixel_cov)
+        _check_shape("detections", det, (None, n, 2))
+        _check_shape("detection mask", self.detected, (det.shape[0], n))
+        if not np.all(np.isfinite(det[self.detected])):
+            raise RecordingError("detections contain NaN or infinite values where marked detected")
+        det[~self.detected] = np.nan
+        det.setflags(write=False)
+        object.__setattr__(self, "detections", det)
+
+    @property
+    def n(self) -> int:
+        return len(self.intrinsics)
+
+
+@dataclass(frozen=True)
+class RangeMeasurements:
+    """Ranges from the robot's antenna to beacons, each attached to the frame it was taken at.
+
+    frame: ``(M,)`` int frame index (non-decreasing); beacon: ``(M,)`` int beacon index;
+    value: ``(M,)`` measured range (m); sigma: std of the range noise (m) assumed by estimators;
+    beacon_ids: the beacons' names in the source data; antenna: ``(2,)`` antenna offset in the
+    robot frame (m); calibration_groups: 0 (ranges taken as exact up to noise), 1 (one unknown
+    scale/offset for all beacons) or the number of beacons (one each).
+    """
+
+    frame: NDArray[np.int64]
+    beacon: NDArray[np.int64]
+    value: NDArray[np.float64]
+    sigma: float
+    beacon_ids: tuple[str, ...]
+    antenna: NDArray[np.float64] = field(default_factory=lambda: np.zeros(2))
+    calibration_groups: int = 1
+
+    def __post_init__(self) -> None:
+        for name, dt in (("frame", np.int64), ("beacon", np.int64), ("value", float)):
+            object.__setattr__(self, name, _frozen(getattr(self, name), dt))
+        object.__setattr__(self, "antenna", _frozen(self.antenna))
+        object.__setattr__(self, "beacon_ids", tuple(str(b) for b in self.beacon_ids))
+        m = self.frame.shape[0]
+        for name in ("frame", "beacon", "value"):
+            _check_shape(f"range {name}", getattr(self, name), (m,))
+        _check_finite("range values", self.value)
+        if m and np.any(np.diff(self.frame) < 0):
+            raise RecordingError("range measurements must be sorted by frame")
+        if m and (self.beacon.min() < 0 or self.beacon.max() >= len(self.beacon_ids)):
+            raise RecordingError("range beacon index out of range")
+        if not (np.isfinite(self.sigma) and self.sigma > 0):
+            raise RecordingError("range sigma must be positive")
+        if self.calibration_groups not in (0, 1, len(self.beacon_ids)):
+            raise RecordingError("calibration_groups must be 0, 1 or the number of beacons")
+
+    @property
+    def n_beacons(self) -> int:
+        return len(self.beacon_ids)
+
+    def at_frame(self, k: int) -> slice:
+        """Slice of the measurements taken at frame k."""
+        lo, hi = np.searchsorted(self.frame, [k, k + 1])
+        return slice(int(lo), int(hi))
+
+
+@dataclass(frozen=True)
+class LaserScans:
+    """Planar laser scans, one per frame: ranges ``(T, B)`` m at beam angles ``(B,)`` rad in the
+    robot frame; readings at max_range mean no return. mount: ``(3,)`` laser pose in the robot
+    frame."""
+
+    angles: NDArray[np.float64]
+    ranges: NDArray[np.float64]
+    max_range: float
+    mount: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "angles", _frozen(self.angles))
+        object.__setattr__(self, "ranges", _frozen(self.ranges))
+        object.__setattr__(self, "mount", _frozen(self.mount))
+        _check_shape("laser angles", self.angles, (None,))
+        _check_shape("laser ranges", self.ranges, (None, self.angles.shape[0]))
+        _check_finite("laser ranges", self.ranges)
+        _check_shape("laser mount", self.mount, (3,))
+
+
+@dataclass(frozen=True)
+class Prior:
+    """Prior knowledge at the start: robot pose and hand-measured sensor positions.
+
+    robot_mean ``(3,)``, robot_cov ``(3, 3)``; camera_mean ``(n, 3)``, camera_cov ``(n, 3, 3)``;
+    beacon_mean ``(m, 2)``, beacon_cov ``(m, 2, 2)``; range_calibration_mean ``(g, 2)`` and
+    range_calibration_cov ``(g, 2, 2)`` for g calibration groups (scale, offset m).
+    """
+
+    robot_mean: NDArray[np.float64]
+    robot_cov: NDArray[np.float64]
+    camera_mean: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
+    camera_cov: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3, 3)))
+    beacon_mean: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
+    beacon_cov: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2, 2)))
+    range_calibration_mean: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
+    range_calibration_cov: NDArray[np.float64] = field(
+        default_factory=lambda: np.zeros((0, 2, 2)))
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            object.__setattr__(self, f.name, _frozen(getattr(self, f.name)))
+        _check_shape("prior robot mean", self.robot_mean, (3,))
+        _check_shape("prior robot covariance", self.robot_cov, (3, 3))
+        _check_finite("prior robot mean", self.robot_mean)
+        _check_cov("prior robot covariance", self.robot_cov)
+        for mean, cov, d, label in (
+            (self.camera_mean, self.camera_cov, 3, "camera"),
+            (self.beacon_mean, self.beacon_cov, 2, "beacon"),
+            (self.range_calibration_mean, self.range_calibration_cov, 2, "range calibration"),
+        ):
+            _check_shape(f"prior {label} mean", mean, (None, d))
+            _check_shape(f"prior {label} covariance", cov, (mean.shape[0], d, d))
+            _check_finite(f"prior {label} mean", mean)
+            if mean.shape[0]:
+                _check_cov(f"prior {label} covariance", cov)
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """True values where known: robot ``(T, 3)``, cameras ``(n, 3)``, beacons ``(m, 2)``,
+    range calibration ``(g, 2)``. Any may be absent (None)."""
+
+    robot: NDArray[np.float64] | None = None
+    cameras: NDArray[np.float64] | None = None
+    beacons: NDArray[np.float64] | None = None
+    range_calibration: NDArray[np.float64] | None = None
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if v is not None:
+                arr = _frozen(v)
+                _check_finite(f"ground-truth {f.name}", arr)
+                object.__setattr__(self, f.name, arr)
+
+
+@dataclass(frozen=True)
+class Recording:
+    """One run of the robot through an instrumented space. See the module docstring.
+
+    timestamps: ``(T,)`` s, strictly increasing; odometry: ``(T, 3)`` increments in the robot
+    frame (m, m, rad), row 0 zero; odometry_noise: the noise model estimators should assume.
+    """
+
+    name: str
+    timestamps: NDArray[np.float64]
+    odometry: NDArray[np.float64]
+    odometry_noise: OdometryNoise
+    prior: Prior
+    cameras: CameraRig | None = None
+    ranges: RangeMeasurements | None = None
+    laser: LaserScans | None = None
+    ground_truth: GroundTruth | None = None
+    metadata: tuple[tuple[str, str], ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "timestamps", _frozen(self.timestamps))
+        object.__setattr__(self, "odometry", _frozen(self.odometry))
+        object.__setattr__(self, "metadata", tuple((str(k), str(v)) for k, v in self.metadata))
+        t = self.timestamps
+        _check_shape("timestamps", t, (None,))
+        n_frames = t.shape[0]
+        if n_frames < 2:
+            raise RecordingError("a recording needs at least two frames")
+        _check_finite("timestamps", t)
+        if np.any(np.diff(t) <= 0):
+            raise RecordingError("timestamps must be strictly increasing")
+        _check_shape("odometry", self.odometry, (n_frames, 3))
+        _check_finite("odometry", self.odometry)
+        n_cam = self.cameras.n if self.cameras is not None else 0
+        if self.cameras is not None and self.cameras.detections.shape[0] != n_frames:
+            raise RecordingError("detections must have one row per frame")
+        if self.prior.camera_mean.shape[0] != n_cam:
+            raise RecordingError(f"prior has {self.prior.camera_mean.shape[0]} cameras, rig {n_cam}")
+        n_b = self.ranges.n_beacons if self.ranges is not None else 0
+        if self.prior.beacon_mean.shape[0] != n_b:
+            raise RecordingError(f"prior has {self.prior.beacon_mean.shape[0]} beacons, data {n_b}")
+        groups = self.ranges.calibration_groups if self.ranges is not None else 0
+        if self.prior.range_calibration_mean.shape[0] != groups:
+            raise RecordingError("prior range calibration does not match calibration_groups")
+        if self.ranges is not None and self.ranges.frame.size and (
+            self.ranges.frame.min() < 0 or self.ranges.frame.max() >= n_frames
+        ):
+            raise RecordingError("range frame index out of range")
+        if self.laser is not None and self.laser.ranges.shape[0] != n_frames:
+            raise RecordingError("laser scans must have one row per frame")
+        gt = self.ground_truth
+        if gt is not None:
+            if gt.robot is not None:
+                _check_shape("ground-truth robot", gt.robot, (n_frames, 3))
+            if gt.cameras is not None:
+                _check_shape("ground-truth cameras", gt.cameras, (n_cam, 3))
+            if gt.beacons is not None:
+                _check_shape("ground-truth beacons", gt.beacons, (n_b, 2))
+
+    # -- convenience -------------------------------------------------------------------------
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.timestamps.shape[0])
+
+    @property
+    def n_cameras(self) -> int:
+        return self.cameras.n if self.cameras is not None else 0
+
+    @property
+    def n_beacons(self) -> int:
+        return self.ranges.n_beacons if self.ranges is not None else 0
+
+    @property
+    def layout(self) -> StateLayout:
+        """The joint SLAC state this recording calls for."""
+        groups = self.ranges.calibration_groups if self.ranges is not None else 0
+        return StateLayout(self.n_cameras, self.n_beacons, groups)
+
+    def window(self, start: int, stop: int) -> Recording:
+        """Frames ``start..stop-1`` as a new recording.
+
+        For start > 0 the robot prior mean moves to the true pose at ``start`` when ground
+        truth exists (the covariance is kept), as if the window were a recording of its own.
+        """
+        if not 0 <= start < stop <= self.n_frames or stop - start < 2:
+            raise RecordingError(f"bad window {start}:{stop} of {self.n_frames} frames")
+        sl = slice(start, stop)
+        odo = np.array(self.odometry[sl])
+        odo[0] = 0.0
+        cams = None
+        if self.cameras is not None:
+            cams = replace(self.cameras, detections=self.cameras.detections[sl],
+                           detected=self.cameras.detected[sl])
+        ranges = None
+        if self.ranges is not None:
+            lo, hi = np.searchsorted(self.ranges.frame, [start, stop])
+            ranges = replace(self.ranges, frame=self.ranges.frame[lo:hi] - start,
+                             beacon=self.ranges.beacon[lo:hi], value=self.ranges.value[lo:hi])
+        laser = None if self.laser is None else replace(self.laser, ranges=self.laser.ranges[sl])
+        gt = self.ground_truth
+        prior = self.prior
+        if gt is not None and gt.robot is not None:
+            robot_truth = gt.robot[sl]
+            gt = replace(gt, robot=robot_truth)
+            if start > 0:
+                prior = replace(prior, robot_mean=robot_truth[0])
+        return replace(self, timestamps=self.timestamps[sl], odometry=odo, cameras=cams,
+                       ranges=ranges, laser=laser, ground_truth=gt, prior=prior)
+
+
+# ----------------------------------------------------------------------------------------------
+# Save / load: a directory with arrays.npz and recording.json
+# ----------------------------------------------------------------------------------------------
+
+
+def save_recording(rec: Recording, directory: str | Path) -> Path:
+    """Write ``recording.json`` (scalars, names, intrinsics) and ``arrays.npz`` into directory."""
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    arrays: dict[str, NDArray[Any]] = {
+        "timestamps": rec.timestamps, "odometry": rec.odometry,
+    }
+    meta: dict[str, Any] = {
+        "format_version": FORMAT_VERSION,
+        "name": rec.name,
+        "odometry_noise": {f.name: getattr(rec.odometry_noise, f.name)
+                           for f in fields(rec.odometry_noise)},
+        "metadata": dict(rec.metadata),
+    }
+    for f in fields(rec.prior):
+        arrays[f"prior.{f.name}"] = getattr(rec.prior, f.name)
+    if rec.cameras is not None:
+        meta["cameras"] = [{f.name: getattr(i, f.name) for f in fields(i)}
+                           for i in rec.cameras.intrinsics]
+        arrays["cameras.heights"] = rec.cameras.heights
+        arrays["cameras.pixel_cov"] = rec.cameras.pixel_cov
+        arrays["cameras.detections"] = rec.cameras.detections
+        arrays["cameras.detected"] = rec.cameras.detected
+    if rec.ranges is not None:
+        r = rec.ranges
+        meta["ranges"] = {"sigma": r.sigma, "beacon_ids": list(r.beacon_ids),
+                          "calibration_groups": r.calibration_groups}
+        arrays.update({"ranges.frame": r.frame, "ranges.beacon": r.beacon,
+                       "ranges.value": r.value, "ranges.antenna": r.antenna})
+    if rec.laser is not None:
+        meta["laser"] = {"max_range": rec.laser.max_range}
+        arrays.update({"laser.angles": rec.laser.angles, "laser.ranges": rec.laser.ranges,
+                       "laser.mount": rec.laser.mount})
+    if rec.ground_truth is not None:
+        for f in fields(rec.ground_truth):
+            v = getattr(rec.ground_truth, f.name)
+            if v is not None:
+                arrays[f"truth.{f.name}"] = v
+    tmp = d / "arrays.tmp.npz"
+    np.savez_compressed(tmp, **arrays)  # type: ignore[arg-type]
+    tmp.replace(d / "arrays.npz")
+    (d / "recording.json").write_text(json.dumps(meta, indent=2) + "\n")
+    return d
+
+
+def load_recording(directory: str | Path) -> Recording:
+    """Read a recording written by :func:`save_recording`; malformed input -> RecordingError."""
+    d = Path(directory)
+    meta_path, arr_path = d / "recording.json", d / "arrays.npz"
+    if not meta_path.is_file() or not arr_path.is_file():
+        raise RecordingError(f"{d} is not a recording directory (needs recording.json, arrays.npz)")
+    try:
+        meta = json.loads(meta_path.read_text())
+        with np.load(arr_path, allow_pickle=False) as npz:
+            a = {k: npz[k] for k in npz.files}
+    except (OSError, ValueError, json.JSONDecodeError) as exc:
+        raise RecordingError(f"cannot read recording {d}: {exc}") from None
+    try:
+        if meta.get("format_version") != FORMAT_VERSION:
+            raise RecordingError(f"unsupported recording format {meta.get('format_version')!r}")
+        noise_kw = dict(meta["odometry_noise"])
+        noise_kw["alphas"] = tuple(noise_kw["alphas"])
+        prior = Prior(**{f.name: a[f"prior.{f.name}"] for f in fields(Prior)})
+        cams = None
+        if "cameras" in meta:
+            cams = CameraRig(
+                intrinsics=tuple(CameraIntrinsics(**c) for c in meta["cameras"]),
+                heights=a["cameras.heights"], pixel_cov=a["cameras.pixel_cov"],
+                detections=a["cameras.detections"], detected=a["cameras.detected"])
+        ranges = None
+        if "ranges" in meta:
+            rm = meta["ranges"]
+            ranges = RangeMeasurements(
+                frame=a["ranges.frame"], beacon=a["ranges.beacon"], value=a["ranges.value"],
+                sigma=float(rm["sigma"]), beacon_ids=tuple(rm["beacon_ids"]),
+                antenna=a["ranges.antenna"], calibration_groups=int(rm["calibration_groups"]))
+        laser = None
+        if "laser" in meta:
+            laser = LaserScans(angles=a["laser.angles"], ranges=a["laser.ranges"],
+                               max_range=float(meta["laser"]["max_range"]),
+                               mount=a["laser.mount"])
+        truth_keys = [f.name for f in fields(GroundTruth) if f"truth.{f.name}" in a]
+        gt = GroundTruth(**{k: a[f"truth.{k}"] for k in truth_keys}) if truth_keys else None
+        return Recording(
+            name=str(meta["name"]), timestamps=a["timestamps"], odometry=a["odometry"],
+            odometry_noise=OdometryNoise(**noise_kw), prior=prior, cameras=cams, ranges=ranges,
+            laser=laser, ground_truth=gt, metadata=tuple(meta.get("metadata", {}).items()))
+    except RecordingError:
+        raise
+    except (KeyError, TypeError, ValueError) as exc:
+        raise RecordingError(f"malformed recording {d}: {exc}") from None
+
+
+# ----------------------------------------------------------------------------------------------
+# TUM trajectory export
+# ----------------------------------------------------------------------------------------------
+
+
+def write_tum(path: str | Path, timestamps: NDArray[Any], poses: NDArray[Any]) -> None:
+    """Write planar poses ``(T, 3)`` as TUM lines ``timestamp tx ty tz qx qy qz qw`` (z = 0)."""
+    t = np.asarray(timestamps, dtype=float)
+    p = np.asarray(poses, dtype=float)
+    half = 0.5 * p[:, 2]
+    rows = np.column_stack([t, p[:, 0], p[:, 1], np.zeros_like(t), np.zeros_like(t),
+                            np.zeros_like(t), np.sin(half), np.cos(half)])
+    np.savetxt(path, rows, fmt="%.9f")
+
+
+def read_tum(path: str | Path) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Read a TUM file back into timestamps ``(T,)`` and planar poses ``(T, 3)``."""
+    try:
+        rows = np.loadtxt(path, ndmin=2)
+    except (OSError, ValueError) as exc:
+        raise RecordingError(f"cannot read TUM file {path}: {exc}") from None
+    if rows.shape[1] != 8:
+        raise RecordingError(f"TUM file {path} must have 8 columns, has {rows.shape[1]}")
+    qz, qw = rows[:, 6], rows[:, 7]
+    yaw = 2.0 * np.arctan2(qz, qw)
+    poses = np.column_stack([rows[:, 1], rows[:, 2], (yaw + np.pi) % (2 * np.pi) - np.pi])
+    return rows[:, 0], poses

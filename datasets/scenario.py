@@ -1,0 +1,255 @@
+"""Scenario configs: frozen dataclasses read from TOML files in ``datasets/scenarios/``.
+
+A scenario names a room, the robot's path, odometry and camera noise, camera mounts and how
+roughly the cameras were hand-measured. ``load_scenario(name_or_path)`` accepts a built-in
+name (``paper-3cam``) or the path of a user's own TOML file.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Literal
+
+SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+
+
+class ScenarioError(ValueError):
+    """A scenario file is missing, malformed or has an invalid value."""
+
+
+def _positive(name: str, *values: float) -> None:
+    for v in values:
+        if not (math.isfinite(v) and v > 0):
+            raise ScenarioError(f"{name} must be positive, got {v}")
+
+
+def _non_negative(name: str, *values: float) -> None:
+    for v in values:
+        if not (math.isfinite(v) and v >= 0):
+            raise ScenarioError(f"{name} must be non-negative, got {v}")
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned obstacle (furniture) on the floor: corners in m, and its height (m)."""
+
+    x0: float
+    y0: float
+    x1: float
+    y1: float
+    height: float = 0.75
+
+    def __post_init__(self) -> None:
+        if not (self.x1 > self.x0 and self.y1 > self.y0):
+            raise ScenarioError("furniture box needs x1 > x0 and y1 > y0")
+        _positive("furniture height", self.height)
+
+
+@dataclass(frozen=True)
+class RoomConfig:
+    """Rectangular room ``[0, width] x [0, depth]`` (m) with optional furniture."""
+
+    width: float = 8.0
+    depth: float = 6.0
+    wall_height: float = 2.5
+    furniture: tuple[Box, ...] = ()
+
+    def __post_init__(self) -> None:
+        _positive("room size", self.width, self.depth, self.wall_height)
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """The robot's drive: path kind, speed (m/s), duration (s), frame rate (Hz).
+
+    path: ``loop`` (laps of a rounded rectangle inset by ``margin`` m), ``lawnmower`` (lanes
+    ``lane_spacing`` m apart), ``waypoints`` (random points, drawn from the seed) or ``custom``
+    (the ``waypoints`` list, in m). detected_point_height: height of the point the cameras
+    detect (the blob centroid) above the floor (m).
+    """
+
+    path: Literal["loop", "lawnmower", "waypoints", "custom"] = "loop"
+    speed: float = 0.4
+    duration: float = 60.0
+    rate: float = 5.0
+    margin: float = 1.5
+    lane_spacing: float = 1.0
+    max_turn_rate: float = 0.8
+    waypoints: tuple[tuple[float, float], ...] = ()
+    radius: float = 0.25
+    body_height: float = 0.5
+    detected_point_height: float = 0.25
+
+    def __post_init__(self) -> None:
+        if self.path not in ("loop", "lawnmower", "waypoints", "custom"):
+            raise ScenarioError(f"unknown robot path {self.path!r}")
+        _positive("robot speed/duration/rate/turn rate", self.speed, self.duration, self.rate,
+                  self.max_turn_rate, self.radius, self.body_height)
+        _non_negative("robot margin", self.margin)
+        _positive("lane spacing", self.lane_spacing)
+        if self.path == "custom" and len(self.waypoints) < 2:
+            raise ScenarioError("a custom path needs at least two waypoints")
+
+    @property
+    def n_frames(self) -> int:
+        return int(round(self.duration * self.rate)) + 1
+
+
+@dataclass(frozen=True)
+class OdometryConfig:
+    """True odometry noise of the simulated robot (std grows with motion, see OdometryNoise),
+    plus a systematic wheel-scale error (fraction; 0.02 = odometry reads 2 % long)."""
+
+    trans_floor: float = 0.002
+    trans_per_m: float = 0.05
+    rot_floor: float = 0.002
+    rot_per_rad: float = 0.05
+    rot_per_m: float = 0.02
+    wheel_scale_error: float = 0.0
+
+    def __post_init__(self) -> None:
+        _positive("odometry noise floors", self.trans_floor, self.rot_floor)
+        _non_negative("odometry noise", self.trans_per_m, self.rot_per_rad, self.rot_per_m)
+        if not (math.isfinite(self.wheel_scale_error) and abs(self.wheel_scale_error) < 0.5):
+            raise ScenarioError("wheel_scale_error must be a small fraction")
+
+
+@dataclass(frozen=True)
+class CameraMount:
+    """One camera: planar pose (m, deg) and mounting height above the floor (m)."""
+
+    x: float
+    y: float
+    yaw_deg: float
+    mount_height: float = 1.2
+
+    def __post_init__(self) -> None:
+        if not all(math.isfinite(v) for v in (self.x, self.y, self.yaw_deg)):
+            raise ScenarioError("camera pose must be finite")
+        _positive("camera mount height", self.mount_height)
+
+
+@dataclass(frozen=True)
+class CamerasConfig:
+    """Shared intrinsics (px), detection noise (px), miss and outlier rates, and the mounts."""
+
+    f: float = 400.0
+    skew: float = 0.0
+    cx: float = 320.0
+    cy: float = 240.0
+    width: int = 640
+    height: int = 480
+    pixel_sigma: float = 2.0
+    miss_probability: float = 0.05
+    outlier_probability: float = 0.0
+    mounts: tuple[CameraMount, ...] = ()
+
+    def __post_init__(self) -> None:
+        _positive("camera intrinsics", self.f, float(self.width), float(self.height))
+        _positive("pixel_sigma", self.pixel_sigma)
+        for p in (self.miss_probability, self.outlier_probability):
+            if not 0.0 <= p < 1.0:
+                raise ScenarioError("miss and outlier probabilities must be in [0, 1)")
+
+
+@dataclass(frozen=True)
+class PriorConfig:
+    """How well things are known beforehand (1-sigma): robot start (m, deg) and the
+    hand-measured cameras (m, deg)."""
+
+    robot_sigma_xy: float = 0.05
+    robot_sigma_yaw_deg: float = 2.0
+    camera_sigma_xy: float = 0.5
+    camera_sigma_yaw_deg: float = 10.0
+
+    def __post_init__(self) -> None:
+        _positive("prior sigmas", self.robot_sigma_xy, self.robot_sigma_yaw_deg,
+                  self.camera_sigma_xy, self.camera_sigma_yaw_deg)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete simulated experiment."""
+
+    name: str
+    description: str = ""
+    room: RoomConfig = field(default_factory=RoomConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    cameras: CamerasConfig = field(default_factory=CamerasConfig)
+    prior: PriorConfig = field(default_factory=PriorConfig)
+    extra: tuple[tuple[str, Any], ...] = ()
+
+    def __post_init__(self) -> None:
+        if not self.name:
+            raise ScenarioError("scenario needs a name")
+
+    def section(self, key: str) -> dict[str, Any]:
+        """A TOML table this module does not interpret (e.g. ``laser``, ``render``), or {}."""
+        return dict(self.extra).get(key, {})
+
+
+_SECTIONS: dict[str, type] = {
+    "room": RoomConfig, "robot": RobotConfig, "odometry": OdometryConfig,
+    "cameras": CamerasConfig, "prior": PriorConfig,
+}
+
+
+def _build(cls: type, table: dict[str, Any], where: str) -> Any:
+    if not isinstance(table, dict):
+        raise ScenarioError(f"[{where}] must be a table")
+    names = {f.name for f in fields(cls)}
+    unknown = set(table) - names
+    if unknown:
+        raise ScenarioError(f"unknown key(s) in [{where}]: {', '.join(sorted(unknown))}")
+    kw = dict(table)
+    if cls is RoomConfig and "furniture" in kw:
+        kw["furniture"] = tuple(_build(Box, b, "room.furniture") for b in kw["furniture"])
+    if cls is CamerasConfig and "mounts" in kw:
+        kw["mounts"] = tuple(_build(CameraMount, m, "cameras.mounts") for m in kw["mounts"])
+    if cls is RobotConfig and "waypoints" in kw:
+        kw["waypoints"] = tuple((float(p[0]), float(p[1])) for p in kw["waypoints"])
+    try:
+        return cls(**kw)
+    except TypeError as exc:
+        raise ScenarioError(f"[{where}]: {exc}") from None
+
+
+def scenario_from_dict(data: dict[str, Any], default_name: str = "") -> Scenario:
+    """Build a Scenario from a parsed TOML document."""
+    kw: dict[str, Any] = {"name": data.get("name", default_name),
+                          "description": data.get("description", "")}
+    extra = []
+    for key, value in data.items():
+        if key in ("name", "description"):
+            continue
+        if key in _SECTIONS:
+            kw[key] = _build(_SECTIONS[key], value, key)
+        elif isinstance(value, dict):
+            extra.append((key, value))
+        else:
+            raise ScenarioError(f"unknown top-level key {key!r}")
+    return Scenario(**kw, extra=tuple(extra))
+
+
+def builtin_scenarios() -> list[str]:
+    """Names of the scenarios shipped in ``datasets/scenarios/``."""
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A built-in scenario by name, or a TOML file by path."""
+    path = Path(name_or_path)
+    if not path.suffix and (SCENARIO_DIR / f"{name_or_path}.toml").is_file():
+        path = SCENARIO_DIR / f"{name_or_path}.toml"
+    if not path.is_file():
+        raise ScenarioError(
+            f"no scenario {str(name_or_path)!r}; built-in: {', '.join(builtin_scenarios())}")
+    try:
+        data = tomllib.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ScenarioError(f"cannot parse scenario {path}: {exc}") from None
+    return scenario_from_dict(data, default_name=path.stem)

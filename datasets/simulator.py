@@ -1,0 +1,201 @@
+"""Simulator of the paper's intelligent space: a robot driving among fixed wall cameras.
+
+Everything random comes from one seed, split into independent streams (path, odometry,
+detections, priors) so that, e.g., changing the pixel noise leaves the trajectory unchanged.
+All measurement generation calls the shared model in :mod:`estimators.models`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from datasets.recording import CameraRig, GroundTruth, Prior, Recording
+from datasets.scenario import RobotConfig, RoomConfig, Scenario
+from estimators.models import (
+    CameraIntrinsics,
+    OdometryNoise,
+    project,
+    relative_increments,
+    sample_motion,
+    se2_compose,
+    wrap_angle,
+)
+
+#: Integration sub-steps per frame for the path follower (finer than the 5 Hz frames).
+_SUBSTEPS = 10
+
+
+def scenario_waypoints(robot: RobotConfig, room: RoomConfig,
+                       rng: np.random.Generator) -> NDArray[np.float64]:
+    """Waypoints ``(W, 2)`` (m) the robot drives through, cycled until the duration ends."""
+    m = robot.margin
+    x0, x1, y0, y1 = m, room.width - m, m, room.depth - m
+    if x1 <= x0 or y1 <= y0:
+        raise ValueError("room too small for the path margin")
+    if robot.path == "loop":
+        return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+    if robot.path == "lawnmower":
+        lanes = np.arange(y0, y1 + 1e-9, robot.lane_spacing)
+        pts = []
+        for i, y in enumerate(lanes):
+            row = [[x0, y], [x1, y]] if i % 2 == 0 else [[x1, y], [x0, y]]
+            pts.extend(row)
+        back = pts[::-1][1:-1]  # drive the lanes back so the cycle closes without a jump
+        return np.array(pts + back)
+    if robot.path == "waypoints":
+        n = max(4, int(robot.duration * robot.speed / 2.0))
+        return np.column_stack([rng.uniform(x0, x1, n), rng.uniform(y0, y1, n)])
+    return np.array(robot.waypoints, dtype=float)
+
+
+def simulate_trajectory(robot: RobotConfig, room: RoomConfig,
+                        rng: np.random.Generator) -> NDArray[np.float64]:
+    """True robot poses ``(T, 3)`` at the frame rate: a unicycle at constant speed steering
+    toward the next waypoint with a bounded turn rate (rad/s)."""
+    wps = scenario_waypoints(robot, room, rng)
+    dt = 1.0 / robot.rate / _SUBSTEPS
+    first = wps[0]
+    heading = math.atan2(wps[1, 1] - first[1], wps[1, 0] - first[0])
+    pose = np.array([first[0], first[1], heading])
+    target = 1
+    out = np.empty((robot.n_frames, 3))
+    out[0] = pose
+    reach = max(0.3, robot.speed / robot.max_turn_rate * 0.6)
+    for k in range(1, robot.n_frames):
+        for _ in range(_SUBSTEPS):
+            goal = wps[target % len(wps)]
+            if math.hypot(goal[0] - pose[0], goal[1] - pose[1]) < reach:
+                target += 1
+                goal = wps[target % len(wps)]
+            want = math.atan2(goal[1] - pose[1], goal[0] - pose[0])
+            err = float(wrap_angle(want - pose[2]))
+            omega = float(np.clip(2.0 * err, -robot.max_turn_rate, robot.max_turn_rate))
+            pose = np.array([pose[0] + robot.speed * dt * math.cos(pose[2]),
+                             pose[1] + robot.speed * dt * math.sin(pose[2]),
+                             float(wrap_angle(pose[2] + omega * dt))])
+        out[k] = pose
+    return out
+
+
+def odometry_noise_of(scenario: Scenario) -> OdometryNoise:
+    """The odometry noise model the scenario's robot has (and estimators assume)."""
+    o = scenario.odometry
+    return OdometryNoise(kind="increment", trans_floor=o.trans_floor, trans_per_m=o.trans_per_m,
+                         rot_floor=o.rot_floor, rot_per_rad=o.rot_per_rad, rot_per_m=o.rot_per_m)
+
+
+def camera_intrinsics_of(scenario: Scenario) -> CameraIntrinsics:
+    c = scenario.cameras
+    return CameraIntrinsics(f=c.f, skew=c.skew, cx=c.cx, cy=c.cy, width=c.width, height=c.height)
+
+
+def true_cameras(scenario: Scenario) -> NDArray[np.float64]:
+    """True camera extrinsics ``(n, 3)`` (m, m, rad)."""
+    return np.array([[m.x, m.y, math.radians(m.yaw_deg)] for m in scenario.cameras.mounts])
+
+
+def camera_heights(scenario: Scenario) -> NDArray[np.float64]:
+    """Height of each camera above the robot's detected point ``(n,)`` (m)."""
+    return np.array([m.mount_height - scenario.robot.detected_point_height
+                     for m in scenario.cameras.mounts])
+
+
+def noisy_odometry(truth: NDArray[np.float64], scenario: Scenario,
+                   rng: np.random.Generator) -> NDArray[np.float64]:
+    """Measured increments ``(T, 3)``: true increments scaled by the wheel error plus noise."""
+    true_u = relative_increments(truth)
+    noise = odometry_noise_of(scenario)
+    measured = np.zeros_like(true_u)
+    scale = 1.0 + scenario.odometry.wheel_scale_error
+    for k in range(1, truth.shape[0]):
+        u = true_u[k]
+        # Composing onto the origin makes the sampled pose equal to the noisy increment.
+        noisy = sample_motion(np.zeros((1, 3)), u, noise, rng)[0]
+        measured[k] = [noisy[0] * scale, noisy[1] * scale, noisy[2]]
+    return measured
+
+
+def simulate_detections(
+    truth: NDArray[np.float64], scenario: Scenario, rng: np.random.Generator
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Ideal detections with pixel noise, misses and outliers: ``(T, n, 2)`` px, ``(T, n)``."""
+    cams = true_cameras(scenario)
+    heights = camera_heights(scenario)
+    intr = camera_intrinsics_of(scenario)
+    c = scenario.cameras
+    n_frames, n = truth.shape[0], cams.shape[0]
+    det = np.full((n_frames, n, 2), np.nan)
+    seen = np.zeros((n_frames, n), dtype=bool)
+    for k in range(n):
+        px, _, in_view = project(truth, cams[k], intr, heights[k])
+        noisy = px + rng.normal(0.0, c.pixel_sigma, size=px.shape)
+        inside = ((noisy[:, 0] >= 0) & (noisy[:, 0] < intr.width)
+                  & (noisy[:, 1] >= 0) & (noisy[:, 1] < intr.height))
+        miss = np.asarray(rng.random(n_frames) < c.miss_probability)
+        outlier = np.asarray(rng.random(n_frames) < c.outlier_probability)
+        wild = np.column_stack([rng.uniform(0, intr.width, n_frames),
+                                rng.uniform(0, intr.height, n_frames)])
+        noisy = np.where(outlier[:, None], wild, noisy)
+        ok = in_view & inside & ~miss & ~_occluded(truth, cams[k], scenario)
+        det[ok, k] = noisy[ok]
+        seen[:, k] = ok
+    return det, seen
+
+
+def _occluded(truth: NDArray[np.float64], camera: NDArray[np.float64],
+              scenario: Scenario) -> NDArray[np.bool_]:
+    """Frames where furniture taller than the sight line hides the robot from a camera."""
+    hidden = np.zeros(truth.shape[0], dtype=bool)
+    if not scenario.room.furniture:
+        return hidden
+    s = np.linspace(0.0, 1.0, 64)[None, :]
+    xs = camera[0] + s * (truth[:, :1] - camera[0])
+    ys = camera[1] + s * (truth[:, 1:2] - camera[1])
+    # Height of the sight line from the camera down to the robot's detected point.
+    mounts = {(m.x, m.y): m.mount_height for m in scenario.cameras.mounts}
+    top = mounts.get((float(camera[0]), float(camera[1])), scenario.room.wall_height)
+    z = top + s * (scenario.robot.detected_point_height - top)
+    for b in scenario.room.furniture:
+        inside = (xs > b.x0) & (xs < b.x1) & (ys > b.y0) & (ys < b.y1) & (z < b.height)
+        hidden |= inside[:, :-1].any(axis=1)
+    return hidden
+
+
+def simulate(scenario: Scenario, seed: int) -> Recording:
+    """One recording of the scenario; the same seed gives the same recording."""
+    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4)]
+    rng_path, rng_odo, rng_det, rng_prior = streams
+    truth = simulate_trajectory(scenario.robot, scenario.room, rng_path)
+    odometry = noisy_odometry(truth, scenario, rng_odo)
+    n_frames = truth.shape[0]
+    timestamps = np.arange(n_frames) / scenario.robot.rate
+
+    p = scenario.prior
+    robot_std = np.array([p.robot_sigma_xy, p.robot_sigma_xy, math.radians(p.robot_sigma_yaw_deg)])
+    cam_std = np.array([p.camera_sigma_xy, p.camera_sigma_xy,
+                        math.radians(p.camera_sigma_yaw_deg)])
+    cams = true_cameras(scenario)
+    n = cams.shape[0]
+    robot_prior = se2_compose(truth[0], rng_prior.normal(0.0, robot_std))
+    cam_prior = cams + rng_prior.normal(0.0, 1.0, size=(n, 3)) * cam_std
+    cam_prior[:, 2] = wrap_angle(cam_prior[:, 2])
+    prior = Prior(robot_mean=robot_prior, robot_cov=np.diag(robot_std**2),
+                  camera_mean=cam_prior.reshape(n, 3),
+                  camera_cov=np.broadcast_to(np.diag(cam_std**2), (n, 3, 3)).copy())
+
+    rig = None
+    if n:
+        det, seen = simulate_detections(truth, scenario, rng_det)
+        sigma = scenario.cameras.pixel_sigma
+        rig = CameraRig(
+            intrinsics=(camera_intrinsics_of(scenario),) * n, heights=camera_heights(scenario),
+            pixel_cov=np.broadcast_to(np.eye(2) * sigma**2, (n, 2, 2)).copy(),
+            detections=det, detected=seen)
+    return Recording(
+        name=scenario.name, timestamps=timestamps, odometry=odometry,
+        odometry_noise=odometry_noise_of(scenario), prior=prior, cameras=rig,
+        ground_truth=GroundTruth(robot=truth, cameras=cams.reshape(n, 3)),
+        metadata=(("source", "simulated"), ("scenario", scenario.name), ("seed", str(seed))))

@@ -1,0 +1,1 @@
+"""slacbench estimators: the shared system model, the estimator interface and the estimators."""

@@ -1,0 +1,220 @@
+"""The estimator interface every built-in and plugin estimator implements.
+
+An estimator is a class with a registry ``name``, a frozen config dataclass ``config_type`` and
+``run(recording, rng) -> Estimate``. ``__init__`` only stores the config. Online estimators
+subclass :class:`OnlineEstimator` and implement ``initialize`` and ``step``; the base class
+loops over the frames, times every update and assembles the :class:`Estimate`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, ClassVar, Generic, TypeVar, get_type_hints
+
+import numpy as np
+from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from datasets.recording import Recording
+
+
+class ConfigError(ValueError):
+    """An estimator config value is invalid or an override names no field."""
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Base of all estimator configs: frozen, validated in ``__post_init__`` by subclasses."""
+
+
+def apply_overrides(config: Any, overrides: Mapping[str, str]) -> Any:
+    """A copy of a config dataclass with ``key=value`` strings converted to the field types.
+
+    Unknown keys raise :class:`ConfigError` naming the key and the valid ones.
+    """
+    if not overrides:
+        return config
+    hints = get_type_hints(type(config))
+    names = {f.name for f in dataclasses.fields(config)}
+    values: dict[str, Any] = {}
+    for key, raw in overrides.items():
+        if key not in names:
+            raise ConfigError(f"unknown setting {key!r}; valid: {', '.join(sorted(names))}")
+        values[key] = _convert(key, raw, hints.get(key, str), getattr(config, key))
+    try:
+        return dataclasses.replace(config, **values)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def _convert(key: str, raw: str, hint: Any, current: Any) -> Any:
+    target = type(current) if current is not None else hint
+    try:
+        if target is bool:
+            low = raw.strip().lower()
+            if low in ("1", "true", "yes", "on"):
+                return True
+            if low in ("0", "false", "no", "off"):
+                return False
+            raise ValueError(raw)
+        if target is int:
+            return int(raw)
+        if target is float:
+            return float(raw)
+        if target is tuple:
+            parts = [p for p in raw.split(",") if p.strip()]
+            kind = type(current[0]) if current else float
+            return tuple(kind(p) for p in parts)
+        if current is None and raw.strip().lower() == "none":
+            return None
+        if current is None:
+            for kind in (int, float):
+                try:
+                    return kind(raw)
+                except ValueError:
+                    pass
+        return raw
+    except ValueError:
+        raise ConfigError(f"setting {key!r}: cannot read {raw!r} as {target.__name__}") from None
+
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """What an estimator returns. T frames, n cameras, m beacons, g range-calibration groups.
+
+    robot: ``(T, 3)`` pose at every frame (m, m, rad) -- for a smoother the smoothed trajectory,
+    for a filter the filtered one; robot_cov ``(T, 3, 3)`` or None.
+    cameras: ``(T, n, 3)`` camera extrinsics as estimated after each update; cameras_cov
+    ``(T, n, 3, 3)`` or None. beacons ``(T, m, 2)``, beacons_cov ``(T, m, 2, 2)``;
+    range_calibration ``(T, g, 2)`` (scale, offset m). update_seconds: ``(T,)`` wall time of
+    each update (s). diagnostics: named per-frame arrays (e.g. particle counts).
+    """
+
+    timestamps: FloatArray
+    robot: FloatArray
+    update_seconds: FloatArray
+    robot_cov: FloatArray | None = None
+    cameras: FloatArray | None = None
+    cameras_cov: FloatArray | None = None
+    beacons: FloatArray | None = None
+    beacons_cov: FloatArray | None = None
+    range_calibration: FloatArray | None = None
+    diagnostics: Mapping[str, FloatArray] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.timestamps).shape[0]
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, np.ndarray) and v.shape[:1] != (t,):
+                raise ValueError(f"estimate {f.name} has {v.shape[0]} rows, expected {t}")
+
+    @property
+    def final_cameras(self) -> FloatArray | None:
+        """``(n, 3)`` camera estimates after the last update."""
+        return None if self.cameras is None else self.cameras[-1]
+
+
+ConfigT = TypeVar("ConfigT", bound=EstimatorConfig)
+
+
+class Estimator(ABC, Generic[ConfigT]):
+    """Abstract estimator. Subclasses set ``name`` and ``config_type`` and implement ``run``."""
+
+    name: ClassVar[str]
+    config_type: ClassVar[type[EstimatorConfig]]
+    #: Sensor kinds the estimator can use; it must cope with recordings lacking any of them.
+    uses: ClassVar[tuple[str, ...]] = ("odometry",)
+
+    def __init__(self, config: ConfigT | None = None) -> None:
+        self.config: ConfigT = config if config is not None else self.config_type()  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.config!r})"
+
+    @abstractmethod
+    def run(self, recording: Recording, rng: np.random.Generator) -> Estimate:
+        """Estimate robot trajectory and sensor calibration from the recording."""
+
+    def supports(self, recording: Recording) -> str | None:
+        """None if the estimator can run on this recording, else the reason it cannot."""
+        return None
+
+
+@dataclass
+class Snapshot:
+    """What an online estimator reports after one update (shapes as in :class:`Estimate`,
+    without the leading T)."""
+
+    robot: FloatArray
+    robot_cov: FloatArray | None = None
+    cameras: FloatArray | None = None
+    cameras_cov: FloatArray | None = None
+    beacons: FloatArray | None = None
+    beacons_cov: FloatArray | None = None
+    range_calibration: FloatArray | None = None
+    diagnostics: dict[str, float] = field(default_factory=dict)
+
+
+StateT = TypeVar("StateT")
+
+
+class OnlineEstimator(Estimator[ConfigT], Generic[ConfigT, StateT]):
+    """A filter: ``initialize`` builds the state for frame 0, ``step`` consumes frame k >= 1."""
+
+    #: Optional progress callback (frames done, frames total); set by the CLI, not the config.
+    progress: Callable[[int, int], None] | None = None
+
+    @abstractmethod
+    def initialize(self, recording: Recording, rng: np.random.Generator) -> StateT:
+        """State after frame 0 (the prior, updated with frame 0's measurements if any)."""
+
+    @abstractmethod
+    def step(self, state: StateT, k: int, recording: Recording,
+             rng: np.random.Generator) -> StateT:
+        """State after frame k, from the state after frame k-1."""
+
+    @abstractmethod
+    def snapshot(self, state: StateT) -> Snapshot:
+        """The estimate the state represents."""
+
+    def run(self, recording: Recording, rng: np.random.Generator) -> Estimate:
+        n_frames = recording.n_frames
+        snaps: list[Snapshot] = []
+        seconds = np.zeros(n_frames)
+        t0 = time.perf_counter()
+        state = self.initialize(recording, rng)
+        snaps.append(self.snapshot(state))
+        seconds[0] = time.perf_counter() - t0
+        for k in range(1, n_frames):
+            t0 = time.perf_counter()
+            state = self.step(state, k, recording, rng)
+            snaps.append(self.snapshot(state))
+            seconds[k] = time.perf_counter() - t0
+            if self.progress is not None:
+                self.progress(k + 1, n_frames)
+        return stack_snapshots(recording.timestamps, snaps, seconds)
+
+
+def stack_snapshots(timestamps: FloatArray, snaps: list[Snapshot], seconds: FloatArray) -> Estimate:
+    """Assemble per-frame snapshots into an :class:`Estimate`."""
+
+    def stack(name: str) -> FloatArray | None:
+        vals = [getattr(s, name) for s in snaps]
+        return None if any(v is None for v in vals) else np.stack(vals)
+
+    diag_keys = set().union(*(s.diagnostics.keys() for s in snaps)) if snaps else set()
+    diagnostics = {k: np.array([s.diagnostics.get(k, np.nan) for s in snaps]) for k in diag_keys}
+    robot = stack("robot")
+    assert robot is not None
+    return Estimate(
+        timestamps=np.array(timestamps, dtype=float), robot=robot, update_seconds=seconds,
+        robot_cov=stack("robot_cov"), cameras=stack("cameras"), cameras_cov=stack("cameras_cov"),
+        beacons=stack("beacons"), beacons_cov=stack("beacons_cov"),
+        range_calibration=stack("range_calibration"), diagnostics=diagnostics)

@@ -1,0 +1,607 @@
+"""The shared system model: SE(2) algebra, odometry motion, planar camera and range sensors.
+
+Every estimator, the simulator and the Cramér-Rao bound call these functions; none of them
+re-derives the math. Conventions, fixed once for the whole project:
+
+- Rows are items: N poses or particles are an ``(N, 3)`` array ``[x m, y m, yaw rad]``.
+  A single pose may be passed as ``(3,)``; broadcasting follows numpy rules.
+- Odometry increments ``u = [dx, dy, dphi]`` are expressed in the robot frame at the start of
+  the step (the paper's eq. 13): ``x_k = x_{k-1} (+) u``.
+- Camera extrinsics are planar ``[x_c, y_c, phi_c]`` in the world frame with a known height of
+  the camera above the robot's detected point (eq. 4-6).
+- Functions never modify their arguments; they return new arrays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+# ----------------------------------------------------------------------------------------------
+# SE(2)
+# ----------------------------------------------------------------------------------------------
+
+
+def wrap_angle(angle: ArrayLike) -> FloatArray:
+    """Wrap angles (rad, any shape) to [-pi, pi)."""
+    a = np.asarray(angle, dtype=float)
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def circular_mean(
+    angles: ArrayLike, weights: ArrayLike | None = None, axis: int = 0
+) -> FloatArray:
+    """Weighted circular mean of angles (rad) along ``axis``; weights need not be normalized."""
+    a = np.asarray(angles, dtype=float)
+    if weights is None:
+        s = np.sin(a).mean(axis=axis)
+        c = np.cos(a).mean(axis=axis)
+    else:
+        w = np.asarray(weights, dtype=float)
+        s = np.tensordot(w, np.sin(a), axes=([0], [axis])) if w.ndim == 1 else (w * np.sin(a)).sum(axis)
+        c = np.tensordot(w, np.cos(a), axes=([0], [axis])) if w.ndim == 1 else (w * np.cos(a)).sum(axis)
+    return np.arctan2(s, c)
+
+
+def se2_compose(a: ArrayLike, b: ArrayLike) -> FloatArray:
+    """Pose composition ``a (+) b``: b expressed in a's frame, returned in the world frame.
+
+    a, b: ``(..., 3)`` broadcastable. Returns ``(..., 3)`` with the yaw wrapped.
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    x = a[..., 0] + c * b[..., 0] - s * b[..., 1]
+    y = a[..., 1] + s * b[..., 0] + c * b[..., 1]
+    t = wrap_angle(a[..., 2] + b[..., 2])
+    return np.stack(np.broadcast_arrays(x, y, t), axis=-1)
+
+
+def se2_inverse(a: ArrayLike) -> FloatArray:
+    """Inverse pose: ``se2_compose(a, se2_inverse(a))`` is the identity. ``(..., 3)``."""
+    a = np.asarray(a, dtype=float)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    x = -c * a[..., 0] - s * a[..., 1]
+    y = s * a[..., 0] - c * a[..., 1]
+    return np.stack([x, y, wrap_angle(-a[..., 2])], axis=-1)
+
+
+def se2_between(a: ArrayLike, b: ArrayLike) -> FloatArray:
+    """Relative pose of b seen from a, ``a^-1 (+) b``. ``(..., 3)``."""
+    return se2_compose(se2_inverse(a), b)
+
+
+def se2_compose_jacobians(a: ArrayLike, b: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Jacobians of ``se2_compose(a, b)`` w.r.t. a and b (additive perturbations on [x, y, yaw]).
+
+    a, b: ``(N, 3)``. Returns ``(J_a, J_b)``, each ``(N, 3, 3)``.
+    """
+    a = np.atleast_2d(np.asarray(a, dtype=float))
+    b = np.atleast_2d(np.asarray(b, dtype=float))
+    a, b = np.broadcast_arrays(a, b)
+    n = a.shape[0]
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    ja = np.zeros((n, 3, 3))
+    ja[:, 0, 0] = 1.0
+    ja[:, 1, 1] = 1.0
+    ja[:, 2, 2] = 1.0
+    ja[:, 0, 2] = -s * b[:, 0] - c * b[:, 1]
+    ja[:, 1, 2] = c * b[:, 0] - s * b[:, 1]
+    jb = np.zeros((n, 3, 3))
+    jb[:, 0, 0] = c
+    jb[:, 0, 1] = -s
+    jb[:, 1, 0] = s
+    jb[:, 1, 1] = c
+    jb[:, 2, 2] = 1.0
+    return ja, jb
+
+
+def integrate_odometry(start: ArrayLike, increments: ArrayLike) -> FloatArray:
+    """Dead-reckon a trajectory: ``(3,)`` start, ``(T, 3)`` increments (row 0 ignored) -> ``(T, 3)``."""
+    u = np.asarray(increments, dtype=float)
+    out = np.empty_like(u)
+    pose = np.asarray(start, dtype=float).copy()
+    out[0] = pose
+    for k in range(1, u.shape[0]):
+        pose = se2_compose(pose, u[k])
+        out[k] = pose
+    return out
+
+
+def relative_increments(poses: ArrayLike) -> FloatArray:
+    """Inverse of :func:`integrate_odometry`: ``(T, 3)`` poses -> ``(T, 3)`` increments, row 0 zero."""
+    p = np.asarray(poses, dtype=float)
+    out = np.zeros_like(p)
+    out[1:] = se2_between(p[:-1], p[1:])
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Odometry motion model (eq. 12-13)
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class OdometryNoise:
+    """Noise of one odometry increment, as standard deviations that grow with the motion.
+
+    ``kind="increment"``: independent Gaussian noise on ``[dx, dy, dphi]`` of the increment with
+    std ``trans_floor + trans_per_m * d`` (m) on dx and dy, and
+    ``rot_floor + rot_per_rad * |dphi| + rot_per_m * d`` (rad) on dphi, where d is the
+    distance travelled (m).
+
+    ``kind="alpha"``: the Thrun / AMCL differential-drive model (rot1, trans, rot2) with
+    ``alphas = (a1, a2, a3, a4)``; as in AMCL these are *variance* coefficients:
+    var(rot) = a1 rot^2 + a2 trans^2, var(trans) = a3 trans^2 + a4 (rot1^2 + rot2^2).
+    """
+
+    kind: Literal["increment", "alpha"] = "increment"
+    trans_floor: float = 0.002
+    trans_per_m: float = 0.05
+    rot_floor: float = 0.002
+    rot_per_rad: float = 0.05
+    rot_per_m: float = 0.02
+    alphas: tuple[float, float, float, float] = (0.2, 0.2, 0.2, 0.2)
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("increment", "alpha"):
+            raise ValueError(f"odometry noise kind must be 'increment' or 'alpha', not {self.kind!r}")
+        values = (self.trans_floor, self.trans_per_m, self.rot_floor, self.rot_per_rad,
+                  self.rot_per_m, *self.alphas)
+        if not all(np.isfinite(v) and v >= 0 for v in values):
+            raise ValueError("odometry noise parameters must be finite and non-negative")
+        if len(self.alphas) != 4:
+            raise ValueError("alphas must have four entries")
+        if self.kind == "increment" and (self.trans_floor <= 0 or self.rot_floor <= 0):
+            raise ValueError("increment noise needs positive floors (a zero covariance is singular)")
+
+
+def odometry_covariance(increments: ArrayLike, noise: OdometryNoise) -> FloatArray:
+    """Covariance of increment noise on ``[dx, dy, dphi]``: ``(..., 3)`` -> ``(..., 3, 3)``.
+
+    For ``kind="alpha"`` the (rot1, trans, rot2) covariance is propagated linearly to the
+    increment, with a small floor so the result stays invertible for a robot standing still.
+    """
+    u = np.asarray(increments, dtype=float)
+    d = np.hypot(u[..., 0], u[..., 1])
+    cov = np.zeros(u.shape[:-1] + (3, 3))
+    if noise.kind == "increment":
+        st = noise.trans_floor + noise.trans_per_m * d
+        sr = noise.rot_floor + noise.rot_per_rad * np.abs(u[..., 2]) + noise.rot_per_m * d
+        cov[..., 0, 0] = st**2
+        cov[..., 1, 1] = st**2
+        cov[..., 2, 2] = sr**2
+        return cov
+    rot1, trans, rot2 = increment_to_rtr(u)
+    a1, a2, a3, a4 = noise.alphas
+    var = np.stack(
+        [a1 * rot1**2 + a2 * trans**2, a3 * trans**2 + a4 * (rot1**2 + rot2**2),
+         a1 * rot2**2 + a2 * trans**2], axis=-1)
+    jac = rtr_to_increment_jacobian(rot1, trans, rot2)
+    cov = np.einsum("...ij,...j,...kj->...ik", jac, var, jac)
+    floor = np.diag([1e-6, 1e-6, 1e-6])
+    return cov + floor
+
+
+def increment_to_rtr(increments: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Split increments ``(..., 3)`` into (rot1 rad, trans m, rot2 rad) of the differential model."""
+    u = np.asarray(increments, dtype=float)
+    trans = np.hypot(u[..., 0], u[..., 1])
+    # Below 1 mm the heading of travel is undefined: AMCL uses rot1 = 0 there.
+    rot1 = np.where(trans < 1e-3, 0.0, np.arctan2(u[..., 1], u[..., 0]))
+    rot2 = wrap_angle(u[..., 2] - rot1)
+    return rot1, trans, rot2
+
+
+def rtr_to_increment(rot1: ArrayLike, trans: ArrayLike, rot2: ArrayLike) -> FloatArray:
+    """(rot1, trans, rot2) -> increment ``[dx, dy, dphi]`` ``(..., 3)``."""
+    r1 = np.asarray(rot1, dtype=float)
+    t = np.asarray(trans, dtype=float)
+    r2 = np.asarray(rot2, dtype=float)
+    return np.stack(np.broadcast_arrays(t * np.cos(r1), t * np.sin(r1), wrap_angle(r1 + r2)), -1)
+
+
+def rtr_to_increment_jacobian(rot1: ArrayLike, trans: ArrayLike, rot2: ArrayLike) -> FloatArray:
+    """Jacobian of :func:`rtr_to_increment` w.r.t. (rot1, trans, rot2): ``(..., 3, 3)``."""
+    r1 = np.asarray(rot1, dtype=float)
+    t = np.asarray(trans, dtype=float)
+    r1, t = np.broadcast_arrays(r1, t)
+    jac = np.zeros(r1.shape + (3, 3))
+    jac[..., 0, 0] = -t * np.sin(r1)
+    jac[..., 0, 1] = np.cos(r1)
+    jac[..., 1, 0] = t * np.cos(r1)
+    jac[..., 1, 1] = np.sin(r1)
+    jac[..., 2, 0] = 1.0
+    jac[..., 2, 2] = 1.0
+    return jac
+
+
+def motion_predict(poses: ArrayLike, increment: ArrayLike) -> FloatArray:
+    """Noise-free motion: ``(N, 3)`` poses, ``(3,)`` or ``(N, 3)`` increment -> ``(N, 3)``."""
+    return se2_compose(poses, increment)
+
+
+def motion_jacobians(poses: ArrayLike, increment: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Jacobians of :func:`motion_predict` w.r.t. the pose and the increment, each ``(N, 3, 3)``."""
+    return se2_compose_jacobians(poses, increment)
+
+
+def sample_motion(
+    poses: ArrayLike, increment: ArrayLike, noise: OdometryNoise, rng: np.random.Generator
+) -> FloatArray:
+    """Draw next poses: ``(N, 3)`` poses and one ``(3,)`` increment -> ``(N, 3)`` new poses."""
+    p = np.atleast_2d(np.asarray(poses, dtype=float))
+    u = np.asarray(increment, dtype=float)
+    n = p.shape[0]
+    if noise.kind == "increment":
+        std = np.sqrt(np.diagonal(odometry_covariance(u, noise), axis1=-2, axis2=-1))
+        noisy = u + rng.standard_normal((n, 3)) * std
+    else:
+        rot1, trans, rot2 = increment_to_rtr(u)
+        a1, a2, a3, a4 = noise.alphas
+        std = np.sqrt(np.array([a1 * rot1**2 + a2 * trans**2,
+                                a3 * trans**2 + a4 * (rot1**2 + rot2**2),
+                                a1 * rot2**2 + a2 * trans**2]))
+        e = rng.standard_normal((n, 3)) * std
+        noisy = rtr_to_increment(rot1 - e[:, 0], trans - e[:, 1], rot2 - e[:, 2])
+    return se2_compose(p, noisy)
+
+
+def motion_log_density(
+    prev: ArrayLike, nxt: ArrayLike, increment: ArrayLike, noise: OdometryNoise
+) -> FloatArray:
+    """Gaussian log-density of moving from ``prev`` to ``nxt`` given the increment, ``(N,)``.
+
+    Uses the increment-space Gaussian with :func:`odometry_covariance` for both noise kinds.
+    """
+    u = np.asarray(increment, dtype=float)
+    actual = se2_between(prev, nxt)
+    r = actual - u
+    r[..., 2] = wrap_angle(r[..., 2])
+    cov = odometry_covariance(u, noise)
+    cov = np.broadcast_to(cov, r.shape[:-1] + (3, 3))
+    sol = np.linalg.solve(cov, r[..., None])[..., 0]
+    maha = np.einsum("...i,...i->...", r, sol)
+    _, logdet = np.linalg.slogdet(cov)
+    return -0.5 * (maha + logdet + 3 * LOG_2PI)
+
+
+# ----------------------------------------------------------------------------------------------
+# Planar camera (eq. 4-6)
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """Pinhole intrinsics ``A = [[f, skew, cx], [0, f, cy], [0, 0, 1]]`` (px) and image size (px)."""
+
+    f: float = 400.0
+    skew: float = 0.0
+    cx: float = 320.0
+    cy: float = 240.0
+    width: int = 640
+    height: int = 480
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.f) and self.f > 0):
+            raise ValueError("focal length f must be positive (px)")
+        if not all(np.isfinite(v) for v in (self.skew, self.cx, self.cy)):
+            raise ValueError("intrinsics must be finite")
+        if self.width <= 0 or self.height <= 0:
+            raise ValueError("image width and height must be positive (px)")
+
+    def matrix(self) -> FloatArray:
+        """The 3x3 matrix A of eq. 4."""
+        return np.array([[self.f, self.skew, self.cx], [0.0, self.f, self.cy], [0.0, 0.0, 1.0]])
+
+
+#: Depth (m) below which a point counts as behind or on the camera.
+MIN_DEPTH = 0.05
+
+
+def camera_frame(points: ArrayLike, cameras: ArrayLike, height: ArrayLike) -> FloatArray:
+    """World points ``(N, 2)`` (or poses ``(N, 3)``) into camera coordinates ``(N, 3)`` (m).
+
+    cameras: ``(N, 3)`` or ``(3,)`` planar extrinsics; height: camera height above the point (m),
+    scalar or ``(N,)``. Columns: X right, Y down, Z along the horizontal optical axis.
+    """
+    p = np.asarray(points, dtype=float)
+    c = np.asarray(cameras, dtype=float)
+    dx = p[..., 0] - c[..., 0]
+    dy = p[..., 1] - c[..., 1]
+    cp, sp = np.cos(c[..., 2]), np.sin(c[..., 2])
+    x_cam = sp * dx - cp * dy
+    z_cam = cp * dx + sp * dy
+    y_cam = np.broadcast_to(np.asarray(height, dtype=float), z_cam.shape)
+    return np.stack(np.broadcast_arrays(x_cam, y_cam, z_cam), axis=-1)
+
+
+def project(
+    robot_poses: ArrayLike,
+    camera_poses: ArrayLike,
+    intrinsics: CameraIntrinsics,
+    height: ArrayLike,
+) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """Project the robot's detected point into a camera (eq. 4-6).
+
+    robot_poses: ``(N, 3)`` or ``(N, 2)`` (m, rad; yaw is not used: a centroid has no heading).
+    camera_poses: ``(N, 3)`` or ``(3,)`` (m, rad). height: camera above the point (m).
+    Returns ``pixels (N, 2)`` px, ``depth (N,)`` m along the optical axis, and ``in_view (N,)``:
+    in front of the camera and inside the image.
+    """
+    xyz = camera_frame(robot_poses, camera_poses, height)
+    depth = xyz[..., 2]
+    safe = np.where(np.abs(depth) < 1e-9, 1e-9, depth)
+    u = (intrinsics.f * xyz[..., 0] + intrinsics.skew * xyz[..., 1]) / safe + intrinsics.cx
+    v = intrinsics.f * xyz[..., 1] / safe + intrinsics.cy
+    pixels = np.stack([u, v], axis=-1)
+    in_view = (
+        (depth > MIN_DEPTH)
+        & (u >= 0) & (u < intrinsics.width)
+        & (v >= 0) & (v < intrinsics.height)
+    )
+    return pixels, depth, in_view
+
+
+def project_jacobians(
+    robot_poses: ArrayLike,
+    camera_poses: ArrayLike,
+    intrinsics: CameraIntrinsics,
+    height: ArrayLike,
+) -> tuple[FloatArray, FloatArray]:
+    """Analytic Jacobians of :func:`project` pixels w.r.t. the robot pose and the camera pose.
+
+    Returns ``J_robot (N, 2, 3)`` (the yaw column is zero) and ``J_camera (N, 2, 3)``, px per m
+    and px per rad.
+    """
+    r = np.atleast_2d(np.asarray(robot_poses, dtype=float))
+    c = np.atleast_2d(np.asarray(camera_poses, dtype=float))
+    r, c = np.broadcast_arrays(r[:, :2], c)
+    n = r.shape[0]
+    h = np.broadcast_to(np.asarray(height, dtype=float), (n,))
+    dx = r[:, 0] - c[:, 0]
+    dy = r[:, 1] - c[:, 1]
+    cp, sp = np.cos(c[:, 2]), np.sin(c[:, 2])
+    xc = sp * dx - cp * dy
+    zc = cp * dx + sp * dy
+    zc = np.where(np.abs(zc) < 1e-9, 1e-9, zc)
+    f, s = intrinsics.f, intrinsics.skew
+    # d(xc)/d(x, y) and d(zc)/d(x, y) for the robot point; the camera gets the negatives.
+    dxc = np.stack([sp, -cp], axis=-1)
+    dzc = np.stack([cp, sp], axis=-1)
+    num_u = f * xc + s * h
+    du = (f * dxc * zc[:, None] - num_u[:, None] * dzc) / zc[:, None] ** 2
+    dv = -(f * h)[:, None] * dzc / zc[:, None] ** 2
+    j_robot = np.zeros((n, 2, 3))
+    j_robot[:, 0, :2] = du
+    j_robot[:, 1, :2] = dv
+    j_cam = np.zeros((n, 2, 3))
+    j_cam[:, 0, :2] = -du
+    j_cam[:, 1, :2] = -dv
+    # Rotating the camera: d(xc)/dphi = zc, d(zc)/dphi = -xc.
+    dxc_dphi = zc
+    dzc_dphi = -xc
+    j_cam[:, 0, 2] = (f * dxc_dphi * zc - num_u * dzc_dphi) / zc**2
+    j_cam[:, 1, 2] = -(f * h) * dzc_dphi / zc**2
+    return j_robot, j_cam
+
+
+def backproject(
+    pixels: ArrayLike, camera_poses: ArrayLike, intrinsics: CameraIntrinsics, height: ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """Invert :func:`project`: pixels ``(N, 2)`` -> world points ``(N, 2)`` (m) and depth ``(N,)``.
+
+    The row v fixes the depth (``Z = f h / (v - cy)``), the column u the lateral offset. Pixels
+    at or above the principal row have no finite depth and give NaN.
+    """
+    px = np.asarray(pixels, dtype=float)
+    c = np.asarray(camera_poses, dtype=float)
+    h = np.asarray(height, dtype=float)
+    dv = px[..., 1] - intrinsics.cy
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = np.where(dv > 0, intrinsics.f * h / np.where(dv > 0, dv, 1.0), np.nan)
+    x_cam = ((px[..., 0] - intrinsics.cx) * depth - intrinsics.skew * h) / intrinsics.f
+    cp, sp = np.cos(c[..., 2]), np.sin(c[..., 2])
+    x = c[..., 0] + cp * depth + sp * x_cam
+    y = c[..., 1] + sp * depth - cp * x_cam
+    return np.stack(np.broadcast_arrays(x, y), axis=-1), depth
+
+
+def pixel_log_likelihood(
+    predicted: ArrayLike,
+    depth: ArrayLike,
+    measured: ArrayLike,
+    covariance: ArrayLike,
+    intrinsics: CameraIntrinsics,
+) -> FloatArray:
+    """Log of the 2-D Gaussian pixel likelihood of eq. 16 for N predictions, ``(N,)``.
+
+    predicted: ``(N, 2)`` px; depth: ``(N,)`` m; measured: ``(2,)`` px; covariance ``(2, 2)`` px^2.
+    A prediction behind the camera (depth <= MIN_DEPTH) has no meaningful pixel: it gets the
+    likelihood of a residual as large as the image itself, so it is very unlikely but finite.
+    """
+    pred = np.asarray(predicted, dtype=float)
+    z = np.asarray(measured, dtype=float)
+    cov = np.asarray(covariance, dtype=float)
+    r = pred - z
+    behind = np.asarray(depth) <= MIN_DEPTH
+    if np.any(behind):
+        r = np.where(behind[..., None], [float(intrinsics.width), float(intrinsics.height)], r)
+    info = np.linalg.inv(cov)
+    maha = (r[..., 0] ** 2 * info[0, 0] + 2 * r[..., 0] * r[..., 1] * info[0, 1]
+            + r[..., 1] ** 2 * info[1, 1])
+    _, logdet = np.linalg.slogdet(cov)
+    return -0.5 * maha - 0.5 * logdet - LOG_2PI
+
+
+def cameras_log_likelihood(
+    robot_xy: ArrayLike,
+    camera_poses: ArrayLike,
+    detections: ArrayLike,
+    detected: ArrayLike,
+    intrinsics: tuple[CameraIntrinsics, ...],
+    heights: ArrayLike,
+    covariances: ArrayLike,
+) -> FloatArray:
+    """Joint log-likelihood of one frame's detections over all cameras (eq. 15), ``(N,)``.
+
+    robot_xy: ``(N, 2|3)``; camera_poses: ``(N, n, 3)`` (one set per particle) or ``(n, 3)``;
+    detections: ``(n, 2)`` px; detected: ``(n,)`` bool (cameras that saw nothing contribute 0);
+    heights: ``(n,)`` m; covariances: ``(n, 2, 2)`` px^2.
+    """
+    r = np.asarray(robot_xy, dtype=float)
+    cams = np.asarray(camera_poses, dtype=float)
+    z = np.asarray(detections, dtype=float)
+    seen = np.asarray(detected, dtype=bool)
+    h = np.asarray(heights, dtype=float)
+    cov = np.asarray(covariances, dtype=float)
+    total = np.zeros(r.shape[0])
+    for k in np.flatnonzero(seen):
+        cam_k = cams[:, k] if cams.ndim == 3 else cams[k]
+        px, depth, _ = project(r, cam_k, intrinsics[k], h[k])
+        total += pixel_log_likelihood(px, depth, z[k], cov[k], intrinsics[k])
+    return total
+
+
+# ----------------------------------------------------------------------------------------------
+# Range sensor (beacons)
+# ----------------------------------------------------------------------------------------------
+
+
+def predict_range(
+    robot_poses: ArrayLike,
+    beacons: ArrayLike,
+    calibration: ArrayLike = (1.0, 0.0),
+    antenna: ArrayLike = (0.0, 0.0),
+) -> FloatArray:
+    """Measured range from the robot's antenna to a beacon: ``scale * distance + offset`` (m).
+
+    robot_poses: ``(N, 3)``; beacons: ``(N, 2)`` or ``(2,)`` (m); calibration ``(N, 2)`` or
+    ``(2,)`` = (scale, offset m); antenna: ``(2,)`` offset in the robot frame (m). ``(N,)``.
+    """
+    r = np.atleast_2d(np.asarray(robot_poses, dtype=float))
+    b = np.asarray(beacons, dtype=float)
+    cal = np.asarray(calibration, dtype=float)
+    ant = np.asarray(antenna, dtype=float)
+    c, s = np.cos(r[:, 2]), np.sin(r[:, 2])
+    ax = r[:, 0] + c * ant[0] - s * ant[1]
+    ay = r[:, 1] + s * ant[0] + c * ant[1]
+    dist = np.hypot(ax - b[..., 0], ay - b[..., 1])
+    return cal[..., 0] * dist + cal[..., 1]
+
+
+def range_jacobians(
+    robot_poses: ArrayLike,
+    beacons: ArrayLike,
+    calibration: ArrayLike = (1.0, 0.0),
+    antenna: ArrayLike = (0.0, 0.0),
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Jacobians of :func:`predict_range` w.r.t. robot pose ``(N, 3)``, beacon ``(N, 2)`` and
+    calibration ``(N, 2)``. Near-zero distances use a unit direction to stay finite."""
+    r = np.atleast_2d(np.asarray(robot_poses, dtype=float))
+    n = r.shape[0]
+    b = np.broadcast_to(np.asarray(beacons, dtype=float), (n, 2))
+    cal = np.broadcast_to(np.asarray(calibration, dtype=float), (n, 2))
+    ant = np.asarray(antenna, dtype=float)
+    c, s = np.cos(r[:, 2]), np.sin(r[:, 2])
+    ax = r[:, 0] + c * ant[0] - s * ant[1]
+    ay = r[:, 1] + s * ant[0] + c * ant[1]
+    ex, ey = ax - b[:, 0], ay - b[:, 1]
+    dist = np.hypot(ex, ey)
+    safe = np.where(dist < 1e-9, 1.0, dist)
+    ux = np.where(dist < 1e-9, 1.0, ex / safe)
+    uy = np.where(dist < 1e-9, 0.0, ey / safe)
+    scale = cal[:, 0]
+    j_robot = np.zeros((n, 3))
+    j_robot[:, 0] = scale * ux
+    j_robot[:, 1] = scale * uy
+    dax_dt = -s * ant[0] - c * ant[1]
+    day_dt = c * ant[0] - s * ant[1]
+    j_robot[:, 2] = scale * (ux * dax_dt + uy * day_dt)
+    j_beacon = -j_robot[:, :2].copy()
+    j_cal = np.stack([dist, np.ones(n)], axis=-1)
+    return j_robot, j_beacon, j_cal
+
+
+def range_log_likelihood(predicted: ArrayLike, measured: float, sigma: float) -> FloatArray:
+    """Gaussian log-likelihood of a measured range (m) given predictions ``(N,)``, std sigma (m)."""
+    r = (np.asarray(predicted, dtype=float) - measured) / sigma
+    return -0.5 * r**2 - np.log(sigma) - 0.5 * LOG_2PI
+
+
+# ----------------------------------------------------------------------------------------------
+# Joint state layout
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class StateLayout:
+    """Index map of the joint SLAC state ``[robot(3), camera_1(3) .. camera_n(3),
+    beacon_1(2) .. beacon_m(2), range_calibration(2 per group)]``.
+
+    ``range_calibration_groups`` is 0 (no range calibration estimated), 1 (one scale/offset shared
+    by all beacons) or m (one per beacon).
+    """
+
+    n_cameras: int = 0
+    n_beacons: int = 0
+    range_calibration_groups: int = 0
+
+    def __post_init__(self) -> None:
+        if self.n_cameras < 0 or self.n_beacons < 0:
+            raise ValueError("sensor counts must be non-negative")
+        if self.range_calibration_groups not in (0, 1, self.n_beacons):
+            raise ValueError("range_calibration_groups must be 0, 1 or the number of beacons")
+
+    @property
+    def dim(self) -> int:
+        """Total state dimension."""
+        return 3 + 3 * self.n_cameras + 2 * self.n_beacons + 2 * self.range_calibration_groups
+
+    @property
+    def robot(self) -> slice:
+        return slice(0, 3)
+
+    def camera(self, k: int) -> slice:
+        """Slice of camera k's ``[x, y, yaw]``."""
+        if not 0 <= k < self.n_cameras:
+            raise IndexError(f"camera index {k} out of range")
+        start = 3 + 3 * k
+        return slice(start, start + 3)
+
+    @property
+    def cameras(self) -> slice:
+        return slice(3, 3 + 3 * self.n_cameras)
+
+    def beacon(self, j: int) -> slice:
+        """Slice of beacon j's ``[x, y]``."""
+        if not 0 <= j < self.n_beacons:
+            raise IndexError(f"beacon index {j} out of range")
+        start = 3 + 3 * self.n_cameras + 2 * j
+        return slice(start, start + 2)
+
+    @property
+    def beacons(self) -> slice:
+        start = 3 + 3 * self.n_cameras
+        return slice(start, start + 2 * self.n_beacons)
+
+    def range_calibration(self, j: int) -> slice:
+        """Slice of the (scale, offset) pair that applies to beacon j."""
+        if self.range_calibration_groups == 0:
+            raise IndexError("this layout estimates no range calibration")
+        g = 0 if self.range_calibration_groups == 1 else j
+        start = 3 + 3 * self.n_cameras + 2 * self.n_beacons + 2 * g
+        return slice(start, start + 2)
+
+    @property
+    def angle_indices(self) -> tuple[int, ...]:
+        """Indices of the state entries that are angles (need wrapping and circular means)."""
+        return (2, *(3 + 3 * k + 2 for k in range(self.n_cameras)))

@@ -1,0 +1,1 @@
+"""slacbench evaluation: metrics, the Cramér-Rao bound, the CLI, sweeps and reports."""

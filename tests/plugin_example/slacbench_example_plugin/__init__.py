@@ -1,0 +1,45 @@
+"""An example third-party estimator: odometry integrated with a constant-velocity smoother.
+
+It exists to show what a plugin package looks like: one class, one entry point, a frozen
+config, and nothing imported from slacbench beyond the public interface and models.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimators.base import Estimate, Estimator, EstimatorConfig
+from estimators.models import integrate_odometry
+
+
+@dataclass(frozen=True)
+class ConstantVelocityConfig(EstimatorConfig):
+    """blend: weight (0..1) of the previous increment mixed into each odometry increment."""
+
+    blend: float = 0.2
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.blend < 1.0:
+            raise ValueError("blend must be in [0, 1)")
+
+
+class ConstantVelocityEstimator(Estimator[ConstantVelocityConfig]):
+    """Smooths odometry increments with an exponential filter, then integrates them."""
+
+    name = "example-constant-velocity"
+    config_type = ConstantVelocityConfig
+
+    def run(self, recording, rng: np.random.Generator) -> Estimate:  # type: ignore[override]
+        u = np.array(recording.odometry)
+        for k in range(2, u.shape[0]):
+            u[k] = (1.0 - self.config.blend) * u[k] + self.config.blend * u[k - 1]
+        robot = integrate_odometry(recording.prior.robot_mean, u)
+        n_frames = recording.n_frames
+        cams = None
+        if recording.n_cameras:
+            cams = np.broadcast_to(recording.prior.camera_mean,
+                                   (n_frames, recording.n_cameras, 3)).copy()
+        return Estimate(timestamps=np.array(recording.timestamps), robot=robot,
+                        update_seconds=np.zeros(n_frames), cameras=cams)
