@@ -1,0 +1,1 @@
+"""Benchmarks run by ``make bench``: each module here exposes ``main() -> None`` printing a table."""
