@@ -364,8 +364,10 @@ def project_jacobians(
     """
     r = np.atleast_2d(np.asarray(robot_poses, dtype=float))
     c = np.atleast_2d(np.asarray(camera_poses, dtype=float))
-    r, c = np.broadcast_arrays(r[:, :2], c)
-    n = r.shape[0]
+    # Rows broadcast; the robot's yaw column is dropped first, so shapes differ in width.
+    n = max(r.shape[0], c.shape[0])
+    r = np.broadcast_to(r[:, :2], (n, 2))
+    c = np.broadcast_to(c, (n, 3))
     h = np.broadcast_to(np.asarray(height, dtype=float), (n,))
     dx = r[:, 0] - c[:, 0]
     dy = r[:, 1] - c[:, 1]
