@@ -1,0 +1,409 @@
+"""GTSAM factors of the SLAC problem, built from the shared system model.
+
+Variables and their GTSAM types:
+
+- robot pose at frame k: ``gtsam.Pose2`` under :func:`robot_key` ``(k)`` (symbol ``x``);
+- camera j's planar extrinsics: ``gtsam.Pose2`` under :func:`camera_key` ``(j)`` (symbol ``c``);
+- beacon j's position: ``Point2`` (a ``(2,)`` array) under :func:`beacon_key` ``(j)`` (``b``);
+- range calibration group g, (scale, offset m): ``Point2`` under :func:`calibration_key` (``s``).
+
+Pixel and range factors are ``gtsam.CustomFactor`` objects whose error and Jacobians come from
+:func:`estimators.models.project` / :func:`~estimators.models.project_jacobians` and
+:func:`~estimators.models.predict_range` / :func:`~estimators.models.range_jacobians`.
+
+Tangent spaces. The model's Jacobians are taken with respect to additive perturbations of
+``[x, y, yaw]`` in the world frame. GTSAM perturbs a ``Pose2`` in its body frame:
+``p.retract(xi)`` moves the translation by ``R(yaw) xi[:2]`` and the yaw by ``xi[2]`` (to first
+order), so a world-frame Jacobian ``J`` becomes ``J @ blkdiag(R(yaw), 1)`` in GTSAM's tangent,
+and a world-frame covariance ``S`` becomes ``T S T^T`` with ``T = blkdiag(R(yaw)^T, 1)``.
+:func:`pose_tangent_to_world` gives that matrix; a ``Point2`` needs no conversion.
+
+Error sign: every factor's error is ``prediction - measurement``, whitened by its noise model.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import gtsam
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from estimators.models import (
+    CameraIntrinsics,
+    integrate_odometry,
+    odometry_covariance,
+    predict_range,
+    project,
+    project_jacobians,
+    range_jacobians,
+)
+
+if TYPE_CHECKING:
+    from datasets.recording import Recording
+
+FloatArray = NDArray[np.float64]
+
+#: Default tuning constants of the robust kernels, in units of the whitened residual (these
+#: give 95 % efficiency on Gaussian data).
+ROBUST_DEFAULT_K = {"huber": 1.345, "cauchy": 2.3849, "tukey": 4.6851}
+
+
+class FactorGraphError(ValueError):
+    """A factor or graph cannot be built from the given inputs."""
+
+
+# ----------------------------------------------------------------------------------------------
+# Keys
+# ----------------------------------------------------------------------------------------------
+
+
+def robot_key(k: int) -> int:
+    """GTSAM key of the robot pose at frame k (``Pose2``)."""
+    return int(gtsam.symbol("x", int(k)))
+
+
+def camera_key(j: int) -> int:
+    """GTSAM key of camera j's planar extrinsics (``Pose2``)."""
+    return int(gtsam.symbol("c", int(j)))
+
+
+def beacon_key(j: int) -> int:
+    """GTSAM key of beacon j's position (``Point2``, m)."""
+    return int(gtsam.symbol("b", int(j)))
+
+
+def calibration_key(g: int) -> int:
+    """GTSAM key of range calibration group g, (scale, offset m) as a ``Point2``."""
+    return int(gtsam.symbol("s", int(g)))
+
+
+# ----------------------------------------------------------------------------------------------
+# Tangent-space conversions
+# ----------------------------------------------------------------------------------------------
+
+
+def pose_tangent_to_world(yaw: float) -> FloatArray:
+    """``(3, 3)`` map from GTSAM's body-frame Pose2 tangent to additive world ``[x, y, yaw]``.
+
+    ``d_world = M @ xi`` with ``M = blkdiag(R(yaw), 1)``; its inverse is ``M.T``.
+    """
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def world_cov_to_tangent(pose: ArrayLike, cov: ArrayLike) -> FloatArray:
+    """Covariance ``(3, 3)`` of additive world ``[x, y, yaw]`` -> GTSAM's tangent at ``pose``."""
+    m = pose_tangent_to_world(float(np.asarray(pose, dtype=float)[2]))
+    c = m.T @ np.asarray(cov, dtype=float) @ m
+    return 0.5 * (c + c.T)
+
+
+def tangent_cov_to_world(pose: ArrayLike, cov: ArrayLike) -> FloatArray:
+    """Covariance ``(3, 3)`` in GTSAM's tangent at ``pose`` -> additive world ``[x, y, yaw]``."""
+    m = pose_tangent_to_world(float(np.asarray(pose, dtype=float)[2]))
+    c = m @ np.asarray(cov, dtype=float) @ m.T
+    return 0.5 * (c + c.T)
+
+
+def pose2(p: ArrayLike) -> gtsam.Pose2:
+    """``gtsam.Pose2`` from ``[x, y, yaw]`` (m, m, rad)."""
+    a = np.asarray(p, dtype=float)
+    return gtsam.Pose2(float(a[0]), float(a[1]), float(a[2]))
+
+
+def pose_array(p: gtsam.Pose2) -> FloatArray:
+    """``[x, y, yaw]`` ``(3,)`` of a ``gtsam.Pose2``."""
+    return np.array([p.x(), p.y(), p.theta()])
+
+
+# ----------------------------------------------------------------------------------------------
+# Noise models
+# ----------------------------------------------------------------------------------------------
+
+
+def noise_model(cov: ArrayLike, robust: str | None = None,
+                robust_k: float | None = None) -> gtsam.noiseModel.Base:
+    """Gaussian noise model of covariance ``cov`` ``(d, d)``, optionally wrapped in a robust kernel.
+
+    robust: None, "huber", "cauchy" or "tukey"; robust_k: the kernel's threshold in whitened
+    units (default :data:`ROBUST_DEFAULT_K`).
+    """
+    c = np.atleast_2d(np.asarray(cov, dtype=float))
+    if c.shape[0] != c.shape[1] or not np.all(np.isfinite(c)):
+        raise FactorGraphError(f"noise covariance must be a finite square matrix, got {c.shape}")
+    if np.any(np.linalg.eigvalsh(0.5 * (c + c.T)) <= 0):
+        raise FactorGraphError("noise covariance must be positive definite")
+    base = gtsam.noiseModel.Gaussian.Covariance(0.5 * (c + c.T))
+    if robust is None:
+        return base
+    kind = robust.lower()
+    if kind not in ROBUST_DEFAULT_K:
+        raise FactorGraphError(
+            f"unknown robust kernel {robust!r}; choose from {', '.join(ROBUST_DEFAULT_K)} or None")
+    k = ROBUST_DEFAULT_K[kind] if robust_k is None else float(robust_k)
+    if not (np.isfinite(k) and k > 0):
+        raise FactorGraphError("robust kernel threshold must be positive")
+    m_est = gtsam.noiseModel.mEstimator
+    if kind == "huber":
+        estimator = m_est.Huber.Create(k)
+    elif kind == "cauchy":
+        estimator = m_est.Cauchy.Create(k)
+    else:
+        estimator = m_est.Tukey.Create(k)
+    return gtsam.noiseModel.Robust.Create(estimator, base)
+
+
+# ----------------------------------------------------------------------------------------------
+# Factors
+# ----------------------------------------------------------------------------------------------
+
+
+def pixel_factor(
+    robot: int,
+    camera: int,
+    measured: ArrayLike,
+    cov: ArrayLike,
+    intrinsics: CameraIntrinsics,
+    height: float,
+    robust: str | None = None,
+    robust_k: float | None = None,
+) -> gtsam.CustomFactor:
+    """Factor on (robot ``Pose2``, camera ``Pose2``) for one detection (eq. 4-6, 16).
+
+    measured: ``(2,)`` px; cov: ``(2, 2)`` px^2; height: camera above the detected point (m).
+    Error ``(2,)`` px = ``project(robot, camera) - measured``.
+    """
+    z = np.asarray(measured, dtype=float).reshape(2)
+    if not np.all(np.isfinite(z)):
+        raise FactorGraphError("pixel measurement must be finite")
+    h = float(height)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values,
+              jacobians: list[FloatArray] | None) -> FloatArray:
+        r = values.atPose2(this.keys()[0])
+        c = values.atPose2(this.keys()[1])
+        rp, cp = pose_array(r), pose_array(c)
+        px, _, _ = project(rp[None], cp[None], intrinsics, h)
+        if jacobians is not None:
+            j_r, j_c = project_jacobians(rp[None], cp[None], intrinsics, h)
+            jacobians[0] = j_r[0] @ pose_tangent_to_world(rp[2])
+            jacobians[1] = j_c[0] @ pose_tangent_to_world(cp[2])
+        return np.asarray(px[0] - z)
+
+    return gtsam.CustomFactor(noise_model(cov, robust, robust_k), [int(robot), int(camera)], error)
+
+
+def range_factor(
+    robot: int,
+    beacon: int,
+    measured: float,
+    sigma: float,
+    calibration: int | None = None,
+    antenna: ArrayLike = (0.0, 0.0),
+    robust: str | None = None,
+    robust_k: float | None = None,
+) -> gtsam.CustomFactor:
+    """Factor on (robot ``Pose2``, beacon ``Point2`` [, calibration ``Point2``]) for one range.
+
+    measured: range (m); sigma: its std (m); calibration: key of the (scale, offset) variable,
+    or None for an exact sensor (scale 1, offset 0); antenna ``(2,)`` offset in the robot frame
+    (m). Error ``(1,)`` m = ``predict_range(...) - measured``.
+    """
+    z = float(measured)
+    if not np.isfinite(z):
+        raise FactorGraphError("range measurement must be finite")
+    if not (np.isfinite(sigma) and sigma > 0):
+        raise FactorGraphError("range sigma must be positive")
+    ant = np.asarray(antenna, dtype=float).reshape(2)
+    keys = [int(robot), int(beacon)] + ([] if calibration is None else [int(calibration)])
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values,
+              jacobians: list[FloatArray] | None) -> FloatArray:
+        ks = this.keys()
+        rp = pose_array(values.atPose2(ks[0]))
+        b = np.asarray(values.atPoint2(ks[1]), dtype=float)
+        cal = (np.asarray(values.atPoint2(ks[2]), dtype=float) if len(ks) == 3
+               else np.array([1.0, 0.0]))
+        pred = predict_range(rp[None], b, cal, ant)
+        if jacobians is not None:
+            j_r, j_b, j_cal = range_jacobians(rp[None], b, cal, ant)
+            jacobians[0] = (j_r[0] @ pose_tangent_to_world(rp[2]))[None, :]
+            jacobians[1] = j_b[0][None, :]
+            if len(ks) == 3:
+                jacobians[2] = j_cal[0][None, :]
+        return np.array([pred[0] - z])
+
+    return gtsam.CustomFactor(noise_model([[float(sigma) ** 2]], robust, robust_k), keys, error)
+
+
+def odometry_factor(recording: Recording, k: int) -> gtsam.BetweenFactorPose2:
+    """Between factor from frame k-1 to frame k (k >= 1) with the increment's covariance.
+
+    :func:`estimators.models.odometry_covariance` is a covariance of additive noise on the
+    increment ``[dx, dy, dphi]``; GTSAM's between error lives in the tangent at the measured
+    increment, which rotates the translation part by ``-dphi``.
+    """
+    if not 1 <= k < recording.n_frames:
+        raise FactorGraphError(f"odometry factor needs 1 <= k < {recording.n_frames}, got {k}")
+    u = np.asarray(recording.odometry[k], dtype=float)
+    cov = odometry_covariance(u, recording.odometry_noise)
+    return gtsam.BetweenFactorPose2(robot_key(k - 1), robot_key(k), pose2(u),
+                                    noise_model(world_cov_to_tangent(u, cov)))
+
+
+def prior_factors(recording: Recording) -> list[gtsam.NonlinearFactor]:
+    """Priors of ``recording.prior``: robot start pose, cameras, beacons, range calibration."""
+    p = recording.prior
+    out: list[gtsam.NonlinearFactor] = [gtsam.PriorFactorPose2(
+        robot_key(0), pose2(p.robot_mean), noise_model(world_cov_to_tangent(p.robot_mean,
+                                                                            p.robot_cov)))]
+    for j in range(p.camera_mean.shape[0]):
+        out.append(gtsam.PriorFactorPose2(
+            camera_key(j), pose2(p.camera_mean[j]),
+            noise_model(world_cov_to_tangent(p.camera_mean[j], p.camera_cov[j]))))
+    for j in range(p.beacon_mean.shape[0]):
+        out.append(gtsam.PriorFactorPoint2(beacon_key(j), np.array(p.beacon_mean[j]),
+                                           noise_model(p.beacon_cov[j])))
+    for g in range(p.range_calibration_mean.shape[0]):
+        out.append(gtsam.PriorFactorPoint2(calibration_key(g),
+                                           np.array(p.range_calibration_mean[g]),
+                                           noise_model(p.range_calibration_cov[g])))
+    return out
+
+
+def _calibration_of(recording: Recording, beacon: int) -> int | None:
+    r = recording.ranges
+    if r is None or r.calibration_groups == 0:
+        return None
+    return calibration_key(0 if r.calibration_groups == 1 else beacon)
+
+
+def measurement_factors(recording: Recording, k: int, robust: str | None = None,
+                        robust_k: float | None = None) -> list[gtsam.NonlinearFactor]:
+    """Pixel factors for every detection and range factors for every range taken at frame k."""
+    out: list[gtsam.NonlinearFactor] = []
+    rig = recording.cameras
+    if rig is not None:
+        for j in np.flatnonzero(rig.detected[k]):
+            out.append(pixel_factor(robot_key(k), camera_key(int(j)), rig.detections[k, j],
+                                    rig.pixel_cov[j], rig.intrinsics[j], float(rig.heights[j]),
+                                    robust, robust_k))
+    r = recording.ranges
+    if r is not None:
+        sl = r.at_frame(k)
+        for b, value in zip(r.beacon[sl], r.value[sl], strict=True):
+            out.append(range_factor(robot_key(k), beacon_key(int(b)), float(value), r.sigma,
+                                    _calibration_of(recording, int(b)), r.antenna,
+                                    robust, robust_k))
+    return out
+
+
+def frame_factors(recording: Recording, k: int, robust: str | None = None,
+                  robust_k: float | None = None) -> list[gtsam.NonlinearFactor]:
+    """Everything frame k adds: the odometry factor into k (for k >= 1) and its measurements.
+
+    Incremental smoothers add ``prior_factors`` once and then ``frame_factors`` per frame.
+    """
+    out: list[gtsam.NonlinearFactor] = [odometry_factor(recording, k)] if k >= 1 else []
+    out.extend(measurement_factors(recording, k, robust, robust_k))
+    return out
+
+
+def _frame_stop(recording: Recording, frames: int | None) -> int:
+    if frames is None:
+        return recording.n_frames
+    if not 1 <= int(frames) <= recording.n_frames:
+        raise FactorGraphError(f"frames must be in 1..{recording.n_frames}, got {frames}")
+    return int(frames)
+
+
+def build_graph(recording: Recording, robust: str | None = None, frames: int | None = None,
+                robust_k: float | None = None) -> gtsam.NonlinearFactorGraph:
+    """The whole problem as a factor graph: priors, odometry, pixel and range factors.
+
+    frames: use only frames ``0 .. frames-1`` (None: all). robust: kernel for the measurement
+    factors (priors and odometry stay Gaussian).
+    """
+    if robust is not None and robust.lower() not in ROBUST_DEFAULT_K:
+        raise FactorGraphError(
+            f"unknown robust kernel {robust!r}; choose from {', '.join(ROBUST_DEFAULT_K)} or None")
+    graph = gtsam.NonlinearFactorGraph()
+    for f in prior_factors(recording):
+        graph.add(f)
+    for k in range(_frame_stop(recording, frames)):
+        for f in frame_factors(recording, k, robust, robust_k):
+            graph.add(f)
+    return graph
+
+
+def initial_values(recording: Recording, source: str = "prior",
+                   frames: int | None = None) -> gtsam.Values:
+    """Values for every variable of :func:`build_graph` (same ``frames``).
+
+    source: "truth" (ground truth; an error if any needed part is missing) or "prior" (dead
+    reckoning from the prior start pose, sensors at their prior means).
+    """
+    stop = _frame_stop(recording, frames)
+    p = recording.prior
+    if source == "truth":
+        gt = recording.ground_truth
+        if gt is None or gt.robot is None:
+            raise FactorGraphError("initial values from truth need a ground-truth trajectory")
+        robot = np.asarray(gt.robot)
+        cams = _truth_part(gt.cameras, recording.n_cameras, "cameras")
+        beacons = _truth_part(gt.beacons, recording.n_beacons, "beacons")
+        cal = _truth_part(gt.range_calibration, p.range_calibration_mean.shape[0],
+                          "range calibration")
+    elif source == "prior":
+        robot = integrate_odometry(p.robot_mean, recording.odometry)
+        cams, beacons, cal = p.camera_mean, p.beacon_mean, p.range_calibration_mean
+    else:
+        raise FactorGraphError(f"initial values source must be 'truth' or 'prior', not {source!r}")
+    values = gtsam.Values()
+    for k in range(stop):
+        values.insert(robot_key(k), pose2(robot[k]))
+    for j in range(recording.n_cameras):
+        values.insert(camera_key(j), pose2(cams[j]))
+    for j in range(recording.n_beacons):
+        values.insert(beacon_key(j), np.array(beacons[j], dtype=float))
+    for g in range(p.range_calibration_mean.shape[0]):
+        values.insert(calibration_key(g), np.array(cal[g], dtype=float))
+    return values
+
+
+def _truth_part(arr: FloatArray | None, count: int, label: str) -> FloatArray:
+    if count == 0:
+        return np.zeros((0, 3))
+    if arr is None:
+        raise FactorGraphError(f"initial values from truth need ground-truth {label}")
+    return np.asarray(arr, dtype=float)
+
+
+def values_to_arrays(recording: Recording, values: gtsam.Values,
+                     frames: int | None = None) -> dict[str, FloatArray]:
+    """Read a solution back: robot ``(T', 3)``, cameras ``(n, 3)``, beacons ``(m, 2)``,
+    range_calibration ``(g, 2)`` (T' = frames or all)."""
+    stop = _frame_stop(recording, frames)
+    g = recording.prior.range_calibration_mean.shape[0]
+    return {
+        "robot": np.array([pose_array(values.atPose2(robot_key(k))) for k in range(stop)]),
+        "cameras": np.array([pose_array(values.atPose2(camera_key(j)))
+                             for j in range(recording.n_cameras)]).reshape(-1, 3),
+        "beacons": np.array([values.atPoint2(beacon_key(j))
+                             for j in range(recording.n_beacons)], dtype=float).reshape(-1, 2),
+        "range_calibration": np.array([values.atPoint2(calibration_key(i)) for i in range(g)],
+                                      dtype=float).reshape(-1, 2),
+    }
+
+
+def keys_of(recording: Recording, frames: int | None = None) -> Sequence[int]:
+    """All variable keys of :func:`build_graph` in a fixed order: robot poses, cameras,
+    beacons, range calibration groups."""
+    stop = _frame_stop(recording, frames)
+    g = recording.prior.range_calibration_mean.shape[0]
+    return ([robot_key(k) for k in range(stop)]
+            + [camera_key(j) for j in range(recording.n_cameras)]
+            + [beacon_key(j) for j in range(recording.n_beacons)]
+            + [calibration_key(i) for i in range(g)])
