@@ -146,6 +146,7 @@ def noise_model(cov: ArrayLike, robust: str | None = None,
     if not (np.isfinite(k) and k > 0):
         raise FactorGraphError("robust kernel threshold must be positive")
     m_est = gtsam.noiseModel.mEstimator
+    estimator: gtsam.noiseModel.mEstimator.Base
     if kind == "huber":
         estimator = m_est.Huber.Create(k)
     elif kind == "cauchy":
