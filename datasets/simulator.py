@@ -198,4 +198,6 @@ def simulate(scenario: Scenario, seed: int) -> Recording:
         name=scenario.name, timestamps=timestamps, odometry=odometry,
         odometry_noise=odometry_noise_of(scenario), prior=prior, cameras=rig,
         ground_truth=GroundTruth(robot=truth, cameras=cams.reshape(n, 3)),
-        metadata=(("source", "simulated"), ("scenario", scenario.name), ("seed", str(seed))))
+        metadata=(("source", "simulated"), ("scenario", scenario.name), ("seed", str(seed)),
+                  ("room_width", str(scenario.room.width)),
+                  ("room_depth", str(scenario.room.depth))))

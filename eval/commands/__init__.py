@@ -1,0 +1,1 @@
+"""Subcommands of ``slac``: one module each, discovered by :mod:`eval.cli`."""

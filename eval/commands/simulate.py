@@ -1,0 +1,27 @@
+"""``slac simulate SCENARIO --seed S --out DIR``: write a simulated recording to a directory."""
+
+from __future__ import annotations
+
+import argparse
+
+from datasets.recording import save_recording
+from datasets.scenario import load_scenario
+from datasets.simulator import simulate
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser("simulate", help="simulate a scenario into a recording directory",
+                       description="Simulate a built-in scenario (by name) or a scenario TOML "
+                                   "file and save the recording (recording.json + arrays.npz).")
+    p.add_argument("scenario", help="built-in scenario name or path to a TOML file")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    rec = simulate(load_scenario(args.scenario), args.seed)
+    out = save_recording(rec, args.out)
+    n_det = int(rec.cameras.detected.sum()) if rec.cameras is not None else 0
+    print(f"wrote {out}: {rec.n_frames} frames, {rec.n_cameras} cameras, {n_det} detections")
+    return 0
