@@ -171,6 +171,37 @@ class PriorConfig:
 
 
 @dataclass(frozen=True)
+class BeaconsConfig:
+    """Range beacons at fixed positions (m) and the robot's ranging radio.
+
+    Each frame, each beacon within ``max_range`` m answers with probability ``rate``; a
+    measured range is ``scale * distance + offset + N(0, sigma^2)``. The beacons are
+    surveyed to ``prior_sigma`` m (1-sigma); ``calibration_groups`` says what estimators
+    calibrate: 0 nothing, 1 one (scale, offset) shared by all beacons, or one per beacon.
+    """
+
+    positions: tuple[tuple[float, float], ...] = ()
+    sigma: float = 0.1
+    scale: float = 1.0
+    offset: float = 0.0
+    rate: float = 0.5
+    max_range: float = 30.0
+    prior_sigma: float = 1.0
+    calibration_groups: int = 1
+    scale_prior_sigma: float = 0.05
+    offset_prior_sigma: float = 0.2
+
+    def __post_init__(self) -> None:
+        _positive("beacon range sigma/scale/max_range/prior_sigma", self.sigma, self.scale,
+                  self.max_range, self.prior_sigma, self.scale_prior_sigma,
+                  self.offset_prior_sigma)
+        if not 0.0 < self.rate <= 1.0:
+            raise ScenarioError("beacon rate must be in (0, 1]")
+        if self.calibration_groups not in (0, 1, len(self.positions)):
+            raise ScenarioError("calibration_groups must be 0, 1 or the number of beacons")
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A complete simulated experiment."""
 
@@ -181,6 +212,7 @@ class Scenario:
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     cameras: CamerasConfig = field(default_factory=CamerasConfig)
     prior: PriorConfig = field(default_factory=PriorConfig)
+    beacons: BeaconsConfig = field(default_factory=BeaconsConfig)
     extra: tuple[tuple[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
@@ -194,7 +226,7 @@ class Scenario:
 
 _SECTIONS: dict[str, type] = {
     "room": RoomConfig, "robot": RobotConfig, "odometry": OdometryConfig,
-    "cameras": CamerasConfig, "prior": PriorConfig,
+    "cameras": CamerasConfig, "prior": PriorConfig, "beacons": BeaconsConfig,
 }
 
 
@@ -210,6 +242,8 @@ def _build(cls: type, table: dict[str, Any], where: str) -> Any:
         kw["furniture"] = tuple(_build(Box, b, "room.furniture") for b in kw["furniture"])
     if cls is CamerasConfig and "mounts" in kw:
         kw["mounts"] = tuple(_build(CameraMount, m, "cameras.mounts") for m in kw["mounts"])
+    if cls is BeaconsConfig and "positions" in kw:
+        kw["positions"] = tuple((float(p[0]), float(p[1])) for p in kw["positions"])
     if cls is RobotConfig and "waypoints" in kw:
         kw["waypoints"] = tuple((float(p[0]), float(p[1])) for p in kw["waypoints"])
     try:

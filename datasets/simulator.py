@@ -12,11 +12,12 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from datasets.recording import CameraRig, GroundTruth, Prior, Recording
+from datasets.recording import CameraRig, GroundTruth, Prior, RangeMeasurements, Recording
 from datasets.scenario import RobotConfig, RoomConfig, Scenario
 from estimators.models import (
     CameraIntrinsics,
     OdometryNoise,
+    predict_range,
     project,
     relative_increments,
     sample_motion,
@@ -94,7 +95,8 @@ def camera_intrinsics_of(scenario: Scenario) -> CameraIntrinsics:
 
 def true_cameras(scenario: Scenario) -> NDArray[np.float64]:
     """True camera extrinsics ``(n, 3)`` (m, m, rad)."""
-    return np.array([[m.x, m.y, math.radians(m.yaw_deg)] for m in scenario.cameras.mounts])
+    return np.array([[m.x, m.y, math.radians(m.yaw_deg)] for m in scenario.cameras.mounts],
+                    dtype=float).reshape(-1, 3)
 
 
 def camera_heights(scenario: Scenario) -> NDArray[np.float64]:
@@ -164,6 +166,45 @@ def _occluded(truth: NDArray[np.float64], camera: NDArray[np.float64],
     return hidden
 
 
+def simulate_ranges(truth: NDArray[np.float64], scenario: Scenario,
+                    rng: np.random.Generator) -> RangeMeasurements:
+    """Ranges to the scenario's beacons through the shared range model, frame by frame."""
+    b = scenario.beacons
+    pos = np.array(b.positions, dtype=float).reshape(-1, 2)
+    frames, ids, values = [], [], []
+    for j in range(pos.shape[0]):
+        true_range = predict_range(truth, pos[j])
+        heard = (rng.random(truth.shape[0]) < b.rate) & (true_range <= b.max_range)
+        measured = (b.scale * true_range + b.offset
+                    + rng.normal(0.0, b.sigma, truth.shape[0]))
+        idx = np.flatnonzero(heard)
+        frames.append(idx)
+        ids.append(np.full(idx.size, j))
+        values.append(measured[idx])
+    frame = np.concatenate(frames)
+    order = np.argsort(frame, kind="stable")
+    return RangeMeasurements(
+        frame=frame[order], beacon=np.concatenate(ids)[order],
+        value=np.concatenate(values)[order], sigma=b.sigma,
+        beacon_ids=tuple(f"B{j}" for j in range(pos.shape[0])),
+        calibration_groups=b.calibration_groups)
+
+
+def _beacon_prior(scenario: Scenario, rng: np.random.Generator) -> dict[str, NDArray[np.float64]]:
+    b = scenario.beacons
+    pos = np.array(b.positions, dtype=float).reshape(-1, 2)
+    m = pos.shape[0]
+    g = b.calibration_groups
+    cal_std = np.array([b.scale_prior_sigma, b.offset_prior_sigma])
+    return {
+        "beacon_mean": pos + rng.normal(0.0, b.prior_sigma, pos.shape),
+        "beacon_cov": np.broadcast_to(np.eye(2) * b.prior_sigma**2, (m, 2, 2)).copy(),
+        # The prior is centred on an ideal radio (scale 1, offset 0), not on the truth.
+        "range_calibration_mean": np.tile([1.0, 0.0], (g, 1)),
+        "range_calibration_cov": np.broadcast_to(np.diag(cal_std**2), (g, 2, 2)).copy(),
+    }
+
+
 def simulate(scenario: Scenario, seed: int) -> Recording:
     """One recording of the scenario; the same seed gives the same recording."""
     streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4)]
@@ -182,9 +223,24 @@ def simulate(scenario: Scenario, seed: int) -> Recording:
     robot_prior = se2_compose(truth[0], rng_prior.normal(0.0, robot_std))
     cam_prior = cams + rng_prior.normal(0.0, 1.0, size=(n, 3)) * cam_std
     cam_prior[:, 2] = wrap_angle(cam_prior[:, 2])
+    # The sixth child stream is the beacons' (children are fixed by index, so adding streams
+    # leaves every earlier stream, and so every earlier recording, unchanged).
+    rng_beacons = np.random.default_rng(np.random.SeedSequence(seed).spawn(6)[5])
+    ranges = None
+    beacon_prior: dict[str, NDArray[np.float64]] = {}
+    beacon_truth = None
+    if scenario.beacons.positions:
+        ranges = simulate_ranges(truth, scenario, rng_beacons)
+        beacon_prior = _beacon_prior(scenario, rng_beacons)
+        beacon_truth = np.array(scenario.beacons.positions, dtype=float)
+    cal_truth = None
+    if scenario.beacons.positions and scenario.beacons.calibration_groups:
+        cal_truth = np.tile([scenario.beacons.scale, scenario.beacons.offset],
+                            (scenario.beacons.calibration_groups, 1))
     prior = Prior(robot_mean=robot_prior, robot_cov=np.diag(robot_std**2),
                   camera_mean=cam_prior.reshape(n, 3),
-                  camera_cov=np.broadcast_to(np.diag(cam_std**2), (n, 3, 3)).copy())
+                  camera_cov=np.broadcast_to(np.diag(cam_std**2), (n, 3, 3)).copy(),
+                  **beacon_prior)
 
     rig = None
     if n:
@@ -196,8 +252,9 @@ def simulate(scenario: Scenario, seed: int) -> Recording:
             detections=det, detected=seen)
     return Recording(
         name=scenario.name, timestamps=timestamps, odometry=odometry,
-        odometry_noise=odometry_noise_of(scenario), prior=prior, cameras=rig,
-        ground_truth=GroundTruth(robot=truth, cameras=cams.reshape(n, 3)),
+        odometry_noise=odometry_noise_of(scenario), prior=prior, cameras=rig, ranges=ranges,
+        ground_truth=GroundTruth(robot=truth, cameras=cams.reshape(n, 3), beacons=beacon_truth,
+                                 range_calibration=cal_truth),
         metadata=(("source", "simulated"), ("scenario", scenario.name), ("seed", str(seed)),
                   ("room_width", str(scenario.room.width)),
                   ("room_depth", str(scenario.room.depth))))

@@ -68,10 +68,12 @@ def camera_recording() -> Recording:
 
 @cache
 def range_recording() -> Recording:
-    """A short window of a real range-beacon recording (Plaza2), if its loader is installed."""
-    from datasets.sources import load_source
+    """60 frames of the range-only ``beacons-4`` scenario, seed 7: four beacons, one unknown
+    range scale/offset, no cameras."""
+    from datasets.scenario import load_scenario
+    from datasets.simulator import simulate
 
-    return load_source("plaza2", 0).window(0, 60)
+    return simulate(load_scenario("beacons-4"), 7).window(0, 60)
 
 
 def candidate_recordings() -> list[Callable[[], Recording]]:

@@ -18,8 +18,11 @@ def test_builtin_scenarios_load_and_simulate():
         rec = simulate(sc, 0)
         assert rec.n_cameras == len(sc.cameras.mounts)
         assert rec.n_frames == sc.robot.n_frames
-        # Every camera sees the robot for a good part of the run.
-        assert rec.cameras.detected.mean(axis=0).min() > 0.2
+        # Every camera sees the robot for a good part of the run; every beacon is heard.
+        if rec.n_cameras:
+            assert rec.cameras.detected.mean(axis=0).min() > 0.2
+        if sc.beacons.positions:
+            assert np.bincount(rec.ranges.beacon, minlength=rec.n_beacons).min() > 50
 
 
 def test_paper_scenario_mirrors_the_experiment():
@@ -96,3 +99,19 @@ def test_user_toml_path_and_bad_files(tmp_path):
         load_scenario(str(neg))
     with pytest.raises(ScenarioError, match="no scenario"):
         load_scenario("does-not-exist")
+
+
+def test_range_beacons_follow_the_shared_range_model():
+    from estimators.models import predict_range
+
+    sc = load_scenario("beacons-4")
+    rec = simulate(sc, 3)
+    r = rec.ranges
+    assert rec.n_cameras == 0 and rec.n_beacons == 4
+    truth = predict_range(rec.ground_truth.robot[r.frame], rec.ground_truth.beacons[r.beacon],
+                          rec.ground_truth.range_calibration[0])
+    resid = r.value - truth
+    assert abs(resid.std() - sc.beacons.sigma) < 0.01 and abs(resid.mean()) < 0.01
+    assert np.allclose(rec.ground_truth.range_calibration, [[1.05, 0.0]])
+    assert np.allclose(rec.prior.range_calibration_mean, [[1.0, 0.0]])
+    assert rec.layout.dim == 3 + 8 + 2
