@@ -1,0 +1,166 @@
+"""Metrics: trajectory alignment and ATE (cross-checked against evo), camera and beacon errors,
+convergence, NEES and the flat score."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from estimators.models import wrap_angle
+from eval import cameras as cm
+from eval import trajectory as tr
+
+
+def _wiggly_trajectory(n: int = 60, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 2 * np.pi, n)
+    xy = np.column_stack([3 + 2 * np.cos(t), 2 + 1.5 * np.sin(2 * t)]) + 0.05 * rng.standard_normal((n, 2))
+    yaw = wrap_angle(t + 0.1 * rng.standard_normal(n))
+    return np.column_stack([xy, yaw])
+
+
+# ---------------------------------------------------------------------------------------------
+# trajectory
+# ---------------------------------------------------------------------------------------------
+
+
+@given(tx=st.floats(-5, 5), ty=st.floats(-5, 5), angle=st.floats(-3.1, 3.1))
+@settings(max_examples=40, deadline=None)
+def test_align_se2_recovers_a_known_transform(tx: float, ty: float, angle: float) -> None:
+    ref = _wiggly_trajectory()
+    g = np.array([tx, ty, angle])
+    # est = g^-1 applied to ref, so aligning est onto ref must give back g.
+    inv = np.array([-(np.cos(angle) * tx + np.sin(angle) * ty),
+                    np.sin(angle) * tx - np.cos(angle) * ty, -angle])
+    est = tr.apply_se2(inv, ref)
+    found = tr.align_se2(est, ref)
+    np.testing.assert_allclose(found[:2], g[:2], atol=1e-9)
+    assert abs(wrap_angle(found[2] - g[2])) < 1e-9
+    assert tr.ate(est, ref, aligned=True) < 1e-9
+    assert tr.heading_rmse(est, ref, aligned=True) < 1e-9
+
+
+def test_ate_of_a_shifted_trajectory() -> None:
+    ref = _wiggly_trajectory()
+    est = ref + np.array([0.3, -0.4, 0.0])
+    assert tr.ate(est, ref) == pytest.approx(0.5)
+    assert tr.heading_rmse(est, ref) == pytest.approx(0.0)
+    assert tr.ate(est, ref, aligned=True) == pytest.approx(0.0, abs=1e-12)
+    yawed = ref + np.array([0.0, 0.0, 0.2])
+    assert tr.heading_rmse(yawed, ref) == pytest.approx(0.2)
+
+
+def test_heading_error_wraps() -> None:
+    ref = np.array([[0.0, 0.0, np.pi - 0.01], [1.0, 0.0, -np.pi + 0.01]])
+    est = np.array([[0.0, 0.0, -np.pi + 0.01], [1.0, 0.0, np.pi - 0.01]])
+    assert tr.heading_rmse(est, ref) == pytest.approx(0.02)
+
+
+def test_inputs_are_not_modified_and_bad_shapes_raise() -> None:
+    ref = _wiggly_trajectory()
+    est = ref + 0.1
+    before = est.copy()
+    tr.ate(est, ref, aligned=True)
+    tr.align_trajectory(est, ref)
+    np.testing.assert_array_equal(est, before)
+    with pytest.raises(tr.TrajectoryError, match="length"):
+        tr.ate(est[:-1], ref)
+    with pytest.raises(tr.TrajectoryError, match="NaN"):
+        tr.ate(np.full_like(ref, np.nan), ref)
+
+
+def test_single_point_alignment_is_a_translation() -> None:
+    g = tr.align_se2([[1.0, 2.0]], [[3.0, 5.0]])
+    np.testing.assert_allclose(g, [2.0, 3.0, 0.0])
+
+
+@pytest.mark.parametrize("align", [False, True])
+def test_ate_matches_evo(align: bool) -> None:
+    from evo.core import metrics
+    from evo.core.trajectory import PoseTrajectory3D
+
+    def to_evo(poses: np.ndarray) -> PoseTrajectory3D:
+        n = poses.shape[0]
+        xyz = np.column_stack([poses[:, :2], np.zeros(n)])
+        quat = np.column_stack([np.cos(poses[:, 2] / 2), np.zeros(n), np.zeros(n),
+                                np.sin(poses[:, 2] / 2)])
+        return PoseTrajectory3D(xyz, quat, np.arange(n, dtype=float))
+
+    rng = np.random.default_rng(7)
+    ref = _wiggly_trajectory(200, seed=1)
+    # A drifting estimate: rotated, shifted and noisy, so alignment matters.
+    est = tr.apply_se2([0.4, -0.2, 0.15], ref) + np.column_stack(
+        [np.cumsum(0.01 * rng.standard_normal((200, 2)), axis=0), 0.02 * rng.standard_normal(200)])
+    before = est.copy()
+    t_ref, t_est = to_evo(ref), to_evo(est)
+    if align:
+        t_est.align(t_ref, correct_scale=False)
+    ape = metrics.APE(metrics.PoseRelation.translation_part)
+    ape.process_data((t_ref, t_est))
+    assert tr.ate(est, ref, aligned=align) == pytest.approx(ape.get_statistic(
+        metrics.StatisticsType.rmse), rel=1e-9)
+    np.testing.assert_array_equal(est, before)
+
+
+# ---------------------------------------------------------------------------------------------
+# cameras and beacons
+# ---------------------------------------------------------------------------------------------
+
+
+TRUE_CAMERAS = np.array([[0.0, 3.0, 0.0], [8.0, 1.5, np.pi], [4.0, 6.0, -np.pi / 2]])
+
+
+def test_camera_errors_absolute_and_aligned() -> None:
+    g = np.array([0.5, -0.3, 0.1])
+    est = tr.apply_se2(g, TRUE_CAMERAS)
+    err = cm.camera_errors(est, TRUE_CAMERAS)
+    assert np.all(err.trans_m > 0.1)
+    np.testing.assert_allclose(err.yaw_deg, np.degrees(0.1))
+    # A pure gauge shift has zero aligned error.
+    np.testing.assert_allclose(err.trans_aligned_m, 0.0, atol=1e-9)
+    np.testing.assert_allclose(err.yaw_aligned_deg, 0.0, atol=1e-7)
+    # One camera moved: absolute error only on that camera.
+    moved = TRUE_CAMERAS.copy()
+    moved[1, 0] += 0.2
+    err2 = cm.camera_errors(moved, TRUE_CAMERAS)
+    np.testing.assert_allclose(err2.trans_m, [0.0, 0.2, 0.0], atol=1e-12)
+    assert err2.trans_rms_m == pytest.approx(0.2 / np.sqrt(3))
+    assert 0 < err2.trans_aligned_rms_m < err2.trans_rms_m
+
+
+def test_single_camera_has_nan_aligned_errors() -> None:
+    err = cm.camera_errors(TRUE_CAMERAS[:1] + 0.1, TRUE_CAMERAS[:1])
+    assert np.isfinite(err.trans_m).all()
+    assert np.isnan(err.trans_aligned_m).all() and np.isnan(err.yaw_aligned_deg).all()
+
+
+def test_beacon_errors() -> None:
+    ref = np.array([[0.0, 0.0], [5.0, 0.0], [0.0, 4.0]])
+    err = cm.beacon_errors(ref + [0.3, 0.4], ref)
+    np.testing.assert_allclose(err.trans_m, 0.5)
+    np.testing.assert_allclose(err.trans_aligned_m, 0.0, atol=1e-12)
+
+
+def test_errors_over_time_and_convergence() -> None:
+    t = 50
+    decay = np.exp(-np.arange(t) / 5.0)[:, None, None]
+    est = TRUE_CAMERAS[None] + decay * np.array([0.5, -0.5, 0.3])
+    trans, yaw = cm.errors_over_time(est, TRUE_CAMERAS)
+    assert trans.shape == (t, 3) and yaw is not None and yaw.shape == (t, 3)
+    np.testing.assert_allclose(trans[0], np.hypot(0.5, 0.5))
+    # Error below 0.05 m from update ceil(5 ln(0.7071/0.05)) = 14 on.
+    k = cm.convergence_update(trans, 0.05)
+    assert k == int(np.ceil(5 * np.log(np.hypot(0.5, 0.5) / 0.05)))
+    both = np.concatenate([trans, yaw], axis=1)
+    thresholds = np.r_[np.full(3, 0.05), np.full(3, 1.0)]
+    k_both = cm.convergence_update(both, thresholds)
+    assert k_both is not None and k_both >= k
+    assert cm.convergence_update(trans, 1e-6) is None
+    # A late excursion resets convergence.
+    spiky = trans.copy()
+    spiky[40, 1] = 1.0
+    assert cm.convergence_update(spiky, 0.05) == 41
+    aligned, _ = cm.errors_over_time(est, TRUE_CAMERAS, aligned=True)
+    assert aligned.shape == (t, 3)
