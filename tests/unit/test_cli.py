@@ -1,0 +1,88 @@
+"""The `slac` command line: subcommands, output files, one-line errors with exit code 2."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from datasets.recording import read_tum
+from eval.cli import main
+
+
+def slac(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "eval.cli", *args], capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_list_shows_estimators_scenarios_and_datasets(capsys):
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    for name in ("dead-reckoning", "example-constant-velocity", "paper-3cam", "plaza1"):
+        assert name in out
+
+
+def test_help_on_each_command():
+    for cmd in ("list", "simulate", "run"):
+        with pytest.raises(SystemExit) as exc:
+            main([cmd, "--help"])
+        assert exc.value.code == 0
+
+
+def test_run_dead_reckoning_writes_every_output(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", "paper-3cam", "--estimator", "dead-reckoning", "--seed", "1",
+                 "--out", str(out), "-q"]) == 0
+    printed = capsys.readouterr().out
+    assert "robot_ate_m" in printed and "over_bound" in printed
+    for name in ("metrics.json", "estimate_tum.txt", "groundtruth_tum.txt", "cameras.json",
+                 "run.png"):
+        assert (out / name).is_file(), name
+    doc = json.loads((out / "metrics.json").read_text())
+    metrics = doc["metrics"]
+    assert doc["estimator"] == "dead-reckoning" and doc["seed"] == 1
+    assert metrics["robot_ate_m"] > 0
+    assert metrics["robot_ate_over_bound"] > 1.0  # dead reckoning cannot beat the bound
+    t, est = read_tum(out / "estimate_tum.txt")
+    _, gt = read_tum(out / "groundtruth_tum.txt")
+    assert est.shape == gt.shape == (301, 3)
+    assert np.isclose(np.sqrt(np.mean(np.sum((est[:, :2] - gt[:, :2]) ** 2, axis=1))),
+                      metrics["robot_ate_m"], rtol=1e-6)
+    cams = json.loads((out / "cameras.json").read_text())["cameras"]
+    assert len(cams) == 3 and {"prior", "estimate", "truth"} <= set(cams[0])
+
+
+def test_simulate_then_run_from_directory(tmp_path):
+    rec_dir = tmp_path / "rec"
+    assert main(["simulate", "tiny-2cam", "--seed", "2", "--out", str(rec_dir)]) == 0
+    assert main(["run", str(rec_dir), "-e", "example-constant-velocity", "--set", "blend=0.1",
+                 "--out", str(tmp_path / "o"), "--no-plot", "-q"]) == 0
+
+
+@pytest.mark.parametrize("args, message", [
+    (["run", "paper-3cam", "-e", "no-such-estimator", "--out", "X"], "unknown estimator"),
+    (["run", "no-such-scenario", "-e", "dead-reckoning", "--out", "X"], "unknown source"),
+    (["run", "paper-3cam", "-e", "dead-reckoning", "--set", "bogus=1", "--out", "X"],
+     "unknown setting"),
+    (["run", "paper-3cam", "-e", "dead-reckoning", "--set", "novalue", "--out", "X"],
+     "key=value"),
+    (["simulate", "BAD_TOML", "--out", "X"], "cannot parse"),
+    (["run", "BAD_DIR", "-e", "dead-reckoning", "--out", "X"], "recording"),
+])
+def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
+    bad_toml = tmp_path / "bad.toml"
+    bad_toml.write_text("[robot\n")
+    bad_dir = tmp_path / "notarec"
+    bad_dir.mkdir()
+    (bad_dir / "recording.json").write_text("{}")
+    (bad_dir / "arrays.npz").write_bytes(b"")
+    args = [str(bad_toml) if a == "BAD_TOML" else str(bad_dir) if a == "BAD_DIR" else
+            str(tmp_path / "out") if a == "X" else a for a in args]
+    proc = slac(*args)
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:") and message in lines[0], proc.stderr
