@@ -1,0 +1,189 @@
+"""Cramér-Rao bound: agreement with dense and per-prefix GTSAM marginals, monotonicity, gauge
+alignment against the nonlinear alignment, and the expected size on paper-3cam."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from functools import cache
+
+import gtsam
+import numpy as np
+import pytest
+
+from datasets.recording import Recording
+from datasets.scenario import load_scenario
+from datasets.simulator import simulate
+from estimators import gtsam_factors as gf
+from estimators.models import project
+from eval import bound as bd
+from eval.cameras import beacon_errors, camera_errors
+
+
+@cache
+def _tiny() -> Recording:
+    return simulate(load_scenario("tiny-2cam"), seed=2)
+
+
+@cache
+def _tiny_bound() -> bd.CramerRaoBound:
+    return bd.compute_bound(_tiny())
+
+
+@cache
+def _paper() -> bd.CramerRaoBound:
+    return bd.compute_bound(simulate(load_scenario("paper-3cam"), seed=0))
+
+
+def _dense_world_covariance(rec: Recording) -> np.ndarray:
+    """Full covariance (additive world coordinates, keys_of order) by a dense inverse."""
+    rec, _ = bd.centred_recording(rec)
+    values = gf.initial_values(rec, "truth")
+    graph = gf.build_graph(rec)
+    keys = list(gf.keys_of(rec))
+    ordering = gtsam.Ordering()
+    for k in keys:
+        ordering.push_back(k)
+    a, _ = graph.linearize(values).jacobian(ordering)
+    cov = np.linalg.inv(a.T @ a)
+    t = np.eye(cov.shape[0])
+    col = 0
+    for k in keys:
+        if chr(gtsam.Symbol(k).chr()) in "xc":
+            t[col:col + 3, col:col + 3] = gf.pose_tangent_to_world(values.atPose2(k).theta())
+            col += 3
+        else:
+            col += 2
+    return t @ cov @ t.T
+
+
+def test_smoothing_bound_matches_dense_inverse() -> None:
+    rec, b = _tiny(), _tiny_bound()
+    cov = _dense_world_covariance(rec)
+    t = rec.n_frames
+    for k in (0, 17, t - 1):
+        np.testing.assert_allclose(b.robot_cov[k], cov[3 * k:3 * k + 3, 3 * k:3 * k + 3],
+                                   rtol=1e-6, atol=1e-12)
+    for j in range(rec.n_cameras):
+        o = 3 * t + 3 * j
+        np.testing.assert_allclose(b.camera_cov[j], cov[o:o + 3, o:o + 3], rtol=1e-6, atol=1e-12)
+    # Aligned ATE bound: the SE(2) gauge projection of the full position covariance.
+    q = rec.ground_truth.robot[:, :2]
+    pos = np.concatenate([[3 * k, 3 * k + 1] for k in range(t)])
+    m = bd.gauge_alignment_map(q, with_yaw=False)
+    s_qq = cov[np.ix_(pos, pos)]
+    expected = np.sqrt(np.trace(m @ s_qq @ m.T) / t)
+    assert b.robot_ate_aligned_m == pytest.approx(expected, rel=1e-6)
+    assert b.robot_ate_m == pytest.approx(np.sqrt(np.trace(s_qq) / t), rel=1e-6)
+
+
+def test_per_update_bound_matches_prefix_graphs() -> None:
+    b = _tiny_bound()
+    rec, _ = bd.centred_recording(_tiny())
+    truth = rec.ground_truth
+    for k in (0, 5, 40):
+        graph = gf.build_graph(rec, frames=k + 1)
+        vals = gf.initial_values(rec, "truth", frames=k + 1)
+        marg = gtsam.Marginals(graph, vals)
+        for j in range(rec.n_cameras):
+            want = gf.tangent_cov_to_world(truth.cameras[j], marg.marginalCovariance(gf.camera_key(j)))
+            np.testing.assert_allclose(b.camera_cov_per_update[k, j], want, rtol=1e-6, atol=1e-14)
+        want_r = gf.tangent_cov_to_world(truth.robot[k], marg.marginalCovariance(gf.robot_key(k)))
+        np.testing.assert_allclose(b.robot_filter_cov[k], want_r, rtol=1e-6, atol=1e-14)
+    np.testing.assert_allclose(b.camera_cov_per_update[-1], b.camera_cov, rtol=1e-8, atol=1e-14)
+    # Information only accumulates: the bound never grows from one update to the next.
+    tr_t = b.camera_trans_per_update_m
+    assert np.all(np.diff(tr_t, axis=0) <= 1e-9)
+
+
+def test_bound_does_not_depend_on_measured_values() -> None:
+    rec = _tiny()
+    truth = rec.ground_truth
+    det = np.array(rec.cameras.detections)
+    for j in range(rec.n_cameras):
+        px, _, _ = project(truth.robot, truth.cameras[j], rec.cameras.intrinsics[j],
+                           rec.cameras.heights[j])
+        seen = rec.cameras.detected[:, j]
+        det[seen, j] = px[seen]
+    exact = replace(rec, cameras=replace(rec.cameras, detections=det),
+                    odometry=np.array(rec.odometry) * 1.0)
+    b = bd.compute_bound(exact)
+    np.testing.assert_allclose(b.camera_cov, _tiny_bound().camera_cov, rtol=1e-9)
+    again = bd.compute_bound(rec)
+    np.testing.assert_array_equal(again.camera_cov_per_update, _tiny_bound().camera_cov_per_update)
+
+
+def test_fewer_detections_give_a_larger_bound() -> None:
+    rec, b = _tiny(), _tiny_bound()
+    seen = np.array(rec.cameras.detected)
+    seen[::2, 1] = False  # camera 1 loses every other detection
+    fewer = replace(rec, cameras=replace(rec.cameras, detected=seen))
+    bf = bd.compute_bound(fewer)
+    assert bf.camera_trans_m[1] > b.camera_trans_m[1]
+    assert np.all(bf.camera_trans_m >= b.camera_trans_m - 1e-12)
+    assert bf.robot_ate_m >= b.robot_ate_m
+    # Dropping camera 1 entirely: camera 0 and the robot lose information.
+    none = np.array(rec.cameras.detected)
+    none[:, 1] = False
+    bn = bd.compute_bound(replace(rec, cameras=replace(rec.cameras, detected=none)))
+    assert bn.camera_trans_m[0] >= bf.camera_trans_m[0] - 1e-12
+    assert bn.robot_ate_aligned_m > b.robot_ate_aligned_m
+    # A camera that never sees the robot keeps its prior.
+    np.testing.assert_allclose(bn.camera_cov[1], rec.prior.camera_cov[1], rtol=1e-6, atol=1e-12)
+
+
+def test_gauge_alignment_map_matches_nonlinear_alignment() -> None:
+    rng = np.random.default_rng(0)
+    truth = np.array([[0.0, 3.0, 0.0], [8.0, 1.5, np.pi], [4.0, 6.0, -np.pi / 2]])
+    m = bd.gauge_alignment_map(truth[:, :2], with_yaw=True)
+    for _ in range(5):
+        delta = 1e-4 * rng.standard_normal(9)
+        est = truth + delta.reshape(3, 3)
+        err = camera_errors(est, truth)
+        lin = (m @ delta).reshape(3, 3)
+        np.testing.assert_allclose(err.trans_aligned_m, np.hypot(lin[:, 0], lin[:, 1]),
+                                   rtol=1e-3, atol=1e-9)
+        np.testing.assert_allclose(err.yaw_aligned_deg, np.degrees(np.abs(lin[:, 2])),
+                                   rtol=1e-3, atol=1e-7)
+    pts = truth[:, :2]
+    mb = bd.gauge_alignment_map(pts, with_yaw=False)
+    delta = 1e-4 * rng.standard_normal(6)
+    errb = beacon_errors(pts + delta.reshape(3, 2), pts)
+    lin = (mb @ delta).reshape(3, 2)
+    np.testing.assert_allclose(errb.trans_aligned_m, np.hypot(lin[:, 0], lin[:, 1]), rtol=1e-3)
+    # A pure gauge motion is removed entirely; a single sensor has no aligned bound.
+    gauge = np.tile([0.01, -0.02, 0.0], 3)
+    np.testing.assert_allclose(m @ gauge, 0.0, atol=1e-15)
+    assert np.isnan(bd.gauge_alignment_map(pts[:1], with_yaw=True)).all()
+
+
+def test_paper_bound_has_the_expected_size() -> None:
+    """5 cm / 2 deg start prior: absolute camera std of several cm to ~20 cm and about the
+    prior's 2 deg (the gauge), aligned errors one order smaller."""
+    b = _paper()
+    assert b.camera_trans_m.shape == (3,)
+    assert np.all((b.camera_trans_m > 0.05) & (b.camera_trans_m < 0.25))
+    assert np.all((b.camera_yaw_deg > 1.0) & (b.camera_yaw_deg < 2.5))
+    assert np.all(b.camera_trans_aligned_m < 0.3 * b.camera_trans_m)
+    assert np.all(b.camera_yaw_aligned_deg < 0.3 * b.camera_yaw_deg)
+    assert 0 < b.robot_ate_aligned_m < b.robot_ate_m
+    assert b.camera_std_per_update.shape == (301, 3, 3)
+    # The first update knows little more than the 0.5 m prior.
+    assert np.all(b.camera_trans_per_update_m[0] > 0.3)
+
+
+def test_ranges_and_beacons_enter_the_bound() -> None:
+    rec = simulate(load_scenario("beacons-4"), seed=0)
+    rec = rec.window(0, 150)
+    b = bd.compute_bound(rec)
+    assert b.beacon_cov.shape == (4, 2, 2) and b.camera_cov.shape == (0, 3, 3)
+    prior_trans = np.sqrt(np.trace(rec.prior.beacon_cov, axis1=1, axis2=2))
+    assert np.all(b.beacon_trans_m < prior_trans)
+    assert np.all(b.beacon_trans_aligned_m < b.beacon_trans_m)
+    assert b.calibration_cov.shape == (1, 2, 2)
+    assert b.beacon_trans_per_update_m.shape == (150, 4)
+
+
+def test_missing_truth_is_a_clear_error() -> None:
+    rec = _tiny()
+    with pytest.raises(bd.BoundError, match="ground-truth robot"):
+        bd.compute_bound(replace(rec, ground_truth=None))
