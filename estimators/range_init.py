@@ -57,7 +57,9 @@ class RangeInitConfig:
     search resolution; huber: residual (in range stds) where the loss turns linear;
     ambiguity_chi2: cost gap (in range variances) a second mode must exceed; ambiguity_distance:
     m, how far a second minimum must be to count as another mode; drift_per_m: dead-reckoning
-    drift assumed per metre driven (m/m), used to inflate the covariance.
+    drift assumed per metre driven (m/m), used to inflate the covariance. The default 0.05 is a
+    few times the long-run drift of the Plaza odometry (final error 1.5-2 % of the distance
+    driven), because over the first minute the heading error's lever arm dominates.
     """
 
     min_ranges: int = 10
@@ -68,7 +70,7 @@ class RangeInitConfig:
     huber: float = 3.0
     ambiguity_chi2: float = 25.0
     ambiguity_distance: float = 5.0
-    drift_per_m: float = 0.02
+    drift_per_m: float = 0.05
 
     def __post_init__(self) -> None:
         if self.min_ranges < 3:
