@@ -351,6 +351,33 @@ def project(
     return pixels, depth, in_view
 
 
+def world_points_to_camera(
+    points: ArrayLike, camera: ArrayLike, mount_height: float
+) -> FloatArray:
+    """3-D world points ``(N, 3)`` ``[x, y, z]`` (m, z above the floor) into camera coordinates.
+
+    camera: ``(3,)`` planar extrinsics; mount_height: the camera's height above the floor (m).
+    Returns ``(N, 3)`` [X right, Y down, Z along the optical axis] (m), as :func:`camera_frame`
+    with the height of the camera above each point, ``Y = mount_height - z``.
+    """
+    p = np.asarray(points, dtype=float)
+    return camera_frame(p[..., :2], camera, mount_height - p[..., 2])
+
+
+def project_camera_points(points_camera: ArrayLike, intrinsics: CameraIntrinsics) -> FloatArray:
+    """Pinhole part of eq. 4: camera coordinates ``(N, 3)`` (m, Z > 0) -> pixels ``(N, 2)`` px.
+
+    The same mapping :func:`project` applies after :func:`camera_frame`; callers clip points
+    with ``Z <= MIN_DEPTH`` first (no finite pixel exists for them).
+    """
+    xyz = np.asarray(points_camera, dtype=float)
+    z = xyz[..., 2]
+    safe = np.where(np.abs(z) < 1e-9, 1e-9, z)
+    u = (intrinsics.f * xyz[..., 0] + intrinsics.skew * xyz[..., 1]) / safe + intrinsics.cx
+    v = intrinsics.f * xyz[..., 1] / safe + intrinsics.cy
+    return np.stack([u, v], axis=-1)
+
+
 def project_jacobians(
     robot_poses: ArrayLike,
     camera_poses: ArrayLike,

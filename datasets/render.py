@@ -1,0 +1,539 @@
+"""Rendered camera frames of the simulated intelligent space, streamed one frame at a time.
+
+Each environmental camera sees a textured floor and walls, the room's furniture and the robot,
+a shaded cylinder of the scenario's radius and body height. Every 3-D point goes through the
+shared camera model (:func:`estimators.models.world_points_to_camera` and
+:func:`estimators.models.project_camera_points`), so the rendered robot sits exactly where the
+estimators' projection puts it. Polygons are clipped at the camera's near plane and filled with
+OpenCV; the robot casts a soft shadow; the frames carry sensor noise, a slow lighting change
+and occasional flicker shared by all cameras (one room light).
+
+Frames are produced by generators: a whole run is never held in memory. :func:`write_video`
+and :func:`write_png_sequence` save a stream for inspection.
+
+Images are BGR ``uint8`` arrays of shape ``(height, width, 3)`` px.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from scipy.special import ndtri
+
+from datasets.scenario import Box, RoomConfig, Scenario
+from datasets.simulator import camera_intrinsics_of, true_cameras
+from estimators.models import (
+    MIN_DEPTH,
+    CameraIntrinsics,
+    project_camera_points,
+    world_points_to_camera,
+)
+
+Image = NDArray[np.uint8]
+Color = tuple[int, int, int]
+
+#: Fixed-point bits OpenCV's fillPoly uses for sub-pixel polygon vertices.
+_SHIFT = 4
+_SCALE = float(1 << _SHIFT)
+
+
+class RenderError(ValueError):
+    """Render settings are invalid, or a frame stream cannot be written."""
+
+
+def _color(name: str, value: Any) -> Color:
+    try:
+        c = tuple(int(v) for v in value)
+    except (TypeError, ValueError):
+        raise RenderError(f"{name} must be three integers (B, G, R)") from None
+    if len(c) != 3 or not all(0 <= v <= 255 for v in c):
+        raise RenderError(f"{name} must be three integers in 0..255 (B, G, R)")
+    return (c[0], c[1], c[2])
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """How the scene looks. Colours are BGR 0..255; lengths m; times s; noise in grey levels.
+
+    floor_tile: side of the checkerboard floor tiles; wall_panel: width of the wall panels;
+    texture_grain: std of the fixed, blurred grain laid over floor and walls (the texture);
+    sensor_noise: std of the per-frame Gaussian pixel noise; light_amplitude and light_period:
+    relative amplitude and period of the slow sinusoidal lighting change; flicker_probability:
+    chance per frame of a flicker that scales the brightness by ``1 +- flicker_amplitude``;
+    robot_sides: facets of the robot cylinder; shadow_strength: fraction of light the robot's
+    shadow removes (0 = no shadow), within ``shadow_scale`` times the robot radius.
+    """
+
+    floor_tile: float = 0.5
+    floor_colors: tuple[Color, Color] = ((150, 160, 170), (115, 125, 135))
+    wall_panel: float = 1.0
+    wall_colors: tuple[Color, Color] = ((190, 200, 205), (170, 182, 190))
+    baseboard_color: Color = (70, 80, 90)
+    baseboard_height: float = 0.1
+    ceiling_color: Color = (225, 225, 225)
+    furniture_color: Color = (60, 100, 140)
+    robot_color: Color = (40, 40, 190)
+    robot_top_color: Color = (45, 45, 50)
+    texture_grain: float = 8.0
+    sensor_noise: float = 2.0
+    light_amplitude: float = 0.03
+    light_period: float = 120.0
+    flicker_probability: float = 0.01
+    flicker_amplitude: float = 0.2
+    robot_sides: int = 24
+    shadow_strength: float = 0.3
+    shadow_scale: float = 1.25
+
+    def __post_init__(self) -> None:
+        for name in ("floor_colors", "wall_colors"):
+            pair = getattr(self, name)
+            if len(pair) != 2:
+                raise RenderError(f"{name} must hold two colours")
+            object.__setattr__(self, name, (_color(name, pair[0]), _color(name, pair[1])))
+        for name in ("baseboard_color", "ceiling_color", "furniture_color", "robot_color",
+                     "robot_top_color"):
+            object.__setattr__(self, name, _color(name, getattr(self, name)))
+        for name in ("floor_tile", "wall_panel", "light_period", "shadow_scale"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise RenderError(f"render {name} must be positive, got {v}")
+        for name in ("texture_grain", "sensor_noise", "baseboard_height", "light_amplitude",
+                     "flicker_amplitude"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise RenderError(f"render {name} must be non-negative, got {v}")
+        if self.light_amplitude >= 1 or self.flicker_amplitude >= 1:
+            raise RenderError("light_amplitude and flicker_amplitude must be below 1")
+        if not (0.0 <= self.flicker_probability <= 1.0):
+            raise RenderError("flicker_probability must be in [0, 1]")
+        if not (0.0 <= self.shadow_strength < 1.0):
+            raise RenderError("shadow_strength must be in [0, 1)")
+        if self.robot_sides < 6:
+            raise RenderError("robot_sides must be at least 6")
+
+    @classmethod
+    def from_mapping(cls, table: dict[str, Any]) -> RenderConfig:
+        """Settings from a TOML table; unknown keys raise :class:`RenderError`."""
+        names = {f.name for f in fields(cls)}
+        unknown = set(table) - names
+        if unknown:
+            raise RenderError(f"unknown key(s) in [render]: {', '.join(sorted(unknown))}")
+        kw = dict(table)
+        for name in ("floor_colors", "wall_colors"):
+            if name in kw:
+                kw[name] = tuple(tuple(c) for c in kw[name])
+        try:
+            return cls(**kw)
+        except TypeError as exc:
+            raise RenderError(f"[render]: {exc}") from None
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario) -> RenderConfig:
+        """The scenario's ``[render]`` table, defaults for what it leaves out."""
+        return cls.from_mapping(scenario.section("render"))
+
+
+@dataclass(frozen=True)
+class RenderScene:
+    """The static geometry a camera sees and the robot's body.
+
+    cameras: ``(n, 3)`` true planar extrinsics (m, rad); mount_heights: ``(n,)`` camera heights
+    above the floor (m); robot_radius and robot_height: the cylinder (m).
+    """
+
+    room: RoomConfig
+    cameras: NDArray[np.float64]
+    mount_heights: NDArray[np.float64]
+    intrinsics: CameraIntrinsics
+    robot_radius: float
+    robot_height: float
+
+    def __post_init__(self) -> None:
+        cams = np.array(self.cameras, dtype=float).reshape(-1, 3)
+        heights = np.array(self.mount_heights, dtype=float).reshape(-1)
+        if cams.shape[0] != heights.shape[0]:
+            raise RenderError("one mount height per camera is needed")
+        cams.setflags(write=False)
+        heights.setflags(write=False)
+        object.__setattr__(self, "cameras", cams)
+        object.__setattr__(self, "mount_heights", heights)
+
+    @property
+    def n_cameras(self) -> int:
+        return int(self.cameras.shape[0])
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario) -> RenderScene:
+        return cls(room=scenario.room, cameras=true_cameras(scenario),
+                   mount_heights=np.array([m.mount_height for m in scenario.cameras.mounts]),
+                   intrinsics=camera_intrinsics_of(scenario),
+                   robot_radius=scenario.robot.radius, robot_height=scenario.robot.body_height)
+
+
+# ----------------------------------------------------------------------------------------------
+# Geometry helpers
+# ----------------------------------------------------------------------------------------------
+
+
+def _clip_near(points_camera: NDArray[np.float64], near: float) -> NDArray[np.float64]:
+    """Sutherland-Hodgman clip of a polygon ``(K, 3)`` in camera coordinates to ``Z >= near``."""
+    z = points_camera[:, 2]
+    if np.all(z >= near):
+        return points_camera
+    out: list[NDArray[np.float64]] = []
+    k = points_camera.shape[0]
+    for i in range(k):
+        a, b = points_camera[i], points_camera[(i + 1) % k]
+        a_in, b_in = a[2] >= near, b[2] >= near
+        if a_in:
+            out.append(a)
+        if a_in != b_in:
+            t = (near - a[2]) / (b[2] - a[2])
+            out.append(a + t * (b - a))
+    return np.array(out) if out else np.zeros((0, 3))
+
+
+def _shade(color: Color, factor: float) -> Color:
+    return (min(255, int(color[0] * factor)), min(255, int(color[1] * factor)),
+            min(255, int(color[2] * factor)))
+
+
+#: Horizontal direction the room light comes from (unit, world frame), for facet shading.
+_LIGHT_XY = np.array([0.6, 0.8])
+
+
+def _side_factor(normal_xy: NDArray[np.float64]) -> float:
+    """Brightness of a vertical facet with outward normal ``(2,)``: ambient plus Lambert."""
+    return 0.65 + 0.35 * max(0.0, float(normal_xy @ _LIGHT_XY))
+
+
+def _box_faces(box: Box) -> list[tuple[NDArray[np.float64], NDArray[np.float64] | None]]:
+    """The five visible-candidate faces of a box: ``(corners (4, 3) m, outward normal (2,) or
+    None for the top)``."""
+    x0, y0, x1, y1, h = box.x0, box.y0, box.x1, box.y1, box.height
+    sides = [((x0, y0), (x1, y0), (0.0, -1.0)), ((x1, y0), (x1, y1), (1.0, 0.0)),
+             ((x1, y1), (x0, y1), (0.0, 1.0)), ((x0, y1), (x0, y0), (-1.0, 0.0))]
+    faces: list[tuple[NDArray[np.float64], NDArray[np.float64] | None]] = []
+    for (ax, ay), (bx, by), n in sides:
+        faces.append((np.array([[ax, ay, 0.0], [bx, by, 0.0], [bx, by, h], [ax, ay, h]]),
+                      np.array(n)))
+    faces.append((np.array([[x0, y0, h], [x1, y0, h], [x1, y1, h], [x0, y1, h]]), None))
+    return faces
+
+
+def _ray_enters_box(start: NDArray[np.float64], end: NDArray[np.float64], box: Box) -> bool:
+    """Whether the 2-D segment start -> end (m) passes through the box's footprint."""
+    d = end - start
+    t0, t1 = 0.0, 1.0
+    for axis, lo, hi in ((0, box.x0, box.x1), (1, box.y0, box.y1)):
+        if abs(d[axis]) < 1e-12:
+            if not lo <= start[axis] <= hi:
+                return False
+            continue
+        ta, tb = (lo - start[axis]) / d[axis], (hi - start[axis]) / d[axis]
+        t0, t1 = max(t0, min(ta, tb)), min(t1, max(ta, tb))
+        if t0 > t1:
+            return False
+    return True
+
+
+# ----------------------------------------------------------------------------------------------
+# One camera
+# ----------------------------------------------------------------------------------------------
+
+
+class CameraRenderer:
+    """Renders one camera's view: a precomputed static background plus the robot per frame.
+
+    ``rng`` draws the fixed texture grain only (per-frame noise comes from the caller's
+    generator in :meth:`frame`).
+    """
+
+    def __init__(self, scene: RenderScene, camera_index: int, config: RenderConfig,
+                 rng: np.random.Generator) -> None:
+        if not 0 <= camera_index < scene.n_cameras:
+            raise RenderError(f"camera index {camera_index} out of range 0..{scene.n_cameras - 1}")
+        self.scene = scene
+        self.config = config
+        self.camera = scene.cameras[camera_index]
+        self.mount_height = float(scene.mount_heights[camera_index])
+        self.intrinsics = scene.intrinsics
+        self.shape = (scene.intrinsics.height, scene.intrinsics.width, 3)
+        self._furniture = [(box, self._box_polygons(box)) for box in scene.room.furniture]
+        self._background = self._render_background(rng)
+        self._background.setflags(write=False)
+        angles = np.linspace(0.0, 2.0 * np.pi, config.robot_sides, endpoint=False)
+        self._ring = np.column_stack([np.cos(angles), np.sin(angles)])
+        mid = angles + np.pi / config.robot_sides
+        self._facet_normals = np.column_stack([np.cos(mid), np.sin(mid)])
+        self._facet_colors = [_shade(config.robot_color, _side_factor(n))
+                              for n in self._facet_normals]
+
+    # -- projection ----------------------------------------------------------------------------
+
+    def project_polygon(self, corners: NDArray[np.float64]) -> NDArray[np.int32] | None:
+        """World polygon ``(K, 3)`` (m) -> fixed-point pixel polygon for cv2.fillPoly, or None
+        when it lies wholly behind the near plane."""
+        cam = world_points_to_camera(corners, self.camera, self.mount_height)
+        cam = _clip_near(cam, MIN_DEPTH)
+        if cam.shape[0] < 3:
+            return None
+        px = project_camera_points(cam, self.intrinsics)
+        # Far outside the image the polygon is still exact; the clamp only keeps int32 safe.
+        px = np.clip(px, -1e6, 1e6)
+        return np.round(px * _SCALE).astype(np.int32)
+
+    def _fill(self, image: Image, corners: NDArray[np.float64], color: Color) -> None:
+        poly = self.project_polygon(corners)
+        if poly is not None:
+            cv2.fillPoly(image, [poly], color, lineType=cv2.LINE_8, shift=_SHIFT)
+
+    def _faces_toward_camera(self, normal_xy: NDArray[np.float64] | None,
+                             point_xyz: NDArray[np.float64]) -> bool:
+        if normal_xy is None:
+            return self.mount_height > point_xyz[2]
+        return float(normal_xy @ (self.camera[:2] - point_xyz[:2])) > 0.0
+
+    def _box_polygons(self, box: Box) -> list[tuple[NDArray[np.int32], Color]]:
+        out = []
+        for corners, normal in _box_faces(box):
+            if not self._faces_toward_camera(normal, corners[0]):
+                continue
+            factor = 1.0 if normal is None else _side_factor(normal)
+            poly = self.project_polygon(corners)
+            if poly is not None:
+                out.append((poly, _shade(self.config.furniture_color, factor)))
+        return out
+
+    # -- static background ---------------------------------------------------------------------
+
+    def _render_background(self, rng: np.random.Generator) -> Image:
+        cfg, room = self.config, self.scene.room
+        img = np.empty(self.shape, dtype=np.uint8)
+        img[:] = cfg.ceiling_color
+        w, d, h = room.width, room.depth, room.wall_height
+        walls = [((0.0, 0.0), (w, 0.0)), ((w, 0.0), (w, d)), ((w, d), (0.0, d)), ((0.0, d), (0.0, 0.0))]
+        for (ax, ay), (bx, by) in walls:
+            length = math.hypot(bx - ax, by - ay)
+            n_panels = max(1, int(math.ceil(length / cfg.wall_panel)))
+            for i in range(n_panels):
+                s0, s1 = i / n_panels, (i + 1) / n_panels
+                p0 = (ax + s0 * (bx - ax), ay + s0 * (by - ay))
+                p1 = (ax + s1 * (bx - ax), ay + s1 * (by - ay))
+                for z0, z1, color in ((cfg.baseboard_height, h, cfg.wall_colors[i % 2]),
+                                      (0.0, cfg.baseboard_height, cfg.baseboard_color)):
+                    if z1 > z0:
+                        self._fill(img, np.array([[p0[0], p0[1], z0], [p1[0], p1[1], z0],
+                                                  [p1[0], p1[1], z1], [p0[0], p0[1], z1]]), color)
+        nx = max(1, int(math.ceil(w / cfg.floor_tile)))
+        ny = max(1, int(math.ceil(d / cfg.floor_tile)))
+        for i in range(nx):
+            for j in range(ny):
+                x0, x1 = i * cfg.floor_tile, min(w, (i + 1) * cfg.floor_tile)
+                y0, y1 = j * cfg.floor_tile, min(d, (j + 1) * cfg.floor_tile)
+                self._fill(img, np.array([[x0, y0, 0.0], [x1, y0, 0.0], [x1, y1, 0.0],
+                                          [x0, y1, 0.0]]), cfg.floor_colors[(i + j) % 2])
+        if cfg.texture_grain > 0:
+            grain = rng.standard_normal(self.shape[:2]).astype(np.float32)
+            grain = np.asarray(cv2.GaussianBlur(grain, (0, 0), 1.5), dtype=np.float32)
+            grain *= cfg.texture_grain / max(float(grain.std()), 1e-6)
+            img = np.clip(img.astype(np.float32) + grain[..., None], 0, 255).astype(np.uint8)
+        # Far boxes first so nearer ones cover them (boxes do not interpenetrate).
+        order = sorted(self._furniture, key=lambda bp: -math.hypot(
+            0.5 * (bp[0].x0 + bp[0].x1) - self.camera[0], 0.5 * (bp[0].y0 + bp[0].y1) - self.camera[1]))
+        for _, polys in order:
+            for poly, color in polys:
+                cv2.fillPoly(img, [poly], color, lineType=cv2.LINE_8, shift=_SHIFT)
+        return img
+
+    @property
+    def background(self) -> Image:
+        """The empty room as this camera sees it, without noise or lighting change (read-only)."""
+        return self._background
+
+    # -- the robot -----------------------------------------------------------------------------
+
+    def draw_robot(self, image: Image, pose: NDArray[np.float64]) -> None:
+        """Draw the robot at planar pose ``(3,)`` (m, rad) into ``image`` in place, with its
+        shadow and the furniture that stands between it and the camera."""
+        cfg = self.config
+        r, h = self.scene.robot_radius, self.scene.robot_height
+        center = np.asarray(pose[:2], dtype=float)
+        if cfg.shadow_strength > 0:
+            ring = center + cfg.shadow_scale * r * self._ring
+            self._darken(image, np.column_stack([ring, np.zeros(len(ring))]),
+                         1.0 - cfg.shadow_strength)
+        ring = center + r * self._ring
+        n = ring.shape[0]
+        for i in range(n):
+            normal = self._facet_normals[i]
+            mid = 0.5 * (ring[i] + ring[(i + 1) % n])
+            if float(normal @ (self.camera[:2] - mid)) <= 0.0:
+                continue
+            a, b = ring[i], ring[(i + 1) % n]
+            quad = np.array([[a[0], a[1], 0.0], [b[0], b[1], 0.0], [b[0], b[1], h], [a[0], a[1], h]])
+            self._fill(image, quad, self._facet_colors[i])
+        if self.mount_height > h:
+            self._fill(image, np.column_stack([ring, np.full(n, h)]), cfg.robot_top_color)
+        for box, polys in self._furniture:
+            if _ray_enters_box(self.camera[:2], center, box):
+                for poly, color in polys:
+                    cv2.fillPoly(image, [poly], color, lineType=cv2.LINE_8, shift=_SHIFT)
+
+    def _darken(self, image: Image, corners: NDArray[np.float64], factor: float) -> None:
+        poly = self.project_polygon(corners)
+        if poly is None:
+            return
+        x, y, bw, bh = cv2.boundingRect(poly >> _SHIFT)
+        x0, y0 = max(x - 1, 0), max(y - 1, 0)
+        x1, y1 = min(x + bw + 2, image.shape[1]), min(y + bh + 2, image.shape[0])
+        if x1 <= x0 or y1 <= y0:
+            return
+        mask = np.zeros((y1 - y0, x1 - x0), dtype=np.uint8)
+        offset = np.array([x0, y0], dtype=np.int32) << _SHIFT
+        cv2.fillPoly(mask, [poly - offset], 255, lineType=cv2.LINE_8, shift=_SHIFT)
+        roi = image[y0:y1, x0:x1]
+        inside = mask > 0
+        roi[inside] = (roi[inside] * factor).astype(np.uint8)
+
+    def robot_mask(self, pose: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """Pixels ``(height, width)`` where the robot at pose ``(3,)`` is visible: its whole
+        silhouette (no shadow), minus what occluding furniture hides."""
+        marked = np.zeros(self.shape[:2], dtype=np.uint8)
+        r, h = self.scene.robot_radius, self.scene.robot_height
+        center = np.asarray(pose[:2], dtype=float)
+        ring = center + r * self._ring
+        n = ring.shape[0]
+        for i in range(n):
+            a, b = ring[i], ring[(i + 1) % n]
+            self._fill_mask(marked, np.array([[a[0], a[1], 0.0], [b[0], b[1], 0.0],
+                                              [b[0], b[1], h], [a[0], a[1], h]]))
+        self._fill_mask(marked, np.column_stack([ring, np.full(n, h)]))
+        for box, polys in self._furniture:
+            if _ray_enters_box(self.camera[:2], center, box):
+                cv2.fillPoly(marked, [p for p, _ in polys], 0, lineType=cv2.LINE_8, shift=_SHIFT)
+        return marked > 0
+
+    def _fill_mask(self, mask: Image, corners: NDArray[np.float64]) -> None:
+        poly = self.project_polygon(corners)
+        if poly is not None:
+            cv2.fillPoly(mask, [poly], 255, lineType=cv2.LINE_8, shift=_SHIFT)
+
+    def clean_frame(self, pose: NDArray[np.float64] | None) -> Image:
+        """Background plus the robot at ``pose`` ``(3,)`` (None or NaN: empty room), noise-free."""
+        img = self._background.copy()
+        if pose is not None and np.all(np.isfinite(pose)):
+            self.draw_robot(img, np.asarray(pose, dtype=float))
+        return img
+
+    def frame(self, pose: NDArray[np.float64] | None, gain: float,
+              rng: np.random.Generator) -> Image:
+        """One camera frame: the clean frame scaled by the lighting ``gain`` plus sensor noise."""
+        img = self.clean_frame(pose)
+        if self.config.sensor_noise <= 0:
+            return np.asarray(cv2.convertScaleAbs(img, alpha=gain), dtype=np.uint8)
+        uniform = np.frombuffer(rng.bytes(img.size), dtype=np.uint8).reshape(img.shape)
+        noise = cv2.LUT(uniform, _noise_table(self.config.sensor_noise))
+        return np.asarray(cv2.addWeighted(img, gain, noise, 1.0, -128.0), dtype=np.uint8)
+
+
+_NOISE_TABLES: dict[float, NDArray[np.uint8]] = {}
+
+
+def _noise_table(sigma: float) -> NDArray[np.uint8]:
+    """Lookup table turning uniform bytes into Gaussian noise of std sigma, offset by 128.
+
+    Quantile mapping of 256 equiprobable levels: cheaper than drawing floats per pixel.
+    """
+    table = _NOISE_TABLES.get(sigma)
+    if table is None:
+        q = ndtri((np.arange(256) + 0.5) / 256.0)
+        table = np.clip(np.round(128.0 + sigma * q), 0, 255).astype(np.uint8)
+        _NOISE_TABLES[sigma] = table
+    return table
+
+
+# ----------------------------------------------------------------------------------------------
+# Streams
+# ----------------------------------------------------------------------------------------------
+
+
+def lighting_gains(timestamps: NDArray[np.float64], config: RenderConfig,
+                   rng: np.random.Generator) -> NDArray[np.float64]:
+    """Brightness factor per frame ``(T,)``: a slow sinusoid of random phase times flicker."""
+    t = np.asarray(timestamps, dtype=float)
+    phase = rng.uniform(0.0, 2.0 * np.pi)
+    slow = 1.0 + config.light_amplitude * np.sin(2.0 * np.pi * t / config.light_period + phase)
+    flicker = rng.random(t.shape[0]) < config.flicker_probability
+    sign = np.where(rng.random(t.shape[0]) < 0.5, -1.0, 1.0)
+    return slow * np.where(flicker, 1.0 + sign * config.flicker_amplitude, 1.0)
+
+
+def render_frames(
+    scene: RenderScene,
+    poses: NDArray[np.float64],
+    timestamps: NDArray[np.float64],
+    config: RenderConfig,
+    rng: np.random.Generator,
+    cameras: Iterable[int] | None = None,
+) -> Iterator[tuple[Image, ...]]:
+    """Stream the run: one tuple of frames (one per selected camera) per time step.
+
+    poses: ``(T, 3)`` true robot poses (m, rad); a NaN row renders the empty room (e.g. frames
+    before the robot enters, to let a background model settle). timestamps: ``(T,)`` s.
+    cameras: indices to render (default all). The same generator state gives the same frames.
+    """
+    p = np.asarray(poses, dtype=float)
+    t = np.asarray(timestamps, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 3 or t.shape != (p.shape[0],):
+        raise RenderError(f"poses must be (T, 3) and timestamps (T,), got {p.shape} and {t.shape}")
+    chosen = list(range(scene.n_cameras)) if cameras is None else list(cameras)
+    texture_rngs = rng.spawn(len(chosen))
+    renderers = [CameraRenderer(scene, k, config, g) for k, g in zip(chosen, texture_rngs, strict=True)]
+    gains = lighting_gains(t, config, rng)
+    noise_rngs = rng.spawn(len(chosen))
+    for i in range(p.shape[0]):
+        yield tuple(r.frame(p[i], float(gains[i]), g)
+                    for r, g in zip(renderers, noise_rngs, strict=True))
+
+
+def write_video(path: str | Path, frames: Iterable[Image], fps: float) -> int:
+    """Write a frame stream to a video file (codec from the suffix: .avi MJPG, else mp4v).
+
+    Returns the number of frames written; raises :class:`RenderError` if no writer opens.
+    """
+    out = Path(path)
+    fourcc = cv2.VideoWriter.fourcc(*("MJPG" if out.suffix.lower() == ".avi" else "mp4v"))
+    writer: cv2.VideoWriter | None = None
+    count = 0
+    try:
+        for frame in frames:
+            if writer is None:
+                writer = cv2.VideoWriter(str(out), fourcc, float(fps), (frame.shape[1], frame.shape[0]))
+                if not writer.isOpened():
+                    raise RenderError(f"cannot open a video writer for {out}")
+            writer.write(frame)
+            count += 1
+    finally:
+        if writer is not None:
+            writer.release()
+    return count
+
+
+def write_png_sequence(directory: str | Path, frames: Iterable[Image], prefix: str = "frame") -> int:
+    """Write frames as ``<prefix>_000000.png ...`` into ``directory`` (created); returns the count."""
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    count = 0
+    for i, frame in enumerate(frames):
+        if not cv2.imwrite(str(d / f"{prefix}_{i:06d}.png"), frame):
+            raise RenderError(f"cannot write {d / f'{prefix}_{i:06d}.png'}")
+        count += 1
+    return count
