@@ -1,0 +1,417 @@
+"""Image front end: MOG2 background subtraction and blob centroids, as in the paper.
+
+Each camera's frames go through OpenCV's adaptive Gaussian-mixture background subtractor
+(``cv2.createBackgroundSubtractorMOG2``, the descendant of Stauffer-Grimson), a morphological
+opening and closing, and then the centroid of either all foreground pixels (the paper's choice)
+or the largest connected component. A blob smaller than ``min_area`` or larger than
+``max_area`` (a lighting flicker floods the mask) gives no detection.
+
+:func:`image_detections` renders a simulated recording with :mod:`datasets.render` and runs the
+detector on every camera, and :func:`with_image_detections` returns the same
+:class:`~datasets.recording.Recording` type with those detections in place of the ideal ones,
+so every estimator runs on either unchanged.
+
+The centroid of a silhouette is not the projection of the robot's reference point;
+:func:`centroid_residuals` measures the difference against the ideal projection and
+:class:`CentroidBiasModel` fits the correction the data supports (see its docstring).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, replace
+from typing import Literal
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from datasets.recording import CameraRig, Recording
+from datasets.render import Image, RenderConfig, RenderScene, render_frames
+from datasets.scenario import Scenario
+from estimators.models import project
+
+
+class DetectionError(ValueError):
+    """Detector settings are invalid or the input cannot be processed."""
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Background subtraction and blob settings.
+
+    history (frames), var_threshold (squared Mahalanobis distance) and detect_shadows are
+    MOG2's own parameters; learning_rate: MOG2's rate per frame (-1 = automatic: MOG2's own
+    schedule, which starts fast and settles at 1/history, or 1/history at once after
+    :meth:`ForegroundCentroidDetector.prime`);
+    opening / closing: side (px) of the elliptical structuring elements (0 = skip); blob:
+    ``"all"`` (centroid of every foreground pixel, the paper) or ``"largest"`` (largest
+    8-connected component); min_area / max_area: accepted blob size (px); reject_cut: no
+    detection when the blob touches the image border (the frame cuts the silhouette and pulls
+    its centroid inward); grayscale: model grey levels instead of colour (a little faster,
+    less discriminative).
+    """
+
+    history: int = 200
+    var_threshold: float = 16.0
+    detect_shadows: bool = True
+    learning_rate: float = -1.0
+    opening: int = 3
+    closing: int = 7
+    blob: Literal["all", "largest"] = "all"
+    min_area: int = 40
+    max_area: int = 60000
+    reject_cut: bool = True
+    grayscale: bool = False
+
+    def __post_init__(self) -> None:
+        if self.history < 1:
+            raise DetectionError("history must be at least one frame")
+        if not (math.isfinite(self.var_threshold) and self.var_threshold > 0):
+            raise DetectionError("var_threshold must be positive")
+        if not (self.learning_rate == -1.0 or 0.0 <= self.learning_rate <= 1.0):
+            raise DetectionError("learning_rate must be -1 (automatic) or in [0, 1]")
+        if self.opening < 0 or self.closing < 0:
+            raise DetectionError("morphology kernel sizes must be non-negative")
+        if self.blob not in ("all", "largest"):
+            raise DetectionError(f"blob must be 'all' or 'largest', not {self.blob!r}")
+        if not (0 < self.min_area <= self.max_area):
+            raise DetectionError("need 0 < min_area <= max_area (px)")
+
+
+@dataclass(frozen=True)
+class BlobMeasurement:
+    """One frame's result: centroid (u, v) px (NaN if not detected) and blob area (px)."""
+
+    detected: bool
+    u: float
+    v: float
+    area: int
+
+
+def _kernel(size: int) -> NDArray[np.uint8] | None:
+    if size <= 1:
+        return None
+    return np.asarray(cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)), dtype=np.uint8)
+
+
+class ForegroundCentroidDetector:
+    """Stateful per-camera detector: feed frames in time order to :meth:`measure`."""
+
+    def __init__(self, config: DetectorConfig | None = None) -> None:
+        self.config = config if config is not None else DetectorConfig()
+        c = self.config
+        self._subtractor = cv2.createBackgroundSubtractorMOG2(
+            history=c.history, varThreshold=c.var_threshold, detectShadows=c.detect_shadows)
+        self._open = _kernel(c.opening)
+        self._close = _kernel(c.closing)
+        self._rate = c.learning_rate
+        self.foreground: NDArray[np.uint8] | None = None
+        """The cleaned foreground mask (255 = foreground) of the last frame."""
+
+    def prime(self, frame: Image) -> None:
+        """Reset the background model to ``frame`` (an empty scene).
+
+        Afterwards an automatic learning rate is 1/history at once: the model behaves like one
+        that has watched the room for a long time, instead of MOG2's fast start-up schedule,
+        which absorbs a slowly moving robot within a few frames.
+        """
+        self._subtractor.apply(self._prepare(frame), learningRate=1.0)
+        if self.config.learning_rate == -1.0:
+            self._rate = 1.0 / self.config.history
+
+    def _prepare(self, frame: Image) -> NDArray[np.uint8]:
+        img = np.asarray(frame)
+        if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] not in (1, 3)):
+            raise DetectionError(f"frames must be uint8 grey or BGR images, got {img.dtype} {img.shape}")
+        if self.config.grayscale and img.ndim == 3 and img.shape[2] == 3:
+            return np.asarray(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), dtype=np.uint8)
+        return img
+
+    def update(self, frame: Image) -> None:
+        """Feed a frame to the background model without measuring (e.g. an empty-room warm-up)."""
+        self._subtractor.apply(self._prepare(frame), learningRate=self._rate)
+
+    def measure(self, frame: Image) -> BlobMeasurement:
+        """Update the background model with ``frame`` ``(H, W[, 3])`` uint8 and measure the blob."""
+        c = self.config
+        raw = self._subtractor.apply(self._prepare(frame), learningRate=self._rate)
+        # MOG2 marks shadows 127 and foreground 255: keep only the foreground.
+        _, mask = cv2.threshold(raw, 200, 255, cv2.THRESH_BINARY)
+        if self._open is not None:
+            mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, self._open)
+        if self._close is not None:
+            mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self._close)
+        fg: NDArray[np.uint8] = np.asarray(mask, dtype=np.uint8)
+        self.foreground = fg
+        if c.blob == "all":
+            m = cv2.moments(fg, binaryImage=True)
+            area = int(round(m["m00"]))
+            if not c.min_area <= area <= c.max_area or (c.reject_cut and _touches_border(fg)):
+                return BlobMeasurement(False, math.nan, math.nan, area)
+            return BlobMeasurement(True, m["m10"] / m["m00"], m["m01"] / m["m00"], area)
+        n, _, stats, centroids = cv2.connectedComponentsWithStats(fg, connectivity=8)
+        if n <= 1:
+            return BlobMeasurement(False, math.nan, math.nan, 0)
+        best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        area = int(stats[best, cv2.CC_STAT_AREA])
+        x, y, w, h = (int(stats[best, i]) for i in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP,
+                                                     cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT))
+        cut = x == 0 or y == 0 or x + w == fg.shape[1] or y + h == fg.shape[0]
+        if not c.min_area <= area <= c.max_area or (c.reject_cut and cut):
+            return BlobMeasurement(False, math.nan, math.nan, area)
+        return BlobMeasurement(True, float(centroids[best, 0]), float(centroids[best, 1]), area)
+
+
+def _touches_border(mask: NDArray[np.uint8]) -> bool:
+    return bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
+
+
+@dataclass(frozen=True)
+class DetectionTrack:
+    """Per-frame detections of several cameras: pixels ``(T, n, 2)`` px (NaN where none),
+    detected ``(T, n)`` bool, area ``(T, n)`` px."""
+
+    pixels: NDArray[np.float64]
+    detected: NDArray[np.bool_]
+    area: NDArray[np.int64]
+
+
+def detect_streams(
+    frames: Iterable[tuple[Image, ...]], n_cameras: int, config: DetectorConfig | None = None,
+    warmup: Iterable[tuple[Image, ...]] = (),
+) -> DetectionTrack:
+    """Run one detector per camera over a stream of frame tuples (one frame per camera).
+
+    warmup: frame tuples of the empty scene fed to the background models before the measured
+    stream; the first primes them (see :meth:`ForegroundCentroidDetector.prime`).
+    """
+    detectors = [ForegroundCentroidDetector(config) for _ in range(n_cameras)]
+    for i, group in enumerate(warmup):
+        for det, frame in zip(detectors, group, strict=True):
+            if i == 0:
+                det.prime(frame)
+            else:
+                det.update(frame)
+    pix: list[list[tuple[float, float]]] = []
+    seen: list[list[bool]] = []
+    area: list[list[int]] = []
+    for group in frames:
+        results = [det.measure(frame) for det, frame in zip(detectors, group, strict=True)]
+        pix.append([(r.u, r.v) for r in results])
+        seen.append([r.detected for r in results])
+        area.append([r.area for r in results])
+    return DetectionTrack(pixels=np.array(pix, dtype=float).reshape(-1, n_cameras, 2),
+                          detected=np.array(seen, dtype=bool).reshape(-1, n_cameras),
+                          area=np.array(area, dtype=np.int64).reshape(-1, n_cameras))
+
+
+def _timed_poses(recording: Recording, warmup_frames: int) -> tuple[NDArray[np.float64],
+                                                                     NDArray[np.float64]]:
+    if recording.ground_truth is None or recording.ground_truth.robot is None:
+        raise DetectionError("rendering needs a recording with the true robot trajectory")
+    return np.asarray(recording.ground_truth.robot), np.asarray(recording.timestamps)
+
+
+def simulated_frames(
+    recording: Recording, scenario: Scenario, rng: np.random.Generator,
+    render: RenderConfig | None = None, warmup_frames: int = 20,
+) -> tuple[Iterator[tuple[Image, ...]], Iterator[tuple[Image, ...]]]:
+    """Streams of rendered frames for a simulated recording: (warm-up, run).
+
+    The warm-up shows the empty room for ``warmup_frames`` frames before the run (the cameras
+    watched the room before the robot came in); both streams share one lighting sequence.
+    """
+    if warmup_frames < 0:
+        raise DetectionError("warmup_frames must be non-negative")
+    truth, t = _timed_poses(recording, warmup_frames)
+    if recording.n_cameras != len(scenario.cameras.mounts):
+        raise DetectionError(f"recording has {recording.n_cameras} cameras, scenario "
+                             f"{scenario.name!r} {len(scenario.cameras.mounts)}")
+    scene = RenderScene.from_scenario(scenario)
+    cfg = render if render is not None else RenderConfig.from_scenario(scenario)
+    dt = float(np.median(np.diff(t)))
+    t_all = np.concatenate([t[0] - dt * np.arange(warmup_frames, 0, -1), t])
+    poses = np.concatenate([np.full((warmup_frames, 3), np.nan), truth])
+    stream = render_frames(scene, poses, t_all, cfg, rng)
+
+    def take(n: int) -> Iterator[tuple[Image, ...]]:
+        for _ in range(n):
+            yield next(stream)
+
+    return take(warmup_frames), take(truth.shape[0])
+
+
+def image_detections(
+    recording: Recording, scenario: Scenario, rng: np.random.Generator,
+    render: RenderConfig | None = None, detector: DetectorConfig | None = None,
+    warmup_frames: int = 20,
+) -> DetectionTrack:
+    """Render the recording's true trajectory from every camera and detect the robot.
+
+    recording: simulated from ``scenario`` (its ground-truth robot poses drive the renderer).
+    Returns the image-derived detections, frame for frame with the recording.
+    """
+    warm, run = simulated_frames(recording, scenario, rng, render, warmup_frames)
+    return detect_streams(run, recording.n_cameras, detector, warmup=warm)
+
+
+def with_detections(recording: Recording, track: DetectionTrack,
+                    pixel_sigma: float | None = None, source: str = "images") -> Recording:
+    """The recording with its camera detections replaced by ``track``.
+
+    pixel_sigma: the pixel noise std (px) estimators should assume (default: keep the rig's).
+    """
+    if recording.cameras is None:
+        raise DetectionError("the recording has no cameras")
+    rig = recording.cameras
+    if track.pixels.shape != (recording.n_frames, rig.n, 2):
+        raise DetectionError(f"detections {track.pixels.shape} do not match the recording "
+                             f"({recording.n_frames} frames, {rig.n} cameras)")
+    cov = rig.pixel_cov if pixel_sigma is None else np.broadcast_to(
+        np.eye(2) * float(pixel_sigma) ** 2, (rig.n, 2, 2)).copy()
+    new_rig = CameraRig(intrinsics=rig.intrinsics, heights=rig.heights, pixel_cov=cov,
+                        detections=track.pixels, detected=track.detected)
+    meta = tuple((k, v) for k, v in recording.metadata if k != "detections")
+    return replace(recording, cameras=new_rig, metadata=meta + (("detections", source),))
+
+
+def with_image_detections(
+    recording: Recording, scenario: Scenario, rng: np.random.Generator,
+    render: RenderConfig | None = None, detector: DetectorConfig | None = None,
+    warmup_frames: int = 20, pixel_sigma: float | None = None,
+) -> Recording:
+    """:func:`image_detections` put into the recording (see :func:`with_detections`)."""
+    track = image_detections(recording, scenario, rng, render, detector, warmup_frames)
+    return with_detections(recording, track, pixel_sigma)
+
+
+# ----------------------------------------------------------------------------------------------
+# Centroid bias against the ideal projection
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CentroidResiduals:
+    """Image-derived minus ideal (noise-free) projection, one row per detection.
+
+    camera ``(M,)`` int, frame ``(M,)`` int, depth ``(M,)`` m (true, along the optical axis),
+    residual ``(M, 2)`` px (du, dv), measured ``(M, 2)`` px, ideal ``(M, 2)`` px.
+    """
+
+    camera: NDArray[np.int64]
+    frame: NDArray[np.int64]
+    depth: NDArray[np.float64]
+    residual: NDArray[np.float64]
+    measured: NDArray[np.float64]
+    ideal: NDArray[np.float64]
+
+
+def centroid_residuals(recording: Recording, track: DetectionTrack,
+                       margin: float = 20.0) -> CentroidResiduals:
+    """Compare detections with the ideal projection of the true robot point.
+
+    Only frames where the ideal point is inside the image by ``margin`` px count (at the edge
+    the silhouette is cut and the centroid moves inward by construction).
+    """
+    if recording.cameras is None or recording.ground_truth is None or (
+            recording.ground_truth.robot is None or recording.ground_truth.cameras is None):
+        raise DetectionError("residuals need a recording with cameras and ground truth")
+    rig, gt = recording.cameras, recording.ground_truth
+    assert gt.robot is not None and gt.cameras is not None
+    rows: list[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64],
+                     NDArray[np.float64], NDArray[np.float64]]] = []
+    for k in range(rig.n):
+        intr = rig.intrinsics[k]
+        px, depth, _ = project(gt.robot, gt.cameras[k], intr, rig.heights[k])
+        inside = ((depth > 0.3) & (px[:, 0] >= margin) & (px[:, 0] < intr.width - margin)
+                  & (px[:, 1] >= margin) & (px[:, 1] < intr.height - margin))
+        ok = inside & track.detected[:, k]
+        idx = np.flatnonzero(ok)
+        rows.append((np.full(idx.size, k, dtype=np.int64), idx.astype(np.int64), depth[idx],
+                     track.pixels[idx, k], px[idx]))
+    cam = np.concatenate([r[0] for r in rows])
+    frm = np.concatenate([r[1] for r in rows])
+    dep = np.concatenate([r[2] for r in rows])
+    meas = np.concatenate([r[3] for r in rows]).reshape(-1, 2)
+    ideal = np.concatenate([r[4] for r in rows]).reshape(-1, 2)
+    return CentroidResiduals(camera=cam, frame=frm, depth=dep, residual=meas - ideal,
+                             measured=meas, ideal=ideal)
+
+
+BiasKind = Literal["height", "depth"]
+
+
+@dataclass(frozen=True)
+class CentroidBiasModel:
+    """A correction of image-derived centroids, fitted on simulated runs with ground truth.
+
+    The silhouette centroid lies below the projection of the robot's reference point (the
+    nearer, lower part of the body covers more pixels), by an amount that grows as the robot
+    comes closer. Two corrections, per camera k:
+
+    - ``kind="height"``: an effective height offset ``delta_k`` (m): the centroid behaves like
+      the projection of a point ``delta_k`` lower, i.e. ``v - cy = f (h_k + delta_k) / Z``.
+      Applied by adding ``delta_k`` to the rig's camera heights; detections stay as measured.
+      ``coefficients[k] = (delta_k,)``.
+    - ``kind="depth"``: a row bias polynomial in the inverse depth the measured row implies,
+      ``s = (v - cy) / (f h_k)`` (1/m): ``dv = c0 + c1 s + c2 s^2`` (px), subtracted from v.
+      ``coefficients[k] = (c0, c1, c2)``.
+    """
+
+    kind: BiasKind
+    coefficients: tuple[tuple[float, ...], ...]
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("height", "depth"):
+            raise DetectionError(f"bias model kind must be 'height' or 'depth', not {self.kind!r}")
+        width = 1 if self.kind == "height" else 3
+        coeffs = tuple(tuple(float(c) for c in row) for row in self.coefficients)
+        if any(len(row) != width or not all(math.isfinite(c) for c in row) for row in coeffs):
+            raise DetectionError(f"a {self.kind!r} bias model needs {width} finite coefficient(s) "
+                                 "per camera")
+        object.__setattr__(self, "coefficients", coeffs)
+
+    @classmethod
+    def fit(cls, runs: Iterable[tuple[Recording, CentroidResiduals]], kind: BiasKind) -> CentroidBiasModel:
+        """Least-squares fit over one or more (recording, residuals) pairs of one camera rig."""
+        pairs = list(runs)
+        if not pairs:
+            raise DetectionError("fitting a bias model needs at least one run")
+        rig = pairs[0][0].cameras
+        if rig is None:
+            raise DetectionError("the recording has no cameras")
+        coeffs: list[tuple[float, ...]] = []
+        for k in range(rig.n):
+            f, cy, h = rig.intrinsics[k].f, rig.intrinsics[k].cy, float(rig.heights[k])
+            dv = np.concatenate([res.residual[res.camera == k, 1] for _, res in pairs])
+            if dv.size < 3:
+                raise DetectionError(f"camera {k} has too few detections to fit a bias model")
+            if kind == "height":
+                g = f / np.concatenate([res.depth[res.camera == k] for _, res in pairs])
+                coeffs.append((float(g @ dv / (g @ g)),))
+            else:
+                v = np.concatenate([res.measured[res.camera == k, 1] for _, res in pairs])
+                s = (v - cy) / (f * h)
+                design = np.column_stack([np.ones_like(s), s, s**2])
+                sol = np.linalg.lstsq(design, dv, rcond=None)[0]
+                coeffs.append((float(sol[0]), float(sol[1]), float(sol[2])))
+        return cls(kind=kind, coefficients=tuple(coeffs))
+
+    def apply(self, recording: Recording) -> Recording:
+        """The recording with corrected camera heights (``height``) or detections (``depth``)."""
+        rig = recording.cameras
+        if rig is None:
+            raise DetectionError("the recording has no cameras")
+        if rig.n != len(self.coefficients):
+            raise DetectionError(f"bias model has {len(self.coefficients)} cameras, recording {rig.n}")
+        if self.kind == "height":
+            heights = np.asarray(rig.heights) + np.array([c[0] for c in self.coefficients])
+            return replace(recording, cameras=replace(rig, heights=heights))
+        det = np.array(rig.detections)
+        for k, (c0, c1, c2) in enumerate(self.coefficients):
+            f, cy = rig.intrinsics[k].f, rig.intrinsics[k].cy
+            s = (det[:, k, 1] - cy) / (f * float(rig.heights[k]))
+            det[:, k, 1] -= c0 + c1 * s + c2 * s**2
+        return replace(recording, cameras=replace(rig, detections=det))
