@@ -164,3 +164,156 @@ def test_errors_over_time_and_convergence() -> None:
     assert cm.convergence_update(spiky, 0.05) == 41
     aligned, _ = cm.errors_over_time(est, TRUE_CAMERAS, aligned=True)
     assert aligned.shape == (t, 3)
+
+
+# ---------------------------------------------------------------------------------------------
+# NEES
+# ---------------------------------------------------------------------------------------------
+
+
+def test_nees_golden_values_and_wrapping() -> None:
+    from eval import consistency as cs
+
+    truth = np.array([[0.0, 0.0, np.pi - 0.05], [1.0, 1.0, 0.0]])
+    est = np.array([[0.3, -0.4, -np.pi + 0.05], [1.0, 1.0, 0.0]])
+    cov = np.stack([np.diag([0.01, 0.04, 0.01]), np.eye(3)])
+    got = cs.robot_nees(est, cov, truth)
+    np.testing.assert_allclose(got, [0.09 / 0.01 + 0.16 / 0.04 + 0.01 / 0.01, 0.0])
+    bad = cov.copy()
+    bad[1] = np.diag([1.0, -1.0, 1.0])
+    assert np.isnan(cs.robot_nees(est, bad, truth)[1])
+    assert np.isnan(cs.robot_nees(est, None, truth)).all()
+    assert np.isnan(cs.mean_nees([np.nan]))
+
+
+def test_nees_of_a_consistent_estimator_is_the_dimension() -> None:
+    from eval import consistency as cs
+
+    rng = np.random.default_rng(3)
+    n = 2000
+    a = rng.standard_normal((n, 3, 3))
+    cov = a @ np.swapaxes(a, 1, 2) * 0.01 + 1e-3 * np.eye(3)
+    err = np.einsum("nij,nj->ni", np.linalg.cholesky(cov), rng.standard_normal((n, 3)))
+    truth = np.zeros((n, 3))
+    mean = cs.mean_nees(cs.nees(err, cov, truth))
+    lo, hi = cs.nees_interval(3, n, 0.999)
+    assert lo < mean < hi
+    assert cs.mean_nees(cs.nees(err, cov / 4.0, truth)) > hi  # overconfident by 2x in std
+
+
+# ---------------------------------------------------------------------------------------------
+# score and aggregate
+# ---------------------------------------------------------------------------------------------
+
+
+def _tiny_recording(seed: int = 0):
+    from datasets.scenario import load_scenario
+    from datasets.simulator import simulate
+
+    return simulate(load_scenario("tiny-2cam"), seed=seed)
+
+
+def test_dead_reckoning_score_without_and_with_bound() -> None:
+    from estimators.dead_reckoning import DeadReckoningEstimator
+    from eval.bound import compute_bound
+    from eval.score import score
+
+    rec = _tiny_recording()
+    est = DeadReckoningEstimator().run(rec, np.random.default_rng(0))
+    s = score(rec, est)
+    assert all(isinstance(v, float) for v in s.values())
+    assert np.isfinite(s["robot_ate_m"]) and s["robot_ate_m"] > 0
+    assert s["robot_ate_m"] == pytest.approx(tr.ate(est.robot, rec.ground_truth.robot))
+    assert np.isfinite(s["camera1_trans_err_m"]) and np.isfinite(s["nees_robot"])
+    for key in ("robot_ate_over_bound", "camera_trans_err_over_bound", "camera0_yaw_bound_deg",
+                "convergence_update"):
+        assert np.isnan(s[key]), key
+    b = compute_bound(rec)
+    sb = score(rec, est, b)
+    assert sb["robot_ate_over_bound"] == pytest.approx(s["robot_ate_m"] / b.robot_ate_m)
+    assert sb["camera1_trans_err_over_bound"] == pytest.approx(
+        s["camera1_trans_err_m"] / b.camera_trans_m[1])
+    assert sb["camera_yaw_err_aligned_over_bound"] > 1.0
+    # Cameras at their priors never reach twice the bound.
+    assert np.isnan(sb["convergence_update"])
+    assert sb["ms_per_update"] > 0 and sb["realtime_factor"] > 0
+
+
+def test_score_without_truth_is_nan_not_wrong() -> None:
+    from dataclasses import replace
+
+    from estimators.dead_reckoning import DeadReckoningEstimator
+    from eval.score import score
+
+    rec = _tiny_recording()
+    est = DeadReckoningEstimator().run(rec, np.random.default_rng(0))
+    s = score(replace(rec, ground_truth=None), est)
+    assert np.isnan(s["robot_ate_m"]) and np.isnan(s["camera_trans_err_m"])
+    assert np.isnan(s["nees_robot"])
+    assert np.isfinite(s["ms_per_update"])
+
+
+def test_convergence_of_a_synthetic_estimate() -> None:
+    from estimators.base import Estimate
+    from eval.bound import compute_bound
+    from eval.score import ScoreError, score
+
+    rec = _tiny_recording()
+    truth = rec.ground_truth
+    t = rec.n_frames
+    decay = np.exp(-np.arange(t) / 8.0)[:, None, None]
+    cams = truth.cameras[None] + decay * np.array([0.4, -0.3, 0.2])
+    est = Estimate(timestamps=rec.timestamps, robot=np.array(truth.robot),
+                   update_seconds=np.full(t, 1e-3), cameras=cams)
+    b = compute_bound(rec)
+    s = score(rec, est, b)
+    assert s["robot_ate_m"] == 0.0
+    trans, yaw = cm.errors_over_time(cams, truth.cameras)
+    expected = cm.convergence_update(np.concatenate([trans, yaw], axis=1),
+                                     np.r_[2 * b.camera_trans_m, 2 * b.camera_yaw_deg])
+    assert expected is not None and s["convergence_update"] == expected
+    assert s["convergence_time_s"] == pytest.approx(rec.timestamps[expected] - rec.timestamps[0])
+    s_abs = score(rec, est, None, convergence_trans_m=0.01, convergence_yaw_deg=0.5)
+    k_abs = cm.convergence_update(np.concatenate([trans, yaw], axis=1),
+                                  np.r_[np.full(2, 0.01), np.full(2, 0.5)])
+    assert s_abs["convergence_update"] == k_abs
+    assert np.isfinite(s["convergence_update_aligned"])
+    assert s["realtime_factor"] == pytest.approx((rec.timestamps[-1] - rec.timestamps[0]) / (t * 1e-3))
+    with pytest.raises(ScoreError, match="cameras"):
+        score(rec, Estimate(timestamps=rec.timestamps, robot=np.array(truth.robot),
+                            update_seconds=np.zeros(t), cameras=cams[:, :1]))
+
+
+def test_single_camera_scores_nan_aligned() -> None:
+    from datasets.scenario import load_scenario
+    from datasets.simulator import simulate
+    from estimators.dead_reckoning import DeadReckoningEstimator
+    from eval.bound import compute_bound
+    from eval.score import score
+
+    sc = load_scenario("tiny-2cam")
+    from dataclasses import replace
+
+    one = replace(sc, cameras=replace(sc.cameras, mounts=sc.cameras.mounts[:1]))
+    rec = simulate(one, seed=0)
+    est = DeadReckoningEstimator().run(rec, np.random.default_rng(0))
+    s = score(rec, est, compute_bound(rec))
+    assert np.isfinite(s["camera0_trans_err_m"]) and np.isfinite(s["camera0_trans_err_over_bound"])
+    assert np.isnan(s["camera0_trans_err_aligned_m"]) and np.isnan(s["camera_yaw_bound_aligned_deg"])
+
+
+def test_aggregate_rmse_over_seeds_and_ratio() -> None:
+    from eval.score import aggregate
+
+    rows = [
+        {"camera0_trans_err_m": 0.3, "camera0_trans_bound_m": 0.1,
+         "camera0_trans_err_over_bound": 3.0, "robot_ate_m": 1.0},
+        {"camera0_trans_err_m": 0.4, "camera0_trans_bound_m": 0.1,
+         "camera0_trans_err_over_bound": 4.0, "robot_ate_m": float("nan")},
+    ]
+    a = aggregate(rows)
+    assert a["n_runs"] == 2
+    assert a["camera0_trans_err_rms_m"] == pytest.approx(np.sqrt((0.09 + 0.16) / 2))
+    assert a["camera0_trans_err_rms_over_bound"] == pytest.approx(np.sqrt(0.125) / 0.1)
+    assert a["robot_ate_m_mean"] == 1.0
+    assert "robot_ate_rms_m" not in a  # no bound in these rows

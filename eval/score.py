@@ -1,0 +1,364 @@
+"""Score one run: a flat ``dict[str, float]`` of named metrics, and the multi-seed summary.
+
+Every metric is a float; a metric that does not apply (no ground truth, no covariance, no
+bound, a single camera for an aligned error) is NaN, never a stand-in number. Errors are taken
+at the final update unless said otherwise; "aligned" means after the best-fit SE(2) transform
+(:mod:`eval.trajectory` for the robot over all its positions, :mod:`eval.cameras` over all
+cameras' or beacons' positions). Bounds come from :mod:`eval.bound` (Cramér-Rao, at the truth).
+
+Robot (needs the ground-truth trajectory)
+    ``robot_ate_m`` position RMSE over all frames (m); ``robot_ate_aligned_m`` the same after
+    SE(2) alignment; ``robot_heading_rmse_deg`` / ``robot_heading_rmse_aligned_deg`` heading
+    RMSE (deg); ``robot_final_err_m`` position error at the last frame (m).
+    Bounds: ``robot_ate_bound_m`` = sqrt(mean_k trace(smoothing cov_k[:2, :2])),
+    ``robot_ate_bound_aligned_m`` (gauge-projected), ``robot_heading_bound_deg``,
+    ``robot_ate_filter_bound_m`` (from the filtering covariance, frames 0..k for pose k).
+    Ratios: ``robot_ate_over_bound``, ``robot_ate_aligned_over_bound``,
+    ``robot_heading_rmse_over_bound``, ``robot_ate_over_filter_bound``.
+
+Cameras (need ground-truth cameras and camera estimates), for camera k = 0..n-1
+    ``camera{k}_trans_err_m`` final translation error (m), ``camera{k}_yaw_err_deg`` final
+    yaw error (deg), ``camera{k}_trans_err_aligned_m``, ``camera{k}_yaw_err_aligned_deg``.
+    Overall ``camera_trans_err_m``, ``camera_yaw_err_deg``, ``camera_trans_err_aligned_m``,
+    ``camera_yaw_err_aligned_deg``: RMS over the cameras.
+    Bounds: ``camera{k}_trans_bound_m`` = sqrt(var_x + var_y), ``camera{k}_yaw_bound_deg``,
+    their ``_aligned`` versions (``camera{k}_trans_bound_aligned_m`` ...), and overall
+    ``camera_trans_bound_m`` etc. as RMS over the cameras.
+    Ratios: every error key with its unit replaced by ``_over_bound``, e.g.
+    ``camera1_yaw_err_aligned_over_bound``, ``camera_trans_err_over_bound``.
+    Convergence: ``convergence_update`` the first update after which every camera's
+    translation and yaw errors stay at or below their thresholds (default twice the camera's
+    final absolute bound; absolute thresholds can be passed), NaN if never;
+    ``convergence_time_s`` the same as time since the first frame (s);
+    ``convergence_update_aligned`` with aligned errors against twice the aligned bounds.
+
+Beacons (need ground-truth beacons and beacon estimates), for beacon k
+    ``beacon{k}_trans_err_m``, ``beacon{k}_trans_err_aligned_m``, overall
+    ``beacon_trans_err_m`` / ``beacon_trans_err_aligned_m`` (RMS); bounds
+    ``beacon{k}_trans_bound_m``, ``beacon{k}_trans_bound_aligned_m``, ``beacon_trans_bound_m``
+    ...; ratios ``..._over_bound`` as for cameras.
+Range calibration (needs its ground truth), for group g
+    ``calibration{g}_scale_err`` (unitless), ``calibration{g}_offset_err_m``, with bounds
+    ``calibration{g}_scale_bound``, ``calibration{g}_offset_bound_m`` and ratios.
+
+Consistency (needs the estimator's covariances)
+    ``nees_robot`` mean over frames of the robot pose NEES (3 for a consistent estimator);
+    ``nees_cameras`` mean over cameras of the final camera NEES (3); ``nees_beacons`` (2).
+
+Timing
+    ``ms_per_update`` median wall time of one update (ms); ``realtime_factor`` recording
+    duration (last minus first timestamp) / total update wall time.
+
+:func:`aggregate` summarizes several runs (seeds) of the same estimator and source.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from eval import cameras as cm
+from eval import consistency as cs
+from eval import trajectory as tr
+
+if TYPE_CHECKING:
+    from datasets.recording import Recording
+    from estimators.base import Estimate
+    from eval.bound import CramerRaoBound
+
+FloatArray = NDArray[np.float64]
+NAN = float("nan")
+
+#: Unit suffixes of metric names; an error key ``<base><unit>`` has bound ``<base with _err ->
+#: _bound><unit>`` and ratio ``<base>_over_bound``.
+_UNITS = ("_m", "_deg", "")
+
+
+class ScoreError(ValueError):
+    """An estimate that does not fit the recording it is scored against."""
+
+
+def _rms(values: Iterable[float]) -> float:
+    v = np.asarray(list(values), dtype=float)
+    return float(np.sqrt(np.mean(v**2))) if v.size else NAN
+
+
+def _ratio(num: float, den: float) -> float:
+    if not (math.isfinite(num) and math.isfinite(den)) or den <= 0:
+        return NAN
+    return num / den
+
+
+def _split_unit(key: str) -> tuple[str, str]:
+    for unit in ("_m", "_deg"):
+        if key.endswith(unit):
+            return key[: -len(unit)], unit
+    return key, ""
+
+
+def bound_key(error_key: str) -> str:
+    """Name of the bound belonging to an error metric, e.g. ``camera0_trans_bound_m``."""
+    base, unit = _split_unit(error_key)
+    if base.startswith("robot_heading_rmse"):
+        return "robot_heading_bound" + base[len("robot_heading_rmse"):] + unit
+    if base.startswith("robot_ate"):
+        return "robot_ate_bound" + base[len("robot_ate"):] + unit
+    return base.replace("_err", "_bound") + unit
+
+
+def ratio_key(error_key: str) -> str:
+    """Name of the error / bound ratio of an error metric, e.g. ``camera0_trans_err_over_bound``."""
+    return _split_unit(error_key)[0] + "_over_bound"
+
+
+def _check_estimate(recording: Recording, estimate: Estimate) -> None:
+    t = recording.n_frames
+    if np.asarray(estimate.robot).shape != (t, 3):
+        raise ScoreError(f"estimate robot has shape {np.asarray(estimate.robot).shape}, "
+                         f"the recording needs ({t}, 3)")
+    if estimate.cameras is not None and np.asarray(estimate.cameras).shape != (
+            t, recording.n_cameras, 3):
+        raise ScoreError(f"estimate cameras have shape {np.asarray(estimate.cameras).shape}, "
+                         f"the recording needs ({t}, {recording.n_cameras}, 3)")
+    if estimate.beacons is not None and np.asarray(estimate.beacons).shape != (
+            t, recording.n_beacons, 2):
+        raise ScoreError(f"estimate beacons have shape {np.asarray(estimate.beacons).shape}, "
+                         f"the recording needs ({t}, {recording.n_beacons}, 2)")
+
+
+def score(
+    recording: Recording,
+    estimate: Estimate,
+    bound: CramerRaoBound | None = None,
+    convergence_factor: float = 2.0,
+    convergence_trans_m: float | None = None,
+    convergence_yaw_deg: float | None = None,
+) -> dict[str, float]:
+    """All metrics of one run (see the module docstring for every name, unit and definition).
+
+    convergence_factor: threshold as a multiple of each camera's final bound;
+    convergence_trans_m / convergence_yaw_deg: absolute thresholds that replace it.
+    """
+    if not (math.isfinite(convergence_factor) and convergence_factor > 0):
+        raise ScoreError("convergence_factor must be positive")
+    _check_estimate(recording, estimate)
+    out: dict[str, float] = {}
+    gt = recording.ground_truth
+    out.update(_robot_metrics(estimate, gt.robot if gt is not None else None, bound))
+    out.update(_camera_metrics(recording, estimate, gt.cameras if gt is not None else None, bound,
+                               convergence_factor, convergence_trans_m, convergence_yaw_deg))
+    out.update(_beacon_metrics(recording, estimate, gt.beacons if gt is not None else None, bound))
+    out.update(_calibration_metrics(recording, estimate,
+                                    gt.range_calibration if gt is not None else None, bound))
+    out.update(_timing(recording, estimate))
+    return out
+
+
+def _robot_metrics(estimate: Estimate, truth: FloatArray | None,
+                   bound: CramerRaoBound | None) -> dict[str, float]:
+    keys = ("robot_ate_m", "robot_ate_aligned_m", "robot_heading_rmse_deg",
+            "robot_heading_rmse_aligned_deg")
+    out = dict.fromkeys(keys, NAN)
+    out["robot_final_err_m"] = NAN
+    out["nees_robot"] = NAN
+    est = np.asarray(estimate.robot, dtype=float)
+    if truth is not None and np.all(np.isfinite(est)):
+        out["robot_ate_m"] = tr.ate(est, truth)
+        out["robot_ate_aligned_m"] = tr.ate(est, truth, aligned=True)
+        out["robot_heading_rmse_deg"] = math.degrees(tr.heading_rmse(est, truth))
+        out["robot_heading_rmse_aligned_deg"] = math.degrees(tr.heading_rmse(est, truth, True))
+        out["robot_final_err_m"] = float(np.hypot(*(est[-1, :2] - truth[-1, :2])))
+        out["nees_robot"] = cs.mean_nees(cs.robot_nees(est, estimate.robot_cov, truth))
+    bounds = {"robot_ate_bound_m": NAN, "robot_ate_bound_aligned_m": NAN,
+              "robot_heading_bound_deg": NAN, "robot_ate_filter_bound_m": NAN}
+    if bound is not None:
+        bounds["robot_ate_bound_m"] = bound.robot_ate_m
+        bounds["robot_ate_bound_aligned_m"] = bound.robot_ate_aligned_m
+        bounds["robot_heading_bound_deg"] = math.degrees(bound.robot_heading_rad)
+        f = bound.robot_filter_cov
+        bounds["robot_ate_filter_bound_m"] = float(np.sqrt(np.mean(f[:, 0, 0] + f[:, 1, 1])))
+    out.update(bounds)
+    for key in ("robot_ate_m", "robot_ate_aligned_m", "robot_heading_rmse_deg"):
+        out[ratio_key(key)] = _ratio(out[key], bounds[bound_key(key)])
+    out["robot_ate_over_filter_bound"] = _ratio(out["robot_ate_m"],
+                                                bounds["robot_ate_filter_bound_m"])
+    return out
+
+
+def _camera_metrics(
+    recording: Recording, estimate: Estimate, truth: FloatArray | None,
+    bound: CramerRaoBound | None, factor: float, abs_trans: float | None,
+    abs_yaw: float | None,
+) -> dict[str, float]:
+    n = recording.n_cameras
+    kinds = ("trans_err_m", "yaw_err_deg", "trans_err_aligned_m", "yaw_err_aligned_deg")
+    err: dict[str, FloatArray] = {k: np.full(n, np.nan) for k in kinds}
+    out: dict[str, float] = {"nees_cameras": NAN, "convergence_update": NAN,
+                             "convergence_time_s": NAN, "convergence_update_aligned": NAN}
+    cams = None if estimate.cameras is None else np.asarray(estimate.cameras, dtype=float)
+    usable = n > 0 and truth is not None and cams is not None and bool(np.all(np.isfinite(cams)))
+    if usable:
+        assert cams is not None and truth is not None
+        e = cm.camera_errors(cams[-1], truth)
+        err = {"trans_err_m": e.trans_m, "yaw_err_deg": e.yaw_deg,
+               "trans_err_aligned_m": e.trans_aligned_m, "yaw_err_aligned_deg": e.yaw_aligned_deg}
+        cov = None if estimate.cameras_cov is None else np.asarray(estimate.cameras_cov)[-1]
+        out["nees_cameras"] = cs.mean_nees(cs.camera_nees(cams[-1], cov, truth))
+    bnd: dict[str, FloatArray] = {k: np.full(n, np.nan) for k in kinds}
+    if bound is not None and n:
+        bnd = {"trans_err_m": bound.camera_trans_m, "yaw_err_deg": bound.camera_yaw_deg,
+               "trans_err_aligned_m": bound.camera_trans_aligned_m,
+               "yaw_err_aligned_deg": bound.camera_yaw_aligned_deg}
+    for kind in kinds:
+        for k in range(n):
+            key = f"camera{k}_{kind}"
+            out[key] = float(err[kind][k])
+            out[bound_key(key)] = float(bnd[kind][k])
+            out[ratio_key(key)] = _ratio(out[key], out[bound_key(key)])
+        key = f"camera_{kind}"
+        out[key] = _rms(err[kind]) if n else NAN
+        out[bound_key(key)] = _rms(bnd[kind]) if n else NAN
+        out[ratio_key(key)] = _ratio(out[key], out[bound_key(key)])
+    if usable:
+        assert cams is not None and truth is not None
+        out.update(_convergence(recording, cams, truth, bound, factor, abs_trans, abs_yaw))
+    return out
+
+
+def _convergence(recording: Recording, cams: FloatArray, truth: FloatArray,
+                 bound: CramerRaoBound | None, factor: float, abs_trans: float | None,
+                 abs_yaw: float | None) -> dict[str, float]:
+    n = truth.shape[0]
+    out = {"convergence_update": NAN, "convergence_time_s": NAN,
+           "convergence_update_aligned": NAN}
+    trans, yaw = cm.errors_over_time(cams, truth)
+    assert yaw is not None
+    thr_t = (np.full(n, abs_trans) if abs_trans is not None
+             else factor * bound.camera_trans_m if bound is not None else None)
+    thr_y = (np.full(n, abs_yaw) if abs_yaw is not None
+             else factor * bound.camera_yaw_deg if bound is not None else None)
+    if thr_t is not None and thr_y is not None:
+        k = cm.convergence_update(np.concatenate([trans, yaw], axis=1), np.r_[thr_t, thr_y])
+        if k is not None:
+            out["convergence_update"] = float(k)
+            out["convergence_time_s"] = float(recording.timestamps[k] - recording.timestamps[0])
+    if bound is not None and n >= 2:
+        trans_a, yaw_a = cm.errors_over_time(cams, truth, aligned=True)
+        assert yaw_a is not None
+        k = cm.convergence_update(np.concatenate([trans_a, yaw_a], axis=1),
+                                  np.r_[factor * bound.camera_trans_aligned_m,
+                                        factor * bound.camera_yaw_aligned_deg])
+        if k is not None:
+            out["convergence_update_aligned"] = float(k)
+    return out
+
+
+def _beacon_metrics(recording: Recording, estimate: Estimate, truth: FloatArray | None,
+                    bound: CramerRaoBound | None) -> dict[str, float]:
+    m = recording.n_beacons
+    if m == 0:
+        return {}
+    kinds = ("trans_err_m", "trans_err_aligned_m")
+    err: dict[str, FloatArray] = {k: np.full(m, np.nan) for k in kinds}
+    out: dict[str, float] = {"nees_beacons": NAN}
+    est = None if estimate.beacons is None else np.asarray(estimate.beacons, dtype=float)
+    if truth is not None and est is not None and np.all(np.isfinite(est[-1])):
+        e = cm.beacon_errors(est[-1], truth)
+        err = {"trans_err_m": e.trans_m, "trans_err_aligned_m": e.trans_aligned_m}
+        cov = None if estimate.beacons_cov is None else np.asarray(estimate.beacons_cov)[-1]
+        out["nees_beacons"] = cs.mean_nees(cs.beacon_nees(est[-1], cov, truth))
+    bnd: dict[str, FloatArray] = {k: np.full(m, np.nan) for k in kinds}
+    if bound is not None:
+        bnd = {"trans_err_m": bound.beacon_trans_m,
+               "trans_err_aligned_m": bound.beacon_trans_aligned_m}
+    for kind in kinds:
+        for k in range(m):
+            key = f"beacon{k}_{kind}"
+            out[key] = float(err[kind][k])
+            out[bound_key(key)] = float(bnd[kind][k])
+            out[ratio_key(key)] = _ratio(out[key], out[bound_key(key)])
+        key = f"beacon_{kind}"
+        out[key] = _rms(err[kind])
+        out[bound_key(key)] = _rms(bnd[kind])
+        out[ratio_key(key)] = _ratio(out[key], out[bound_key(key)])
+    return out
+
+
+def _calibration_metrics(recording: Recording, estimate: Estimate, truth: FloatArray | None,
+                         bound: CramerRaoBound | None) -> dict[str, float]:
+    groups = recording.prior.range_calibration_mean.shape[0]
+    out: dict[str, float] = {}
+    est = (None if estimate.range_calibration is None
+           else np.asarray(estimate.range_calibration, dtype=float)[-1])
+    for g in range(groups):
+        for i, key in enumerate((f"calibration{g}_scale_err", f"calibration{g}_offset_err_m")):
+            value = NAN
+            if truth is not None and est is not None and est.shape[0] == groups:
+                value = float(abs(est[g, i] - truth[g, i]))
+            b = NAN
+            if bound is not None and bound.calibration_cov.shape[0] == groups:
+                b = float(np.sqrt(bound.calibration_cov[g, i, i]))
+            out[key] = value
+            out[bound_key(key)] = b
+            out[ratio_key(key)] = _ratio(value, b)
+    return out
+
+
+def _timing(recording: Recording, estimate: Estimate) -> dict[str, float]:
+    sec = np.asarray(estimate.update_seconds, dtype=float)
+    total = float(sec.sum())
+    duration = float(recording.timestamps[-1] - recording.timestamps[0])
+    return {"ms_per_update": float(1000.0 * np.median(sec)) if sec.size else NAN,
+            "realtime_factor": duration / total if total > 0 else NAN}
+
+
+# ----------------------------------------------------------------------------------------------
+# Several seeds
+# ----------------------------------------------------------------------------------------------
+
+
+def aggregate(rows: list[Mapping[str, float]]) -> dict[str, float]:
+    """Summary of several runs (e.g. seeds) of one estimator on one source.
+
+    For every metric key: ``<key>_mean`` and ``<key>_median`` over the runs where it is finite.
+    For every final error that has a bound (``<base><unit>`` with a ``<base>_over_bound`` ratio
+    in the rows): ``<base>_rms<unit>`` = sqrt(mean over runs of error^2) and
+    ``<base>_rms_over_bound`` = that / sqrt(mean over runs of bound^2) -- the "RMSE over the
+    seeds of the final error / bound" of the targets (the bound differs slightly between
+    seeds because the detection pattern does). Runs where either value is NaN are left out
+    of that pair. ``n_runs`` counts the rows.
+    """
+    out: dict[str, float] = {"n_runs": float(len(rows))}
+    keys: list[str] = []
+    for r in rows:
+        keys.extend(k for k in r if k not in keys)
+    for key in keys:
+        vals = np.array([_as_float(r.get(key)) for r in rows], dtype=float)
+        finite = vals[np.isfinite(vals)]
+        out[f"{key}_mean"] = float(finite.mean()) if finite.size else NAN
+        out[f"{key}_median"] = float(np.median(finite)) if finite.size else NAN
+    for key in keys:
+        base, unit = _split_unit(key)
+        if key.endswith("_over_bound") or ratio_key(key) not in keys or bound_key(key) == key:
+            continue
+        err = np.array([_as_float(r.get(key)) for r in rows], dtype=float)
+        bnd = np.array([_as_float(r.get(bound_key(key))) for r in rows], dtype=float)
+        ok = np.isfinite(err) & np.isfinite(bnd)
+        rms = float(np.sqrt(np.mean(err[ok] ** 2))) if ok.any() else NAN
+        rms_bound = float(np.sqrt(np.mean(bnd[ok] ** 2))) if ok.any() else NAN
+        out[f"{base}_rms{unit}"] = rms
+        out[f"{base}_rms_over_bound"] = _ratio(rms, rms_bound)
+    return out
+
+
+def _as_float(v: object) -> float:
+    if v is None:
+        return NAN
+    try:
+        return float(v)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return NAN
