@@ -233,8 +233,8 @@ def _key_dim(key: int) -> int:
     return 3 if chr(gtsam.Symbol(key).chr()) in "xc" else 2
 
 
-def _linearize(factor: gtsam.NonlinearFactor, values: gtsam.Values) -> _Linearized:
-    a, _ = factor.linearize(values).jacobian()
+def _blocks(factor: gtsam.GaussianFactor) -> _Linearized:
+    a, _ = factor.jacobian()
     keys = tuple(int(k) for k in factor.keys())
     blocks, col = [], 0
     for key in keys:
@@ -312,13 +312,23 @@ def compute_bound(recording: Recording) -> CramerRaoBound:
     n_frames, n, m = recording.n_frames, recording.n_cameras, recording.n_beacons
     n_groups = recording.prior.range_calibration_mean.shape[0]
 
-    priors = [_linearize(f, values) for f in gf.prior_factors(recording)]
-    per_frame = [[_linearize(f, values) for f in gf.frame_factors(recording, k)]
-                 for k in range(n_frames)]
+    # One nonlinear graph, linearized once: its Gaussian factors feed both gtsam.Marginals
+    # and the per-update recursion.
+    graph = gtsam.NonlinearFactorGraph()
+    sizes = []
+    for group in [gf.prior_factors(recording)] + [gf.frame_factors(recording, k)
+                                                   for k in range(n_frames)]:
+        for f in group:
+            graph.add(f)
+        sizes.append(len(group))
+    linear = graph.linearize(values)
+    lin_all = [_blocks(linear.at(i)) for i in range(linear.size())]
+    bounds_ = np.cumsum([0] + sizes)
+    priors = lin_all[bounds_[0]:bounds_[1]]
+    per_frame = [lin_all[bounds_[k + 1]:bounds_[k + 2]] for k in range(n_frames)]
 
     # -- smoothing bound from the whole graph -----------------------------------------------
-    graph = gf.build_graph(recording)
-    marginals = gtsam.Marginals(graph, values)
+    marginals = gtsam.Marginals(linear, values)
     robot_cov = np.stack([
         gf.tangent_cov_to_world(truth_robot[k], marginals.marginalCovariance(gf.robot_key(k)))
         for k in range(n_frames)])
@@ -467,9 +477,9 @@ def _aligned_ate_bound(recording: Recording, priors: list[_Linearized],
     for lin in priors + [f for frame in per_frame for f in frame]:
         r = lin.blocks[0].shape[0]
         for key, block in zip(lin.keys, lin.blocks, strict=True):
-            ii, jj = np.meshgrid(np.arange(r), np.arange(block.shape[1]), indexing="ij")
-            rows_i.append((row + ii).ravel())
-            cols_i.append((column(key) + jj).ravel())
+            d = block.shape[1]
+            rows_i.append(np.repeat(np.arange(row, row + r), d))
+            cols_i.append(np.tile(np.arange(column(key), column(key) + d), r))
             vals.append(block.ravel())
         row += r
     a = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows_i), np.concatenate(cols_i))),
@@ -486,7 +496,10 @@ def _aligned_ate_bound(recording: Recording, priors: list[_Linearized],
     for k in range(n_frames):
         t = gf.pose_tangent_to_world(float(truth_robot[k, 2]))[:2, :]  # (2, 3): d_world_xy / d_xi
         rhs[3 * k:3 * k + 3] = t.T @ g_world[k]
-    sol = splu(info).solve(rhs)
+    # Robot poses come in time order and sensors last, so the natural ordering of this
+    # block-tridiagonal-plus-arrow matrix has almost no fill-in; SPD needs no pivoting.
+    sol = splu(info, permc_spec="NATURAL", diag_pivot_thresh=0.0,
+               options={"SymmetricMode": True}).solve(rhs)
     gsg = rhs.T @ sol
     gtg = np.einsum("kij,kil->jl", g_world, g_world)
     explained = float(np.trace(np.linalg.solve(gtg, gsg)))
