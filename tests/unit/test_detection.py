@@ -218,3 +218,83 @@ def test_bias_model_validation(rendered):
                               np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)))
     with pytest.raises(DetectionError, match="too few"):
         CentroidBiasModel.fit([(recording, empty)], "height")
+
+
+# -- footage files and the command line ----------------------------------------------------
+
+
+def test_corrupt_video_gives_a_one_line_error(tmp_path, capsys):
+    from eval.cli import main
+
+    bad = tmp_path / "cam0.mp4"
+    bad.write_bytes(np.random.default_rng(0).bytes(20000))
+    assert main(["detect", str(bad), "--out", str(tmp_path / "d.csv")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and err.startswith("error: ") and "cam0.mp4" in err
+    assert main(["detect", str(tmp_path / "missing.avi"), "--out", str(tmp_path / "d.csv")]) == 2
+    (tmp_path / "empty").mkdir()
+    assert main(["detect", str(tmp_path / "empty"), "--fps", "5", "--out", str(tmp_path / "d.csv")]) == 2
+    assert "no images" in capsys.readouterr().err
+
+
+def test_footage_to_csv_to_recording(tmp_path):
+    from datasets.detection import (
+        detect_videos,
+        read_detections_csv,
+        read_odometry_csv,
+        recording_from_files,
+        simulated_frames,
+        write_detections_csv,
+    )
+    from datasets.recording import load_recording
+    from datasets.render import write_png_sequence
+    from eval.cli import main
+    from estimators.models import integrate_odometry
+
+    base = load_scenario("tiny-2cam")
+    scenario = dataclasses.replace(base, robot=dataclasses.replace(base.robot, duration=4.0))
+    recording = simulate(scenario, seed=2)
+    warm, run = simulated_frames(recording, scenario, np.random.default_rng(0), warmup_frames=1)
+    groups = list(warm) + list(run)
+    for k in range(2):
+        write_png_sequence(tmp_path / f"cam{k}", (g[k] for g in groups))
+    table = detect_videos([tmp_path / "cam0", tmp_path / "cam1"], fps=scenario.robot.rate)
+    assert table.n_cameras == 2 and table.camera.size == 2 * len(groups)
+    write_detections_csv(tmp_path / "det.csv", table)
+    back = read_detections_csv(tmp_path / "det.csv")
+    np.testing.assert_array_equal(back.detected, table.detected)
+    np.testing.assert_allclose(back.pixels[back.detected], table.pixels[table.detected], atol=1e-3)
+
+    # Odometry log: dead-reckoned poses at the frame times, the empty first frame included.
+    poses = integrate_odometry(recording.prior.robot_mean, recording.odometry)
+    t = np.concatenate([[-0.2], recording.timestamps]) + 0.2
+    rows = np.vstack([poses[:1], poses])
+    odo = tmp_path / "odo.csv"
+    odo.write_text("time_s,x_m,y_m,yaw_rad\n" + "\n".join(
+        f"{a:.3f},{b:.6f},{c:.6f},{d:.6f}" for a, (b, c, d) in zip(t, rows, strict=True)))
+    times, odo_poses = read_odometry_csv(odo)
+    rec = recording_from_files(back, times, odo_poses, scenario)
+    assert rec.n_frames == len(groups) and rec.n_cameras == 2
+    np.testing.assert_allclose(rec.odometry[2:], recording.odometry[1:], atol=1e-6)
+
+    # The same through the command line.
+    assert main(["detect", "--from-csv", str(tmp_path / "det.csv"), "--odometry", str(odo),
+                 "--rig", "tiny-2cam", "--recording", str(tmp_path / "rec")]) == 0
+    loaded = load_recording(tmp_path / "rec")
+    np.testing.assert_array_equal(loaded.cameras.detected, rec.cameras.detected)
+
+
+def test_bad_csv_files_are_refused(tmp_path):
+    from datasets.detection import read_detections_csv, read_odometry_csv
+
+    f = tmp_path / "d.csv"
+    f.write_text("camera,frame,time\n0,0,0.0\n")
+    with pytest.raises(DetectionError, match="header"):
+        read_detections_csv(f)
+    f.write_text("camera,frame,time_s,detected,u_px,v_px,area_px\n0,0,0.0,1,,,5\n")
+    with pytest.raises(DetectionError, match="finite"):
+        read_detections_csv(f)
+    o = tmp_path / "o.csv"
+    o.write_text("time_s,x_m,y_m,yaw_rad\n0,0,0,0\n0,1,0,0\n")
+    with pytest.raises(DetectionError, match="increasing"):
+        read_odometry_csv(o)

@@ -1,0 +1,169 @@
+"""``slac detect``: MOG2 robot detection on footage, and recordings built from it.
+
+- ``slac detect VIDEO... --out det.csv``: one video file (anything OpenCV reads) or folder of
+  images per camera, in camera order, -> a detections CSV.
+- ``--odometry odo.csv --rig rig.toml --recording DIR`` (with VIDEO... or ``--from-csv``): also
+  build a recording directory any estimator runs on.
+- ``--simulate SCENARIO --seed S --recording DIR``: a simulated run whose detections come from
+  rendered frames (``--frames DIR`` also writes each camera's video).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from datasets.detection import (
+    DetectionError,
+    DetectorConfig,
+    detect_streams,
+    detect_videos,
+    read_detections_csv,
+    read_odometry_csv,
+    recording_from_files,
+    simulated_frames,
+    with_detections,
+    write_detections_csv,
+)
+from datasets.recording import save_recording
+from datasets.render import Image, RenderConfig
+from datasets.scenario import load_scenario
+from datasets.simulator import simulate
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        "detect", help="detect the robot in camera footage (MOG2) -> detections CSV / recording",
+        description="Run MOG2 background subtraction and blob centroids on each camera's video "
+                    "(one VIDEO per camera, in order; a video file or a folder of images) and "
+                    "write a detections CSV; optionally build a recording from it and an "
+                    "odometry CSV, or render a simulated scenario and detect on its frames.")
+    p.add_argument("videos", nargs="*", metavar="VIDEO", help="video file or image folder per camera")
+    p.add_argument("--out", help="detections CSV to write")
+    p.add_argument("--fps", type=float, default=None,
+                   help="frame rate (Hz); default: the video's own (required for image folders)")
+    p.add_argument("--from-csv", help="use this detections CSV instead of running on videos")
+    p.add_argument("--odometry", help="odometry CSV (time_s,x_m,y_m,yaw_rad) for --recording")
+    p.add_argument("--rig", help="scenario TOML (or built-in name) describing the cameras: "
+                                 "intrinsics, hand-measured mounts, priors, odometry noise")
+    p.add_argument("--start", help="robot start pose X,Y,YAW_DEG in the world frame "
+                                   "(default: the odometry's pose at the first frame)")
+    p.add_argument("--recording", help="recording directory to write")
+    p.add_argument("--simulate", metavar="SCENARIO",
+                   help="render this scenario's run and detect on the rendered frames")
+    p.add_argument("--seed", type=int, default=0, help="seed of --simulate (default 0)")
+    p.add_argument("--frames", help="with --simulate: write cam<k>.avi videos into this folder")
+    p.add_argument("--warmup", type=int, default=20,
+                   help="with --simulate: empty-room frames shown before the run (default 20)")
+    p.add_argument("--no-prime", action="store_true",
+                   help="do not reset the background model to each video's first frame")
+    g = p.add_argument_group("detector")
+    d = DetectorConfig()
+    g.add_argument("--history", type=int, default=d.history, help=f"MOG2 history (default {d.history})")
+    g.add_argument("--var-threshold", type=float, default=d.var_threshold,
+                   help=f"MOG2 varThreshold (default {d.var_threshold})")
+    g.add_argument("--no-shadows", action="store_true", help="disable MOG2 shadow detection")
+    g.add_argument("--learning-rate", type=float, default=d.learning_rate,
+                   help="MOG2 learning rate per frame (-1 automatic, default)")
+    g.add_argument("--blob", choices=("all", "largest"), default=d.blob,
+                   help="centroid of all foreground pixels (paper, default) or the largest blob")
+    g.add_argument("--min-area", type=int, default=d.min_area, help=f"px (default {d.min_area})")
+    g.add_argument("--max-area", type=int, default=d.max_area, help=f"px (default {d.max_area})")
+    g.add_argument("--opening", type=int, default=d.opening, help=f"px (default {d.opening})")
+    g.add_argument("--closing", type=int, default=d.closing, help=f"px (default {d.closing})")
+    g.add_argument("--keep-cut", action="store_true",
+                   help="accept blobs that touch the image border")
+    g.add_argument("--grayscale", action="store_true", help="model grey levels, not colour")
+    p.set_defaults(func=run)
+
+
+def detector_config(args: argparse.Namespace) -> DetectorConfig:
+    return DetectorConfig(
+        history=args.history, var_threshold=args.var_threshold, detect_shadows=not args.no_shadows,
+        learning_rate=args.learning_rate, opening=args.opening, closing=args.closing,
+        blob=args.blob, min_area=args.min_area, max_area=args.max_area,
+        reject_cut=not args.keep_cut, grayscale=args.grayscale)
+
+
+def _start_pose(text: str | None) -> np.ndarray | None:
+    if text is None:
+        return None
+    try:
+        x, y, yaw = (float(v) for v in text.split(","))
+    except ValueError:
+        raise DetectionError(f"--start must be X,Y,YAW_DEG, got {text!r}") from None
+    return np.array([x, y, math.radians(yaw)])
+
+
+def run(args: argparse.Namespace) -> int:
+    config = detector_config(args)
+    if args.simulate:
+        return _run_simulated(args, config)
+    if args.from_csv and args.videos:
+        raise DetectionError("give either VIDEO files or --from-csv, not both")
+    if args.from_csv:
+        table = read_detections_csv(args.from_csv)
+    elif args.videos:
+        if not args.out:
+            raise DetectionError("--out FILE is required when detecting on videos")
+        table = detect_videos(args.videos, config, fps=args.fps, prime=not args.no_prime)
+        write_detections_csv(args.out, table)
+        n = int(table.detected.sum())
+        print(f"wrote {args.out}: {table.camera.size} frames over {table.n_cameras} camera(s), "
+              f"{n} detections")
+    else:
+        raise DetectionError("nothing to do: give VIDEO files, --from-csv or --simulate")
+    if args.recording:
+        if not (args.odometry and args.rig):
+            raise DetectionError("--recording needs --odometry FILE and --rig SCENARIO")
+        times, poses = read_odometry_csv(args.odometry)
+        rig = load_scenario(args.rig)
+        name = Path(args.from_csv or args.videos[0]).stem
+        rec = recording_from_files(table, times, poses, rig, start=_start_pose(args.start), name=name)
+        out = save_recording(rec, args.recording)
+        print(f"wrote {out}: {rec.n_frames} frames, {rec.n_cameras} cameras")
+    elif args.odometry or args.rig:
+        raise DetectionError("--odometry and --rig only make sense with --recording DIR")
+    return 0
+
+
+def _run_simulated(args: argparse.Namespace, config: DetectorConfig) -> int:
+    if args.videos or args.from_csv:
+        raise DetectionError("--simulate renders its own frames: give no VIDEO or --from-csv")
+    if not args.recording:
+        raise DetectionError("--simulate needs --recording DIR")
+    scenario = load_scenario(args.simulate)
+    recording = simulate(scenario, args.seed)
+    rng = np.random.default_rng(np.random.SeedSequence([args.seed, 0x1A6E]))
+    warm, stream = simulated_frames(recording, scenario, rng, RenderConfig.from_scenario(scenario),
+                                    args.warmup)
+    writers: list = []
+    if args.frames:
+        import cv2
+
+        folder = Path(args.frames)
+        folder.mkdir(parents=True, exist_ok=True)
+        fourcc = cv2.VideoWriter.fourcc(*"MJPG")
+        size = (scenario.cameras.width, scenario.cameras.height)
+        writers = [cv2.VideoWriter(str(folder / f"cam{k}.avi"), fourcc, scenario.robot.rate, size)
+                   for k in range(recording.n_cameras)]
+
+    def tee(frames: Iterator[tuple[Image, ...]]) -> Iterator[tuple[Image, ...]]:
+        for group in frames:
+            for w, f in zip(writers, group, strict=False):
+                w.write(f)
+            yield group
+
+    try:
+        track = detect_streams(tee(stream), recording.n_cameras, config, warmup=warm)
+    finally:
+        for w in writers:
+            w.release()
+    out = save_recording(with_detections(recording, track), args.recording)
+    print(f"wrote {out}: {recording.n_frames} frames, {recording.n_cameras} cameras, "
+          f"{int(track.detected.sum())} image-derived detections")
+    return 0
