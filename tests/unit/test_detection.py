@@ -248,8 +248,8 @@ def test_footage_to_csv_to_recording(tmp_path):
     )
     from datasets.recording import load_recording
     from datasets.render import write_png_sequence
-    from eval.cli import main
     from estimators.models import integrate_odometry
+    from eval.cli import main
 
     base = load_scenario("tiny-2cam")
     scenario = dataclasses.replace(base, robot=dataclasses.replace(base.robot, duration=4.0))
