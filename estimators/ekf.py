@@ -273,11 +273,13 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
         x0 = self.x.copy()
         P0 = self.P
         xi = x0.copy()
-        H = K = S = np.zeros((0, 0))
+        H: FloatArray = np.zeros((0, 0))
+        K: FloatArray = H
+        S: FloatArray = H
         for _ in range(self.config.iterations):
             H = self.measurement_jacobian(xi, meas)
             S = H @ P0 @ H.T + meas.R
-            K = np.linalg.solve(S, H @ P0).T
+            K = np.asarray(np.linalg.solve(S, H @ P0).T, dtype=float)
             innovation = meas.z - self.measurement_function(xi, meas) - H @ self.state_difference(
                 x0, xi)
             x_next = x0 + K @ innovation

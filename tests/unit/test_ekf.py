@@ -5,17 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from datasets.recording import GroundTruth, Prior, RangeMeasurements, Recording
+from datasets.recording import Recording
 from datasets.scenario import load_scenario
 from datasets.simulator import simulate
 from estimators.base import ConfigError
 from estimators.ekf import EKFConfig, SLACExtendedKalmanFilter, SLACKalmanFilter, initial_state
-from estimators.models import (
-    OdometryNoise,
-    predict_range,
-    relative_increments,
-    wrap_angle,
-)
+from estimators.models import wrap_angle
 
 
 @pytest.fixture(scope="module")
@@ -137,38 +132,17 @@ def test_gate_rejects_an_outlier(tiny: Recording) -> None:
     assert gated.diagnostics["measurements_used"][k] < clean.diagnostics["measurements_used"][k]
 
 
-def _range_recording(seed: int) -> Recording:
-    """Robot driving a loop among four beacons, one shared range scale/offset unknown."""
-    rng = np.random.default_rng(seed)
-    t = np.arange(300) * 0.2
-    truth = np.column_stack([4 + 3 * np.cos(0.1 * t), 3 + 2 * np.sin(0.1 * t),
-                             wrap_angle(0.1 * t + np.pi / 2)])
-    noise = OdometryNoise(trans_per_m=0.02, rot_per_rad=0.02, rot_per_m=0.01)
-    u = relative_increments(truth)
-    u[1:] += rng.normal(0, 0.002, (299, 3))
-    beacons = np.array([[0.0, 0.0], [8.0, 0.0], [8.0, 6.0], [0.0, 6.0]])
-    cal = np.array([1.05, 0.1])
-    frames = np.repeat(np.arange(0, 300, 2), 2)
-    which = rng.integers(0, 4, frames.shape[0])
-    value = predict_range(truth[frames], beacons[which], cal) + rng.normal(0, 0.05, frames.shape)
-    ranges = RangeMeasurements(frame=frames, beacon=which, value=value, sigma=0.05,
-                               beacon_ids=("a", "b", "c", "d"))
-    prior = Prior(robot_mean=truth[0], robot_cov=np.diag([1e-4, 1e-4, 1e-4]),
-                  beacon_mean=beacons + rng.normal(0, 0.3, (4, 2)),
-                  beacon_cov=np.broadcast_to(np.eye(2) * 0.3**2, (4, 2, 2)).copy(),
-                  range_calibration_mean=np.array([[1.0, 0.0]]),
-                  range_calibration_cov=np.array([np.diag([0.1**2, 0.3**2])]))
-    return Recording(name="ranges", timestamps=t, odometry=u, odometry_noise=noise, prior=prior,
-                     ranges=ranges, ground_truth=GroundTruth(robot=truth, beacons=beacons,
-                                                             range_calibration=cal[None]))
+def range_recording() -> Recording:
+    """40 s of the beacons-4 scenario: four beacons surveyed to 1 m, ranges 5 % long."""
+    return simulate(load_scenario("beacons-4"), 1).window(0, 200)
 
 
 def test_ekf_estimates_beacons_and_range_scale() -> None:
-    rec = _range_recording(0)
+    rec = range_recording()
     est = SLACExtendedKalmanFilter(EKFConfig(iterations=3)).run(rec, np.random.default_rng(0))
     assert est.beacons is not None and est.range_calibration is not None
     assert rec.ground_truth is not None and rec.ground_truth.beacons is not None
     err0 = np.hypot(*(rec.prior.beacon_mean - rec.ground_truth.beacons).T)
     err = np.hypot(*(est.beacons[-1] - rec.ground_truth.beacons).T)
     assert err.max() < 0.5 * err0.max()
-    assert abs(est.range_calibration[-1, 0, 0] - 1.05) < 0.02
+    assert abs(est.range_calibration[-1, 0, 0] - 1.05) < 0.01

@@ -1,0 +1,123 @@
+"""The planar camera as GTSAM's built-in bearing-range factor, equivalent to the pixel factor.
+
+For a planar camera of known height (eq. 4-6) the pixel row v fixes the depth along the optical
+axis and the column u the lateral offset, so a detection ``(u, v)`` maps one-to-one to the
+robot's position in the camera's frame and hence to a bearing and a range from the camera to
+the robot. ``gtsam.BearingRangeFactorPose2`` on (camera ``Pose2``, robot ``Pose2``) then replaces
+the Python ``CustomFactor`` of :func:`estimators.gtsam_factors.pixel_factor`, with the pixel
+covariance propagated to bearing/range through the Jacobian of that map at the measured pixel.
+The two factors have the same minimum and agree to first order in the residual; the built-in
+one is evaluated in C++ and so avoids a Python callback per factor per linearization.
+
+Bearing is measured counter-clockwise from the camera's optical axis (rad), range in metres.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from datasets.recording import Recording
+from estimators.gtsam_factors import (
+    FactorGraphError,
+    beacon_key,
+    calibration_key,
+    camera_key,
+    noise_model,
+    range_factor,
+    robot_key,
+)
+from estimators.models import CameraIntrinsics, backproject
+
+FloatArray = NDArray[np.float64]
+
+
+def pixel_to_bearing_range(pixels: ArrayLike, intrinsics: CameraIntrinsics, height: float
+                           ) -> tuple[FloatArray, FloatArray]:
+    """Map detections ``(N, 2)`` px to ``(N, 2)`` [bearing rad, range m] in the camera frame.
+
+    Also returns the Jacobian ``(N, 2, 2)`` of [bearing, range] w.r.t. [u, v] (rad/px, m/px).
+    Pixels at or above the principal row (no finite depth) give NaN.
+    """
+    px = np.atleast_2d(np.asarray(pixels, dtype=float))
+    # Backprojecting through a camera at the origin gives the point in the camera's own frame:
+    # x forward along the optical axis, y to the left.
+    local, depth = backproject(px, np.zeros(3), intrinsics, height)
+    fwd, left = local[:, 0], local[:, 1]
+    rng = np.hypot(fwd, left)
+    bearing = np.arctan2(left, fwd)
+    f, s = intrinsics.f, intrinsics.skew
+    dv = px[:, 1] - intrinsics.cy
+    # depth = f h / dv; lateral (right) = ((u - cx) depth - s h) / f; left = -right.
+    d_depth_dv = -depth / dv
+    d_right_du = depth / f
+    d_right_dv = (px[:, 0] - intrinsics.cx) / f * d_depth_dv
+    del s  # skew only shifts the lateral offset: no effect on the derivatives
+    j_point = np.zeros((px.shape[0], 2, 2))  # rows [fwd, left], columns [u, v]
+    j_point[:, 0, 1] = d_depth_dv
+    j_point[:, 1, 0] = -d_right_du
+    j_point[:, 1, 1] = -d_right_dv
+    r2 = rng**2
+    j_br = np.zeros((px.shape[0], 2, 2))  # rows [bearing, range], columns [fwd, left]
+    j_br[:, 0, 0] = -left / r2
+    j_br[:, 0, 1] = fwd / r2
+    j_br[:, 1, 0] = fwd / rng
+    j_br[:, 1, 1] = left / rng
+    return np.column_stack([bearing, rng]), j_br @ j_point
+
+
+def bearing_range_factor(
+    robot: int,
+    camera: int,
+    measured: ArrayLike,
+    cov: ArrayLike,
+    intrinsics: CameraIntrinsics,
+    height: float,
+    robust: str | None = None,
+    robust_k: float | None = None,
+) -> gtsam.BearingRangeFactorPose2:
+    """Built-in factor on (camera ``Pose2``, robot ``Pose2``) equivalent to one pixel detection.
+
+    measured: ``(2,)`` px; cov: ``(2, 2)`` px^2, propagated to ``(2, 2)`` [rad, m] covariance.
+    Raises :class:`FactorGraphError` for a pixel at or above the principal row (no depth).
+    """
+    z = np.asarray(measured, dtype=float).reshape(1, 2)
+    if not np.all(np.isfinite(z)):
+        raise FactorGraphError("pixel measurement must be finite")
+    if z[0, 1] <= intrinsics.cy:
+        raise FactorGraphError(
+            f"pixel row {z[0, 1]:.1f} is not below the principal row {intrinsics.cy}: no depth")
+    br, jac = pixel_to_bearing_range(z, intrinsics, height)
+    c = jac[0] @ np.asarray(cov, dtype=float) @ jac[0].T
+    return gtsam.BearingRangeFactorPose2(int(camera), int(robot), gtsam.Rot2(float(br[0, 0])),
+                                         float(br[0, 1]), noise_model(c, robust, robust_k))
+
+
+def builtin_measurement_factors(recording: Recording, k: int, robust: str | None = None,
+                                robust_k: float | None = None) -> list[gtsam.NonlinearFactor]:
+    """Frame k's measurements as in :func:`estimators.gtsam_factors.measurement_factors`, with
+    every detection as a built-in bearing-range factor (ranges stay the shared range factor:
+    GTSAM has no built-in range factor with an unknown scale and offset).
+
+    Detections at or above the principal row carry no depth and are skipped.
+    """
+    out: list[gtsam.NonlinearFactor] = []
+    rig = recording.cameras
+    if rig is not None:
+        for j in (int(i) for i in np.flatnonzero(rig.detected[k])):
+            if rig.detections[k, j, 1] <= rig.intrinsics[j].cy:
+                continue
+            out.append(bearing_range_factor(robot_key(k), camera_key(j), rig.detections[k, j],
+                                            rig.pixel_cov[j], rig.intrinsics[j],
+                                            float(rig.heights[j]), robust, robust_k))
+    r = recording.ranges
+    if r is not None:
+        sl = r.at_frame(k)
+        for b, value in zip(r.beacon[sl].tolist(), r.value[sl].tolist(), strict=True):
+            cal = None
+            if r.calibration_groups:
+                cal = calibration_key(0 if r.calibration_groups == 1 else b)
+            out.append(range_factor(robot_key(k), beacon_key(b), value, r.sigma, cal, r.antenna,
+                                    robust, robust_k))
+    return out

@@ -1,0 +1,360 @@
+"""GTSAM factor-graph smoothers of the SLAC problem: a Levenberg-Marquardt batch and iSAM2.
+
+Both optimize the same graph (:mod:`estimators.gtsam_factors`): the recording's priors, one
+built-in ``BetweenFactorPose2`` per odometry increment with the motion model's noise, and one
+factor per measurement -- for a camera detection either the shared model's pixel
+``CustomFactor`` (``formulation="custom"``) or the equivalent built-in
+``BearingRangeFactorPose2`` (``formulation="builtin"``, :mod:`estimators.gtsam_builtin`), and
+for a range the shared range factor. ``robust`` wraps the measurement factors in a Huber, Cauchy
+or Tukey kernel for outlier detections.
+
+Initial values: the robot by dead reckoning from the prior start pose, cameras at their prior
+means, beacons (range data) from :func:`estimators.range_init.initialize_beacons` when the
+prior leaves them unknown; the priors in the graph stay the recording's, so nothing is counted
+twice. Covariances are GTSAM marginals converted from its body-frame tangent to additive world
+``[x, y, yaw]`` (:func:`estimators.gtsam_factors.tangent_cov_to_world`).
+
+``gtsam-batch`` returns the smoothed trajectory and the final calibration (repeated for every
+frame; its whole wall time is booked on the last frame). ``gtsam-isam2`` adds each frame's new
+factors and values only, and reports after every update the current robot pose and camera /
+beacon estimates with their marginal covariances, i.e. the online (filtered) estimate;
+its final smoothed trajectory is in ``diagnostics`` as ``smoothed_x`` / ``smoothed_y`` /
+``smoothed_yaw``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from datasets.recording import Recording
+from estimators.base import (
+    ConfigError,
+    Estimate,
+    Estimator,
+    EstimatorConfig,
+    Snapshot,
+    stack_snapshots,
+)
+from estimators.ekf import range_initial_guess
+from estimators.gtsam_builtin import builtin_measurement_factors
+from estimators.gtsam_factors import (
+    ROBUST_DEFAULT_K,
+    beacon_key,
+    calibration_key,
+    camera_key,
+    initial_values,
+    measurement_factors,
+    odometry_factor,
+    pose2,
+    pose_array,
+    prior_factors,
+    robot_key,
+    tangent_cov_to_world,
+)
+from estimators.models import motion_predict
+
+FloatArray = NDArray[np.float64]
+
+FORMULATIONS = ("custom", "builtin")
+ROBUST_KERNELS = ("none", *ROBUST_DEFAULT_K)
+
+
+@dataclass(frozen=True)
+class SmootherConfig(EstimatorConfig):
+    """Settings shared by both smoothers.
+
+    formulation: "custom" (pixel CustomFactor from the shared model) or "builtin"
+    (BearingRangeFactorPose2 with the pixel noise propagated). robust: "none", "huber",
+    "cauchy" or "tukey"; robust_k: kernel threshold in whitened units (0: the 95 %-efficiency
+    default). covariances: compute marginal covariances.
+    """
+
+    formulation: str = "custom"
+    robust: str = "none"
+    robust_k: float = 0.0
+    covariances: bool = True
+
+    def __post_init__(self) -> None:
+        if self.formulation not in FORMULATIONS:
+            raise ConfigError(f"formulation must be one of {', '.join(FORMULATIONS)}, "
+                              f"not {self.formulation!r}")
+        if self.robust not in ROBUST_KERNELS:
+            raise ConfigError(f"robust must be one of {', '.join(ROBUST_KERNELS)}, "
+                              f"not {self.robust!r}")
+        if not (np.isfinite(self.robust_k) and self.robust_k >= 0):
+            raise ConfigError("robust_k must be finite and non-negative (0 = default)")
+
+    @property
+    def kernel(self) -> str | None:
+        return None if self.robust == "none" else self.robust
+
+    @property
+    def kernel_k(self) -> float | None:
+        return None if self.robust_k == 0 else self.robust_k
+
+
+@dataclass(frozen=True)
+class BatchSmootherConfig(SmootherConfig):
+    """:class:`SmootherConfig` plus Levenberg-Marquardt's iteration limit and tolerances."""
+
+    max_iterations: int = 100
+    relative_tolerance: float = 1e-6
+    absolute_tolerance: float = 1e-6
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.max_iterations < 1:
+            raise ConfigError("max_iterations must be at least 1")
+        for name in ("relative_tolerance", "absolute_tolerance"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ConfigError(f"{name} must be positive")
+
+
+@dataclass(frozen=True)
+class Isam2SmootherConfig(SmootherConfig):
+    """:class:`SmootherConfig` plus iSAM2's relinearization settings.
+
+    relinearize_threshold: tangent-space change that triggers relinearizing a variable;
+    relinearize_skip: check for relinearization every this many updates; extra_iterations:
+    additional ``update()`` calls without new factors after each frame (0 = one per frame).
+    """
+
+    relinearize_threshold: float = 0.05
+    relinearize_skip: int = 1
+    extra_iterations: int = 0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not (np.isfinite(self.relinearize_threshold) and self.relinearize_threshold > 0):
+            raise ConfigError("relinearize_threshold must be positive")
+        if self.relinearize_skip < 1:
+            raise ConfigError("relinearize_skip must be at least 1")
+        if not 0 <= self.extra_iterations <= 20:
+            raise ConfigError("extra_iterations must be between 0 and 20")
+
+
+# ----------------------------------------------------------------------------------------------
+# Graph pieces shared by both smoothers
+# ----------------------------------------------------------------------------------------------
+
+
+def frame_factor_list(recording: Recording, k: int, config: SmootherConfig
+                      ) -> list[gtsam.NonlinearFactor]:
+    """Factors frame k adds (odometry into k for k >= 1, then its measurements)."""
+    out: list[gtsam.NonlinearFactor] = [odometry_factor(recording, k)] if k >= 1 else []
+    if config.formulation == "builtin":
+        out.extend(builtin_measurement_factors(recording, k, config.kernel, config.kernel_k))
+    else:
+        out.extend(measurement_factors(recording, k, config.kernel, config.kernel_k))
+    return out
+
+
+def smoother_graph(recording: Recording, config: SmootherConfig) -> gtsam.NonlinearFactorGraph:
+    """The whole recording's graph in the configured formulation."""
+    graph = gtsam.NonlinearFactorGraph()
+    for f in prior_factors(recording):
+        graph.add(f)
+    for k in range(recording.n_frames):
+        for f in frame_factor_list(recording, k, config):
+            graph.add(f)
+    return graph
+
+
+def smoother_initial_values(recording: Recording) -> gtsam.Values:
+    """Dead reckoning and prior means, with range-initialized beacons (see the module doc)."""
+    values = initial_values(recording, "prior")
+    guess = range_initial_guess(recording)
+    if guess is not None:
+        for j in range(recording.n_beacons):
+            values.update(beacon_key(j), np.array(guess[0][j], dtype=float))
+    return values
+
+
+def _calibration_keys(recording: Recording) -> list[int]:
+    return [calibration_key(g) for g in range(recording.prior.range_calibration_mean.shape[0])]
+
+
+def _sensor_arrays(recording: Recording, values: gtsam.Values
+                   ) -> tuple[FloatArray | None, FloatArray | None, FloatArray | None]:
+    cams = (np.array([pose_array(values.atPose2(camera_key(j)))
+                      for j in range(recording.n_cameras)]) if recording.n_cameras else None)
+    beacons = (np.array([values.atPoint2(beacon_key(j)) for j in range(recording.n_beacons)],
+                        dtype=float) if recording.n_beacons else None)
+    cal_keys = _calibration_keys(recording)
+    cal = (np.array([values.atPoint2(k) for k in cal_keys], dtype=float) if cal_keys else None)
+    return cams, beacons, cal
+
+
+def _pose_cov(marginal: FloatArray, pose: FloatArray) -> FloatArray:
+    return tangent_cov_to_world(pose, marginal)
+
+
+def _sensor_covariances(recording: Recording, marginals: gtsam.Marginals | gtsam.ISAM2,
+                        cams: FloatArray | None) -> tuple[FloatArray | None, FloatArray | None]:
+    cams_cov = beacons_cov = None
+    if cams is not None:
+        cams_cov = np.stack([_pose_cov(marginals.marginalCovariance(camera_key(j)), cams[j])
+                             for j in range(recording.n_cameras)])
+    if recording.n_beacons:
+        beacons_cov = np.stack([_symmetric(marginals.marginalCovariance(beacon_key(j)))
+                                for j in range(recording.n_beacons)])
+    return cams_cov, beacons_cov
+
+
+def _symmetric(c: FloatArray) -> FloatArray:
+    a = np.asarray(c, dtype=float)
+    return 0.5 * (a + a.T)
+
+
+# ----------------------------------------------------------------------------------------------
+# Batch
+# ----------------------------------------------------------------------------------------------
+
+
+class GtsamBatchSmoother(Estimator[BatchSmootherConfig]):
+    """Levenberg-Marquardt over the whole recording (registered as ``gtsam-batch``)."""
+
+    name = "gtsam-batch"
+    config_type = BatchSmootherConfig
+    uses = ("odometry", "cameras", "ranges")
+
+    def run(self, recording: Recording, rng: np.random.Generator) -> Estimate:
+        cfg = self.config
+        t0 = time.perf_counter()
+        graph = smoother_graph(recording, cfg)
+        values = smoother_initial_values(recording)
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(cfg.max_iterations)
+        params.setRelativeErrorTol(cfg.relative_tolerance)
+        params.setAbsoluteErrorTol(cfg.absolute_tolerance)
+        optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+        result = optimizer.optimize()
+        t_opt = time.perf_counter() - t0
+        n_frames = recording.n_frames
+        robot = np.array([pose_array(result.atPose2(robot_key(k))) for k in range(n_frames)])
+        cams, beacons, cal = _sensor_arrays(recording, result)
+        robot_cov = cams_cov = beacons_cov = None
+        if cfg.covariances:
+            marginals = gtsam.Marginals(graph, result)
+            robot_cov = np.stack([_pose_cov(marginals.marginalCovariance(robot_key(k)), robot[k])
+                                  for k in range(n_frames)])
+            cams_cov, beacons_cov = _sensor_covariances(recording, marginals, cams)
+        seconds = np.zeros(n_frames)
+        seconds[-1] = time.perf_counter() - t0
+
+        def tile(a: FloatArray | None) -> FloatArray | None:
+            return None if a is None else np.broadcast_to(a, (n_frames, *a.shape)).copy()
+
+        diagnostics = {
+            "lm_iterations": np.full(n_frames, float(optimizer.iterations())),
+            "final_error": np.full(n_frames, float(graph.error(result))),
+            "initial_error": np.full(n_frames, float(graph.error(values))),
+            "optimize_seconds": np.full(n_frames, t_opt),
+        }
+        return Estimate(timestamps=np.array(recording.timestamps), robot=robot,
+                        update_seconds=seconds, robot_cov=robot_cov, cameras=tile(cams),
+                        cameras_cov=tile(cams_cov), beacons=tile(beacons),
+                        beacons_cov=tile(beacons_cov), range_calibration=tile(cal),
+                        diagnostics=diagnostics)
+
+
+# ----------------------------------------------------------------------------------------------
+# iSAM2
+# ----------------------------------------------------------------------------------------------
+
+
+class Isam2Session:
+    """An incremental smoother over one recording: call :meth:`update` for k = 0, 1, 2, ...
+
+    Each update adds only frame k's factors (and, at k = 0, the priors) and frame k's new
+    values, runs one iSAM2 update (plus ``extra_iterations``) and returns the online
+    :class:`~estimators.base.Snapshot`.
+    """
+
+    def __init__(self, recording: Recording, config: Isam2SmootherConfig) -> None:
+        self.recording = recording
+        self.config = config
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(config.relinearize_threshold)
+        params.relinearizeSkip = config.relinearize_skip
+        self.isam = gtsam.ISAM2(params)
+        self._initial = smoother_initial_values(recording)
+        self._last_robot: FloatArray | None = None
+        self.next_frame = 0
+
+    def update(self, k: int) -> Snapshot:
+        """Add frame k (must be :attr:`next_frame`) and return the estimate after it."""
+        if k != self.next_frame:
+            raise ValueError(f"iSAM2 frames must be added in order: expected {self.next_frame}, "
+                             f"got {k}")
+        rec = self.recording
+        graph = gtsam.NonlinearFactorGraph()
+        values = gtsam.Values()
+        if k == 0:
+            for f in prior_factors(rec):
+                graph.add(f)
+            values.insert(robot_key(0), pose2(rec.prior.robot_mean))
+            for j in range(rec.n_cameras):
+                values.insert(camera_key(j), self._initial.atPose2(camera_key(j)))
+            for key in (*[beacon_key(j) for j in range(rec.n_beacons)], *_calibration_keys(rec)):
+                values.insert(key, self._initial.atPoint2(key))
+        else:
+            assert self._last_robot is not None
+            guess = motion_predict(self._last_robot[None], rec.odometry[k])[0]
+            values.insert(robot_key(k), pose2(guess))
+        for f in frame_factor_list(rec, k, self.config):
+            graph.add(f)
+        self.isam.update(graph, values)
+        for _ in range(self.config.extra_iterations):
+            self.isam.update()
+        self.next_frame = k + 1
+        estimate = self.isam.calculateEstimate()
+        robot = pose_array(estimate.atPose2(robot_key(k)))
+        self._last_robot = robot
+        cams, beacons, cal = _sensor_arrays(rec, estimate)
+        robot_cov = cams_cov = beacons_cov = None
+        if self.config.covariances:
+            robot_cov = _pose_cov(self.isam.marginalCovariance(robot_key(k)), robot)
+            cams_cov, beacons_cov = _sensor_covariances(rec, self.isam, cams)
+        return Snapshot(robot=robot, robot_cov=robot_cov, cameras=cams, cameras_cov=cams_cov,
+                        beacons=beacons, beacons_cov=beacons_cov, range_calibration=cal,
+                        diagnostics={"factors": float(graph.size())})
+
+    def smoothed_trajectory(self) -> FloatArray:
+        """``(K, 3)`` smoothed robot poses of the frames added so far."""
+        estimate = self.isam.calculateEstimate()
+        return np.array([pose_array(estimate.atPose2(robot_key(k)))
+                         for k in range(self.next_frame)])
+
+
+class GtsamIsam2Smoother(Estimator[Isam2SmootherConfig]):
+    """iSAM2, one update per frame with only the new factors (registered as ``gtsam-isam2``)."""
+
+    name = "gtsam-isam2"
+    config_type = Isam2SmootherConfig
+    uses = ("odometry", "cameras", "ranges")
+
+    def run(self, recording: Recording, rng: np.random.Generator) -> Estimate:
+        session = Isam2Session(recording, self.config)
+        snaps: list[Snapshot] = []
+        seconds = np.zeros(recording.n_frames)
+        for k in range(recording.n_frames):
+            t0 = time.perf_counter()
+            snaps.append(session.update(k))
+            seconds[k] = time.perf_counter() - t0
+        est = stack_snapshots(recording.timestamps, snaps, seconds)
+        smoothed = session.smoothed_trajectory()
+        diagnostics = dict(est.diagnostics)
+        diagnostics.update(smoothed_x=smoothed[:, 0], smoothed_y=smoothed[:, 1],
+                           smoothed_yaw=smoothed[:, 2])
+        return Estimate(timestamps=est.timestamps, robot=est.robot,
+                        update_seconds=est.update_seconds, robot_cov=est.robot_cov,
+                        cameras=est.cameras, cameras_cov=est.cameras_cov, beacons=est.beacons,
+                        beacons_cov=est.beacons_cov, range_calibration=est.range_calibration,
+                        diagnostics=diagnostics)
