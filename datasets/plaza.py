@@ -26,6 +26,10 @@ Facts about the files, verified when this loader was written, and what the loade
   start reproduces the ``DRp`` positions exactly.
 - Plaza2's ``DR`` is genuine odometry, consistent with ``DRp`` under midpoint integration
   (``dx = d cos(dphi / 2)``, ``dy = d sin(dphi / 2)``): its increments are used directly.
+- Plaza2's odometry turns by -0.145 rad (about -7 mrad/s) in the first 21 s, while the robot
+  stands still and the true heading does not change: a gyro bias. Nothing but the start pose
+  anchors the world frame's rotation in range-only SLAC, so estimates of Plaza2 come out rotated
+  by about that angle about the start, and their unaligned errors are metres, not decimetres.
 - Plaza2's ground-truth heading is offset by pi from the direction of travel (Plaza1's is not):
   pi is added to it.
 - The ranges are about 7 % too long (scale 1.07, the same for every beacon) with about 0.55 m

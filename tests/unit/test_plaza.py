@@ -166,3 +166,22 @@ def test_unknown_name_rejected(tmp_path):
     assert load_plaza("PLAZA2", tmp_path).n_frames == 4091
     with pytest.raises(RecordingError, match="plaza1 or plaza2"):
         load_plaza("plaza3", tmp_path)
+
+
+def test_gtsam_batch_on_a_plaza2_window(plaza2):
+    """Range-only SLAC on the first 60 s of Plaza2: beacons unknown, scale estimated."""
+    from estimators import registry
+    from eval.cameras import beacon_errors
+    from eval.trajectory import ate
+
+    rec = plaza2.window(0, 600)
+    est = registry.create("gtsam-batch", {"covariances": "false"}).run(
+        rec, np.random.default_rng(0))
+    truth = rec.ground_truth
+    # Bounds from the measured run (deterministic): aligned ATE 0.093 m, aligned beacon errors
+    # 0.03-0.08 m, scale 1.0694 against the truth fit 1.0696; unaligned ATE 4.96 m because
+    # the odometry turns 0.145 rad while the robot stands still before it drives off.
+    assert ate(est.robot, truth.robot, aligned=True) < 0.15
+    assert beacon_errors(est.beacons[-1], truth.beacons).trans_aligned_rms_m < 0.15
+    assert abs(est.range_calibration[-1, 0, 0] - truth.range_calibration[0, 0]) < 0.01
+    assert ate(est.robot, truth.robot) < 8.0
