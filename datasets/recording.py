@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from datasets.world import OccupancyGrid
 from estimators.models import CameraIntrinsics, OdometryNoise, StateLayout
 
 FORMAT_VERSION = 1
@@ -224,7 +225,8 @@ class Recording:
     """One run of the robot through an instrumented space. See the module docstring.
 
     timestamps: ``(T,)`` s, strictly increasing; odometry: ``(T, 3)`` increments in the robot
-    frame (m, m, rad), row 0 zero; odometry_noise: the noise model estimators should assume.
+    frame (m, m, rad), row 0 zero; odometry_noise: the noise model estimators should assume;
+    occupancy: the map of the environment (for map-based localization), if known.
     """
 
     name: str
@@ -237,6 +239,7 @@ class Recording:
     laser: LaserScans | None = None
     ground_truth: GroundTruth | None = None
     metadata: tuple[tuple[str, str], ...] = ()
+    occupancy: OccupancyGrid | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "timestamps", _frozen(self.timestamps))
@@ -368,6 +371,10 @@ def save_recording(rec: Recording, directory: str | Path) -> Path:
         meta["laser"] = {"max_range": rec.laser.max_range}
         arrays.update({"laser.angles": rec.laser.angles, "laser.ranges": rec.laser.ranges,
                        "laser.mount": rec.laser.mount})
+    if rec.occupancy is not None:
+        meta["occupancy"] = {"resolution": rec.occupancy.resolution,
+                             "origin": [float(v) for v in rec.occupancy.origin]}
+        arrays["occupancy.cells"] = rec.occupancy.cells
     if rec.ground_truth is not None:
         for f in fields(rec.ground_truth):
             v = getattr(rec.ground_truth, f.name)
@@ -416,12 +423,18 @@ def load_recording(directory: str | Path) -> Recording:
             laser = LaserScans(angles=a["laser.angles"], ranges=a["laser.ranges"],
                                max_range=float(meta["laser"]["max_range"]),
                                mount=a["laser.mount"])
+        occupancy = None
+        if "occupancy" in meta:
+            occupancy = OccupancyGrid(cells=a["occupancy.cells"],
+                                      resolution=float(meta["occupancy"]["resolution"]),
+                                      origin=np.array(meta["occupancy"]["origin"], dtype=float))
         truth_keys = [f.name for f in fields(GroundTruth) if f"truth.{f.name}" in a]
         gt = GroundTruth(**{k: a[f"truth.{k}"] for k in truth_keys}) if truth_keys else None
         return Recording(
             name=str(meta["name"]), timestamps=a["timestamps"], odometry=a["odometry"],
             odometry_noise=OdometryNoise(**noise_kw), prior=prior, cameras=cams, ranges=ranges,
-            laser=laser, ground_truth=gt, metadata=tuple(meta.get("metadata", {}).items()))
+            laser=laser, ground_truth=gt, metadata=tuple(meta.get("metadata", {}).items()),
+            occupancy=occupancy)
     except RecordingError:
         raise
     except (KeyError, TypeError, ValueError) as exc:

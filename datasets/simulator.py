@@ -12,6 +12,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from datasets.laser import simulate_laser
 from datasets.recording import CameraRig, GroundTruth, Prior, RangeMeasurements, Recording
 from datasets.scenario import RobotConfig, RoomConfig, Scenario
 from estimators.models import (
@@ -250,9 +251,13 @@ def simulate(scenario: Scenario, seed: int) -> Recording:
             intrinsics=(camera_intrinsics_of(scenario),) * n, heights=camera_heights(scenario),
             pixel_cov=np.broadcast_to(np.eye(2) * sigma**2, (n, 2, 2)).copy(),
             detections=det, detected=seen)
+    # The fifth child stream is the laser's, independent of all the others.
+    laser, occupancy = simulate_laser(
+        scenario, truth, np.random.default_rng(np.random.SeedSequence(seed).spawn(5)[4]))
     return Recording(
         name=scenario.name, timestamps=timestamps, odometry=odometry,
         odometry_noise=odometry_noise_of(scenario), prior=prior, cameras=rig, ranges=ranges,
+        laser=laser, occupancy=occupancy,
         ground_truth=GroundTruth(robot=truth, cameras=cams.reshape(n, 3), beacons=beacon_truth,
                                  range_calibration=cal_truth),
         metadata=(("source", "simulated"), ("scenario", scenario.name), ("seed", str(seed)),

@@ -1,0 +1,92 @@
+"""Laser ray casting against analytic distances, and the scan simulator's noise model."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from datasets.laser import LaserConfig, LaserConfigError, cast_rays, simulate_scans, true_scans
+from datasets.world import MapConfig, rasterize_room
+
+
+def _analytic_room_distance(x: float, y: float, angle: float, width: float, depth: float) -> float:
+    """Distance from (x, y) inside [0, width] x [0, depth] to the walls along angle."""
+    c, s = math.cos(angle), math.sin(angle)
+    ts = []
+    if c > 1e-12:
+        ts.append((width - x) / c)
+    if c < -1e-12:
+        ts.append(-x / c)
+    if s > 1e-12:
+        ts.append((depth - y) / s)
+    if s < -1e-12:
+        ts.append(-y / s)
+    return min(ts)
+
+
+def test_ray_cast_matches_analytic_room() -> None:
+    width, depth = 5.0, 4.0
+    grid = rasterize_room(width, depth, config=MapConfig(resolution=0.05))
+    rng = np.random.default_rng(0)
+    n = 500
+    origins = np.column_stack([rng.uniform(0.3, width - 0.3, n), rng.uniform(0.3, depth - 0.3, n)])
+    angles = rng.uniform(-math.pi, math.pi, n)
+    got = cast_rays(grid, origins, angles, 20.0)
+    want = np.array([_analytic_room_distance(x, y, a, width, depth)
+                     for (x, y), a in zip(origins, angles, strict=True)])
+    # Walls fall on cell edges, so the grid traversal is exact up to round-off.
+    np.testing.assert_allclose(got, want, atol=1e-9)
+
+
+def test_ray_cast_max_range_and_leaving_grid() -> None:
+    grid = rasterize_room(10.0, 2.0, config=MapConfig(resolution=0.1))
+    r = cast_rays(grid, np.array([[1.0, 1.0], [1.0, 1.0]]), np.array([0.0, math.pi / 2]), 5.0)
+    np.testing.assert_allclose(r, [5.0, 1.0], atol=1e-9)
+    outside = cast_rays(grid, np.array([[-5.0, 1.0]]), np.array([0.0]), 5.0)
+    assert outside[0] == 5.0
+    inside_wall = cast_rays(grid, np.array([[-0.05, 1.0]]), np.array([0.0]), 5.0)
+    assert inside_wall[0] == 0.0
+
+
+def test_scan_uses_mount_and_heading() -> None:
+    grid = rasterize_room(6.0, 4.0, config=MapConfig(resolution=0.05))
+    angles = np.array([-math.pi / 2, 0.0, math.pi / 2])
+    pose = np.array([[3.0, 2.0, math.pi / 2]])
+    r = true_scans(grid, pose, angles, np.array([0.5, 0.0, 0.0]), 8.0)
+    # The laser sits 0.5 m ahead of the robot (toward +y); beams point east, north, west.
+    np.testing.assert_allclose(r[0], [3.0, 1.5, 3.0], atol=1e-9)
+
+
+def test_simulated_noise_rates() -> None:
+    grid = rasterize_room(6.0, 4.0, config=MapConfig(resolution=0.02))
+    cfg = LaserConfig(p_short=0.05, p_max=0.05, sigma=0.01)
+    poses = np.tile([3.0, 2.0, 0.3], (200, 1))
+    scans = simulate_scans(grid, poses, cfg, np.random.default_rng(5))
+    truth = true_scans(grid, poses, cfg.angles, cfg.mount, cfg.max_range)
+    assert scans.ranges.shape == (200, 181)
+    assert np.all((scans.ranges >= 0) & (scans.ranges <= cfg.max_range))
+    at_max = np.mean(scans.ranges == cfg.max_range)
+    err = scans.ranges - truth
+    short = np.mean(err < -0.1)
+    assert 0.04 < at_max < 0.06 and 0.035 < short < 0.06
+    core = np.abs(err) < 0.1
+    assert abs(np.std(err[core]) - 0.01) < 0.001
+    again = simulate_scans(grid, poses, cfg, np.random.default_rng(5))
+    np.testing.assert_array_equal(again.ranges, scans.ranges)
+
+
+def test_default_laser_is_lms200_like() -> None:
+    cfg = LaserConfig()
+    assert cfg.n_beams == 181 and cfg.max_range == 8.0 and cfg.sigma == 0.01
+    np.testing.assert_allclose(cfg.angles[[0, 90, -1]], [-math.pi / 2, 0.0, math.pi / 2])
+
+
+@pytest.mark.parametrize("table, message", [
+    ({"n_beams": 1}, "n_beams"), ({"max_range": -1.0}, "max_range"),
+    ({"p_short": 1.5}, "p_short"), ({"beams": 3}, "unknown key"), ({"fov_deg": 400}, "fov"),
+])
+def test_bad_laser_config(table: dict[str, float], message: str) -> None:
+    with pytest.raises(LaserConfigError, match=message):
+        LaserConfig.from_section(table)
