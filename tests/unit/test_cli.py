@@ -45,7 +45,8 @@ def test_run_dead_reckoning_writes_every_output(tmp_path, capsys):
     metrics = doc["metrics"]
     assert doc["estimator"] == "dead-reckoning" and doc["seed"] == 1
     assert metrics["robot_ate_m"] > 0
-    assert metrics["robot_ate_over_bound"] > 1.0  # dead reckoning cannot beat the bound
+    # One seed may fall below the bound (it bounds the expected error), but it must be a number.
+    assert np.isfinite(metrics["robot_ate_over_bound"]) and metrics["robot_ate_over_bound"] > 0
     t, est = read_tum(out / "estimate_tum.txt")
     _, gt = read_tum(out / "groundtruth_tum.txt")
     assert est.shape == gt.shape == (301, 3)
@@ -53,6 +54,8 @@ def test_run_dead_reckoning_writes_every_output(tmp_path, capsys):
                       metrics["robot_ate_m"], rtol=1e-6)
     cams = json.loads((out / "cameras.json").read_text())["cameras"]
     assert len(cams) == 3 and {"prior", "estimate", "truth"} <= set(cams[0])
+    # Dead reckoning leaves the cameras at their hand-measured priors.
+    assert all(np.allclose(c["estimate"], c["prior"]) for c in cams)
 
 
 def test_simulate_then_run_from_directory(tmp_path):
