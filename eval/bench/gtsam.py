@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,7 +58,7 @@ VARIANTS: tuple[Variant, ...] = (
 
 def run_table(scenario: str, seeds: Sequence[int]) -> dict[str, dict[str, float]]:
     """Aggregated metrics per variant label over the seeds, plus timing and failure rate."""
-    rows: dict[str, list[dict[str, float]]] = {v.label: [] for v in VARIANTS}
+    rows: dict[str, list[Mapping[str, float]]] = {v.label: [] for v in VARIANTS}
     walls: dict[str, list[float]] = {v.label: [] for v in VARIANTS}
     sc = load_scenario(scenario)
     for seed in seeds:
