@@ -1,0 +1,658 @@
+"""The paper's SIR particle filter over the joint SLAC state (robot + every sensor), ``sir``.
+
+Each particle is one joint state ``[robot(3), cameras(3n), beacons(2m), range calibration(2g)]``
+in the order of :class:`estimators.models.StateLayout`. One update (Ji, Yamashita, Asama):
+
+1. Sampling (eq. 12-13): the robot part moves by the odometry increment with noise drawn from
+   the recording's odometry model (:func:`models.sample_motion`); static sensor parameters have
+   no motion model. The ``paper`` preset adds a random walk to them at every update; the
+   ``default`` preset leaves them alone during prediction and instead re-diversifies them with
+   Liu-West kernel shrinkage right after each resampling (see below).
+2. Weighting (eq. 14-16): log-weights plus the log of the product of the cameras' 2-D Gaussian
+   pixel likelihoods (:func:`models.cameras_log_likelihood`) and the Gaussian range likelihoods
+   (:func:`models.range_log_likelihood`). Frames without any measurement only predict.
+3. Resampling, then the estimate (eq. 17): the weighted mean, circular for angles, and the
+   weighted covariance.
+
+The particle count adapts between ``particles_min`` and ``particles_max`` by KLD-sampling
+(Fox 2003): at every resampling, candidates are drawn until their count exceeds the bound for
+the number of occupied histogram bins over the joint state.
+
+Improvements over the paper kept in ``default`` (each switchable in the config):
+
+- log-domain weights (the paper's products of 3 Gaussians underflow for wide priors);
+- resampling only when the effective sample size drops below ``resample_threshold * N``;
+- low-variance resampling (systematic) instead of multinomial draws;
+- Liu-West kernel shrinkage of the static parameters after resampling instead of a blind
+  random walk: jitter with the weighted covariance, shrunk toward the mean so the spread is
+  preserved rather than inflated at every update;
+- adaptive likelihood tempering: when one update would leave fewer than ``tempering_ess * N``
+  effective particles, the likelihood is applied in stages ``beta_1 + beta_2 + ... = 1``, each
+  chosen so the effective sample size stays at the target, with resampling and the shrinkage
+  move between stages (a tempered sequential Monte Carlo update);
+- optional robot-pose roughening after resampling.
+
+``cloud_updates`` selects updates at which a weighted subsample of ``cloud_size`` particles is
+kept; they come back in ``Estimate.diagnostics["clouds"]`` ``(C, cloud_size, D)`` with
+``diagnostics["cloud_updates"]`` ``(C,)``. Per-update diagnostics: ``particles`` (count after
+the update), ``ess`` (effective sample size after weighting, before resampling), ``resampled``
+(0/1), ``tempering_stages``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import statistics
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from datasets.recording import Recording
+from estimators import models
+from estimators.base import (
+    ConfigError,
+    Estimate,
+    EstimatorConfig,
+    OnlineEstimator,
+    Snapshot,
+    stack_snapshots,
+)
+from estimators.resampling import RESAMPLERS, get_resampler
+
+FloatArray = NDArray[np.float64]
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # The paper's settings: 20k..200k adaptive particles, resampling after every weighted frame
+    # by plain draws by weight, a random walk on the camera poses at every update. The paper
+    # does not give the walk's size; 5 mm and 0.2 deg per update are ours.
+    "paper": {
+        "particles_min": 20_000,
+        "particles_max": 200_000,
+        "resampler": "multinomial",
+        "resample_threshold": 1.0,
+        "static_noise": "random-walk",
+        "walk_xy": 0.005,
+        "walk_yaw_deg": 0.2,
+        "walk_scale": 1e-4,
+        "walk_offset": 0.002,
+        "shrinkage_discount": 0.98,
+        "tempering_ess": 0.0,
+        "max_tempering_stages": 1,
+        "robot_roughening": 0.0,
+    },
+    "default": {
+        "particles_min": 5_000,
+        "particles_max": 50_000,
+        "resampler": "systematic",
+        "resample_threshold": 0.5,
+        "static_noise": "shrinkage",
+        "walk_xy": 0.005,
+        "walk_yaw_deg": 0.2,
+        "walk_scale": 1e-4,
+        "walk_offset": 0.002,
+        "shrinkage_discount": 0.98,
+        "tempering_ess": 0.5,
+        "max_tempering_stages": 8,
+        "robot_roughening": 0.0,
+    },
+}
+
+STATIC_NOISE_KINDS = ("random-walk", "shrinkage", "none")
+
+
+@dataclass(frozen=True)
+class SIRSettings:
+    """Every SIR setting resolved (the config's unset fields filled from its preset)."""
+
+    particles_min: int
+    particles_max: int
+    resampler: str
+    resample_threshold: float
+    static_noise: str
+    walk_xy: float
+    walk_yaw_deg: float
+    walk_scale: float
+    walk_offset: float
+    shrinkage_discount: float
+    tempering_ess: float
+    max_tempering_stages: int
+    robot_roughening: float
+    kld_epsilon: float
+    kld_delta: float
+    kld_bin_xy: float
+    kld_bin_yaw_deg: float
+
+
+@dataclass(frozen=True)
+class SIRConfig(EstimatorConfig):
+    """Settings of :class:`SIRParticleFilter`. Fields left None take the preset's value.
+
+    preset: ``"default"`` (our improved filter) or ``"paper"`` (the paper's settings).
+    particles_min, particles_max: bounds of the KLD-adaptive particle count (equal: fixed).
+    resampler: ``systematic`` | ``stratified`` | ``residual`` | ``multinomial``.
+    resample_threshold: resample when ESS < threshold * N (1.0: after every weighted update).
+    static_noise: ``random-walk`` (noise on static parameters at every update, the paper),
+    ``shrinkage`` (Liu-West kernel after resampling) or ``none``.
+    walk_xy (m), walk_yaw_deg (deg), walk_scale (1), walk_offset (m): random-walk std per
+    update for sensor positions, camera yaw, range scale and range offset.
+    shrinkage_discount: Liu-West discount delta in (0, 1]; shrink a = (3 delta - 1) / (2 delta).
+    tempering_ess: split an update into tempered stages when its ESS would fall below this
+    fraction of N (0: off); max_tempering_stages bounds the stages per update.
+    robot_roughening: std of robot-pose jitter after resampling, as a fraction of the weighted
+    std of each robot coordinate (0: off).
+    kld_epsilon, kld_delta: KLD-sampling error bound and confidence (Fox 2003);
+    kld_bin_xy (m), kld_bin_yaw_deg (deg): histogram bin sizes over the joint state.
+    cloud_updates: update indices at which to keep a particle cloud; cloud_size: its size.
+    """
+
+    preset: str = "default"
+    particles_min: int | None = None
+    particles_max: int | None = None
+    resampler: str | None = None
+    resample_threshold: float | None = None
+    static_noise: str | None = None
+    walk_xy: float | None = None
+    walk_yaw_deg: float | None = None
+    walk_scale: float | None = None
+    walk_offset: float | None = None
+    shrinkage_discount: float | None = None
+    tempering_ess: float | None = None
+    max_tempering_stages: int | None = None
+    robot_roughening: float | None = None
+    kld_epsilon: float = 0.05
+    kld_delta: float = 0.01
+    kld_bin_xy: float = 0.1
+    kld_bin_yaw_deg: float = 5.0
+    cloud_updates: tuple[int, ...] = ()
+    cloud_size: int = 2000
+
+    def __post_init__(self) -> None:
+        if self.preset not in PRESETS:
+            raise ConfigError(f"sir preset must be one of {', '.join(PRESETS)}, not {self.preset!r}")
+        try:
+            object.__setattr__(self, "cloud_updates", tuple(int(k) for k in self.cloud_updates))
+        except (TypeError, ValueError):
+            raise ConfigError("cloud_updates must be a tuple of update indices") from None
+        if any(k < 0 for k in self.cloud_updates):
+            raise ConfigError("cloud_updates must be non-negative update indices")
+        if self.cloud_size < 1:
+            raise ConfigError("cloud_size must be positive")
+        self.settings()  # validates the resolved values
+
+    def settings(self) -> SIRSettings:
+        """The resolved settings; raises :class:`ConfigError` for invalid values."""
+        base = PRESETS[self.preset]
+        values: dict[str, Any] = {}
+        for f in dataclasses.fields(SIRSettings):
+            v = getattr(self, f.name)
+            values[f.name] = base[f.name] if v is None else v
+        try:
+            for name in ("particles_min", "particles_max", "max_tempering_stages"):
+                if isinstance(values[name], float) and not values[name].is_integer():
+                    raise ValueError(name)
+                values[name] = int(values[name])
+            for name in ("resample_threshold", "walk_xy", "walk_yaw_deg", "walk_scale",
+                         "walk_offset", "shrinkage_discount", "tempering_ess", "robot_roughening",
+                         "kld_epsilon", "kld_delta", "kld_bin_xy", "kld_bin_yaw_deg"):
+                values[name] = float(values[name])
+        except (TypeError, ValueError):
+            raise ConfigError("sir particle counts and stage counts must be integers, "
+                              "the other numeric settings numbers") from None
+        s = SIRSettings(**values)
+        if s.particles_min < 2 or s.particles_max < s.particles_min:
+            raise ConfigError("sir needs 2 <= particles_min <= particles_max")
+        if s.resampler not in RESAMPLERS:
+            raise ConfigError(f"sir resampler must be one of {', '.join(sorted(RESAMPLERS))}, "
+                              f"not {s.resampler!r}")
+        if not 0.0 < s.resample_threshold <= 1.0:
+            raise ConfigError("resample_threshold must be in (0, 1]")
+        if s.static_noise not in STATIC_NOISE_KINDS:
+            raise ConfigError(f"static_noise must be one of {', '.join(STATIC_NOISE_KINDS)}, "
+                              f"not {s.static_noise!r}")
+        for name in ("walk_xy", "walk_yaw_deg", "walk_scale", "walk_offset", "robot_roughening"):
+            v = getattr(s, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ConfigError(f"{name} must be finite and non-negative")
+        if not 0.0 < s.shrinkage_discount <= 1.0:
+            raise ConfigError("shrinkage_discount must be in (0, 1]")
+        if not 0.0 <= s.tempering_ess < 1.0:
+            raise ConfigError("tempering_ess must be in [0, 1)")
+        if s.max_tempering_stages < 1:
+            raise ConfigError("max_tempering_stages must be at least 1")
+        if not 0.0 < s.kld_epsilon < 1.0 or not 0.0 < s.kld_delta < 1.0:
+            raise ConfigError("kld_epsilon and kld_delta must be in (0, 1)")
+        if not (s.kld_bin_xy > 0 and s.kld_bin_yaw_deg > 0):
+            raise ConfigError("KLD bin sizes must be positive")
+        return s
+
+
+@dataclass
+class SIRState:
+    """Particles ``(N, D)`` and normalized log-weights ``(N,)`` (logsumexp 0), plus what the
+    last update did and the clouds kept so far."""
+
+    particles: FloatArray
+    log_weights: FloatArray
+    layout: models.StateLayout
+    ess: float = 0.0
+    resampled: bool = False
+    stages: int = 0
+    clouds: dict[int, FloatArray] = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------------------------
+# Pure helpers
+# ----------------------------------------------------------------------------------------------
+
+
+#: Log-weights this far below the largest are floored before exp: their weight is nil, and
+#: arithmetic on subnormal numbers (exp() near -720, or squaring 1e-200 for the ESS) runs
+#: ~50x slower than on normal ones.
+_LOG_FLOOR = -300.0
+
+
+def relative_weights(log_w: FloatArray) -> FloatArray:
+    """``exp(log_w - max)`` ``(N,)`` with the exponent floored at -300 (weights 1e-130)."""
+    return np.exp(np.maximum(log_w - np.max(log_w), _LOG_FLOOR))
+
+
+def normalize_log_weights(log_w: FloatArray) -> tuple[FloatArray, float]:
+    """Shift log-weights ``(N,)`` so they logsumexp to 0; also return the ESS ``1/sum(w^2)``."""
+    top = float(np.max(log_w))
+    if not math.isfinite(top):
+        raise FloatingPointError("all particle weights vanished")
+    w = relative_weights(log_w)
+    total = float(w.sum())
+    out = log_w - (top + math.log(total))
+    w /= total
+    return out, float(1.0 / np.square(w).sum())
+
+
+def ess_of(log_w: FloatArray) -> float:
+    """Effective sample size of unnormalized log-weights ``(N,)``."""
+    w = relative_weights(log_w)
+    return float(w.sum() ** 2 / np.square(w).sum())
+
+
+# Small reductions use einsum rather than BLAS: on a shared, oversubscribed machine a threaded
+# BLAS call over (N,) vectors can cost tens of milliseconds in thread hand-offs.
+
+
+def weighted_mean(particles: FloatArray, weights: FloatArray,
+                  angle_indices: tuple[int, ...]) -> FloatArray:
+    """Eq. 17: weighted mean ``(D,)`` of particles ``(N, D)``; circular at angle columns."""
+    mean = np.einsum("n,nd->d", weights, particles)
+    for j in angle_indices:
+        mean[j] = float(models.circular_mean(particles[:, j], weights))
+    return mean
+
+
+def deviations(particles: FloatArray, mean: FloatArray,
+               angle_indices: tuple[int, ...]) -> FloatArray:
+    """Particles minus the mean ``(N, D)``, angle columns wrapped to [-pi, pi)."""
+    d = particles - mean
+    for j in angle_indices:
+        d[:, j] = models.wrap_angle(d[:, j])
+    return d
+
+
+def weighted_covariance(dev: FloatArray, weights: FloatArray) -> FloatArray:
+    """Weighted covariance ``(D, D)`` of deviations ``(N, D)`` with normalized weights ``(N,)``."""
+    cov = np.einsum("ni,nj->ij", dev * weights[:, None], dev)
+    return 0.5 * (cov + cov.T)
+
+
+def kld_bound(k: NDArray[np.int64] | int, epsilon: float, delta: float) -> FloatArray:
+    """Fox's KLD-sampling bound: particles needed for k occupied bins (Wilson-Hilferty form)."""
+    z = statistics.NormalDist().inv_cdf(1.0 - delta)
+    kk = np.maximum(np.asarray(k, dtype=float) - 1.0, 1.0)
+    a = 2.0 / (9.0 * kk)
+    n = kk / (2.0 * epsilon) * (1.0 - a + np.sqrt(a) * z) ** 3
+    return np.where(np.asarray(k) <= 1, 0.0, n)
+
+
+_HASH_MULTIPLIERS = np.array(
+    [0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9, 0xD6E8FEB86659FD93,
+     0xFF51AFD7ED558CCD, 0xC4CEB9FE1A85EC53, 0x94D049BB133111EB, 0xBF58476D1CE4E5B9],
+    dtype=np.uint64)
+
+
+def state_bins(particles: FloatArray, layout: models.StateLayout, bin_xy: float,
+               bin_yaw: float) -> NDArray[np.uint64]:
+    """One 64-bit histogram-bin id per particle ``(N,)`` over the joint state (m, rad bins)."""
+    d = particles.shape[1]
+    sizes = np.full(d, bin_xy)
+    angles = list(layout.angle_indices)
+    sizes[angles] = bin_yaw
+    if layout.range_calibration_groups:
+        # Scale is unitless: one bin per 1 % of scale; the offset bins like a position.
+        for g in range(layout.range_calibration_groups):
+            sizes[3 + 3 * layout.n_cameras + 2 * layout.n_beacons + 2 * g] = 0.01
+    q = np.floor(particles / sizes).astype(np.int64).view(np.uint64)
+    h = np.zeros(particles.shape[0], dtype=np.uint64)
+    for j in range(d):
+        h ^= q[:, j] * _HASH_MULTIPLIERS[j % len(_HASH_MULTIPLIERS)]
+        h = (h << np.uint64(7)) | (h >> np.uint64(57))
+    return h
+
+
+def kld_count(bins: NDArray[np.uint64], n_min: int, n_max: int, epsilon: float,
+              delta: float) -> int:
+    """Smallest prefix length n of the candidate draws ``bins (M,)`` with n >= KLD bound of the
+    bins the prefix occupies, clipped to ``[n_min, n_max]``."""
+    m = bins.shape[0]
+    _, first = np.unique(bins, return_index=True)
+    new_bin = np.zeros(m, dtype=bool)
+    new_bin[first] = True
+    occupied = np.cumsum(new_bin)
+    need = kld_bound(occupied, epsilon, delta)
+    n = np.arange(1, m + 1)
+    ok = (n >= need) & (n >= n_min)
+    hits = np.flatnonzero(ok)
+    return int(min(n_max, hits[0] + 1)) if hits.size else int(min(n_max, m))
+
+
+def static_columns(layout: models.StateLayout) -> slice:
+    """Columns of the static sensor parameters (everything after the robot)."""
+    return slice(3, layout.dim)
+
+
+def walk_std(layout: models.StateLayout, s: SIRSettings) -> FloatArray:
+    """Random-walk std per update of every static column ``(D - 3,)`` (m, rad, 1)."""
+    std = np.empty(layout.dim - 3)
+    for k in range(layout.n_cameras):
+        std[3 * k: 3 * k + 2] = s.walk_xy
+        std[3 * k + 2] = math.radians(s.walk_yaw_deg)
+    off = 3 * layout.n_cameras
+    std[off: off + 2 * layout.n_beacons] = s.walk_xy
+    off += 2 * layout.n_beacons
+    for g in range(layout.range_calibration_groups):
+        std[off + 2 * g] = s.walk_scale
+        std[off + 2 * g + 1] = s.walk_offset
+    return std
+
+
+def wrap_state(particles: FloatArray, layout: models.StateLayout) -> FloatArray:
+    """Copy of particles ``(N, D)`` with the angle columns wrapped."""
+    out = particles.copy()
+    for j in layout.angle_indices:
+        out[:, j] = models.wrap_angle(out[:, j])
+    return out
+
+
+def sample_prior(recording: Recording, n: int, rng: np.random.Generator) -> FloatArray:
+    """Draw n joint states ``(n, D)`` from the recording's Gaussian priors."""
+    layout = recording.layout
+    p = recording.prior
+    blocks: list[tuple[slice, FloatArray, FloatArray]] = [(layout.robot, p.robot_mean, p.robot_cov)]
+    for k in range(layout.n_cameras):
+        blocks.append((layout.camera(k), p.camera_mean[k], p.camera_cov[k]))
+    for j in range(layout.n_beacons):
+        blocks.append((layout.beacon(j), p.beacon_mean[j], p.beacon_cov[j]))
+    for g in range(layout.range_calibration_groups):
+        start = 3 + 3 * layout.n_cameras + 2 * layout.n_beacons + 2 * g
+        blocks.append((slice(start, start + 2), p.range_calibration_mean[g],
+                       p.range_calibration_cov[g]))
+    z = rng.standard_normal((n, layout.dim))
+    out = np.empty((n, layout.dim))
+    for sl, mean, cov in blocks:
+        chol = np.linalg.cholesky(cov)
+        out[:, sl] = mean + np.einsum("nj,ij->ni", z[:, sl], chol)
+    return wrap_state(out, layout)
+
+
+def frame_log_likelihood(particles: FloatArray, k: int, recording: Recording) -> FloatArray | None:
+    """Log-likelihood ``(N,)`` of frame k's measurements at each joint state, or None if the
+    frame has none. Cameras through :func:`models.cameras_log_likelihood` (eq. 15-16), ranges
+    through :func:`models.predict_range` and :func:`models.range_log_likelihood`."""
+    layout = recording.layout
+    total: FloatArray | None = None
+    rig = recording.cameras
+    if rig is not None and bool(rig.detected[k].any()):
+        cams = particles[:, layout.cameras].reshape(particles.shape[0], layout.n_cameras, 3)
+        total = models.cameras_log_likelihood(
+            particles[:, :3], cams, rig.detections[k], rig.detected[k], rig.intrinsics,
+            rig.heights, rig.pixel_cov)
+    ranges = recording.ranges
+    if ranges is not None:
+        sl = ranges.at_frame(k)
+        for b, value in zip(ranges.beacon[sl], ranges.value[sl], strict=True):
+            cal: FloatArray | tuple[float, float] = (1.0, 0.0)
+            if layout.range_calibration_groups:
+                cal = particles[:, layout.range_calibration(int(b))]
+            pred = models.predict_range(particles[:, :3], particles[:, layout.beacon(int(b))],
+                                        cal, ranges.antenna)
+            ll = models.range_log_likelihood(pred, float(value), ranges.sigma)
+            total = ll if total is None else total + ll
+    return total
+
+
+# ----------------------------------------------------------------------------------------------
+# The estimator
+# ----------------------------------------------------------------------------------------------
+
+
+class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
+    """Sampling-importance-resampling particle filter over robot and sensor states."""
+
+    name = "sir"
+    config_type = SIRConfig
+    uses = ("odometry", "cameras", "ranges")
+
+    # -- the public online interface ---------------------------------------------------------
+
+    def initialize(self, recording: Recording, rng: np.random.Generator) -> SIRState:
+        s = self.config.settings()
+        particles = sample_prior(recording, s.particles_max, rng)
+        state = SIRState(particles, np.full(s.particles_max, -math.log(s.particles_max)),
+                         recording.layout, ess=float(s.particles_max))
+        return self._update(state, 0, recording, rng, s)
+
+    def step(self, state: SIRState, k: int, recording: Recording,
+             rng: np.random.Generator) -> SIRState:
+        s = self.config.settings()
+        layout = state.layout
+        particles = state.particles.copy()
+        particles[:, :3] = models.sample_motion(particles[:, :3], recording.odometry[k],
+                                                recording.odometry_noise, rng)
+        if s.static_noise == "random-walk" and layout.dim > 3:
+            std = walk_std(layout, s)
+            particles[:, 3:] += rng.standard_normal((particles.shape[0], layout.dim - 3)) * std
+            particles = wrap_state(particles, layout)
+        moved = SIRState(particles, state.log_weights, layout, ess=state.ess,
+                         clouds=state.clouds)
+        return self._update(moved, k, recording, rng, s)
+
+    def snapshot(self, state: SIRState) -> Snapshot:
+        layout = state.layout
+        w = relative_weights(state.log_weights)
+        w /= w.sum()
+        angles = layout.angle_indices
+        mean = weighted_mean(state.particles, w, angles)
+        dev = deviations(state.particles, mean, angles)
+
+        def block_cov(sl: slice) -> FloatArray:
+            return weighted_covariance(dev[:, sl], w)
+
+        n, m, g = layout.n_cameras, layout.n_beacons, layout.range_calibration_groups
+        cameras = cameras_cov = beacons = beacons_cov = calibration = None
+        if n:
+            cameras = mean[layout.cameras].reshape(n, 3)
+            cameras_cov = np.stack([block_cov(layout.camera(j)) for j in range(n)])
+        if m:
+            beacons = mean[layout.beacons].reshape(m, 2)
+            beacons_cov = np.stack([block_cov(layout.beacon(j)) for j in range(m)])
+        if g:
+            start = 3 + 3 * n + 2 * m
+            calibration = mean[start:start + 2 * g].reshape(g, 2)
+        return Snapshot(
+            robot=mean[:3], robot_cov=block_cov(layout.robot), cameras=cameras,
+            cameras_cov=cameras_cov, beacons=beacons, beacons_cov=beacons_cov,
+            range_calibration=calibration,
+            diagnostics={"particles": float(state.particles.shape[0]), "ess": state.ess,
+                         "resampled": float(state.resampled),
+                         "tempering_stages": float(state.stages)})
+
+    def run(self, recording: Recording, rng: np.random.Generator) -> Estimate:
+        n_frames = recording.n_frames
+        snaps: list[Snapshot] = []
+        seconds = np.zeros(n_frames)
+        state: SIRState | None = None
+        for k in range(n_frames):
+            t0 = time.perf_counter()
+            state = (self.initialize(recording, rng) if state is None
+                     else self.step(state, k, recording, rng))
+            snaps.append(self.snapshot(state))
+            seconds[k] = time.perf_counter() - t0
+            if self.progress is not None and k:
+                self.progress(k + 1, n_frames)
+        estimate = stack_snapshots(recording.timestamps, snaps, seconds)
+        assert state is not None
+        if not self.config.cloud_updates:
+            return estimate
+        kept = sorted(u for u in state.clouds)
+        diagnostics = dict(estimate.diagnostics)
+        diagnostics["cloud_updates"] = np.array(kept, dtype=float)
+        diagnostics["clouds"] = (np.stack([state.clouds[u] for u in kept]) if kept
+                                 else np.zeros((0, self.config.cloud_size, recording.layout.dim)))
+        return dataclasses.replace(estimate, diagnostics=diagnostics)
+
+    # -- one measurement update --------------------------------------------------------------
+
+    def _update(self, state: SIRState, k: int, recording: Recording, rng: np.random.Generator,
+                s: SIRSettings) -> SIRState:
+        """Weight (tempered if needed), resample when the ESS is low, keep a cloud if asked."""
+        particles, log_w = state.particles, state.log_weights
+        n = particles.shape[0]
+
+        def loglik(p: FloatArray) -> FloatArray | None:
+            return frame_log_likelihood(p, k, recording)
+
+        ll = loglik(particles)
+        stages = 0
+        resampled = False
+        ess = float(n)
+        if ll is None:
+            _, ess = normalize_log_weights(log_w)
+        else:
+            remaining = 1.0
+            while True:
+                stages += 1
+                beta = remaining
+                if s.tempering_ess > 0 and stages < s.max_tempering_stages:
+                    beta = _tempering_step(log_w, ll, remaining, s.tempering_ess * n)
+                log_w, ess = normalize_log_weights(log_w + beta * ll)
+                remaining -= beta
+                if remaining <= 1e-12:
+                    break
+                # An intermediate stage: resample and move, then re-weigh the moved particles
+                # with the likelihood still to apply.
+                particles, log_w = self._resample(particles, log_w, state.layout, rng, s,
+                                                  adapt=False)
+                resampled = True
+                ll = loglik(particles)
+                assert ll is not None
+            if ess < s.resample_threshold * n or s.resample_threshold >= 1.0:
+                particles, log_w = self._resample(particles, log_w, state.layout, rng, s,
+                                                  adapt=True)
+                resampled = True
+        clouds = state.clouds
+        if k in self.config.cloud_updates:
+            clouds = dict(clouds)
+            clouds[k] = _cloud(particles, log_w, self.config.cloud_size, k)
+        return SIRState(particles, log_w, state.layout, ess=ess, resampled=resampled,
+                        stages=stages, clouds=clouds)
+
+    def _resample(self, particles: FloatArray, log_w: FloatArray, layout: models.StateLayout,
+                  rng: np.random.Generator, s: SIRSettings,
+                  adapt: bool) -> tuple[FloatArray, FloatArray]:
+        """Resample (to a KLD-chosen count if ``adapt``), then apply the configured moves."""
+        n = particles.shape[0]
+        w = relative_weights(log_w)
+        w /= w.sum()
+        resample = get_resampler(s.resampler)
+        if adapt and s.particles_min < s.particles_max:
+            candidates = resample(w, s.particles_max, rng)
+            # Candidates in random order so every prefix is a fair sample of the posterior.
+            candidates = candidates[rng.permutation(candidates.shape[0])]
+            bins = state_bins(particles[candidates], layout, s.kld_bin_xy,
+                              math.radians(s.kld_bin_yaw_deg))
+            m = kld_count(bins, s.particles_min, s.particles_max, s.kld_epsilon, s.kld_delta)
+            idx = np.sort(candidates[:m])
+        else:
+            idx = resample(w, n, rng)
+        new = particles[idx]
+        if s.static_noise == "shrinkage" and layout.dim > 3:
+            new = _shrink_static(new, layout, s.shrinkage_discount, rng)
+        if s.robot_roughening > 0:
+            new = _roughen_robot(new, s.robot_roughening, rng)
+        m_new = new.shape[0]
+        return new, np.full(m_new, -math.log(m_new))
+
+
+def _tempering_step(log_w: FloatArray, ll: FloatArray, remaining: float, target: float) -> float:
+    """Largest beta <= remaining with ESS(log_w + beta ll) >= target (bisection)."""
+    if ess_of(log_w + remaining * ll) >= target:
+        return remaining
+    lo, hi = 0.0, remaining
+    for _ in range(14):
+        mid = 0.5 * (lo + hi)
+        if ess_of(log_w + mid * ll) >= target:
+            lo = mid
+        else:
+            hi = mid
+    # A zero step would stall; the smallest useful step is a small fraction of the rest.
+    return max(lo, 1e-3 * remaining)
+
+
+def _shrink_static(particles: FloatArray, layout: models.StateLayout, discount: float,
+                   rng: np.random.Generator) -> FloatArray:
+    """Liu-West move on the static columns of equally weighted particles ``(N, D)``:
+    ``theta <- a theta + (1 - a) mean + sqrt(1 - a^2) L e``, L the Cholesky factor of their
+    covariance; the spread is kept, the particles are made distinct."""
+    a = (3.0 * discount - 1.0) / (2.0 * discount)
+    cols = static_columns(layout)
+    theta = particles[:, cols]
+    n = theta.shape[0]
+    w = np.full(n, 1.0 / n)
+    angles = tuple(j - 3 for j in layout.angle_indices if j >= 3)
+    mean = weighted_mean(theta, w, angles)
+    dev = deviations(theta, mean, angles)
+    cov = weighted_covariance(dev, w)
+    d = cov.shape[0]
+    scale = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    scale = np.where(scale > 0, scale, 1.0)
+    # Cholesky of the correlation matrix plus a tiny ridge: the covariance can be singular
+    # right after a collapse to a few parents.
+    corr = cov / np.outer(scale, scale)
+    chol = np.linalg.cholesky(corr + 1e-9 * np.eye(d)) * scale[:, None]
+    h = math.sqrt(max(0.0, 1.0 - a * a))
+    moved = mean + a * dev + h * np.einsum("nj,ij->ni", rng.standard_normal((n, d)), chol)
+    out = particles.copy()
+    out[:, cols] = moved
+    return wrap_state(out, layout)
+
+
+def _roughen_robot(particles: FloatArray, fraction: float, rng: np.random.Generator) -> FloatArray:
+    """Add Gaussian jitter to the robot columns: std = fraction x their std."""
+    robot = particles[:, :3]
+    std = np.array([robot[:, 0].std(), robot[:, 1].std(),
+                    float(np.std(models.wrap_angle(robot[:, 2] - models.circular_mean(robot[:, 2]))))])
+    out = particles.copy()
+    out[:, :3] = robot + rng.standard_normal(robot.shape) * (fraction * std)
+    out[:, 2] = models.wrap_angle(out[:, 2])
+    return out
+
+
+def _cloud(particles: FloatArray, log_w: FloatArray, size: int, k: int) -> FloatArray:
+    """A weighted subsample ``(size, D)`` for plotting; drawn with its own generator seeded by
+    the update index so asking for clouds never changes the filter's random stream."""
+    w = relative_weights(log_w)
+    w /= w.sum()
+    idx = RESAMPLERS["systematic"](w, size, np.random.default_rng(k))
+    return particles[idx].copy()
+

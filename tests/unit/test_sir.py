@@ -1,0 +1,275 @@
+"""The SIR particle filter: config and presets, the pieces of one update, and convergence."""
+
+from __future__ import annotations
+
+import math
+from functools import cache
+
+import numpy as np
+import pytest
+
+from datasets.recording import GroundTruth, Prior, RangeMeasurements, Recording
+from datasets.scenario import load_scenario
+from datasets.simulator import simulate
+from estimators import models, registry
+from estimators.base import ConfigError, apply_overrides
+from estimators.sir import (
+    PRESETS,
+    SIRConfig,
+    SIRParticleFilter,
+    deviations,
+    frame_log_likelihood,
+    kld_bound,
+    kld_count,
+    normalize_log_weights,
+    sample_prior,
+    state_bins,
+    weighted_covariance,
+    weighted_mean,
+)
+from estimators.sir import _shrink_static as shrink_static
+
+
+@cache
+def tiny() -> Recording:
+    return simulate(load_scenario("tiny-2cam"), 3)
+
+
+# -- config ------------------------------------------------------------------------------------
+
+
+def test_registered_as_sir():
+    assert registry.load("sir") is SIRParticleFilter
+
+
+def test_presets_resolve_and_explicit_fields_win():
+    paper = SIRConfig(preset="paper").settings()
+    assert (paper.particles_min, paper.particles_max) == (20_000, 200_000)
+    assert paper.resample_threshold == 1.0 and paper.static_noise == "random-walk"
+    assert paper.resampler == "multinomial" and paper.tempering_ess == 0.0
+    default = SIRConfig().settings()
+    assert default.static_noise == "shrinkage" and default.resampler == "systematic"
+    assert SIRConfig(preset="paper", particles_max=30_000).settings().particles_max == 30_000
+    assert set(PRESETS["paper"]) == set(PRESETS["default"])
+
+
+def test_overrides_from_strings():
+    cfg = apply_overrides(SIRConfig(), {"preset": "paper", "particles_min": "100",
+                                        "particles_max": "200", "resample_threshold": "0.5",
+                                        "cloud_updates": "0,5,9"})
+    s = cfg.settings()
+    assert cfg.preset == "paper" and s.particles_min == 100 and s.resample_threshold == 0.5
+    assert cfg.cloud_updates == (0, 5, 9)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"preset": "fast"}, "preset"),
+    ({"particles_min": 10, "particles_max": 5}, "particles_min"),
+    ({"resampler": "bogus"}, "resampler"),
+    ({"resample_threshold": 0.0}, "resample_threshold"),
+    ({"static_noise": "jitter"}, "static_noise"),
+    ({"shrinkage_discount": 1.5}, "shrinkage_discount"),
+    ({"tempering_ess": 1.0}, "tempering_ess"),
+    ({"walk_xy": -1.0}, "walk_xy"),
+    ({"particles_max": 2.5}, "integers"),
+    ({"cloud_updates": (-1,)}, "cloud_updates"),
+])
+def test_bad_config_raises_one_line_config_error(kwargs, match):
+    with pytest.raises(ConfigError, match=match) as info:
+        SIRConfig(**kwargs)
+    assert "\n" not in str(info.value)
+
+
+# -- pieces of an update -------------------------------------------------------------------------
+
+
+def test_normalize_log_weights_and_ess():
+    log_w = np.log(np.array([1.0, 1.0, 2.0])) - 1000.0
+    out, ess = normalize_log_weights(log_w)
+    np.testing.assert_allclose(np.exp(out), [0.25, 0.25, 0.5], atol=1e-12)
+    assert ess == pytest.approx(1.0 / (0.25**2 * 2 + 0.25))
+    with pytest.raises(FloatingPointError):
+        normalize_log_weights(np.full(3, -np.inf))
+
+
+def test_weighted_mean_is_circular_on_angles():
+    p = np.array([[0.0, math.pi - 0.1], [2.0, -math.pi + 0.1]])
+    mean = weighted_mean(p, np.array([0.5, 0.5]), (1,))
+    assert mean[0] == pytest.approx(1.0)
+    assert abs(models.wrap_angle(mean[1] - math.pi)) < 1e-12
+    dev = deviations(p, mean, (1,))
+    np.testing.assert_allclose(np.abs(dev[:, 1]), 0.1, atol=1e-12)
+
+
+def test_kld_bound_matches_fox_formula_and_grows():
+    # Fox (2003): k = 100 bins, epsilon = 0.05, delta = 0.01 -> about 1,275 samples.
+    n = float(kld_bound(100, 0.05, 0.01))
+    z = 2.3263478740
+    k1 = 99.0
+    want = k1 / 0.1 * (1 - 2 / (9 * k1) + math.sqrt(2 / (9 * k1)) * z) ** 3
+    assert n == pytest.approx(want, rel=1e-6)
+    assert float(kld_bound(1, 0.05, 0.01)) == 0.0
+    assert np.all(np.diff(kld_bound(np.arange(2, 500), 0.05, 0.01)) > 0)
+
+
+def test_kld_count_small_for_concentrated_and_max_for_spread_candidates():
+    layout = models.StateLayout(n_cameras=1)
+    rng = np.random.default_rng(0)
+    tight = np.full((5000, 6), 0.03) + rng.normal(0, 1e-4, (5000, 6))  # inside one bin
+    spread = rng.normal(0, 5.0, (5000, 6))
+    bins_tight = state_bins(tight, layout, 0.1, math.radians(5))
+    bins_spread = state_bins(spread, layout, 0.1, math.radians(5))
+    assert kld_count(bins_tight, 100, 5000, 0.05, 0.01) == 100
+    assert kld_count(bins_spread, 100, 5000, 0.05, 0.01) == 5000
+
+
+def test_sample_prior_moments():
+    rec = tiny()
+    p = sample_prior(rec, 40_000, np.random.default_rng(1))
+    layout = rec.layout
+    assert p.shape == (40_000, layout.dim)
+    np.testing.assert_allclose(p[:, :2].mean(0), rec.prior.robot_mean[:2], atol=0.005)
+    cam = p[:, layout.camera(1)]
+    np.testing.assert_allclose(np.cov(cam[:, :2].T), rec.prior.camera_cov[1][:2, :2], rtol=0.05,
+                               atol=0.005)
+    assert np.all(np.abs(p[:, list(layout.angle_indices)]) <= math.pi)
+
+
+def test_frame_log_likelihood_is_the_models_sum():
+    rec = tiny()
+    rng = np.random.default_rng(2)
+    p = sample_prior(rec, 200, rng)
+    k = int(np.flatnonzero(rec.cameras.detected.all(axis=1))[0])
+    got = frame_log_likelihood(p, k, rec)
+    want = np.zeros(200)
+    for j in range(rec.n_cameras):
+        px, depth, _ = models.project(p[:, :3], p[:, rec.layout.camera(j)],
+                                      rec.cameras.intrinsics[j], rec.cameras.heights[j])
+        want += models.pixel_log_likelihood(px, depth, rec.cameras.detections[k, j],
+                                            rec.cameras.pixel_cov[j], rec.cameras.intrinsics[j])
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9)
+
+
+def test_shrinkage_keeps_mean_and_spread_and_makes_copies_distinct():
+    layout = models.StateLayout(n_cameras=2)
+    rng = np.random.default_rng(4)
+    parents = rng.normal(0.0, 0.2, (500, layout.dim))
+    p = np.repeat(parents, 20, axis=0)  # 20 identical copies of each parent, as after resampling
+    before = p.copy()
+    out = shrink_static(p, layout, 0.98, rng)
+    np.testing.assert_array_equal(p, before)
+    np.testing.assert_allclose(out[:, :3], p[:, :3], rtol=0, atol=1e-12)
+    assert np.unique(out[:, 3]).size == out.shape[0]
+    w = np.full(p.shape[0], 1.0 / p.shape[0])
+    cov_in = weighted_covariance(deviations(p[:, 3:], p[:, 3:].mean(0), ()), w)
+    cov_out = weighted_covariance(deviations(out[:, 3:], out[:, 3:].mean(0), ()), w)
+    np.testing.assert_allclose(np.diag(cov_out), np.diag(cov_in), rtol=0.1)
+    np.testing.assert_allclose(out[:, 3:].mean(0), p[:, 3:].mean(0), atol=0.02)
+
+
+# -- whole runs ----------------------------------------------------------------------------------
+
+
+def _camera_errors(rec: Recording, cams: np.ndarray) -> np.ndarray:
+    d = cams - rec.ground_truth.cameras
+    return np.hypot(d[:, 0], d[:, 1])
+
+
+@pytest.mark.parametrize("seed", [10, 12])
+def test_converges_on_small_scenario(seed):
+    from eval.bound import compute_bound
+    from eval.score import score
+
+    rec = simulate(load_scenario("tiny-2cam"), seed)
+    cfg = SIRConfig(particles_min=2000, particles_max=4000)
+    est = SIRParticleFilter(cfg).run(rec, np.random.default_rng(seed))
+    metrics = score(rec, est, compute_bound(rec))
+    prior_err = _camera_errors(rec, rec.prior.camera_mean)
+    final_err = _camera_errors(rec, est.final_cameras)
+    # Priors are 0.5 m / 10 deg per axis; every camera must end well inside that and within a
+    # few times its Cramer-Rao bound (the 10-seed accuracy table is measured separately).
+    assert final_err.mean() < 0.5 * prior_err.mean(), (final_err, prior_err)
+    for k in range(rec.n_cameras):
+        assert metrics[f"camera{k}_trans_err_over_bound"] < 3.5, metrics
+        assert metrics[f"camera{k}_yaw_err_over_bound"] < 3.5, metrics
+    assert metrics["robot_ate_over_bound"] < 3.5, metrics
+    d = est.diagnostics
+    assert d["particles"].shape == (rec.n_frames,) and np.all(d["particles"] >= 2000)
+    assert np.all((d["ess"] > 0) & (d["ess"] <= 4000 + 1e-6))
+
+
+def test_paper_preset_runs_and_resamples_every_weighted_frame():
+    rec = tiny().window(0, 30)
+    cfg = SIRConfig(preset="paper", particles_min=500, particles_max=2000)
+    est = SIRParticleFilter(cfg).run(rec, np.random.default_rng(0))
+    weighted = rec.cameras.detected.any(axis=1)
+    np.testing.assert_array_equal(est.diagnostics["resampled"] == 1.0, weighted)
+    assert np.all(est.diagnostics["tempering_stages"][weighted] == 1)
+    assert np.all(np.isfinite(est.cameras))
+
+
+def test_clouds_at_chosen_updates_do_not_change_the_estimate():
+    rec = tiny().window(0, 20)
+    base = SIRConfig(particles_min=300, particles_max=600)
+    with_clouds = SIRConfig(particles_min=300, particles_max=600, cloud_updates=(0, 10, 19, 99),
+                            cloud_size=50)
+    a = SIRParticleFilter(base).run(rec, np.random.default_rng(5))
+    b = SIRParticleFilter(with_clouds).run(rec, np.random.default_rng(5))
+    np.testing.assert_array_equal(a.cameras, b.cameras)
+    np.testing.assert_array_equal(b.diagnostics["cloud_updates"], [0, 10, 19])
+    assert b.diagnostics["clouds"].shape == (3, 50, rec.layout.dim)
+
+
+def _range_recording() -> Recording:
+    """A square drive among three beacons with one shared (scale, offset) calibration."""
+    rng = np.random.default_rng(8)
+    n_frames = 80
+    t = np.arange(n_frames) * 0.2
+    theta = 2 * math.pi * t / t[-1]
+    truth = np.column_stack([3 + 2 * np.cos(theta), 3 + 2 * np.sin(theta), theta + math.pi / 2])
+    truth[:, 2] = models.wrap_angle(truth[:, 2])
+    odo = models.relative_increments(truth)
+    beacons = np.array([[0.0, 0.0], [6.0, 0.5], [3.0, 7.0]])
+    cal = np.array([1.02, 0.1])
+    frames, ids, values = [], [], []
+    for k in range(0, n_frames, 2):
+        for b in range(3):
+            r = float(models.predict_range(truth[k:k + 1], beacons[b], cal)[0])
+            frames.append(k)
+            ids.append(b)
+            values.append(r + rng.normal(0, 0.05))
+    ranges = RangeMeasurements(frame=np.array(frames), beacon=np.array(ids),
+                               value=np.array(values), sigma=0.05, beacon_ids=("a", "b", "c"))
+    prior = Prior(robot_mean=truth[0], robot_cov=np.diag([1e-4, 1e-4, 1e-4]),
+                  beacon_mean=beacons + rng.normal(0, 0.5, (3, 2)),
+                  beacon_cov=np.broadcast_to(np.eye(2) * 0.5**2, (3, 2, 2)).copy(),
+                  range_calibration_mean=np.array([[1.0, 0.0]]),
+                  range_calibration_cov=np.array([np.diag([0.03**2, 0.2**2])]))
+    return Recording(name="ring", timestamps=t, odometry=odo,
+                     odometry_noise=models.OdometryNoise(), prior=prior, ranges=ranges,
+                     ground_truth=GroundTruth(robot=truth, beacons=beacons,
+                                              range_calibration=cal[None]))
+
+
+def test_range_beacons_and_calibration_are_estimated():
+    rec = _range_recording()
+    cfg = SIRConfig(particles_min=2000, particles_max=4000)
+    est = SIRParticleFilter(cfg).run(rec, np.random.default_rng(0))
+    assert est.cameras is None
+    assert est.beacons.shape == (rec.n_frames, 3, 2)
+    assert est.range_calibration.shape == (rec.n_frames, 1, 2)
+    prior_err = np.hypot(*(rec.prior.beacon_mean - rec.ground_truth.beacons).T)
+    final_err = np.hypot(*(est.beacons[-1] - rec.ground_truth.beacons).T)
+    assert final_err.mean() < 0.5 * prior_err.mean(), (final_err, prior_err)
+
+
+def test_recording_without_sensors_only_predicts():
+    rec = tiny()
+    bare = Recording(name="bare", timestamps=rec.timestamps[:10], odometry=rec.odometry[:10],
+                     odometry_noise=rec.odometry_noise,
+                     prior=Prior(robot_mean=rec.prior.robot_mean, robot_cov=rec.prior.robot_cov))
+    est = SIRParticleFilter(SIRConfig(particles_min=200, particles_max=400)).run(
+        bare, np.random.default_rng(0))
+    dr = models.integrate_odometry(rec.prior.robot_mean, rec.odometry[:10])
+    np.testing.assert_allclose(est.robot[:, :2], dr[:, :2], atol=0.05)
+    assert np.all(est.diagnostics["resampled"] == 0)
