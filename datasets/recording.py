@@ -12,6 +12,7 @@ order and raises :class:`RecordingError` with a one-line message.
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -397,7 +398,7 @@ def load_recording(directory: str | Path) -> Recording:
         meta = json.loads(meta_path.read_text())
         with np.load(arr_path, allow_pickle=False) as npz:
             a = {k: npz[k] for k in npz.files}
-    except (OSError, ValueError, json.JSONDecodeError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise RecordingError(f"cannot read recording {d}: {exc}") from None
     try:
         if meta.get("format_version") != FORMAT_VERSION:
