@@ -21,9 +21,9 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -81,6 +81,23 @@ class DetectorConfig:
             raise DetectionError(f"blob must be 'all' or 'largest', not {self.blob!r}")
         if not (0 < self.min_area <= self.max_area):
             raise DetectionError("need 0 < min_area <= max_area (px)")
+
+    @classmethod
+    def from_mapping(cls, table: dict[str, Any]) -> DetectorConfig:
+        """Settings from a TOML table; unknown keys raise :class:`DetectionError`."""
+        names = {f.name for f in fields(cls)}
+        unknown = set(table) - names
+        if unknown:
+            raise DetectionError(f"unknown key(s) in [detection]: {', '.join(sorted(unknown))}")
+        try:
+            return cls(**table)
+        except TypeError as exc:
+            raise DetectionError(f"[detection]: {exc}") from None
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario) -> DetectorConfig:
+        """The scenario's ``[detection]`` table, defaults for what it leaves out."""
+        return cls.from_mapping(scenario.section("detection"))
 
 
 @dataclass(frozen=True)
@@ -254,10 +271,12 @@ def image_detections(
     """Render the recording's true trajectory from every camera and detect the robot.
 
     recording: simulated from ``scenario`` (its ground-truth robot poses drive the renderer).
+    render / detector default to the scenario's ``[render]`` / ``[detection]`` tables.
     Returns the image-derived detections, frame for frame with the recording.
     """
     warm, run = simulated_frames(recording, scenario, rng, render, warmup_frames)
-    return detect_streams(run, recording.n_cameras, detector, warmup=warm)
+    config = detector if detector is not None else DetectorConfig.from_scenario(scenario)
+    return detect_streams(run, recording.n_cameras, config, warmup=warm)
 
 
 def with_detections(recording: Recording, track: DetectionTrack,

@@ -298,3 +298,11 @@ def test_bad_csv_files_are_refused(tmp_path):
     o.write_text("time_s,x_m,y_m,yaw_rad\n0,0,0,0\n0,1,0,0\n")
     with pytest.raises(DetectionError, match="increasing"):
         read_odometry_csv(o)
+
+
+def test_detector_settings_from_a_table():
+    cfg = DetectorConfig.from_mapping({"history": 50, "blob": "largest", "detect_shadows": False})
+    assert (cfg.history, cfg.blob, cfg.detect_shadows) == (50, "largest", False)
+    with pytest.raises(DetectionError, match="unknown key"):
+        DetectorConfig.from_mapping({"histroy": 50})
+    assert DetectorConfig.from_scenario(load_scenario("paper-3cam")) == DetectorConfig()
