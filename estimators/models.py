@@ -140,7 +140,8 @@ class OdometryNoise:
 
     ``kind="alpha"``: the Thrun / AMCL differential-drive model (rot1, trans, rot2) with
     ``alphas = (a1, a2, a3, a4)``; as in AMCL these are *variance* coefficients:
-    var(rot) = a1 rot^2 + a2 trans^2, var(trans) = a3 trans^2 + a4 (rot1^2 + rot2^2).
+    var(rot) = a1 rot^2 + a2 trans^2, var(trans) = a3 trans^2 + a4 (rot1^2 + rot2^2), with
+    each rotation folded to its distance from 0 or pi (backward motion is not penalized).
     """
 
     kind: Literal["increment", "alpha"] = "increment"
@@ -181,14 +182,26 @@ def odometry_covariance(increments: ArrayLike, noise: OdometryNoise) -> FloatArr
         cov[..., 2, 2] = sr**2
         return cov
     rot1, trans, rot2 = increment_to_rtr(u)
-    a1, a2, a3, a4 = noise.alphas
-    var = np.stack(
-        [a1 * rot1**2 + a2 * trans**2, a3 * trans**2 + a4 * (rot1**2 + rot2**2),
-         a1 * rot2**2 + a2 * trans**2], axis=-1)
+    var = np.stack(_rtr_variances(rot1, trans, rot2, noise.alphas), axis=-1)
     jac = rtr_to_increment_jacobian(rot1, trans, rot2)
     cov = np.einsum("...ij,...j,...kj->...ik", jac, var, jac)
     floor = np.diag([1e-6, 1e-6, 1e-6])
     return cov + floor
+
+
+def _rtr_variances(
+    rot1: FloatArray, trans: FloatArray, rot2: FloatArray, alphas: tuple[float, float, float, float]
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """AMCL's variances of (rot1, trans, rot2) for the differential model (rad^2, m^2, rad^2).
+
+    As AMCL does, the rotations enter the noise folded to their distance from 0 or pi, so that
+    driving backwards (rot1 near pi) is as noisy as driving forwards, not pi^2 times noisier.
+    """
+    a1, a2, a3, a4 = alphas
+    r1 = np.minimum(np.abs(wrap_angle(rot1)), np.abs(wrap_angle(rot1 - np.pi)))
+    r2 = np.minimum(np.abs(wrap_angle(rot2)), np.abs(wrap_angle(rot2 - np.pi)))
+    return (a1 * r1**2 + a2 * trans**2, a3 * trans**2 + a4 * (r1**2 + r2**2),
+            a1 * r2**2 + a2 * trans**2)
 
 
 def increment_to_rtr(increments: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -246,10 +259,7 @@ def sample_motion(
         noisy = u + rng.standard_normal((n, 3)) * std
     else:
         rot1, trans, rot2 = increment_to_rtr(u)
-        a1, a2, a3, a4 = noise.alphas
-        std = np.sqrt(np.array([a1 * rot1**2 + a2 * trans**2,
-                                a3 * trans**2 + a4 * (rot1**2 + rot2**2),
-                                a1 * rot2**2 + a2 * trans**2]))
+        std = np.sqrt(np.array(_rtr_variances(rot1, trans, rot2, noise.alphas)))
         e = rng.standard_normal((n, 3)) * std
         noisy = rtr_to_increment(rot1 - e[:, 0], trans - e[:, 1], rot2 - e[:, 2])
     return se2_compose(p, noisy)
