@@ -71,7 +71,10 @@ SENDER_ID = 2
 RANGE_SIGMA = 0.55
 #: Odometry noise estimators assume. Per-step errors against ground truth are about 1.5 cm
 #: (Plaza1) and 0.5-1.2 cm (Plaza2) on 0.2-0.36 m steps, heading drift 0.3-0.8 mrad per step;
-#: the stds are set a few times larger because the real errors are correlated (drift).
+#: the stds are set a few times larger because the real errors are correlated (drift). Checked
+#: without the true path: with the surveyed beacons, the known-beacon EKF's mean normalized
+#: range innovation squared is 0.96 (Plaza1) and 1.01 (Plaza2) with this noise, 1.04-1.19 with
+#: half or a quarter of it and 0.88-0.90 with twice it.
 ODOMETRY_NOISE = OdometryNoise(kind="increment", trans_floor=0.01, trans_per_m=0.08,
                                rot_floor=0.002, rot_per_rad=0.05, rot_per_m=0.01)
 #: Prior std of the robot start pose (m, m, rad).

@@ -6,8 +6,10 @@ calibration group) are estimated. An extended Kalman filter over
 ``[x m, y m, yaw rad, scale_1, offset_1 m, ..., scale_g, offset_g m]`` predicts with the odometry
 model and updates with every range, one at a time, through the shared range model
 (:func:`estimators.models.predict_range` and its Jacobians). A range whose normalized
-innovation exceeds ``gate_chi2`` is skipped. With ``smooth=True`` a Rauch-Tung-Striebel
-backward pass turns the filtered trajectory into the smoothed one.
+innovation exceeds ``gate_chi2`` is skipped; the mean normalized innovation squared of the
+accepted ones (``range_nis_mean``, about 1 for a consistent filter) is a diagnostic. With
+``smooth=True`` a Rauch-Tung-Striebel backward pass turns the filtered trajectory into the
+smoothed one.
 
 What it needs from a recording: odometry, ranges, and surveyed beacon positions; without them
 :meth:`BeaconLocalizationEstimator.supports` says why it cannot run. It uses no ground truth of
@@ -67,6 +69,7 @@ class _State:
     beacons: FloatArray
     accepted: int = 0
     rejected: int = 0
+    nis_sum: float = 0.0
     # The last prediction (mean, covariance, transition Jacobian), kept for the smoother.
     x_pred: FloatArray | None = None
     P_pred: FloatArray | None = None
@@ -142,7 +145,8 @@ class BeaconLocalizationEstimator(OnlineEstimator[BeaconLocalizationConfig, _Sta
         x[:3] = motion_predict(x[None, :3], u)[0]
         P = F @ state.P @ F.T + Q
         P = 0.5 * (P + P.T)
-        pred = _State(x, P, recording, state.beacons, state.accepted, state.rejected)
+        pred = _State(x, P, recording, state.beacons, state.accepted, state.rejected,
+                      state.nis_sum)
         new = self._update(pred, k)
         new.x_pred, new.P_pred, new.F = x, P, F
         return new
@@ -151,7 +155,7 @@ class BeaconLocalizationEstimator(OnlineEstimator[BeaconLocalizationConfig, _Sta
         rm = state.recording.ranges
         assert rm is not None
         x, P = state.x.copy(), state.P.copy()
-        accepted, rejected = state.accepted, state.rejected
+        accepted, rejected, nis_sum = state.accepted, state.rejected, state.nis_sum
         sigma = rm.sigma * self.config.sigma_scale
         groups = self._groups(state.recording)
         sl = rm.at_frame(k)
@@ -167,9 +171,11 @@ class BeaconLocalizationEstimator(OnlineEstimator[BeaconLocalizationConfig, _Sta
                 H[3 + 2 * g:5 + 2 * g] = j_cal[0]
             innov = value - predicted
             S = float(H @ P @ H) + sigma**2
-            if innov**2 / S > self.config.gate_chi2:
+            nis = innov**2 / S
+            if nis > self.config.gate_chi2:
                 rejected += 1
                 continue
+            nis_sum += nis
             K = P @ H / S
             x = x + K * innov
             x[2] = float(wrap_angle(x[2]))
@@ -177,7 +183,8 @@ class BeaconLocalizationEstimator(OnlineEstimator[BeaconLocalizationConfig, _Sta
             A = np.eye(x.shape[0]) - np.outer(K, H)
             P = A @ P @ A.T + np.outer(K, K) * sigma**2
             accepted += 1
-        return _State(x, 0.5 * (P + P.T), state.recording, state.beacons, accepted, rejected)
+        return _State(x, 0.5 * (P + P.T), state.recording, state.beacons, accepted, rejected,
+                      nis_sum)
 
     def snapshot(self, state: _State) -> Snapshot:
         rec = state.recording
@@ -192,7 +199,8 @@ class BeaconLocalizationEstimator(OnlineEstimator[BeaconLocalizationConfig, _Sta
                         beacons_cov=np.zeros((state.beacons.shape[0], 2, 2)),
                         range_calibration=cal,
                         diagnostics={"ranges_accepted": float(state.accepted),
-                                     "ranges_rejected": float(state.rejected)})
+                                     "ranges_rejected": float(state.rejected),
+                                     "range_nis_mean": state.nis_sum / max(state.accepted, 1)})
 
     # -- smoothing ------------------------------------------------------------------------------
 
@@ -219,7 +227,8 @@ class BeaconLocalizationEstimator(OnlineEstimator[BeaconLocalizationConfig, _Sta
         # The backward pass belongs to no single frame: charge it to the last one.
         seconds[-1] += time.perf_counter() - t0
         snaps = [self.snapshot(_State(xk, Pk, recording, state.beacons, state.accepted,
-                                      state.rejected)) for xk, Pk in zip(xs, Ps, strict=True)]
+                                      state.rejected, state.nis_sum))
+                 for xk, Pk in zip(xs, Ps, strict=True)]
         return stack_snapshots(recording.timestamps, snaps, seconds)
 
 
