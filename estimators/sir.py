@@ -102,6 +102,8 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 STATIC_NOISE_KINDS = ("random-walk", "shrinkage", "none")
+#: ``numba``: compiled loops of :mod:`estimators._sir_kernels`; ``numpy``: models.py directly.
+KERNELS = ("numba", "numpy")
 
 
 @dataclass(frozen=True)
@@ -147,6 +149,7 @@ class SIRConfig(EstimatorConfig):
     kld_epsilon, kld_delta: KLD-sampling error bound and confidence (Fox 2003);
     kld_bin_xy (m), kld_bin_yaw_deg (deg): histogram bin sizes over the joint state.
     cloud_updates: update indices at which to keep a particle cloud; cloud_size: its size.
+    kernel: ``numba`` (compiled loops, the same numbers up to rounding) or ``numpy``.
     """
 
     preset: str = "default"
@@ -169,8 +172,11 @@ class SIRConfig(EstimatorConfig):
     kld_bin_yaw_deg: float = 5.0
     cloud_updates: tuple[int, ...] = ()
     cloud_size: int = 2000
+    kernel: str = "numba"
 
     def __post_init__(self) -> None:
+        if self.kernel not in KERNELS:
+            raise ConfigError(f"sir kernel must be one of {', '.join(KERNELS)}, not {self.kernel!r}")
         if self.preset not in PRESETS:
             raise ConfigError(f"sir preset must be one of {', '.join(PRESETS)}, not {self.preset!r}")
         try:
@@ -405,18 +411,23 @@ def sample_prior(recording: Recording, n: int, rng: np.random.Generator) -> Floa
     return wrap_state(out, layout)
 
 
-def frame_log_likelihood(particles: FloatArray, k: int, recording: Recording) -> FloatArray | None:
+def frame_log_likelihood(particles: FloatArray, k: int, recording: Recording,
+                         kernel: str = "numpy") -> FloatArray | None:
     """Log-likelihood ``(N,)`` of frame k's measurements at each joint state, or None if the
-    frame has none. Cameras through :func:`models.cameras_log_likelihood` (eq. 15-16), ranges
-    through :func:`models.predict_range` and :func:`models.range_log_likelihood`."""
+    frame has none. Cameras through :func:`models.cameras_log_likelihood` (eq. 15-16) or its
+    compiled loop, ranges through :func:`models.predict_range` and
+    :func:`models.range_log_likelihood`."""
     layout = recording.layout
     total: FloatArray | None = None
     rig = recording.cameras
     if rig is not None and bool(rig.detected[k].any()):
-        cams = particles[:, layout.cameras].reshape(particles.shape[0], layout.n_cameras, 3)
-        total = models.cameras_log_likelihood(
-            particles[:, :3], cams, rig.detections[k], rig.detected[k], rig.intrinsics,
-            rig.heights, rig.pixel_cov)
+        if kernel == "numba":
+            total = _compiled_cameras_log_likelihood(particles, k, recording)
+        else:
+            cams = particles[:, layout.cameras].reshape(particles.shape[0], layout.n_cameras, 3)
+            total = models.cameras_log_likelihood(
+                particles[:, :3], cams, rig.detections[k], rig.detected[k], rig.intrinsics,
+                rig.heights, rig.pixel_cov)
     ranges = recording.ranges
     if ranges is not None:
         sl = ranges.at_frame(k)
@@ -429,6 +440,56 @@ def frame_log_likelihood(particles: FloatArray, k: int, recording: Recording) ->
             ll = models.range_log_likelihood(pred, float(value), ranges.sigma)
             total = ll if total is None else total + ll
     return total
+
+
+def _compiled_cameras_log_likelihood(particles: FloatArray, k: int,
+                                     recording: Recording) -> FloatArray:
+    from estimators import _sir_kernels as kernels
+
+    rig = recording.cameras
+    assert rig is not None
+    seen = np.flatnonzero(rig.detected[k])
+    intr = [rig.intrinsics[j] for j in seen]
+
+    def col(name: str) -> FloatArray:
+        return np.array([float(getattr(c, name)) for c in intr])
+
+    cov = rig.pixel_cov[seen]
+    return kernels.cameras_log_likelihood(
+        np.ascontiguousarray(particles), (3 + 3 * seen).astype(np.int64),
+        np.ascontiguousarray(rig.detections[k][seen]), col("f"), col("skew"), col("cx"),
+        col("cy"), col("width"), col("height"), np.ascontiguousarray(rig.heights[seen]),
+        np.asarray(np.linalg.inv(cov), dtype=np.float64), kernels.log_norms(cov))
+
+
+def predict_particles(particles: FloatArray, increment: FloatArray, noise: models.OdometryNoise,
+                      layout: models.StateLayout, walk: FloatArray | None,
+                      rng: np.random.Generator, kernel: str = "numpy") -> FloatArray:
+    """Sampling step (eq. 12-13): ``(N, D)`` -> ``(N, D)``. The robot moves by the odometry
+    model; if ``walk`` ``(D - 3,)`` is given, static columns get a random walk of that std."""
+    if kernel == "numba" and noise.kind == "increment":
+        from estimators import _sir_kernels as kernels
+
+        std = np.sqrt(np.diagonal(models.odometry_covariance(increment, noise)))
+        out = kernels.predict(np.ascontiguousarray(particles), np.asarray(increment, dtype=float),
+                              std, walk if walk is not None else np.zeros(layout.dim - 3),
+                              walk is not None, rng)
+        if walk is None:
+            return out
+        return kernels.wrap_columns(out, angle_mask(layout))
+    out = particles.copy()
+    out[:, :3] = models.sample_motion(particles[:, :3], increment, noise, rng)
+    if walk is None:
+        return out
+    out[:, 3:] += rng.standard_normal((particles.shape[0], layout.dim - 3)) * walk
+    return wrap_state(out, layout)
+
+
+def angle_mask(layout: models.StateLayout) -> NDArray[np.bool_]:
+    """``(D,)`` True at the angle columns."""
+    mask = np.zeros(layout.dim, dtype=bool)
+    mask[list(layout.angle_indices)] = True
+    return mask
 
 
 # ----------------------------------------------------------------------------------------------
@@ -456,13 +517,11 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
              rng: np.random.Generator) -> SIRState:
         s = self.config.settings()
         layout = state.layout
-        particles = state.particles.copy()
-        particles[:, :3] = models.sample_motion(particles[:, :3], recording.odometry[k],
-                                                recording.odometry_noise, rng)
-        if s.static_noise == "random-walk" and layout.dim > 3:
-            std = walk_std(layout, s)
-            particles[:, 3:] += rng.standard_normal((particles.shape[0], layout.dim - 3)) * std
-            particles = wrap_state(particles, layout)
+        walk = (walk_std(layout, s) if s.static_noise == "random-walk" and layout.dim > 3
+                else None)
+        particles = predict_particles(state.particles, recording.odometry[k],
+                                      recording.odometry_noise, layout, walk, rng,
+                                      self.config.kernel)
         moved = SIRState(particles, state.log_weights, layout, ess=state.ess,
                          clouds=state.clouds)
         return self._update(moved, k, recording, rng, s)
@@ -472,11 +531,20 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         w = relative_weights(state.log_weights)
         w /= w.sum()
         angles = layout.angle_indices
-        mean = weighted_mean(state.particles, w, angles)
-        dev = deviations(state.particles, mean, angles)
+        if self.config.kernel == "numba":
+            from estimators import _sir_kernels as kernels
 
-        def block_cov(sl: slice) -> FloatArray:
-            return weighted_covariance(dev[:, sl], w)
+            mean, full_cov = kernels.weighted_moments(np.ascontiguousarray(state.particles), w,
+                                                      angle_mask(layout))
+
+            def block_cov(sl: slice) -> FloatArray:
+                return np.array(full_cov[sl, sl])
+        else:
+            mean = weighted_mean(state.particles, w, angles)
+            dev = deviations(state.particles, mean, angles)
+
+            def block_cov(sl: slice) -> FloatArray:
+                return weighted_covariance(dev[:, sl], w)
 
         n, m, g = layout.n_cameras, layout.n_beacons, layout.range_calibration_groups
         cameras = cameras_cov = beacons = beacons_cov = calibration = None
@@ -530,7 +598,7 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         n = particles.shape[0]
 
         def loglik(p: FloatArray) -> FloatArray | None:
-            return frame_log_likelihood(p, k, recording)
+            return frame_log_likelihood(p, k, recording, self.config.kernel)
 
         ll = loglik(particles)
         stages = 0

@@ -273,3 +273,57 @@ def test_recording_without_sensors_only_predicts():
     dr = models.integrate_odometry(rec.prior.robot_mean, rec.odometry[:10])
     np.testing.assert_allclose(est.robot[:, :2], dr[:, :2], atol=0.05)
     assert np.all(est.diagnostics["resampled"] == 0)
+
+
+# -- compiled kernels against the reference numpy / models.py forms ---------------------------
+
+
+def test_compiled_cameras_log_likelihood_equals_models():
+    rec = tiny()
+    p = sample_prior(rec, 3000, np.random.default_rng(6))
+    # Some particles behind a camera, to exercise the behind-the-camera branch.
+    p[:50, 3] = p[:50, 0] + 0.5
+    for k in (0, int(np.flatnonzero(rec.cameras.detected.all(axis=1))[0])):
+        if not rec.cameras.detected[k].any():
+            continue
+        ref = frame_log_likelihood(p, k, rec, "numpy")
+        fast = frame_log_likelihood(p, k, rec, "numba")
+        np.testing.assert_allclose(fast, ref, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("walk", [False, True])
+def test_compiled_prediction_equals_sample_motion(walk):
+    from estimators.sir import predict_particles, walk_std
+
+    rec = tiny()
+    layout = rec.layout
+    p = sample_prior(rec, 2000, np.random.default_rng(7))
+    std = walk_std(layout, SIRConfig(preset="paper").settings()) if walk else None
+    u = rec.odometry[5]
+    ref = predict_particles(p, u, rec.odometry_noise, layout, std, np.random.default_rng(8), "numpy")
+    fast = predict_particles(p, u, rec.odometry_noise, layout, std, np.random.default_rng(8), "numba")
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12)
+
+
+def test_compiled_moments_equal_numpy_estimate():
+    from estimators import _sir_kernels as kernels
+    from estimators.sir import angle_mask
+
+    rec = tiny()
+    layout = rec.layout
+    p = sample_prior(rec, 5000, np.random.default_rng(9))
+    w = np.random.default_rng(10).random(5000)
+    w /= w.sum()
+    mean, cov = kernels.weighted_moments(p, w, angle_mask(layout))
+    ref_mean = weighted_mean(p, w, layout.angle_indices)
+    ref_cov = weighted_covariance(deviations(p, ref_mean, layout.angle_indices), w)
+    np.testing.assert_allclose(mean, ref_mean, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(cov, ref_cov, rtol=0, atol=1e-12)
+
+
+def test_numba_and_numpy_filters_agree():
+    rec = tiny().window(0, 12)
+    runs = [SIRParticleFilter(SIRConfig(particles_min=500, particles_max=1000, kernel=kernel))
+            .run(rec, np.random.default_rng(11)) for kernel in ("numpy", "numba")]
+    np.testing.assert_allclose(runs[1].cameras, runs[0].cameras, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(runs[1].robot_cov, runs[0].robot_cov, rtol=0, atol=1e-9)
