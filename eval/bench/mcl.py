@@ -85,7 +85,8 @@ def _kernel_ratio(rec: Recording, repeats: int) -> tuple[float, float]:
     assert rec.occupancy is not None and rec.laser is not None
     lf = LikelihoodField.build(rec.occupancy, 0.5, 0.5, 0.2, 2.0, rec.laser.max_range)
     rng = np.random.default_rng(0)
-    poses = np.asarray(rec.ground_truth.robot[100]) + rng.normal(0, 0.2, (5000, 3))  # type: ignore[union-attr]
+    assert rec.ground_truth is not None and rec.ground_truth.robot is not None
+    poses = np.asarray(rec.ground_truth.robot[100]) + rng.normal(0, 0.2, (5000, 3))
     beams = np.arange(0, rec.laser.angles.shape[0], 3)
     ranges, bearings = rec.laser.ranges[100, beams], rec.laser.angles[beams]
     lf.scan_weights(poses, ranges, bearings)
