@@ -241,7 +241,8 @@ def simulated_frames(
     """Streams of rendered frames for a simulated recording: (warm-up, run).
 
     The warm-up shows the empty room for ``warmup_frames`` frames before the run (the cameras
-    watched the room before the robot came in); both streams share one lighting sequence.
+    watched the room before the robot came in); both streams share one lighting sequence and
+    one underlying generator, so consume the warm-up stream before the run.
     """
     if warmup_frames < 0:
         raise DetectionError("warmup_frames must be non-negative")
