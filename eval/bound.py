@@ -504,3 +504,76 @@ def _aligned_ate_bound(recording: Recording, priors: list[_Linearized],
     gtg = np.einsum("kij,kil->jl", g_world, g_world)
     explained = float(np.trace(np.linalg.solve(gtg, gsg)))
     return float(np.sqrt(max(float(np.sum(trace_xy)) - explained, 0.0) / n_frames))
+
+
+# ----------------------------------------------------------------------------------------------
+# Caching
+# ----------------------------------------------------------------------------------------------
+
+
+def bound_fingerprint(recording: Recording) -> str:
+    """Hex digest of everything the bound depends on, for keying a cache of bounds.
+
+    The truth, which detections and ranges exist (not their values), intrinsics, heights,
+    pixel covariances, odometry noise, range sigma and antenna, and the prior covariances.
+    """
+    import hashlib
+    from dataclasses import astuple
+
+    h = hashlib.sha256(b"slacbench-bound-v1")
+
+    def feed(a: object) -> None:
+        arr = np.ascontiguousarray(np.asarray(a, dtype=float))
+        h.update(str(arr.shape).encode())
+        h.update(arr.tobytes())
+
+    gt = recording.ground_truth
+    if gt is not None:
+        for part in (gt.robot, gt.cameras, gt.beacons, gt.range_calibration):
+            feed(np.zeros(0) if part is None else part)
+    feed(recording.timestamps.shape)
+    h.update(repr(astuple(recording.odometry_noise)).encode())
+    p = recording.prior
+    for part in (p.robot_cov, p.camera_cov, p.beacon_cov, p.range_calibration_cov):
+        feed(part)
+    if gt is None or gt.range_calibration is None:
+        feed(p.range_calibration_mean)  # the linearization point stands in for the truth
+    rig = recording.cameras
+    if rig is not None:
+        feed(rig.detected)
+        feed(rig.heights)
+        feed(rig.pixel_cov)
+        h.update(repr([astuple(i) for i in rig.intrinsics]).encode())
+    r = recording.ranges
+    if r is not None:
+        feed(r.frame)
+        feed(r.beacon)
+        feed(r.antenna)
+        h.update(repr((r.sigma, r.calibration_groups)).encode())
+    return h.hexdigest()
+
+
+_ARRAY_FIELDS = ("robot_cov", "robot_filter_cov", "camera_cov", "camera_cov_aligned",
+                 "camera_cov_per_update", "camera_cov_aligned_per_update", "beacon_cov",
+                 "beacon_cov_aligned", "beacon_cov_per_update", "calibration_cov")
+_SCALAR_FIELDS = ("robot_ate_m", "robot_ate_aligned_m", "robot_heading_rad")
+
+
+def save_bound(bound: CramerRaoBound, path: str) -> None:
+    """Write a bound to an ``.npz`` file (read back with :func:`load_bound`)."""
+    arrays = {name: np.asarray(getattr(bound, name)) for name in _ARRAY_FIELDS}
+    arrays.update({name: np.array(getattr(bound, name)) for name in _SCALAR_FIELDS})
+    arrays["linearized_at_prior"] = np.array(list(bound.linearized_at_prior), dtype=str)
+    np.savez_compressed(path, **arrays)  # type: ignore[arg-type]
+
+
+def load_bound(path: str) -> CramerRaoBound:
+    """Read a bound written by :func:`save_bound`; a malformed file raises :class:`BoundError`."""
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            kw: dict[str, object] = {name: np.array(npz[name]) for name in _ARRAY_FIELDS}
+            kw.update({name: float(npz[name]) for name in _SCALAR_FIELDS})
+            kw["linearized_at_prior"] = tuple(str(s) for s in npz["linearized_at_prior"])
+    except (OSError, KeyError, ValueError) as exc:
+        raise BoundError(f"cannot read bound file {path}: {exc}") from None
+    return CramerRaoBound(**kw)  # type: ignore[arg-type]

@@ -187,3 +187,24 @@ def test_missing_truth_is_a_clear_error() -> None:
     rec = _tiny()
     with pytest.raises(bd.BoundError, match="ground-truth robot"):
         bd.compute_bound(replace(rec, ground_truth=None))
+
+
+def test_fingerprint_and_save_load(tmp_path) -> None:
+    rec, b = _tiny(), _tiny_bound()
+    fp = bd.bound_fingerprint(rec)
+    noisy = replace(rec, odometry=np.array(rec.odometry) + 1e-3)
+    assert bd.bound_fingerprint(noisy) == fp  # measured values do not matter
+    seen = np.array(rec.cameras.detected)
+    seen[3, 0] = not seen[3, 0]
+    det = np.array(rec.cameras.detections)
+    det[3, 0] = [320.0, 400.0]
+    other = replace(rec, cameras=replace(rec.cameras, detected=seen, detections=det))
+    assert bd.bound_fingerprint(other) != fp
+    path = str(tmp_path / "bound.npz")
+    bd.save_bound(b, path)
+    back = bd.load_bound(path)
+    np.testing.assert_array_equal(back.camera_cov_per_update, b.camera_cov_per_update)
+    assert back.robot_ate_aligned_m == b.robot_ate_aligned_m
+    assert back.linearized_at_prior == b.linearized_at_prior
+    with pytest.raises(bd.BoundError, match="cannot read"):
+        bd.load_bound(str(tmp_path / "missing.npz"))
