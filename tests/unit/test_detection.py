@@ -128,8 +128,9 @@ def test_rendered_centroids_match_the_ideal_projection(rendered):
     assert track.pixels.shape == (recording.n_frames, 3, 2)
     res = centroid_residuals(recording, track)
     assert res.camera.size > 0.6 * 3 * recording.n_frames
-    # Measured over 3 seeds x 60 s (see the README): |mean du| < 0.6 px, mean dv from +0.5 px
-    # at 7 m to +4.5 px at 2.5 m, spread below 2.5 px. Tolerances: those bounds plus margin.
+    # Measured over 8 seeds x 60 s (reports/figures/detection_study.py): per depth bin
+    # |mean du| <= 0.3 px with extremes of +-3.6 px at 2.4 m; mean dv from +0.5 px at 7 m to
+    # +5.3 px at 2 m, spread <= 2.1 px. Tolerances: those extremes plus a margin.
     assert np.all(np.abs(res.residual[:, 0]) < 4.0)
     assert np.all((res.residual[:, 1] > -2.0) & (res.residual[:, 1] < 8.0))
     assert 0.0 < float(np.median(res.residual[:, 1])) < 4.0
