@@ -1,0 +1,59 @@
+"""``slac regress`` and ``slac baseline``: accuracy regression against reports/baseline.json."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from eval.commands.sweep import add_executor_arguments
+
+DEFAULT_BASELINE = "reports/baseline.json"
+DEFAULT_SUBSET = "reports/regress.toml"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = subparsers.add_parser(
+        "regress", help="rerun the regression subset and compare with the committed baseline",
+        description="Exit 1 with a table of what got worse beyond tolerance; notes what got "
+                    "better and which estimators have no baseline yet.")
+    p.add_argument("--baseline", default=DEFAULT_BASELINE, help=f"default {DEFAULT_BASELINE}")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_executor_arguments(p)
+    p.set_defaults(func=run_regress)
+
+    b = subparsers.add_parser(
+        "baseline", help="run the regression subset and write the baseline file",
+        description="Deliberately replace the accuracy baseline that `slac regress` checks.")
+    b.add_argument("subset", nargs="?", default=DEFAULT_SUBSET,
+                   help=f"sweep file defining the subset (default {DEFAULT_SUBSET})")
+    b.add_argument("--baseline", default=DEFAULT_BASELINE, help=f"output, default {DEFAULT_BASELINE}")
+    b.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_executor_arguments(b)
+    b.set_defaults(func=run_baseline)
+
+
+def run_regress(args: argparse.Namespace) -> int:
+    from eval.regress import Baseline, check_regression
+    from eval.sweep import make_executor
+
+    baseline = Baseline.load(args.baseline)
+    with make_executor(args.workers, args.scheduler) as executor:
+        report = check_regression(baseline, executor, progress=not args.no_progress)
+    print(report.text())
+    return 0 if report.passed else 1
+
+
+def run_baseline(args: argparse.Namespace) -> int:
+    from eval.regress import make_baseline
+    from eval.sweep import load_sweep, make_executor
+
+    plan = load_sweep(args.subset)
+    with make_executor(args.workers, args.scheduler) as executor:
+        baseline = make_baseline(plan, executor, progress=not args.no_progress,
+                                 sweep_name=args.subset)
+    path = baseline.save(Path(args.baseline))
+    for e in baseline.entries:
+        shown = ", ".join(f"{k}={v:.4g}" for k, v in list(e.metrics.items())[:4])
+        print(f"{e.status:<11} {e.name}: {shown}{' ' + e.error if e.error else ''}")
+    print(f"wrote {path} ({len(baseline.entries)} entries)")
+    return 0

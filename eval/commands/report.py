@@ -1,0 +1,52 @@
+"""``slac report [SWEEP.toml] [--quick]``: run the report's sweep (resuming) and render it."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from eval.commands.sweep import add_executor_arguments
+
+DEFAULT_SWEEP = "reports/default.toml"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = subparsers.add_parser(
+        "report", help="run the report sweep and render reports/README.md with figures",
+        description="Runs whatever the results table still lacks, then renders the markdown "
+                    "report and PNG figures from the saved results only.")
+    p.add_argument("sweep", nargs="?", default=DEFAULT_SWEEP, help=f"default {DEFAULT_SWEEP}")
+    p.add_argument("--quick", action="store_true",
+                   help="the reduced [quick] variant, written to a separate directory")
+    p.add_argument("--render-only", action="store_true",
+                   help="render from the existing results table, run nothing")
+    p.add_argument("--results", metavar="CSV", help="results table (default: from the file)")
+    p.add_argument("--retry-failed", action="store_true", help="rerun runs recorded as failed")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_executor_arguments(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from eval.report import render_report
+    from eval.sweep import load_sweep, make_executor, run_sweep
+
+    started = time.perf_counter()
+    plan = load_sweep(args.sweep)
+    if args.quick:
+        plan = plan.quick_plan()
+    results = Path(args.results) if args.results else plan.results
+    timing: dict[str, float] = {}
+    if not args.render_only:
+        with make_executor(args.workers, args.scheduler) as executor:
+            summary = run_sweep(plan.runs(), results, executor, retry_failed=args.retry_failed,
+                                progress=not args.no_progress)
+        timing["sweep"] = summary.seconds
+        print(summary.line())
+        for line in summary.failures[:20]:
+            print(f"  failed: {line}", file=sys.stderr)
+    readme = render_report(plan, results, quick=args.quick, timing=timing, started=started)
+    print(f"report: {readme} ({time.perf_counter() - started:.0f} s)")
+    return 0

@@ -1,0 +1,256 @@
+"""Figures of the report, drawn from saved results only (the results table and saved estimates).
+
+Every function takes plain arrays or DataFrames, writes one PNG and returns its path; none
+computes a metric or runs an estimator. Saved estimates are the dicts of
+:func:`eval.sweep.load_artifact` (keys ``robot``, ``cameras``, ``truth.robot``, ...).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+Artifact = Mapping[str, np.ndarray]
+
+_DPI = 110
+
+
+def _save(fig: Any, path: str | Path) -> Path:
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(p, dpi=_DPI)
+    plt.close(fig)
+    return p
+
+
+def _colors() -> list[str]:
+    return list(plt.rcParams["axes.prop_cycle"].by_key()["color"])
+
+
+def box_plots(df: Any, metrics: Sequence[tuple[str, str]], path: str | Path,
+              title: str = "", by: str = "estimator") -> Path | None:
+    """One box plot panel per metric (column, axis label): the spread over seeds per ``by``.
+
+    Returns None when no metric has a finite value.
+    """
+    panels = [(m, lab) for m, lab in metrics
+              if m in df.columns and np.isfinite(df[m].to_numpy(float)).any()]
+    if not panels:
+        return None
+    cols = min(3, len(panels))
+    rows = math.ceil(len(panels) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.4 * rows), squeeze=False)
+    groups = sorted(df[by].unique())
+    for ax, (metric, label) in zip(axes.flat, panels, strict=False):
+        data, names = [], []
+        for g in groups:
+            v = df.loc[df[by] == g, metric].to_numpy(float)
+            v = v[np.isfinite(v)]
+            if v.size:
+                data.append(v)
+                names.append(g)
+        ax.boxplot(data, showmeans=True)
+        ax.set_xticks(range(1, len(names) + 1), names, rotation=30, ha="right", fontsize=8)
+        ax.set_ylabel(label)
+        if metric.endswith("_m") or "ate" in metric:
+            ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(panels):]:
+        ax.set_visible(False)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def sweep_lines(df: Any, x: str, series: str, panels: Sequence[tuple[str, str]],
+                path: str | Path, xlabel: str, title: str = "", logx: bool = False,
+                logy: Sequence[bool] = ()) -> Path | None:
+    """Mean +- std over seeds of each panel metric against ``x``, one line per ``series``."""
+    panels = [(m, lab) for m, lab in panels if m in df.columns]
+    if not panels or df.empty:
+        return None
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 3.6), squeeze=False)
+    for i, (ax, (metric, label)) in enumerate(zip(axes.flat, panels, strict=True)):
+        for c, (name, part) in zip(_colors() * 4, sorted(df.groupby(series)), strict=False):
+            stats = part.groupby(x)[metric].agg(["mean", "std", "count"]).sort_index()
+            stats = stats[np.isfinite(stats["mean"].to_numpy(float))]
+            if stats.empty:
+                continue
+            xs = stats.index.to_numpy(float)
+            ax.errorbar(xs, stats["mean"], yerr=stats["std"].fillna(0.0), marker="o",
+                        capsize=3, color=c, label=str(name))
+        if logx:
+            ax.set_xscale("log")
+        values = df[metric].to_numpy(float)
+        if i < len(logy) and logy[i] and np.all(values[np.isfinite(values)] > 0):
+            ax.set_yscale("log")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3, which="both")
+    axes.flat[0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def _room(ax: Any, art: Artifact) -> None:
+    if "map.image" in art and "map.extent" in art:
+        ax.imshow(art["map.image"], cmap="Greys", origin="lower", extent=tuple(art["map.extent"]),
+                  alpha=0.55)
+    elif "room.width" in art and "room.depth" in art:
+        w, d = float(art["room.width"]), float(art["room.depth"])
+        ax.plot([0, w, w, 0, 0], [0, 0, d, d, 0], "k-", lw=1.0, alpha=0.6)
+
+
+def _camera_marks(ax: Any, poses: np.ndarray, color: str, label: str | None, marker: str,
+                  reach: float = 0.6) -> None:
+    for k, (x, y, yaw) in enumerate(poses):
+        ax.plot([x], [y], marker, color=color, ms=8, mfc="none" if marker != "*" else color,
+                label=label if k == 0 else None)
+        ax.plot([x, x + reach * math.cos(yaw)], [y, y + reach * math.sin(yaw)], "-", color=color,
+                lw=1.0)
+
+
+def particle_clouds(art: Artifact, path: str | Path, title: str = "") -> Path | None:
+    """The paper's Fig. 7: robot and camera positions of the kept particle clouds.
+
+    Needs ``diag.clouds`` ``(C, S, D)`` (state rows: robot 3, then cameras 3 each) and
+    ``diag.cloud_updates`` ``(C,)``.
+    """
+    clouds = art.get("diag.clouds")
+    updates = art.get("diag.cloud_updates")
+    if clouds is None or updates is None or clouds.ndim != 3 or clouds.shape[0] == 0:
+        return None
+    n_cam = art["truth.cameras"].shape[0] if "truth.cameras" in art else 0
+    c = clouds.shape[0]
+    fig, axes = plt.subplots(1, c, figsize=(4.4 * c, 3.9), squeeze=False)
+    colors = _colors()
+    for i, ax in enumerate(axes.flat):
+        cloud = clouds[i]
+        k = int(updates[i])
+        _room(ax, art)
+        ax.plot(cloud[:, 0], cloud[:, 1], ".", ms=1.0, color="0.35", alpha=0.4, label="robot")
+        for j in range(n_cam):
+            base = 3 + 3 * j
+            ax.plot(cloud[:, base], cloud[:, base + 1], ".", ms=1.0, alpha=0.4,
+                    color=colors[(j + 1) % len(colors)], label=f"camera {j + 1}")
+        if "truth.cameras" in art:
+            _camera_marks(ax, art["truth.cameras"], "k", "true cameras", "*")
+        if "truth.robot" in art and k < art["truth.robot"].shape[0]:
+            tx, ty = art["truth.robot"][k, :2]
+            ax.plot([tx], [ty], "kx", ms=9, mew=2, label="true robot")
+        ax.set_title(f"update {k}")
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+    axes.flat[0].legend(fontsize=7, loc="best", markerscale=6)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def camera_convergence(art: Artifact, path: str | Path, camera: int = 0,
+                       title: str = "") -> Path | None:
+    """The paper's Fig. 8: one camera's x, y, yaw error after every update.
+
+    Draws the estimate's own 2-sigma band (``cameras_cov``) and the Cramer-Rao 2-sigma band
+    (``bound.camera_std`` ``(T, n, 3)`` or ``(n, 3)``) around zero when present.
+    """
+    if "cameras" not in art or "truth.cameras" not in art:
+        return None
+    cams = art["cameras"]
+    if cams.ndim != 3 or camera >= cams.shape[1]:
+        return None
+    t = np.arange(cams.shape[0])
+    err = cams[:, camera, :] - art["truth.cameras"][camera][None, :]
+    err[:, 2] = (err[:, 2] + math.pi) % (2 * math.pi) - math.pi
+    scale = np.array([1.0, 1.0, 180.0 / math.pi])
+    labels = ("x error (m)", "y error (m)", "yaw error (deg)")
+    bound = _bound_std(art, cams.shape[0], cams.shape[1])
+    fig, axes = plt.subplots(3, 1, figsize=(7.5, 6.8), sharex=True)
+    for d, ax in enumerate(axes):
+        ax.plot(t, err[:, d] * scale[d], "-", color="C0", lw=1.3, label="estimate - truth")
+        if "cameras_cov" in art:
+            sd = np.sqrt(np.maximum(art["cameras_cov"][:, camera, d, d], 0.0)) * scale[d]
+            ax.fill_between(t, -2 * sd, 2 * sd, color="C0", alpha=0.15,
+                            label="estimate's 2 sigma")
+        if bound is not None:
+            sd = bound[:, camera, d] * scale[d]
+            ax.fill_between(t, -2 * sd, 2 * sd, color="C3", alpha=0.18,
+                            label="Cramer-Rao 2 sigma")
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_ylabel(labels[d])
+        ax.grid(alpha=0.3)
+        lim = np.nanpercentile(np.abs(err[:, d] * scale[d]), 99) * 1.3 + 1e-9
+        ax.set_ylim(-lim, lim)
+    axes[0].legend(fontsize=7, loc="upper right")
+    axes[-1].set_xlabel("update")
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def _bound_std(art: Artifact, n_frames: int, n_cam: int) -> np.ndarray | None:
+    """The bound's camera std as ``(T, n, 3)`` from whichever form was saved."""
+    for key in ("bound.camera_std_per_update", "bound.camera_std"):
+        v = art.get(key)
+        if v is None:
+            continue
+        if v.shape == (n_frames, n_cam, 3):
+            return v
+        if v.shape == (n_cam, 3):
+            return np.broadcast_to(v, (n_frames, n_cam, 3))
+    return None
+
+
+def trajectories(arts: Mapping[str, Artifact], path: str | Path, title: str = "") -> Path | None:
+    """The paper's Fig. 9: ground truth and each named estimate's trajectory on the map."""
+    if not arts:
+        return None
+    first = next(iter(arts.values()))
+    fig, ax = plt.subplots(figsize=(8.0, 6.4))
+    _room(ax, first)
+    if "truth.robot" in first:
+        gt = first["truth.robot"]
+        ax.plot(gt[:, 0], gt[:, 1], "k-", lw=2.2, label="ground truth")
+    for c, (name, art) in zip(_colors() * 3, arts.items(), strict=False):
+        ax.plot(art["robot"][:, 0], art["robot"][:, 1], "-", lw=1.2, color=c, label=name)
+    if "truth.cameras" in first and first["truth.cameras"].size:
+        _camera_marks(ax, first["truth.cameras"], "k", "true cameras", "*")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(fontsize=8, loc="best")
+    ax.grid(alpha=0.25)
+    if title:
+        ax.set_title(title)
+    return _save(fig, path)
+
+
+def error_over_time(arts: Mapping[str, Artifact], path: str | Path,
+                    title: str = "") -> Path | None:
+    """Robot position error against time for each named estimate."""
+    series = {n: a for n, a in arts.items() if "truth.robot" in a}
+    if not series:
+        return None
+    fig, ax = plt.subplots(figsize=(7.5, 3.4))
+    for c, (name, art) in zip(_colors() * 3, series.items(), strict=False):
+        e = np.linalg.norm(art["robot"][:, :2] - art["truth.robot"][:, :2], axis=1)
+        ax.plot(art["timestamps"] - art["timestamps"][0], e, color=c, lw=1.1, label=name)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("position error (m)")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title)
+    return _save(fig, path)

@@ -1,0 +1,421 @@
+"""The benchmark report: ``reports/README.md`` and PNG figures, rendered from saved results only.
+
+:func:`render_report` reads a sweep's results CSV and saved estimates and writes markdown
+tables (mean +- std over seeds per estimator) and figures (:mod:`eval.plots`). What goes in is
+set by the sweep file's ``[report]`` table: a title, the output directory, the metric columns
+and a list of sections, each drawing one study::
+
+    [report]
+    title = "slacbench report"
+    output = "."                          # relative to the sweep file
+    columns = [{ metric = "ate_m", label = "ATE (m)", format = ".3f" }]
+
+    [[report.section]]
+    study = "comparison"
+    kind = "comparison"                   # one table per source, box plots across seeds
+    title = "All estimators on the paper's room"
+
+    [[report.section]]
+    study = "particles"
+    kind = "lines"                        # metric against x, one line per series
+    x = "param:particles_max"             # a parameter, or n_cameras
+    series = "param:preset"               # a parameter, estimator or label
+    panels = ["camera_pos_rmse_m", "ms_per_update"]
+
+    [[report.section]]
+    study = "comparison"
+    kind = "paper-figures"                # Fig. 7, 8, 9 from the saved estimates of one seed
+    filter = "sir"
+    references = ["mcl", "dead-reckoning"]
+
+A metric column missing from the results (e.g. one an estimator family does not produce) is
+left out of the table; runs that failed or could not run are listed under each table.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from eval import plots
+from eval.sweep import SweepError, SweepPlan, load_artifact, read_results, select
+
+
+class ReportError(ValueError):
+    """The report's settings are malformed or name a study that does not exist."""
+
+
+@dataclass(frozen=True)
+class Column:
+    """A metric column: results column name, header label, format spec, multiplier."""
+
+    metric: str
+    label: str
+    format: str = ".3f"
+    scale: float = 1.0
+
+
+#: Used when the sweep file's [report] lists no columns.
+DEFAULT_COLUMNS: tuple[Column, ...] = (
+    Column("robot_ate_m", "robot ATE (m)", ".3f"),
+    Column("camera_trans_err_m", "camera err. (m)", ".3f"),
+    Column("camera_yaw_err_deg", "camera yaw err. (deg)", ".2f"),
+    Column("camera_trans_err_aligned_m", "camera err. aligned (m)", ".3f"),
+    Column("camera_trans_err_over_bound", "camera err. / bound", ".2f"),
+    Column("camera_trans_err_aligned_over_bound", "aligned err. / bound", ".2f"),
+    Column("convergence_update", "converged at update", ".0f"),
+    Column("nees_robot", "robot NEES (3)", ".2f"),
+    Column("nees_cameras", "camera NEES (3)", ".2f"),
+    Column("ms_per_update", "ms / update", ".2f"),
+    Column("realtime_factor", "x real time", ".1f"),
+)
+
+SECTION_KINDS = ("comparison", "lines", "paper-figures")
+
+
+@dataclass(frozen=True)
+class Section:
+    study: str
+    kind: str
+    title: str = ""
+    text: str = ""
+    x: str = "n_cameras"
+    xlabel: str = ""
+    series: str = "estimator"
+    panels: tuple[str, ...] = ()
+    logx: bool = False
+    group_by: str = "label"
+    filter: str = "sir"
+    references: tuple[str, ...] = ()
+    seed: int = 0
+    source: str = ""
+    box_metrics: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class ReportSettings:
+    title: str = "slacbench report"
+    output: Path = Path(".")
+    intro: str = ""
+    columns: tuple[Column, ...] = DEFAULT_COLUMNS
+    sections: tuple[Section, ...] = ()
+
+
+def report_settings(plan: SweepPlan, quick: bool = False) -> ReportSettings:
+    """Parse the plan's ``[report]`` table (see the module docstring)."""
+    r = dict(plan.report)
+    cols = []
+    for c in r.get("columns", []):
+        if not isinstance(c, dict) or "metric" not in c:
+            raise ReportError("each [report] column needs a 'metric'")
+        cols.append(Column(str(c["metric"]), str(c.get("label", c["metric"])),
+                           str(c.get("format", ".3f")), float(c.get("scale", 1.0))))
+    sections = []
+    for i, s in enumerate(r.get("section", [])):
+        if not isinstance(s, dict) or "study" not in s:
+            raise ReportError(f"report section {i} needs a 'study'")
+        kind = str(s.get("kind", "comparison"))
+        if kind not in SECTION_KINDS:
+            raise ReportError(f"report section {i}: kind must be one of {', '.join(SECTION_KINDS)}")
+        known = set(Section.__dataclass_fields__)
+        unknown = set(s) - known
+        if unknown:
+            raise ReportError(f"report section {i}: unknown key(s) {', '.join(sorted(unknown))}")
+        kw: dict[str, Any] = dict(s)
+        for key in ("panels", "references", "box_metrics"):
+            if key in kw:
+                kw[key] = tuple(str(v) for v in kw[key])
+        sections.append(Section(**kw))
+    out = str(r.get("output", "."))
+    if quick:
+        out = plan.quick.output or str(Path(out) / "quick")
+    return ReportSettings(title=str(r.get("title", "slacbench report")),
+                          output=(plan.base_dir / out).resolve(),
+                          intro=str(r.get("intro", "")),
+                          columns=tuple(cols) or DEFAULT_COLUMNS, sections=tuple(sections))
+
+
+# ----------------------------------------------------------------------------------------------
+# Tables
+# ----------------------------------------------------------------------------------------------
+
+
+def _cell(values: np.ndarray, col: Column) -> str:
+    v = values[np.isfinite(values)] * col.scale
+    if v.size == 0:
+        return "-"
+    mean = float(v.mean())
+    if v.size == 1:
+        return format(mean, col.format)
+    return f"{format(mean, col.format)} ± {format(float(v.std(ddof=1)), col.format)}"
+
+
+def with_params(df: Any) -> Any:
+    """Add a ``param:<name>`` column for every parameter in the ``params`` text column."""
+    out = df.copy()
+    parsed = [dict(p.split("=", 1) for p in str(text).split(";") if "=" in p)
+              for text in out["params"]]
+    for name in sorted({k for d in parsed for k in d}):
+        out[f"param:{name}"] = [d.get(name, "") for d in parsed]
+    out["variant"] = [r["estimator"] + (f" ({r['params']})" if r["params"] else "")
+                      for _, r in out.iterrows()]
+    return out
+
+
+def comparison_table(df: Any, columns: Sequence[Column], rows: str = "variant") -> str:
+    """Markdown: one row per ``rows`` value, mean +- std over seeds of each column.
+
+    Only finished runs count; ``runs`` gives ok / total.
+    """
+    present = [c for c in columns if c.metric in df.columns
+               and np.isfinite(df.loc[df["status"] == "ok", c.metric].to_numpy(float)).any()]
+    head = ["estimator", "runs"] + [c.label for c in present]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name in sorted(df[rows].unique()):
+        part = df[df[rows] == name]
+        ok = part[part["status"] == "ok"]
+        if ok.empty:
+            continue
+        cells = [f"`{name}`", f"{len(ok)}/{len(part)}"]
+        cells += [_cell(ok[c.metric].to_numpy(float), c) for c in present]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def problems(df: Any) -> list[str]:
+    """Markdown bullets for runs that failed or were declined, grouped by message."""
+    out: list[str] = []
+    bad = df[df["status"] != "ok"]
+    for (est, status, err), part in sorted(bad.groupby(["variant", "status", "error"])):
+        seeds = ", ".join(str(s) for s in sorted(part["seed"]))
+        labels = ", ".join(sorted(part["label"].unique()))
+        what = "cannot run" if status == "unsupported" else "failed"
+        out.append(f"- `{est}` {what} on {labels} (seeds {seeds}): {err}")
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Rendering
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Doc:
+    out: Path
+    lines: list[str] = field(default_factory=list)
+    figures: list[Path] = field(default_factory=list)
+
+    def add(self, *text: str) -> None:
+        self.lines.extend(text)
+
+    def figure(self, path: Path | None, caption: str) -> None:
+        if path is None:
+            return
+        self.figures.append(path)
+        rel = path.relative_to(self.out)
+        alt = caption.replace("[", "(").replace("]", ")")  # brackets would end the alt text
+        self.lines += [f"![{alt}]({rel.as_posix()})", "", f"*{caption}*", ""]
+
+
+def _slug(text: str) -> str:
+    return "".join(ch if ch.isalnum() else "-" for ch in text.lower()).strip("-")
+
+
+def _study_rows(plan: SweepPlan, df: Any, study: str, available: Sequence[str]) -> Any:
+    s = plan.study(study)
+    if s is None:
+        raise ReportError(f"report section names study {study!r}, which the sweep lacks")
+    try:
+        runs = s.runs(available)
+    except SweepError:  # an estimator of the study is no longer registered
+        runs = s.runs(sorted(set(available) | set(s.estimators) - {"*"}))
+    return with_params(select(df, runs))
+
+
+def _comparison(doc: _Doc, sec: Section, rows: Any, settings: ReportSettings) -> None:
+    for label in sorted(rows[sec.group_by].unique()) if sec.group_by else [None]:
+        part = rows if label is None else rows[rows[sec.group_by] == label]
+        if label is not None:
+            seeds = sorted(part["seed"].unique())
+            doc.add(f"**{label}** — seeds {', '.join(str(s) for s in seeds)}", "")
+        doc.add(comparison_table(part, settings.columns), "")
+        bullets = problems(part)
+        if bullets:
+            doc.add("Not in the table:", "", *bullets, "")
+        box = [c for c in settings.columns
+               if not sec.box_metrics or c.metric in sec.box_metrics]
+        ok = part[part["status"] == "ok"]
+        if ok["seed"].nunique() > 1:
+            name = f"{_slug(sec.study)}-{_slug(str(label or 'all'))}-box.png"
+            path = plots.box_plots(ok, [(c.metric, c.label) for c in box], doc.out / name,
+                                   title=f"{label or sec.study}: spread over seeds",
+                                   by="variant")
+            doc.figure(path, f"{label or sec.study}: spread over {ok['seed'].nunique()} seeds")
+
+
+def _lines(doc: _Doc, sec: Section, rows: Any, settings: ReportSettings) -> None:
+    ok = rows[rows["status"] == "ok"].copy()
+    if ok.empty:
+        doc.add("No finished runs yet.", "")
+        bullets = problems(rows)
+        if bullets:
+            doc.add(*bullets, "")
+        return
+    if sec.x not in ok.columns:
+        raise ReportError(f"section {sec.study!r}: no column {sec.x!r} in the results")
+    ok[sec.x] = ok[sec.x].astype(float)
+    labels = {c.metric: c.label for c in settings.columns}
+    panels = [(m, labels.get(m, m)) for m in (sec.panels or (settings.columns[0].metric,
+                                                             "ms_per_update"))]
+    logy = [m in ("ms_per_update", "realtime_factor") for m, _ in panels]
+    name = f"{_slug(sec.study)}-lines.png"
+    path = plots.sweep_lines(ok, sec.x, sec.series, panels, doc.out / name,
+                             xlabel=sec.xlabel or sec.x.removeprefix("param:"),
+                             title=sec.title, logx=sec.logx, logy=logy)
+    doc.figure(path, sec.title or sec.study)
+    cols = [c for c in settings.columns if c.metric in dict(panels)] or list(settings.columns)
+    head = [sec.series.removeprefix("param:"), sec.x.removeprefix("param:"), "runs"] + \
+        [c.label for c in cols]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for (series, x), part in sorted(rows.assign(**{sec.x: rows[sec.x].replace("", "nan")
+                                                   .astype(float)})
+                                    .groupby([sec.series, sec.x])):
+        good = part[part["status"] == "ok"]
+        cells = [f"`{series}`", f"{x:g}", f"{len(good)}/{len(part)}"]
+        cells += [_cell(good[c.metric].to_numpy(float), c) if c.metric in good.columns else "-"
+                  for c in cols]
+        lines.append("| " + " | ".join(cells) + " |")
+    doc.add(*lines, "")
+    bullets = problems(rows)
+    if bullets:
+        doc.add("Not shown:", "", *bullets, "")
+
+
+def _paper_figures(doc: _Doc, sec: Section, rows: Any, results: Path) -> None:
+    have = rows[(rows["status"] == "ok") & (rows["artifact"] != "") & (rows["seed"] == sec.seed)]
+    if sec.source:
+        have = have[have["label"] == sec.source]
+    if have.empty:
+        doc.add(f"No saved estimates for seed {sec.seed} yet.", "")
+        return
+    label = sec.source or sorted(have["label"].unique())[0]
+    have = have[have["label"] == label]
+    arts: dict[str, Any] = {}
+    for _, r in have.sort_values("variant").iterrows():
+        arts.setdefault(r["estimator"], load_artifact(results, r["artifact"]))
+    stem = _slug(f"{sec.study}-{label}")
+    main = arts.get(sec.filter)
+    if main is not None:
+        doc.figure(plots.particle_clouds(main, doc.out / f"{stem}-fig7-clouds.png",
+                                         title=f"{sec.filter} particle clouds, {label}, "
+                                               f"seed {sec.seed}"),
+                   f"Fig. 7: {sec.filter} particles (robot and camera positions) converging "
+                   f"on {label}, seed {sec.seed}")
+        doc.figure(plots.camera_convergence(main, doc.out / f"{stem}-fig8-camera1.png",
+                                            title=f"camera 1, {sec.filter}, {label}"),
+                   f"Fig. 8: camera 1 error after every update ({sec.filter}), with the "
+                   "estimate's and the Cramér-Rao 2-sigma bands")
+    else:
+        doc.add(f"No saved `{sec.filter}` estimate on {label} yet: Fig. 7 and 8 missing.", "")
+    names = [n for n in (sec.filter, *sec.references) if n in arts] or sorted(arts)
+    shown = {n: arts[n] for n in names}
+    doc.figure(plots.trajectories(shown, doc.out / f"{stem}-fig9-trajectories.png",
+                                  title=f"{label}, seed {sec.seed}"),
+               f"Fig. 9: trajectories on {label} (seed {sec.seed}): "
+               + ", ".join(f"`{n}`" for n in names))
+    doc.figure(plots.error_over_time(shown, doc.out / f"{stem}-robot-error.png"),
+               "Robot position error over time")
+    missing = [n for n in sec.references if n not in arts]
+    if missing:
+        doc.add("Not drawn (no saved estimate): " + ", ".join(f"`{n}`" for n in missing), "")
+
+
+def render_report(plan: SweepPlan, results: str | Path, *, quick: bool = False,
+                  timing: Mapping[str, float] | None = None, started: float | None = None,
+                  available: Sequence[str] | None = None) -> Path:
+    """Write README.md and figures into the report's output directory; return the README path.
+
+    timing: seconds spent before rendering, by step (e.g. ``{"sweep": 512.0}``); started:
+    ``time.perf_counter()`` when the command began. With either, the report states how long
+    the whole command took (rendering included).
+    """
+    t_render = time.perf_counter()
+    if available is None:
+        from estimators import registry
+
+        available = registry.available()
+    settings = report_settings(plan, quick)
+    results = Path(results)
+    df = read_results(results)
+    out = settings.output
+    out.mkdir(parents=True, exist_ok=True)
+    for old in out.glob("*.png"):  # figures of sections that no longer exist must not linger
+        old.unlink()
+    doc = _Doc(out)
+    doc.add(f"# {settings.title}", "")
+    if quick:
+        doc.add("**Quick variant** (`slac report --quick`): fewer seeds and shorter runs; "
+                "numbers are for development only.", "")
+    if settings.intro:
+        doc.add(settings.intro.strip(), "")
+    ok = int((df["status"] == "ok").sum())
+    commits = sorted({c for c in df.get("git_commit", []) if isinstance(c, str) and c})
+    doc.add(f"Generated {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} from "
+            f"`{_rel(results, out)}` ({len(df)} runs, {ok} finished; code "
+            f"{', '.join(f'`{c}`' for c in commits[-3:]) or 'unknown'}). "
+            f"Registered estimators: {', '.join(f'`{n}`' for n in available)}. "
+            f"Machine: {platform.machine()}, Python {platform.python_version()}.", "")
+    timing_at = len(doc.lines)
+    for sec in settings.sections:
+        rows = _study_rows(plan, df, sec.study, available)
+        doc.add(f"## {sec.title or sec.study}", "")
+        if sec.text:
+            doc.add(sec.text.strip(), "")
+        if rows.empty:
+            doc.add("No results for this study yet.", "")
+            continue
+        if sec.kind == "comparison":
+            _comparison(doc, sec, rows, settings)
+        elif sec.kind == "lines":
+            _lines(doc, sec, rows, settings)
+        else:
+            _paper_figures(doc, sec, rows, results)
+    shown = [c for c in settings.columns if c.metric in df.columns
+             and np.isfinite(df[c.metric].to_numpy(float)).any()]
+    doc.add("## Metrics", "", *_metric_notes(shown), "")
+    if timing is not None or started is not None:
+        t = dict(timing or {})
+        t["render"] = time.perf_counter() - t_render
+        total = time.perf_counter() - started if started is not None else sum(t.values())
+        compute = float(np.nansum(df.get("wall_seconds", np.zeros(0)).to_numpy(float)))
+        parts = ", ".join(f"{k} {v:.0f} s" for k, v in t.items())
+        doc.lines.insert(timing_at, f"`make report` took **{total / 60:.1f} min** "
+                                    f"({total:.0f} s: {parts}); the estimator runs in the table "
+                                    f"took {compute / 60:.1f} min of compute in all.\n")
+    readme = out / "README.md"
+    tmp = out / ".README.md.tmp"
+    tmp.write_text("\n".join(doc.lines).rstrip() + "\n")
+    tmp.replace(readme)
+    return readme
+
+
+def _rel(path: Path, base: Path) -> str:
+    try:
+        return path.resolve().relative_to(base.resolve()).as_posix()
+    except ValueError:
+        return path.as_posix()
+
+
+def _metric_notes(columns: Sequence[Column]) -> list[str]:
+    return [f"- **{c.label}**: `{c.metric}`" + (f" x {c.scale:g}" if c.scale != 1 else "")
+            for c in columns] + [
+        "- Cells are mean ± sample std over the seeds that finished; `runs` is finished / "
+        "planned. Timing columns are wall-clock on the machine above and are never used by "
+        "`slac regress`."]
+

@@ -1,0 +1,151 @@
+"""Accuracy regression: a baseline reproduces itself, a degraded estimator fails ``slac regress``."""
+
+from __future__ import annotations
+
+import importlib
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+from eval.regress import (
+    Baseline,
+    BaselineEntry,
+    MetricRule,
+    RegressionError,
+    check_regression,
+    compare,
+    make_baseline,
+    rule_for,
+)
+from eval.sweep import SourceSpec, make_executor, parse_sweep
+
+PLUGIN = '''
+"""Odometry integration, installed only for this test; BIAS degrades it."""
+import numpy as np
+from estimators.base import Estimate, Estimator, EstimatorConfig
+from estimators.models import integrate_odometry
+
+BIAS = {bias!r}
+
+
+class FragileOdometry(Estimator):
+    name = "fragile-odometry"
+    config_type = EstimatorConfig
+
+    def run(self, recording, rng):
+        u = np.array(recording.odometry)
+        u[1:, 0] *= 1.0 + BIAS
+        robot = integrate_odometry(recording.prior.robot_mean, u)
+        cams = np.broadcast_to(recording.prior.camera_mean,
+                               (recording.n_frames, recording.n_cameras, 3)).copy()
+        return Estimate(timestamps=np.array(recording.timestamps), robot=robot,
+                        update_seconds=np.zeros(recording.n_frames), cameras=cams)
+'''
+
+
+def install_plugin(root: Path, bias: float) -> None:
+    """A plugin package on sys.path with its entry point (spawned workers inherit sys.path)."""
+    (root / "fragile_odometry.py").write_text(PLUGIN.format(bias=bias))
+    info = root / "fragile_odometry-0.1.dist-info"
+    info.mkdir(exist_ok=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: fragile-odometry\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text(
+        "[slacbench.estimators]\nfragile-odometry = fragile_odometry:FragileOdometry\n")
+    importlib.invalidate_caches()
+    sys.modules.pop("fragile_odometry", None)
+
+
+def subset(tmp_path: Path):
+    return parse_sweep({
+        "seeds": [0, 1],
+        "study": [{"name": "regress",
+                   "sources": [{"source": "tiny-2cam", "set": {"robot.duration": 5.0}}],
+                   "estimators": ["dead-reckoning", "fragile-odometry"], "bound": False}],
+    }, tmp_path)
+
+
+@pytest.fixture
+def plugin_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    root = tmp_path / "plugin"
+    root.mkdir()
+    install_plugin(root, 0.0)
+    monkeypatch.syspath_prepend(str(root))
+    yield root
+    sys.modules.pop("fragile_odometry", None)
+
+
+def test_baseline_reproduces_and_degraded_estimator_fails(tmp_path: Path, plugin_dir: Path,
+                                                          capsys) -> None:
+    from eval.cli import main
+
+    with make_executor(workers=2) as ex:
+        baseline = make_baseline(subset(tmp_path), ex, progress=False)
+        path = baseline.save(tmp_path / "baseline.json")
+        loaded = Baseline.load(path)
+        assert {e.estimator for e in loaded.entries} == {"dead-reckoning", "fragile-odometry"}
+        assert all(e.status == "ok" and e.metrics for e in loaded.entries)
+        assert loaded.entries[0].seeds == (0, 1)
+        same = check_regression(loaded, ex, progress=False)
+    assert same.passed and same.compared > 0 and not same.better
+
+    install_plugin(plugin_dir, 0.25)  # odometry now reads 25 % long: the robot error grows
+    assert main(["regress", "--baseline", str(path), "--workers", "1", "--no-progress"]) == 1
+    out = capsys.readouterr().out
+    assert "REGRESSION" in out and "fragile-odometry on tiny-2cam" in out
+    assert "robot_ate_m" in out
+    assert "dead-reckoning" not in out.split("FAIL")[0].split("REGRESSION")[1]
+
+
+def test_compare_notes_improvements_new_estimators_and_missing_ones() -> None:
+    src = SourceSpec("tiny-2cam")
+    base = Baseline((
+        BaselineEntry("a", src, (), (0,), {"err_m": 1.0, "nees_robot": 3.0},
+                      {"err_m": 0.1, "nees_robot": 0.35}, {"err_m": "lower", "nees_robot": "ideal"},
+                      ideals={"nees_robot": 3.0}),
+        BaselineEntry("gone", src, (), (0,), {"err_m": 1.0}, {"err_m": 0.1}, {"err_m": "lower"}),
+    ))
+    now = [BaselineEntry("a", src, (), (0,), {"err_m": 0.5, "nees_robot": 9.0}, {}, {})]
+    report = compare(base, now, ["a", "new"])
+    assert not report.passed
+    worse = {(c.entry.split()[0], c.metric, c.kind) for c in report.worse}
+    assert worse == {("a", "nees_robot", "worse"), ("gone", "-", "missing")}
+    assert [(c.metric, c.kind) for c in report.better] == [("err_m", "better")]
+    assert any("new" in n for n in report.notes)
+    text = report.text()
+    assert "REGRESSION" in text and "improved" in text and "FAIL" in text
+
+
+def test_nan_where_the_baseline_was_finite_is_a_regression() -> None:
+    src = SourceSpec("tiny-2cam")
+    base = Baseline((BaselineEntry("a", src, (), (0,), {"e": 1.0}, {"e": 0.1}, {"e": "lower"}),))
+    now = [BaselineEntry("a", src, (), (0,), {"e": math.nan}, {}, {})]
+    assert not compare(base, now, ["a"]).passed
+
+
+def test_rules_skip_timing_and_pick_directions() -> None:
+    assert rule_for("ms_per_update") is None
+    assert rule_for("wall_seconds") is None
+    nees = rule_for("nees_robot")
+    assert nees is not None and (nees.better, nees.ideal) == ("ideal", 3.0)
+    assert rule_for("robot_ate_m").better == "lower"
+    assert rule_for("camera_trans_err_over_bound").better == "lower"
+    for skipped in ("camera1_trans_err_m", "robot_ate_bound_m", "camera_yaw_bound_aligned_deg",
+                    "calibration0_scale_bound", "convergence_time_s"):
+        assert rule_for(skipped) is None, skipped
+    with pytest.raises(ValueError):
+        MetricRule("x", "sideways")  # type: ignore[arg-type]
+
+
+def test_malformed_baseline_files(tmp_path: Path) -> None:
+    with pytest.raises(RegressionError, match="make baseline"):
+        Baseline.load(tmp_path / "none.json")
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"format": 99}))
+    with pytest.raises(RegressionError, match="format"):
+        Baseline.load(bad)
+    bad.write_text(json.dumps({"format": 1, "entries": [{"estimator": "a"}]}))
+    with pytest.raises(RegressionError, match="malformed"):
+        Baseline.load(bad)

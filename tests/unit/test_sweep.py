@@ -1,0 +1,282 @@
+"""Sweeps: parsing, resume after a kill, failures recorded, determinism, the Dask path."""
+
+from __future__ import annotations
+
+import csv
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from eval.sweep import (
+    TIMING_COLUMNS,
+    ResultsTable,
+    SweepError,
+    load_sweep,
+    make_executor,
+    parse_sweep,
+    read_results,
+    run_sweep,
+)
+
+ROOT = Path(__file__).resolve().parents[2]
+
+SWEEP = """
+name = "unit"
+results = "results.csv"
+seeds = {seeds}
+
+[[study]]
+name = "basic"
+sources = [{{ source = "tiny-2cam", set = {{ "robot.duration" = {duration} }} }}]
+estimators = ["dead-reckoning", "example-constant-velocity"]
+bound = false
+{extra}
+"""
+
+
+def write_sweep(tmp_path: Path, seeds: int = 3, duration: float = 4.0, extra: str = "") -> Path:
+    path = tmp_path / "sweep.toml"
+    path.write_text(SWEEP.format(seeds=seeds, duration=duration, extra=extra))
+    return path
+
+
+@pytest.fixture(scope="module")
+def pool():
+    """One two-process pool for the module: worker start-up is the slow part of a small sweep."""
+    with make_executor(workers=2) as ex:
+        yield ex
+
+
+def comparable(rows: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
+    """Rows without the columns that measure time or where/when the run happened."""
+    drop = set(TIMING_COLUMNS) | {"git_commit", "study"}
+    return {k: {c: v for c, v in r.items() if c not in drop} for k, r in rows.items()}
+
+
+# -- parsing -----------------------------------------------------------------------------------
+
+
+def test_plan_expands_sources_estimators_grids_and_seeds(tmp_path: Path) -> None:
+    plan = parse_sweep({
+        "seeds": 2,
+        "study": [{"name": "a", "sources": ["tiny-2cam", {"source": "hall-5cam",
+                                                          "n_cameras": [2, 3]}],
+                   "estimators": ["dead-reckoning", "example-constant-velocity"],
+                   "params": {"example-constant-velocity": {"blend": [0.1, 0.3]}}}],
+    }, tmp_path)
+    runs = plan.runs(["dead-reckoning", "example-constant-velocity"])
+    # 3 sources x (1 + 2 param sets) x 2 seeds
+    assert len(runs) == 18
+    assert len({r.key for r in runs}) == 18
+    labels = sorted({r.source.label for r in runs})
+    assert labels == ["hall-5cam[2cam]", "hall-5cam[3cam]", "tiny-2cam"]
+    assert {r.params_text for r in runs if r.estimator != "dead-reckoning"} == {"blend=0.1",
+                                                                                 "blend=0.3"}
+
+
+def test_star_picks_up_every_registered_estimator_and_dedups_studies(tmp_path: Path) -> None:
+    plan = parse_sweep({"study": [{"name": "a", "sources": ["tiny-2cam"]},
+                                  {"name": "b", "sources": ["tiny-2cam"], "save_estimates": True,
+                                   "exclude": ["x"]}]}, tmp_path)
+    runs = plan.runs(["w", "x"])
+    assert sorted(r.estimator for r in runs) == ["w", "x"]
+    assert next(r for r in runs if r.estimator == "w").save_estimate  # merged: saved by b
+
+
+@pytest.mark.parametrize("doc, message", [
+    ({"study": []}, "at least one"),
+    ({"study": [{"name": "a"}]}, "sources"),
+    ({"study": [{"name": "a", "sources": ["x"], "seeds": 0}]}, "seed count"),
+    ({"study": [{"name": "a", "sources": ["x"], "colour": 1}]}, "unknown key"),
+    ({"study": [{"name": "a", "sources": [{"source": "x", "set": {"duration": 1}}]}]},
+     "section.field"),
+    ({"bogus": 1, "study": [{"name": "a", "sources": ["x"]}]}, "top-level"),
+])
+def test_malformed_sweeps_raise_one_clear_error(tmp_path: Path, doc: dict, message: str) -> None:
+    with pytest.raises(SweepError, match=message):
+        parse_sweep(doc, tmp_path)
+
+
+def test_unknown_estimator_is_named(tmp_path: Path) -> None:
+    plan = parse_sweep({"study": [{"name": "a", "sources": ["x"], "estimators": ["nope"]}]},
+                       tmp_path)
+    with pytest.raises(SweepError, match="nope"):
+        plan.runs(["dead-reckoning"])
+
+
+def test_quick_plan_shrinks_seeds_and_skips_studies(tmp_path: Path) -> None:
+    path = write_sweep(tmp_path, seeds=4, extra="""
+[[study]]
+name = "big"
+sources = ["hall-5cam"]
+
+[quick]
+seeds = 1
+skip = ["big"]
+set = { "robot.duration" = 2.0 }
+""")
+    quick = load_sweep(path).quick_plan()
+    runs = quick.runs(["dead-reckoning", "example-constant-velocity"])
+    assert {r.seed for r in runs} == {0}
+    assert {r.study for r in runs} == {"basic"}
+    assert quick.results != load_sweep(path).results
+    # the study's own override wins over the quick one
+    assert dict(runs[0].source.scenario_set)["robot.duration"] == 4.0
+
+
+def test_cli_reports_a_bad_sweep_file_in_one_line(tmp_path: Path, capsys) -> None:
+    from eval.cli import main
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[[study]]\nname = 'a'\n")
+    assert main(["sweep", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error:") and "sources" in err[0]
+
+
+# -- running -----------------------------------------------------------------------------------
+
+
+def test_failing_run_is_recorded_and_the_sweep_goes_on(tmp_path: Path, pool) -> None:
+    path = write_sweep(tmp_path, seeds=2, extra="""
+[study.params.example-constant-velocity]
+blend = [0.2, 1.5]
+""")
+    plan = load_sweep(path)
+    runs = plan.runs()
+    runs = [r for r in runs if r.estimator in ("dead-reckoning", "example-constant-velocity")]
+    summary = run_sweep(runs, plan.results, pool, progress=False)
+    assert (summary.ok, summary.failed) == (4, 2)
+    rows = ResultsTable(plan.results).rows
+    failed = [r for r in rows.values() if r["status"] == "failed"]
+    assert len(failed) == 2 and all("blend" in r["error"] for r in failed)
+    assert all(r["params"] == "blend=1.5" for r in failed)
+    ok = [r for r in rows.values() if r["status"] == "ok"]
+    assert all(float(r["robot_ate_m"]) >= 0.0 for r in ok)
+    df = read_results(plan.results)
+    assert len(df) == 6 and df["seed"].dtype.kind == "i"
+    # a rerun skips everything (failures included) unless asked to retry them
+    again = run_sweep(runs, plan.results, pool, progress=False)
+    assert (again.skipped, again.ok + again.failed) == (6, 0)
+    retry = run_sweep(runs, plan.results, pool, progress=False, retry_failed=True)
+    assert (retry.skipped, retry.failed) == (4, 2)
+
+
+def test_same_seed_same_metrics_for_any_worker_count(tmp_path: Path, pool) -> None:
+    path = write_sweep(tmp_path, seeds=3)
+    plan = load_sweep(path)
+    runs = [r for r in plan.runs() if r.estimator in ("dead-reckoning",
+                                                       "example-constant-velocity")]
+    with make_executor(workers=1) as one:
+        run_sweep(runs, tmp_path / "one.csv", one, progress=False)
+    run_sweep(runs[::-1], tmp_path / "two.csv", pool, progress=False)
+    tables = [comparable(ResultsTable(tmp_path / name).rows) for name in ("one.csv", "two.csv")]
+    assert tables[0] == tables[1]
+    assert len(tables[0]) == 6 and all(r["status"] == "ok" for r in tables[0].values())
+
+
+def test_killed_sweep_keeps_finished_runs_and_resumes(tmp_path: Path, pool) -> None:
+    # long enough runs that the kill lands mid-sweep
+    path = write_sweep(tmp_path, seeds=5, duration=150.0)
+    results = tmp_path / "results.csv"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "eval.cli", "sweep", str(path), "--workers", "1", "--no-progress"],
+        cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and proc.poll() is None:
+            if results.exists() and len(ResultsTable(results).rows) >= 1:
+                break
+            time.sleep(0.02)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its worker, at once
+        proc.wait(timeout=30)
+    kept = ResultsTable(results).rows
+    assert 1 <= len(kept) < 10, "the kill should land mid-sweep"
+    with results.open(newline="") as fh:  # the table on disk is whole
+        assert len(list(csv.DictReader(fh))) == len(kept)
+    assert all(r["status"] == "ok" for r in kept.values())
+
+    plan = load_sweep(path)
+    runs = plan.runs()
+    runs = [r for r in runs if r.estimator in ("dead-reckoning", "example-constant-velocity")]
+    resumed = run_sweep(runs, results, pool, progress=False)
+    assert resumed.skipped == len(kept) and resumed.ok == 10 - len(kept)
+    fresh = tmp_path / "fresh.csv"
+    run_sweep(runs, fresh, pool, progress=False)
+    assert comparable(ResultsTable(results).rows) == comparable(ResultsTable(fresh).rows)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def dask_cluster(tmp_path: Path):
+    """A real Dask scheduler and two single-threaded workers on 127.0.0.1."""
+    dask = shutil.which("dask", path=str(Path(sys.executable).parent)) or shutil.which("dask")
+    if dask is None:
+        pytest.fail("the dask command line (package 'distributed') is required")
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    env = dict(os.environ, PYTHONPATH=str(ROOT), DASK_DISTRIBUTED__WORKER__DAEMON="False")
+    log = (tmp_path / "dask.log").open("w")
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                               "--no-dashboard"], env=env, stdout=log, stderr=log,
+                              cwd=tmp_path, start_new_session=True)]
+    try:
+        for i in range(2):
+            procs.append(subprocess.Popen(
+                [dask, "worker", address, "--nthreads", "1", "--nworkers", "1",
+                 "--no-dashboard", "--name", f"w{i}", "--local-directory", str(tmp_path / f"w{i}")],
+                env=env, stdout=log, stderr=log, cwd=tmp_path, start_new_session=True))
+        from distributed import Client
+
+        with Client(address, timeout=60) as client:
+            client.wait_for_workers(2, timeout=90)
+        yield address
+    finally:
+        for p in reversed(procs):
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGTERM)
+        for p in reversed(procs):
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(timeout=10)
+        log.close()
+
+
+def test_dask_cluster_gives_the_local_results(tmp_path: Path, dask_cluster: str, pool) -> None:
+    path = write_sweep(tmp_path, seeds=3, extra="""
+[study.params.example-constant-velocity]
+blend = [0.2, 1.5]
+""")
+    plan = load_sweep(path)
+    runs = [r for r in plan.runs() if r.estimator in ("dead-reckoning",
+                                                       "example-constant-velocity")]
+    with make_executor(scheduler=dask_cluster) as ex:
+        remote = run_sweep(runs, tmp_path / "dask.csv", ex, progress=False)
+    run_sweep(runs, tmp_path / "local.csv", pool, progress=False)
+    assert (remote.ok, remote.failed) == (6, 3)
+    assert comparable(ResultsTable(tmp_path / "dask.csv").rows) == \
+        comparable(ResultsTable(tmp_path / "local.csv").rows)
+
+
+def test_unreachable_scheduler_is_a_clear_error() -> None:
+    with pytest.raises(SweepError, match="Dask scheduler"), \
+            make_executor(scheduler=f"tcp://127.0.0.1:{_free_port()}", timeout=2.0):
+        pass
