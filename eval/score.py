@@ -330,12 +330,15 @@ def aggregate(rows: list[Mapping[str, float]]) -> dict[str, float]:
     ``<base>_rms_over_bound`` = that / sqrt(mean over runs of bound^2) -- the "RMSE over the
     seeds of the final error / bound" of the targets (the bound differs slightly between
     seeds because the detection pattern does). Runs where either value is NaN are left out
-    of that pair. ``n_runs`` counts the rows.
+    of that pair. ``n_runs`` counts the rows. Values may be floats or numeric strings (as in
+    a results CSV); non-numeric columns are ignored.
     """
     out: dict[str, float] = {"n_runs": float(len(rows))}
     keys: list[str] = []
     for r in rows:
         keys.extend(k for k in r if k not in keys)
+    # Results tables also carry text columns (status, config); only numeric ones are summarized.
+    keys = [k for k in keys if all(_is_number(r[k]) for r in rows if r.get(k) is not None)]
     for key in keys:
         vals = np.array([_as_float(r.get(key)) for r in rows], dtype=float)
         finite = vals[np.isfinite(vals)]
@@ -353,6 +356,16 @@ def aggregate(rows: list[Mapping[str, float]]) -> dict[str, float]:
         out[f"{base}_rms{unit}"] = rms
         out[f"{base}_rms_over_bound"] = _ratio(rms, rms_bound)
     return out
+
+
+def _is_number(v: object) -> bool:
+    if isinstance(v, bool):
+        return False
+    try:
+        float(v)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return False
+    return True
 
 
 def _as_float(v: object) -> float:

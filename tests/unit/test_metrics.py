@@ -317,3 +317,5 @@ def test_aggregate_rmse_over_seeds_and_ratio() -> None:
     assert a["camera0_trans_err_rms_over_bound"] == pytest.approx(np.sqrt(0.125) / 0.1)
     assert a["robot_ate_m_mean"] == 1.0
     assert "robot_ate_rms_m" not in a  # no bound in these rows
+    text = aggregate([{"status": "ok", "robot_ate_m": "0.5"}, {"status": "ok", "robot_ate_m": "nan"}])
+    assert "status_mean" not in text and text["robot_ate_m_mean"] == 0.5
