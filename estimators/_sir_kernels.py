@@ -25,20 +25,25 @@ _TWO_PI = 2.0 * math.pi
 
 @numba.njit(cache=True, inline="always")
 def _wrap(a: float) -> float:
-    # models.wrap_angle: (a + pi) mod 2 pi - pi, with Python's sign convention for mod.
+    # models.wrap_angle: (a + pi) mod 2 pi - pi. Angles already in range (nearly all of them
+    # after a small increment) skip the float modulo, which is the slowest step of the loop;
+    # the result differs from the modulo form by at most one rounding of pi.
+    if -math.pi <= a < math.pi:
+        return a
     return (a + math.pi) % _TWO_PI - math.pi
 
 
 @numba.njit(cache=True)
 def predict(particles: FloatArray, increment: FloatArray, increment_std: FloatArray,
-            walk_std: FloatArray, walk: bool, rng: np.random.Generator) -> FloatArray:
+            walk_std: FloatArray, walk: bool, angle_mask: NDArray[np.bool_],
+            rng: np.random.Generator) -> FloatArray:
     """Sampling step (eq. 12-13) for ``increment``-kind odometry noise: ``(N, D)`` -> ``(N, D)``.
 
     The robot part moves by ``increment + std * e`` (e standard normal, ``(N, 3)`` drawn first,
     row by row), as :func:`models.sample_motion`; if ``walk``, the static columns then get
     ``walk_std * e`` (``(N, D - 3)``, row by row) and angle columns are wrapped. increment (m, m,
-    rad) and increment_std ``(3,)``; walk_std ``(D - 3,)``; angle columns are 2 and every
-    camera's third column, given here as the mask the caller builds from the layout.
+    rad) and increment_std ``(3,)``; walk_std ``(D - 3,)``; angle_mask ``(D,)`` flags the angle
+    columns (the robot's yaw and every camera's), wrapped after the walk.
     """
     n, d = particles.shape
     out = particles.copy()
@@ -54,19 +59,8 @@ def predict(particles: FloatArray, increment: FloatArray, increment_std: FloatAr
     if walk:
         for i in range(n):
             for j in range(3, d):
-                out[i, j] = particles[i, j] + rng.standard_normal() * walk_std[j - 3]
-    return out
-
-
-@numba.njit(cache=True)
-def wrap_columns(particles: FloatArray, angle_mask: NDArray[np.bool_]) -> FloatArray:
-    """Copy of ``(N, D)`` with the columns flagged in ``angle_mask (D,)`` wrapped to [-pi, pi)."""
-    n, d = particles.shape
-    out = particles.copy()
-    for i in range(n):
-        for j in range(d):
-            if angle_mask[j]:
-                out[i, j] = _wrap(particles[i, j])
+                v = particles[i, j] + rng.standard_normal() * walk_std[j - 3]
+                out[i, j] = _wrap(v) if angle_mask[j] else v
     return out
 
 
@@ -113,11 +107,13 @@ def cameras_log_likelihood(particles: FloatArray, camera_offsets: NDArray[np.int
 
 
 @numba.njit(cache=True)
-def weighted_moments(particles: FloatArray, weights: FloatArray,
-                     angle_mask: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray]:
+def weighted_moments(particles: FloatArray, weights: FloatArray, angle_mask: NDArray[np.bool_],
+                     block_end: NDArray[np.int64]) -> tuple[FloatArray, FloatArray]:
     """Eq. 17 and the spread: weighted mean ``(D,)`` (circular at angle columns) and the
     weighted covariance ``(D, D)`` of the deviations (wrapped at angle columns), in two passes.
-    weights ``(N,)`` normalized."""
+    weights ``(N,)`` normalized. Only entries (a, b) with ``a <= b < block_end[a]`` (and their
+    mirror) are accumulated: block_end ``(D,)`` is the end column of a's block (robot, each
+    camera, ...); pass ``D`` everywhere for the full covariance. Other entries are 0."""
     n, d = particles.shape
     mean = np.zeros(d)
     sin_sum = np.zeros(d)
@@ -142,7 +138,7 @@ def weighted_moments(particles: FloatArray, weights: FloatArray,
             dev[j] = _wrap(e) if angle_mask[j] else e
         for a in range(d):
             wa = w * dev[a]
-            for b in range(a, d):
+            for b in range(a, block_end[a]):
                 cov[a, b] += wa * dev[b]
     for a in range(d):
         for b in range(a):

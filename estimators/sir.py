@@ -471,12 +471,10 @@ def predict_particles(particles: FloatArray, increment: FloatArray, noise: model
         from estimators import _sir_kernels as kernels
 
         std = np.sqrt(np.diagonal(models.odometry_covariance(increment, noise)))
-        out = kernels.predict(np.ascontiguousarray(particles), np.asarray(increment, dtype=float),
-                              std, walk if walk is not None else np.zeros(layout.dim - 3),
-                              walk is not None, rng)
-        if walk is None:
-            return out
-        return kernels.wrap_columns(out, angle_mask(layout))
+        return kernels.predict(np.ascontiguousarray(particles),
+                               np.asarray(increment, dtype=float), std,
+                               walk if walk is not None else np.zeros(layout.dim - 3),
+                               walk is not None, angle_mask(layout), rng)
     out = particles.copy()
     out[:, :3] = models.sample_motion(particles[:, :3], increment, noise, rng)
     if walk is None:
@@ -490,6 +488,21 @@ def angle_mask(layout: models.StateLayout) -> NDArray[np.bool_]:
     mask = np.zeros(layout.dim, dtype=bool)
     mask[list(layout.angle_indices)] = True
     return mask
+
+
+def block_ends(layout: models.StateLayout) -> NDArray[np.int64]:
+    """``(D,)`` end column of each column's block: robot, each camera, each beacon, each
+    calibration group (the blocks whose covariances a snapshot reports)."""
+    ends = np.empty(layout.dim, dtype=np.int64)
+    ends[:3] = 3
+    for k in range(layout.n_cameras):
+        ends[layout.camera(k)] = layout.camera(k).stop
+    for j in range(layout.n_beacons):
+        ends[layout.beacon(j)] = layout.beacon(j).stop
+    start = 3 + 3 * layout.n_cameras + 2 * layout.n_beacons
+    for g in range(layout.range_calibration_groups):
+        ends[start + 2 * g: start + 2 * g + 2] = start + 2 * g + 2
+    return ends
 
 
 # ----------------------------------------------------------------------------------------------
@@ -535,7 +548,7 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
             from estimators import _sir_kernels as kernels
 
             mean, full_cov = kernels.weighted_moments(np.ascontiguousarray(state.particles), w,
-                                                      angle_mask(layout))
+                                                      angle_mask(layout), block_ends(layout))
 
             def block_cov(sl: slice) -> FloatArray:
                 return np.array(full_cov[sl, sl])

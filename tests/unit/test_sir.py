@@ -307,18 +307,24 @@ def test_compiled_prediction_equals_sample_motion(walk):
 
 def test_compiled_moments_equal_numpy_estimate():
     from estimators import _sir_kernels as kernels
-    from estimators.sir import angle_mask
+    from estimators.sir import angle_mask, block_ends
 
     rec = tiny()
     layout = rec.layout
     p = sample_prior(rec, 5000, np.random.default_rng(9))
     w = np.random.default_rng(10).random(5000)
     w /= w.sum()
-    mean, cov = kernels.weighted_moments(p, w, angle_mask(layout))
+    mean, cov = kernels.weighted_moments(p, w, angle_mask(layout),
+                                         np.full(layout.dim, layout.dim, dtype=np.int64))
     ref_mean = weighted_mean(p, w, layout.angle_indices)
     ref_cov = weighted_covariance(deviations(p, ref_mean, layout.angle_indices), w)
     np.testing.assert_allclose(mean, ref_mean, rtol=0, atol=1e-12)
     np.testing.assert_allclose(cov, ref_cov, rtol=0, atol=1e-12)
+    _, blocks = kernels.weighted_moments(p, w, angle_mask(layout), block_ends(layout))
+    for k in range(layout.n_cameras):
+        sl = layout.camera(k)
+        np.testing.assert_allclose(blocks[sl, sl], ref_cov[sl, sl], rtol=0, atol=1e-12)
+    assert blocks[0, 5] == 0.0
 
 
 def test_numba_and_numpy_filters_agree():
