@@ -25,6 +25,7 @@ its final smoothed trajectory is in ``diagnostics`` as ``smoothed_x`` / ``smooth
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import gtsam
@@ -212,6 +213,66 @@ def _symmetric(c: FloatArray) -> FloatArray:
     return 0.5 * (a + a.T)
 
 
+def _damping_graph(dims: Mapping[int, int], lam: float) -> gtsam.GaussianFactorGraph:
+    """``lam * I`` on every variable's tangent (``dims``: key -> dimension) as unit-noise
+    Jacobian factors."""
+    damp = gtsam.GaussianFactorGraph()
+    root = float(np.sqrt(lam))
+    unit = {d: gtsam.noiseModel.Unit.Create(d) for d in set(dims.values())}
+    for key, d in dims.items():
+        damp.add(gtsam.JacobianFactor(key, np.eye(d) * root, np.zeros(d), unit[d]))
+    return damp
+
+
+def variable_dims(recording: Recording) -> dict[int, int]:
+    """Tangent dimension of every variable of the recording's graph, by key."""
+    dims = {robot_key(k): 3 for k in range(recording.n_frames)}
+    dims.update({camera_key(j): 3 for j in range(recording.n_cameras)})
+    dims.update({beacon_key(j): 2 for j in range(recording.n_beacons)})
+    dims.update({key: 2 for key in _calibration_keys(recording)})
+    return dims
+
+
+def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+                        dims: Mapping[int, int], max_iterations: int = 100, relative_tolerance: float = 1e-6,
+                        absolute_tolerance: float = 1e-6) -> tuple[gtsam.Values, int]:
+    """Levenberg-Marquardt with the graph linearized from Python; returns (values, iterations).
+
+    dims: tangent dimension of every variable (:func:`variable_dims`).
+
+    GTSAM's own optimizer hands its internal ``Values`` to every Python ``CustomFactor``
+    callback, which the bindings copy each time: the cost then grows with the number of
+    variables times the number of custom factors (on Plaza2, 5x slower than this loop at 1500
+    frames and getting worse). Linearizing a Python-held ``Values`` avoids that copy. The
+    damping is ``lambda * I`` (GTSAM's default, lambda from 1e-5, factor 10).
+    """
+    lam, lam_max = 1e-5, 1e10
+    current = values
+    error = graph.error(current)
+    iterations = 0
+    for iterations in range(1, max_iterations + 1):  # noqa: B007 -- reported after the loop
+        linear = graph.linearize(current)
+        accepted = False
+        while lam <= lam_max:
+            damped = linear.clone()
+            damped.push_back(_damping_graph(dims, lam))
+            delta = damped.optimize()
+            candidate = current.retract(delta)
+            new_error = graph.error(candidate)
+            if new_error <= error:
+                accepted = True
+                break
+            lam *= 10.0
+        if not accepted:
+            break
+        decrease = error - new_error
+        current, error = candidate, new_error
+        lam = max(lam / 10.0, 1e-12)
+        if decrease <= absolute_tolerance or decrease <= relative_tolerance * max(error, 1e-300):
+            break
+    return current, iterations
+
+
 # ----------------------------------------------------------------------------------------------
 # Batch
 # ----------------------------------------------------------------------------------------------
@@ -229,12 +290,9 @@ class GtsamBatchSmoother(Estimator[BatchSmootherConfig]):
         t0 = time.perf_counter()
         graph = smoother_graph(recording, cfg)
         values = smoother_initial_values(recording)
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(cfg.max_iterations)
-        params.setRelativeErrorTol(cfg.relative_tolerance)
-        params.setAbsoluteErrorTol(cfg.absolute_tolerance)
-        optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
-        result = optimizer.optimize()
+        result, iterations = levenberg_marquardt(graph, values, variable_dims(recording),
+                                                 cfg.max_iterations,
+                                                 cfg.relative_tolerance, cfg.absolute_tolerance)
         t_opt = time.perf_counter() - t0
         n_frames = recording.n_frames
         robot = np.array([pose_array(result.atPose2(robot_key(k))) for k in range(n_frames)])
@@ -252,7 +310,7 @@ class GtsamBatchSmoother(Estimator[BatchSmootherConfig]):
             return None if a is None else np.broadcast_to(a, (n_frames, *a.shape)).copy()
 
         diagnostics = {
-            "lm_iterations": np.full(n_frames, float(optimizer.iterations())),
+            "lm_iterations": np.full(n_frames, float(iterations)),
             "final_error": np.full(n_frames, float(graph.error(result))),
             "initial_error": np.full(n_frames, float(graph.error(values))),
             "optimize_seconds": np.full(n_frames, t_opt),
