@@ -90,3 +90,18 @@ def test_default_laser_is_lms200_like() -> None:
 def test_bad_laser_config(table: dict[str, float], message: str) -> None:
     with pytest.raises(LaserConfigError, match=message):
         LaserConfig.from_section(table)
+
+
+def test_scenario_laser_section_and_disable() -> None:
+    from datasets.scenario import scenario_from_dict
+    from datasets.simulator import simulate
+
+    base = {"name": "small", "room": {"width": 4.0, "depth": 3.0},
+            "robot": {"duration": 2.0, "margin": 1.0}}
+    on = simulate(scenario_from_dict({**base, "laser": {"n_beams": 31, "max_range": 5.0}}), 3)
+    assert on.laser is not None and on.occupancy is not None
+    assert on.laser.ranges.shape == (on.n_frames, 31) and on.laser.max_range == 5.0
+    off = simulate(scenario_from_dict({**base, "laser": {"enabled": False}}), 3)
+    assert off.laser is None and off.occupancy is None
+    # The laser has its own random stream: odometry is the same with and without it.
+    np.testing.assert_array_equal(on.odometry, off.odometry)
