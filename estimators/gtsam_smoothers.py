@@ -122,12 +122,14 @@ class Isam2SmootherConfig(SmootherConfig):
     """:class:`SmootherConfig` plus iSAM2's relinearization settings.
 
     relinearize_threshold: tangent-space change that triggers relinearizing a variable;
-    relinearize_skip: check for relinearization every this many updates; extra_iterations:
+    relinearize_skip: check for relinearization every this many updates (GTSAM's defaults,
+    0.1 and 10: on Plaza2 relinearizing every update at 0.05 diverged and was 10x slower,
+    while these stay within 3 cm of the batch solution); extra_iterations:
     additional ``update()`` calls without new factors after each frame (0 = one per frame).
     """
 
-    relinearize_threshold: float = 0.05
-    relinearize_skip: int = 1
+    relinearize_threshold: float = 0.1
+    relinearize_skip: int = 10
     extra_iterations: int = 0
 
     def __post_init__(self) -> None:
