@@ -19,7 +19,10 @@ from estimators.gtsam_smoothers import (
     GtsamBatchSmoother,
     GtsamIsam2Smoother,
     Isam2SmootherConfig,
+    levenberg_marquardt,
     smoother_graph,
+    smoother_initial_values,
+    variable_dims,
 )
 from estimators.models import CameraIntrinsics, project, wrap_angle
 
@@ -225,3 +228,19 @@ def test_bad_configs_are_rejected() -> None:
         Isam2SmootherConfig(relinearize_skip=0)
     with pytest.raises(ConfigError):
         BatchSmootherConfig(max_iterations=0)
+
+
+def test_python_levenberg_marquardt_matches_gtsam_optimizer(tiny: Recording) -> None:
+    cfg = BatchSmootherConfig()
+    graph = smoother_graph(tiny, cfg)
+    start = smoother_initial_values(tiny)
+    ours, iterations = levenberg_marquardt(graph, start, variable_dims(tiny))
+    params = gtsam.LevenbergMarquardtParams()
+    params.setRelativeErrorTol(1e-6)
+    params.setAbsoluteErrorTol(1e-6)
+    reference = gtsam.LevenbergMarquardtOptimizer(graph, start, params).optimize()
+    assert 1 <= iterations < 100
+    assert graph.error(ours) == pytest.approx(graph.error(reference), rel=1e-6)
+    for j in range(tiny.n_cameras):
+        np.testing.assert_allclose(ours.atPose2(camera_key(j)).translation(),
+                                   reference.atPose2(camera_key(j)).translation(), atol=1e-5)
