@@ -397,29 +397,44 @@ class CentroidBiasModel:
         object.__setattr__(self, "coefficients", coeffs)
 
     @classmethod
-    def fit(cls, runs: Iterable[tuple[Recording, CentroidResiduals]], kind: BiasKind) -> CentroidBiasModel:
-        """Least-squares fit over one or more (recording, residuals) pairs of one camera rig."""
+    def fit(cls, runs: Iterable[tuple[Recording, CentroidResiduals]], kind: BiasKind,
+            pooled: bool = False) -> CentroidBiasModel:
+        """Least-squares fit over one or more (recording, residuals) pairs of one camera rig.
+
+        pooled: one set of coefficients fitted on all cameras together and shared by them (the
+        bias is a property of the robot's body and the camera's height, not of the camera's
+        index; per-camera fits also learn the particular drive each camera saw).
+        """
         pairs = list(runs)
         if not pairs:
             raise DetectionError("fitting a bias model needs at least one run")
         rig = pairs[0][0].cameras
         if rig is None:
             raise DetectionError("the recording has no cameras")
-        coeffs: list[tuple[float, ...]] = []
-        for k in range(rig.n):
-            f, cy, h = rig.intrinsics[k].f, rig.intrinsics[k].cy, float(rig.heights[k])
-            dv = np.concatenate([res.residual[res.camera == k, 1] for _, res in pairs])
+        groups = [list(range(rig.n))] if pooled else [[k] for k in range(rig.n)]
+        coeffs: list[tuple[float, ...]] = [()] * rig.n
+        for group in groups:
+            dv_parts, g_parts, s_parts = [], [], []
+            for k in group:
+                f, cy, h = rig.intrinsics[k].f, rig.intrinsics[k].cy, float(rig.heights[k])
+                for _, res in pairs:
+                    sel = res.camera == k
+                    dv_parts.append(res.residual[sel, 1])
+                    g_parts.append(f / res.depth[sel])
+                    s_parts.append((res.measured[sel, 1] - cy) / (f * h))
+            dv = np.concatenate(dv_parts)
             if dv.size < 3:
-                raise DetectionError(f"camera {k} has too few detections to fit a bias model")
+                raise DetectionError(f"camera(s) {group} have too few detections to fit a bias model")
             if kind == "height":
-                g = f / np.concatenate([res.depth[res.camera == k] for _, res in pairs])
-                coeffs.append((float(g @ dv / (g @ g)),))
+                g = np.concatenate(g_parts)
+                row: tuple[float, ...] = (float(g @ dv / (g @ g)),)
             else:
-                v = np.concatenate([res.measured[res.camera == k, 1] for _, res in pairs])
-                s = (v - cy) / (f * h)
+                s = np.concatenate(s_parts)
                 design = np.column_stack([np.ones_like(s), s, s**2])
                 sol = np.linalg.lstsq(design, dv, rcond=None)[0]
-                coeffs.append((float(sol[0]), float(sol[1]), float(sol[2])))
+                row = (float(sol[0]), float(sol[1]), float(sol[2]))
+            for k in group:
+                coeffs[k] = row
         return cls(kind=kind, coefficients=tuple(coeffs))
 
     def apply(self, recording: Recording) -> Recording:

@@ -134,7 +134,7 @@ def estimator_table(recordings, tracks, test, models, estimators, corrections) -
     keys = ("camera_trans_err_m", "camera_yaw_err_deg", "camera_trans_err_aligned_m",
             "camera_yaw_err_aligned_deg", "robot_ate_m")
     variants = [("ideal detections", None, False), ("image, uncorrected", None, True)] + [
-        (f"image, {m.kind} correction", m, True) for m in models if m.kind in corrections]
+        (f"image, {label} correction", m, True) for label, m in models if label in corrections]
     print("| estimator | detections | " + " | ".join(keys) + " | aligned trans err / bound |")
     print("|---|---|" + "---|" * (len(keys) + 1))
     bounds = {s: compute_bound(recordings[s]) for s in test}
@@ -216,8 +216,8 @@ def figures(tracks, recordings, residuals, models, seed: int) -> None:
         s = cam == k
         ax[0].plot(dep[s], err[s, 1], ".", ms=2, alpha=0.4, label=f"camera {k}")
         ax[1].plot(dep[s], err[s, 0], ".", ms=2, alpha=0.4, label=f"camera {k}")
-    for mdl in models:
-        if mdl.kind == "height":
+    for label, mdl in models:
+        if label == "height":
             for k, (delta,) in enumerate(mdl.coefficients):
                 ax[0].plot(zs, f * delta / zs, "-", color=f"C{k}", lw=1.0,
                            label=f"camera {k}: height offset {100 * delta:.1f} cm")
@@ -243,8 +243,8 @@ def main() -> int:
     p.add_argument("--estimators", default="gtsam-batch")
     p.add_argument("--cache", default="/tmp/slacbench-detection-cache")
     p.add_argument("--transfer", default="0-4", help="seeds of the random-waypoint drive")
-    p.add_argument("--corrections", default="height,depth",
-                   help="corrections the estimator table runs (height, depth)")
+    p.add_argument("--corrections", default="height,depth,height pooled,depth pooled",
+                   help="corrections the estimator table runs")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--only-render", action="store_true")
     args = p.parse_args()
@@ -269,9 +269,10 @@ def main() -> int:
     print("### Residuals, all seeds, no correction\n")
     residual_table([res[s] for s in seeds])
     train_pairs = [(with_detections(recordings[s], tracks[s]), res[s]) for s in train]
-    models = [CentroidBiasModel.fit(train_pairs, "height"), CentroidBiasModel.fit(train_pairs, "depth")]
-    for m in models:
-        print(f"### {m.kind} correction fitted on seeds {train}: "
+    models = [(f"{kind}{' pooled' if pooled else ''}", CentroidBiasModel.fit(train_pairs, kind, pooled))
+              for pooled in (False, True) for kind in ("height", "depth")]
+    for label, m in models:
+        print(f"### {label} correction fitted on seeds {train}: "
               + ", ".join("(" + ", ".join(f"{c:.4g}" for c in row) + ")" for row in m.coefficients))
         print()
         residual_table(after_correction(recordings, tracks, test, m))
@@ -287,8 +288,8 @@ def main() -> int:
               f"fitted on the loop seeds {train}\n")
         print("### Residuals without correction\n")
         residual_table([v_res[s] for s in transfer])
-        for m in models:
-            print(f"### Residuals after the {m.kind} correction\n")
+        for label, m in models:
+            print(f"### Residuals after the {label} correction\n")
             residual_table(after_correction(v_recordings, v_tracks, transfer, m))
         if args.estimators:
             print(f"### Final calibration error on {variant.name} seeds {transfer}\n")

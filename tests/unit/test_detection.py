@@ -307,3 +307,11 @@ def test_detector_settings_from_a_table():
     with pytest.raises(DetectionError, match="unknown key"):
         DetectorConfig.from_mapping({"histroy": 50})
     assert DetectorConfig.from_scenario(load_scenario("paper-3cam")) == DetectorConfig()
+
+
+def test_pooled_bias_model_shares_one_offset(rendered):
+    _, recording, _ = rendered
+    _, res = _synthetic_residuals(recording, 0.02, np.random.default_rng(2))
+    model = CentroidBiasModel.fit([(recording, res)], "height", pooled=True)
+    assert len(set(model.coefficients)) == 1
+    assert model.coefficients[0][0] == pytest.approx(0.02, abs=0.002)
