@@ -101,10 +101,11 @@ class LaserConfig:
 @numba.njit(cache=True, fastmath=False)
 def _cast(occupied: NDArray[np.bool_], ox: float, oy: float, res: float,
           sx: NDArray[np.float64], sy: NDArray[np.float64], ang: NDArray[np.float64],
-          max_range: float) -> NDArray[np.float64]:
+          max_range: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     h, w = occupied.shape
     n = sx.shape[0]
     out = np.empty(n)
+    normal = np.zeros((n, 2))
     for r in range(n):
         dx = math.cos(ang[r])
         dy = math.sin(ang[r])
@@ -137,7 +138,8 @@ def _cast(occupied: NDArray[np.bool_], ox: float, oy: float, res: float,
         limit = max_range / res
         dist = max_range
         while True:
-            if next_x < next_y:
+            crossed_x = next_x < next_y
+            if crossed_x:
                 t = next_x
                 cx += step_x
                 next_x += delta_x
@@ -149,9 +151,14 @@ def _cast(occupied: NDArray[np.bool_], ox: float, oy: float, res: float,
                 break
             if occupied[cy, cx]:
                 dist = t * res
+                # The face entered points back along the step just taken.
+                if crossed_x:
+                    normal[r, 0] = -step_x
+                else:
+                    normal[r, 1] = -step_y
                 break
         out[r] = dist
-    return out
+    return out, normal
 
 
 def cast_rays(grid: OccupancyGrid, origins: NDArray[np.float64], angles: NDArray[np.float64],
@@ -161,6 +168,15 @@ def cast_rays(grid: OccupancyGrid, origins: NDArray[np.float64], angles: NDArray
     origins: ``(N, 2)`` ray starts (m); angles: ``(N,)`` world directions (rad). Returns ``(N,)``.
     A ray starting inside an occupied cell returns 0; one leaving the grid returns max_range.
     """
+    return cast_rays_with_normals(grid, origins, angles, max_range)[0]
+
+
+def cast_rays_with_normals(
+    grid: OccupancyGrid, origins: NDArray[np.float64], angles: NDArray[np.float64],
+    max_range: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """As :func:`cast_rays`, plus the unit normal ``(N, 2)`` of the cell face each ray hit
+    (pointing back toward the ray; zero where nothing was hit)."""
     o = np.ascontiguousarray(np.asarray(origins, dtype=float).reshape(-1, 2))
     a = np.ascontiguousarray(np.asarray(angles, dtype=float).reshape(-1))
     if o.shape[0] != a.shape[0]:

@@ -570,6 +570,41 @@ def range_jacobians(
     return j_robot, j_beacon, j_cal
 
 
+def laser_range_jacobians(
+    robot_poses: ArrayLike,
+    mount: ArrayLike,
+    bearings: ArrayLike,
+    ranges: ArrayLike,
+    normals: ArrayLike,
+) -> FloatArray:
+    """Jacobian of laser ranges w.r.t. the robot pose, for beams ending on planar surfaces.
+
+    A beam from the laser origin o along d = (cos phi, sin phi) meets the plane n . p = c at
+    r = (c - n . o) / (n . d), so dr/do = -n / (n . d) and dr/dphi = -r (n . d_perp) / (n . d).
+    robot_poses: ``(N, 3)``; mount: ``(3,)`` laser pose in the robot frame; bearings: ``(B,)``
+    rad in the laser frame; ranges: ``(N, B)`` m; normals: ``(N, B, 2)`` unit surface normals
+    (world frame). Returns ``(N, B, 3)`` in m/m, m/m, m/rad; beams with n . d = 0 get 0.
+    """
+    p = np.atleast_2d(np.asarray(robot_poses, dtype=float))
+    m = np.asarray(mount, dtype=float)
+    b = np.asarray(bearings, dtype=float)
+    r = np.asarray(ranges, dtype=float)
+    n = np.asarray(normals, dtype=float)
+    c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
+    # Derivative of the laser origin R(theta) m_xy with respect to theta.
+    do_dt = np.stack([-s * m[0] - c * m[1], c * m[0] - s * m[1]], axis=-1)[:, None, :]
+    phi = p[:, 2:3] + m[2] + b[None, :]
+    d = np.stack([np.cos(phi), np.sin(phi)], axis=-1)
+    d_perp = np.stack([-np.sin(phi), np.cos(phi)], axis=-1)
+    nd = np.einsum("nbi,nbi->nb", n, d)
+    safe = np.where(np.abs(nd) < 1e-12, np.inf, nd)
+    jac = np.empty(r.shape + (3,))
+    jac[..., :2] = -n / safe[..., None]
+    jac[..., 2] = (-np.einsum("nbi,nbi->nb", n, np.broadcast_to(do_dt, n.shape))
+                   - r * np.einsum("nbi,nbi->nb", n, d_perp)) / safe
+    return jac
+
+
 def range_log_likelihood(predicted: ArrayLike, measured: float, sigma: float) -> FloatArray:
     """Gaussian log-likelihood of a measured range (m) given predictions ``(N,)``, std sigma (m)."""
     r = (np.asarray(predicted, dtype=float) - measured) / sigma

@@ -1,7 +1,7 @@
-"""Benchmark of laser MCL (``mcl``): accuracy over seeds against ground truth and dead
-reckoning, real-time factor at 5,000 particles and 60 beams on one core, and the speed of the
-compiled likelihood-field kernel and ray caster against their numpy forms (same process,
-quoted as ratios).
+"""Benchmark of laser MCL (``mcl``): accuracy over seeds against ground truth, dead reckoning
+and a laser + odometry Cramér-Rao bound; real-time factor at 5,000 particles and 60 beams on
+one core; speed of the compiled likelihood-field kernel and ray caster against their numpy
+forms (same process, quoted as ratios).
 
 ``python -m eval.bench mcl`` runs the default (10 seeds of ``paper-3cam``);
 ``python -m eval.bench.mcl --seeds 3 --scenario tiny-2cam`` a shorter one.
@@ -21,8 +21,9 @@ import time
 from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import NDArray
 
-from datasets.laser import LaserConfig, true_scans
+from datasets.laser import LaserConfig, cast_rays_with_normals, true_scans
 from datasets.recording import Recording
 from datasets.scenario import load_scenario
 from datasets.simulator import simulate
@@ -30,8 +31,59 @@ from datasets.world import scenario_map
 from estimators.base import Estimator
 from estimators.dead_reckoning import DeadReckoningEstimator
 from estimators.mcl import LikelihoodField, MCLConfig, MonteCarloLocalizer
-from estimators.models import se2_compose
+from estimators.models import (
+    laser_range_jacobians,
+    motion_jacobians,
+    odometry_covariance,
+    relative_increments,
+    se2_compose,
+)
 from eval.trajectory import ate, heading_rmse, position_errors
+
+#: Beams meeting a surface at more than ~84 deg from its normal are left out of the bound: their
+#: range derivative diverges, which the 1 cm beam width would not allow.
+GRAZING_COS = 0.1
+
+
+def laser_odometry_bound(rec: Recording, scenario_name: str) -> NDArray[np.float64]:
+    """Posterior Cramér-Rao bound ``(T, 3, 3)`` of the robot pose from the prior, the
+    odometry (the recording's noise model) and every beam of the simulated laser, Gaussian
+    range noise only (outliers would only lower the information, so this stays a lower bound),
+    on the exact world geometry (the 1 cm ray-casting grid), linearized at the truth
+    (Tichavsky's recursion ``J_k = (F J^-1 F' + G Q G')^-1 + H_k``)."""
+    scenario = load_scenario(scenario_name)
+    cfg = LaserConfig.from_section(scenario.section("laser"))
+    world = scenario_map(scenario, resolution=cfg.raycast_resolution)
+    assert rec.ground_truth is not None and rec.ground_truth.robot is not None
+    truth = np.asarray(rec.ground_truth.robot)
+    n_frames, n_beams = truth.shape[0], cfg.n_beams
+    lp = se2_compose(truth, cfg.mount)
+    dirs = lp[:, 2:3] + cfg.angles[None, :]
+    r, normals = cast_rays_with_normals(world, np.repeat(lp[:, :2], n_beams, axis=0),
+                                        dirs.reshape(-1), cfg.max_range)
+    r, normals = r.reshape(n_frames, n_beams), normals.reshape(n_frames, n_beams, 2)
+    incidence = np.abs(normals[..., 0] * np.cos(dirs) + normals[..., 1] * np.sin(dirs))
+    hit = (r < cfg.max_range) & (incidence >= GRAZING_COS)
+    jac = laser_range_jacobians(truth, cfg.mount, cfg.angles, r, normals)
+    jac[~hit] = 0.0
+    info = np.einsum("tbi,tbj->tij", jac, jac) / cfg.sigma**2
+    u = relative_increments(truth)
+    out = np.empty((n_frames, 3, 3))
+    j = np.linalg.inv(np.asarray(rec.prior.robot_cov)) + info[0]
+    out[0] = np.linalg.inv(j)
+    for k in range(1, n_frames):
+        f, g = motion_jacobians(truth[k - 1][None], u[k][None])
+        q = odometry_covariance(u[k], rec.odometry_noise)
+        pred = f[0] @ out[k - 1] @ f[0].T + g[0] @ q @ g[0].T
+        j = np.linalg.inv(pred) + info[k]
+        out[k] = np.linalg.inv(j)
+    return out
+
+
+def position_bound_rms(cov: NDArray[np.float64]) -> float:
+    """RMS over frames of the position bound ``sqrt(var x + var y)`` (m), the ATE's bound."""
+    return float(np.sqrt(np.mean(cov[:, 0, 0] + cov[:, 1, 1])))
+
 
 FIXED_5000 = MCLConfig(min_particles=5000, max_particles=5000, max_beams=60)
 EVERY_FRAME = MCLConfig(min_particles=5000, max_particles=5000, max_beams=60, update_min_d=0.0,
@@ -39,7 +91,7 @@ EVERY_FRAME = MCLConfig(min_particles=5000, max_particles=5000, max_beams=60, up
 
 
 def _accuracy_row(label: str, make: type[Estimator] | None, config: MCLConfig | None,  # type: ignore[type-arg]
-                  recs: Sequence[Recording]) -> str:
+                  recs: Sequence[Recording], bounds: Sequence[float]) -> str:
     ates, heads, maxes, parts, secs, durs = [], [], [], [], [], []
     particles_used = make is None
     for i, rec in enumerate(recs):
@@ -56,8 +108,9 @@ def _accuracy_row(label: str, make: type[Estimator] | None, config: MCLConfig | 
         if particles_used:
             parts.append(float(np.mean(out.diagnostics["particles"])))
     a = np.array(ates)
+    ratio = float(np.mean(a / np.array(bounds)))
     count = f"{np.mean(parts):.0f}" if parts else "-"
-    return (f"| {label} | {a.mean():.3f} | {np.median(a):.3f} | {a.max():.3f} | "
+    return (f"| {label} | {a.mean():.3f} | {np.median(a):.3f} | {a.max():.3f} | {ratio:.0f} | "
             f"{np.mean(heads):.2f} | {np.mean(maxes):.3f} | {count} | "
             f"{sum(durs) / sum(secs):.1f} |")
 
@@ -148,12 +201,17 @@ def main(argv: Sequence[str] | None = None) -> None:
     dur = recs[0].timestamps[-1]
     print(f"Accuracy on {args.scenario} ({dur:.0f} s, {recs[0].n_frames} frames), seeds "
           f"1..{args.seeds}; ATE = position RMSE against ground truth (absolute, map frame).\n")
-    print("| estimator | ATE mean (m) | ATE median (m) | ATE worst (m) | heading RMSE (deg) | "
-          "max error (m) | particles | real-time factor |")
-    print("|---|---|---|---|---|---|---|---|")
-    print(_accuracy_row("mcl (nav2 defaults: 500-2000 particles)", None, MCLConfig(), recs))
-    print(_accuracy_row("mcl 5000 particles", None, FIXED_5000, recs))
-    print(_accuracy_row("dead-reckoning", DeadReckoningEstimator, None, recs))
+    bounds = [position_bound_rms(laser_odometry_bound(rec, args.scenario)) for rec in recs]
+    print(f"Bound (laser + odometry posterior CRB, position RMS over frames): mean "
+          f"{1000 * np.mean(bounds):.1f} mm, range {1000 * min(bounds):.1f}-"
+          f"{1000 * max(bounds):.1f} mm.\n")
+    print("| estimator | ATE mean (m) | ATE median (m) | ATE worst (m) | ATE / bound | "
+          "heading RMSE (deg) | max error (m) | particles | real-time factor (CPU) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    print(_accuracy_row("mcl (nav2 defaults: 500-2000 particles)", None, MCLConfig(), recs,
+                        bounds))
+    print(_accuracy_row("mcl 5000 particles", None, FIXED_5000, recs, bounds))
+    print(_accuracy_row("dead-reckoning", DeadReckoningEstimator, None, recs, bounds))
     print(f"\nSpeed on one {args.scenario} recording (seed 1), best of 3, one core:\n")
     print("| setting | filter updates | CPU time (s) | wall time (s) | CPU ms per update | "
           "real-time factor (CPU) |")

@@ -105,3 +105,37 @@ def test_scenario_laser_section_and_disable() -> None:
     assert off.laser is None and off.occupancy is None
     # The laser has its own random stream: odometry is the same with and without it.
     np.testing.assert_array_equal(on.odometry, off.odometry)
+
+
+def test_laser_range_jacobians_match_finite_differences() -> None:
+    from datasets.laser import cast_rays_with_normals
+    from estimators.models import laser_range_jacobians, se2_compose
+
+    width, depth = 5.0, 4.0
+    grid = rasterize_room(width, depth, config=MapConfig(resolution=0.05))
+    mount = np.array([0.2, -0.1, 0.3])
+    bearings = np.linspace(-1.5, 1.5, 13)
+    rng = np.random.default_rng(2)
+    poses = np.column_stack([rng.uniform(1, 4, 5), rng.uniform(1, 3, 5), rng.uniform(-3, 3, 5)])
+
+    def ranges_at(p: np.ndarray) -> np.ndarray:
+        lp = se2_compose(p, mount)
+        return np.array([_analytic_room_distance(lp[0], lp[1], lp[2] + b, width, depth)
+                         for b in bearings])
+
+    lp = se2_compose(poses, mount)
+    origins = np.repeat(lp[:, :2], bearings.size, axis=0)
+    dirs = (lp[:, 2:3] + bearings[None, :]).reshape(-1)
+    r, normals = cast_rays_with_normals(grid, origins, dirs, 20.0)
+    r, normals = r.reshape(5, -1), normals.reshape(5, -1, 2)
+    jac = laser_range_jacobians(poses, mount, bearings, r, normals)
+    h = 1e-6
+    for i in range(5):
+        for k in range(3):
+            step = np.zeros(3)
+            step[k] = h
+            fd = (ranges_at(poses[i] + step) - ranges_at(poses[i] - step)) / (2 * h)
+            # Beams near a corner may change wall within the step; compare the rest.
+            far = np.abs(ranges_at(poses[i] + 100 * step) - ranges_at(poses[i] - 100 * step)
+                         - 200 * h * fd) < 1e-6
+            np.testing.assert_allclose(jac[i, far, k], fd[far], atol=1e-5)
