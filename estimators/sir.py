@@ -80,6 +80,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "walk_scale": 1e-4,
         "walk_offset": 0.002,
         "shrinkage_discount": 0.98,
+        "shrinkage_scope": "static",
         "tempering_ess": 0.0,
         "max_tempering_stages": 1,
         "robot_roughening": 0.0,
@@ -95,6 +96,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "walk_scale": 1e-4,
         "walk_offset": 0.002,
         "shrinkage_discount": 0.98,
+        "shrinkage_scope": "static",
         "tempering_ess": 0.5,
         "max_tempering_stages": 8,
         "robot_roughening": 0.0,
@@ -102,6 +104,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 STATIC_NOISE_KINDS = ("random-walk", "shrinkage", "none")
+SHRINKAGE_SCOPES = ("static", "joint")
 #: ``numba``: compiled loops of :mod:`estimators._sir_kernels`; ``numpy``: models.py directly.
 KERNELS = ("numba", "numpy")
 
@@ -120,6 +123,7 @@ class SIRSettings:
     walk_scale: float
     walk_offset: float
     shrinkage_discount: float
+    shrinkage_scope: str
     tempering_ess: float
     max_tempering_stages: int
     robot_roughening: float
@@ -142,6 +146,9 @@ class SIRConfig(EstimatorConfig):
     walk_xy (m), walk_yaw_deg (deg), walk_scale (1), walk_offset (m): random-walk std per
     update for sensor positions, camera yaw, range scale and range offset.
     shrinkage_discount: Liu-West discount delta in (0, 1]; shrink a = (3 delta - 1) / (2 delta).
+    shrinkage_scope: ``static`` (the kernel moves the sensor parameters only) or ``joint``
+    (robot and sensors together, with their joint covariance: a regularized particle filter
+    whose jitter keeps each sensor hypothesis consistent with its robot pose).
     tempering_ess: split an update into tempered stages when its ESS would fall below this
     fraction of N (0: off); max_tempering_stages bounds the stages per update.
     robot_roughening: std of robot-pose jitter after resampling, as a fraction of the weighted
@@ -163,6 +170,7 @@ class SIRConfig(EstimatorConfig):
     walk_scale: float | None = None
     walk_offset: float | None = None
     shrinkage_discount: float | None = None
+    shrinkage_scope: str | None = None
     tempering_ess: float | None = None
     max_tempering_stages: int | None = None
     robot_roughening: float | None = None
@@ -223,6 +231,9 @@ class SIRConfig(EstimatorConfig):
             v = getattr(s, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ConfigError(f"{name} must be finite and non-negative")
+        if s.shrinkage_scope not in SHRINKAGE_SCOPES:
+            raise ConfigError(f"shrinkage_scope must be one of {', '.join(SHRINKAGE_SCOPES)}, "
+                              f"not {s.shrinkage_scope!r}")
         if not 0.0 < s.shrinkage_discount <= 1.0:
             raise ConfigError("shrinkage_discount must be in (0, 1]")
         if not 0.0 <= s.tempering_ess < 1.0:
@@ -625,7 +636,8 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
                 stages += 1
                 beta = remaining
                 if s.tempering_ess > 0 and stages < s.max_tempering_stages:
-                    beta = _tempering_step(log_w, ll, remaining, s.tempering_ess * n)
+                    beta = _tempering_step(log_w, ll, remaining,
+                                           s.tempering_ess * particles.shape[0])
                 log_w, ess = normalize_log_weights(log_w + beta * ll)
                 remaining -= beta
                 if remaining <= 1e-12:
@@ -633,11 +645,11 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
                 # An intermediate stage: resample and move, then re-weigh the moved particles
                 # with the likelihood still to apply.
                 particles, log_w = self._resample(particles, log_w, state.layout, rng, s,
-                                                  adapt=False)
+                                                  adapt=True)
                 resampled = True
                 ll = loglik(particles)
                 assert ll is not None
-            if ess < s.resample_threshold * n or s.resample_threshold >= 1.0:
+            if ess < s.resample_threshold * particles.shape[0] or s.resample_threshold >= 1.0:
                 particles, log_w = self._resample(particles, log_w, state.layout, rng, s,
                                                   adapt=True)
                 resampled = True
@@ -668,7 +680,8 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
             idx = resample(w, n, rng)
         new = particles[idx]
         if s.static_noise == "shrinkage" and layout.dim > 3:
-            new = _shrink_static(new, layout, s.shrinkage_discount, rng)
+            new = _shrink_static(new, layout, s.shrinkage_discount, rng,
+                                 first_column=0 if s.shrinkage_scope == "joint" else 3)
         if s.robot_roughening > 0:
             new = _roughen_robot(new, s.robot_roughening, rng)
         m_new = new.shape[0]
@@ -691,16 +704,17 @@ def _tempering_step(log_w: FloatArray, ll: FloatArray, remaining: float, target:
 
 
 def _shrink_static(particles: FloatArray, layout: models.StateLayout, discount: float,
-                   rng: np.random.Generator) -> FloatArray:
-    """Liu-West move on the static columns of equally weighted particles ``(N, D)``:
+                   rng: np.random.Generator, first_column: int = 3) -> FloatArray:
+    """Liu-West move on columns ``first_column..D-1`` (3: the static sensor columns; 0: the
+    whole state) of equally weighted particles ``(N, D)``:
     ``theta <- a theta + (1 - a) mean + sqrt(1 - a^2) L e``, L the Cholesky factor of their
     covariance; the spread is kept, the particles are made distinct."""
     a = (3.0 * discount - 1.0) / (2.0 * discount)
-    cols = static_columns(layout)
+    cols = slice(first_column, layout.dim)
     theta = particles[:, cols]
     n = theta.shape[0]
     w = np.full(n, 1.0 / n)
-    angles = tuple(j - 3 for j in layout.angle_indices if j >= 3)
+    angles = tuple(j - first_column for j in layout.angle_indices if j >= first_column)
     mean = weighted_mean(theta, w, angles)
     dev = deviations(theta, mean, angles)
     cov = weighted_covariance(dev, w)

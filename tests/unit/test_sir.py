@@ -69,6 +69,8 @@ def test_overrides_from_strings():
     ({"resample_threshold": 0.0}, "resample_threshold"),
     ({"static_noise": "jitter"}, "static_noise"),
     ({"shrinkage_discount": 1.5}, "shrinkage_discount"),
+    ({"shrinkage_scope": "robot"}, "shrinkage_scope"),
+    ({"kernel": "cuda"}, "kernel"),
     ({"tempering_ess": 1.0}, "tempering_ess"),
     ({"walk_xy": -1.0}, "walk_xy"),
     ({"particles_max": 2.5}, "integers"),
@@ -160,6 +162,8 @@ def test_shrinkage_keeps_mean_and_spread_and_makes_copies_distinct():
     np.testing.assert_array_equal(p, before)
     np.testing.assert_allclose(out[:, :3], p[:, :3], rtol=0, atol=1e-12)
     assert np.unique(out[:, 3]).size == out.shape[0]
+    joint = shrink_static(p, layout, 0.98, rng, first_column=0)
+    assert np.unique(joint[:, 0]).size == joint.shape[0]
     w = np.full(p.shape[0], 1.0 / p.shape[0])
     cov_in = weighted_covariance(deviations(p[:, 3:], p[:, 3:].mean(0), ()), w)
     cov_out = weighted_covariance(deviations(out[:, 3:], out[:, 3:].mean(0), ()), w)
