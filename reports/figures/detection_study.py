@@ -159,7 +159,7 @@ def estimator_table(recordings, tracks, test, models, estimators, corrections) -
     print()
 
 
-def figures(tracks, recordings, residuals, models, seed: int) -> None:
+def figures(tracks, recordings, residuals, models, seed: int, transfer_residuals=()) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -206,21 +206,29 @@ def figures(tracks, recordings, residuals, models, seed: int) -> None:
     fig.savefig(HERE / "detection_frame.png", dpi=110)
     plt.close(fig)
 
-    cam = np.concatenate([r.camera for r in residuals])
-    dep = np.concatenate([r.depth for r in residuals])
-    err = np.concatenate([r.residual for r in residuals])
     fig, ax = plt.subplots(1, 2, figsize=(11, 3.8), sharex=True)
     zs = np.linspace(1.5, 8.5, 100)
     f = rig.intrinsics[0].f
-    for k in np.unique(cam):
-        s = cam == k
-        ax[0].plot(dep[s], err[s, 1], ".", ms=2, alpha=0.4, label=f"camera {k}")
-        ax[1].plot(dep[s], err[s, 0], ".", ms=2, alpha=0.4, label=f"camera {k}")
+    for runs, marker, tag in ((residuals, ".", "loop"), (transfer_residuals, "x", "waypoints")):
+        if not runs:
+            continue
+        cam = np.concatenate([r.camera for r in runs])
+        dep = np.concatenate([r.depth for r in runs])
+        err = np.concatenate([r.residual for r in runs])
+        for k in np.unique(cam):
+            sel = cam == k
+            kw = dict(ms=2 if marker == "." else 2.5, alpha=0.35, color=f"C{k}")
+            ax[0].plot(dep[sel], err[sel, 1], marker, label=f"camera {k}, {tag}", **kw)
+            ax[1].plot(dep[sel], err[sel, 0], marker, **kw)
     for label, mdl in models:
-        if label == "height":
-            for k, (delta,) in enumerate(mdl.coefficients):
-                ax[0].plot(zs, f * delta / zs, "-", color=f"C{k}", lw=1.0,
-                           label=f"camera {k}: height offset {100 * delta:.1f} cm")
+        if label == "height pooled":
+            delta = mdl.coefficients[0][0]
+            ax[0].plot(zs, f * delta / zs, "k-", lw=1.2,
+                       label=f"pooled height offset {100 * delta:.1f} cm")
+        if label == "depth pooled":
+            c0, c1, c2 = mdl.coefficients[0]
+            inv = 1.0 / zs  # the measured row's inverse depth, close to the true one
+            ax[0].plot(zs, c0 + c1 * inv + c2 * inv**2, "k--", lw=1.2, label="pooled depth model")
     ax[0].axhline(0, color="gray", lw=0.6)
     ax[1].axhline(0, color="gray", lw=0.6)
     ax[0].set_ylabel("dv = image - ideal (px)")
@@ -229,7 +237,7 @@ def figures(tracks, recordings, residuals, models, seed: int) -> None:
         a.set_xlabel("true depth (m)")
     ax[0].set_ylim(-4, 10)
     ax[1].set_ylim(-6, 6)
-    ax[0].legend(fontsize=8, markerscale=4)
+    ax[0].legend(fontsize=7, markerscale=4, ncol=2)
     fig.tight_layout()
     fig.savefig(HERE / "centroid_bias.png", dpi=110)
     plt.close(fig)
@@ -278,12 +286,12 @@ def main() -> int:
         residual_table(after_correction(recordings, tracks, test, m))
     print(f"### Residuals on the test seeds {test} without correction\n")
     residual_table([res[s] for s in test])
-    if args.estimators:
+    if args.estimators and test:
         print(f"### Final calibration error on seeds {test} (mean ± std over seeds)\n")
         estimator_table(recordings, tracks, test, models, [e for e in args.estimators.split(",") if e],
                         corrections)
+    v_res = {s: centroid_residuals(v_recordings[s], v_tracks[s]) for s in transfer}
     if transfer:
-        v_res = {s: centroid_residuals(v_recordings[s], v_tracks[s]) for s in transfer}
         print(f"## Transfer: {variant.name} (random waypoints), seeds {transfer}, corrections "
               f"fitted on the loop seeds {train}\n")
         print("### Residuals without correction\n")
@@ -296,7 +304,8 @@ def main() -> int:
             estimator_table(v_recordings, v_tracks, transfer, models,
                             [e for e in args.estimators.split(",") if e], corrections)
     if not args.no_figures:
-        figures(tracks, recordings, [res[s] for s in seeds], models, seed=seeds[0])
+        figures(tracks, recordings, [res[s] for s in seeds], models, seed=seeds[0],
+                transfer_residuals=[v_res[s] for s in transfer])
     return 0
 
 
