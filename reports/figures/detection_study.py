@@ -82,6 +82,9 @@ def track_for(scenario: Scenario, seed: int, cache: Path) -> DetectionTrack:
 
 
 def residual_table(res: list[CentroidResiduals]) -> None:
+    if not res:
+        print("(no runs)\n")
+        return
     cam = np.concatenate([r.camera for r in res])
     dep = np.concatenate([r.depth for r in res])
     err = np.concatenate([r.residual for r in res])
