@@ -156,13 +156,17 @@ class Doorway:
 class MapConfig:
     """How a scenario's room becomes a map (the scenario TOML's ``[map]`` table).
 
-    resolution: cell size (m); wall_thickness (m) of the walls outside ``[0, width] x
-    [0, depth]``; margin (m) of unknown space around the walls; doorways: gaps in the walls;
-    min_obstacle_height (m): furniture lower than this (the laser's scan plane) is left out.
+    resolution: cell size (m); wall_thickness (m, at least one cell) of the walls outside
+    ``[0, width] x [0, depth]``; margin (m) of unknown space around the walls; doorways: gaps
+    in the walls; min_obstacle_height (m): furniture lower than this (the laser's scan plane)
+    is left out.
+    Walls are one default cell thick, like the lines of a laser-built map: the likelihood field
+    gives end points anywhere inside an obstacle the best score, so thick walls let the
+    estimate slide into them (0.1 m walls cost MCL about 2 cm of ATE when tuned).
     """
 
     resolution: float = 0.05
-    wall_thickness: float = 0.1
+    wall_thickness: float = 0.05
     margin: float = 0.2
     doorways: tuple[Doorway, ...] = ()
     min_obstacle_height: float = 0.3
@@ -219,7 +223,8 @@ def rasterize_room(width: float, depth: float, furniture: tuple[Any, ...] = (),
         raise MapError(f"map resolution must be positive, got {res}")
     if not (width > 0 and depth > 0):
         raise MapError("room width and depth must be positive")
-    t = cfg.wall_thickness
+    # A wall thinner than a cell could fall between cell centres and vanish.
+    t = max(cfg.wall_thickness, res)
     pad = t + cfg.margin
     # Snap the origin to the grid so that walls at 0 and width fall on cell edges.
     n_pad = int(math.ceil(pad / res - 1e-9))

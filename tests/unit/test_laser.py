@@ -46,7 +46,7 @@ def test_ray_cast_max_range_and_leaving_grid() -> None:
     np.testing.assert_allclose(r, [5.0, 1.0], atol=1e-9)
     outside = cast_rays(grid, np.array([[-5.0, 1.0]]), np.array([0.0]), 5.0)
     assert outside[0] == 5.0
-    inside_wall = cast_rays(grid, np.array([[-0.05, 1.0]]), np.array([0.0]), 5.0)
+    inside_wall = cast_rays(grid, np.array([[-0.02, 1.0]]), np.array([0.0]), 5.0)
     assert inside_wall[0] == 0.0
 
 
