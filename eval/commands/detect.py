@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from datasets.detection import (
+    CentroidBiasModel,
     DetectionError,
     DetectorConfig,
     detect_streams,
@@ -29,7 +30,7 @@ from datasets.detection import (
     with_detections,
     write_detections_csv,
 )
-from datasets.recording import save_recording
+from datasets.recording import Recording, save_recording
 from datasets.render import Image, RenderConfig
 from datasets.scenario import load_scenario
 from datasets.simulator import simulate
@@ -59,6 +60,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--frames", help="with --simulate: write cam<k>.avi videos into this folder")
     p.add_argument("--warmup", type=int, default=20,
                    help="with --simulate: empty-room frames shown before the run (default 20)")
+    p.add_argument("--height-offset", type=float, default=0.0, metavar="M",
+                   help="add M metres to every camera's height above the detected point in the "
+                        "written recording: the centroid bias correction (measured 0.021 m for "
+                        "the built-in robot; see the README)")
     p.add_argument("--no-prime", action="store_true",
                    help="do not reset the background model to each video's first frame")
     g = p.add_argument_group("detector")
@@ -87,6 +92,15 @@ def detector_config(args: argparse.Namespace) -> DetectorConfig:
         learning_rate=args.learning_rate, opening=args.opening, closing=args.closing,
         blob=args.blob, min_area=args.min_area, max_area=args.max_area,
         reject_cut=not args.keep_cut, grayscale=args.grayscale)
+
+
+def _corrected(recording: Recording, height_offset: float) -> Recording:
+    if not math.isfinite(height_offset):
+        raise DetectionError("--height-offset must be finite")
+    if height_offset == 0.0:
+        return recording
+    model = CentroidBiasModel("height", ((height_offset,),) * recording.n_cameras)
+    return model.apply(recording)
 
 
 def _start_pose(text: str | None) -> np.ndarray | None:
@@ -124,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
         rig = load_scenario(args.rig)
         name = Path(args.from_csv or args.videos[0]).stem
         rec = recording_from_files(table, times, poses, rig, start=_start_pose(args.start), name=name)
-        out = save_recording(rec, args.recording)
+        out = save_recording(_corrected(rec, args.height_offset), args.recording)
         print(f"wrote {out}: {rec.n_frames} frames, {rec.n_cameras} cameras")
     elif args.odometry or args.rig:
         raise DetectionError("--odometry and --rig only make sense with --recording DIR")
@@ -163,7 +177,8 @@ def _run_simulated(args: argparse.Namespace, config: DetectorConfig) -> int:
     finally:
         for w in writers:
             w.release()
-    out = save_recording(with_detections(recording, track), args.recording)
+    out = save_recording(_corrected(with_detections(recording, track), args.height_offset),
+                         args.recording)
     print(f"wrote {out}: {recording.n_frames} frames, {recording.n_cameras} cameras, "
           f"{int(track.detected.sum())} image-derived detections")
     return 0

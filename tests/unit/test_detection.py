@@ -283,6 +283,11 @@ def test_footage_to_csv_to_recording(tmp_path):
                  "--rig", "tiny-2cam", "--recording", str(tmp_path / "rec")]) == 0
     loaded = load_recording(tmp_path / "rec")
     np.testing.assert_array_equal(loaded.cameras.detected, rec.cameras.detected)
+    assert main(["detect", "--from-csv", str(tmp_path / "det.csv"), "--odometry", str(odo),
+                 "--rig", "tiny-2cam", "--recording", str(tmp_path / "rec2"),
+                 "--height-offset", "0.02"]) == 0
+    shifted = load_recording(tmp_path / "rec2")
+    np.testing.assert_allclose(shifted.cameras.heights, rec.cameras.heights + 0.02)
 
 
 def test_bad_csv_files_are_refused(tmp_path):
