@@ -320,3 +320,19 @@ def test_pooled_bias_model_shares_one_offset(rendered):
     model = CentroidBiasModel.fit([(recording, res)], "height", pooled=True)
     assert len(set(model.coefficients)) == 1
     assert model.coefficients[0][0] == pytest.approx(0.02, abs=0.002)
+
+
+def test_video_file_input(tmp_path):
+    from datasets.detection import detect_videos
+    from datasets.render import RenderConfig, RenderScene, render_frames, write_video
+
+    scenario = load_scenario("paper-3cam")
+    poses = np.array([[np.nan] * 3] + [[3.0 + 0.08 * i, 3.0, 0.0] for i in range(5)])
+    frames = render_frames(RenderScene.from_scenario(scenario), poses, np.arange(6) * 0.2,
+                           RenderConfig(), np.random.default_rng(0), cameras=[0])
+    write_video(tmp_path / "cam0.avi", (g[0] for g in frames), fps=5.0)
+    table = detect_videos([tmp_path / "cam0.avi"])
+    np.testing.assert_allclose(table.time, np.arange(6) * 0.2)
+    assert not table.detected[0] and table.detected[1:].all()
+    # The robot drives along the optical axis row: u stays at the image centre.
+    np.testing.assert_allclose(table.pixels[1:, 0], 320.0, atol=2.0)
