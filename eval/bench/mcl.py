@@ -85,6 +85,9 @@ def position_bound_rms(cov: NDArray[np.float64]) -> float:
     return float(np.sqrt(np.mean(cov[:, 0, 0] + cov[:, 1, 1])))
 
 
+#: AMCL's defaults suit a robot with poor odometry; this one drifts about 5 % (alpha 0.01 is
+#: a translation std of 10 % of the distance) and its laser is accurate to 1 cm.
+TUNED = MCLConfig(alpha1=0.01, alpha2=0.01, alpha3=0.01, alpha4=0.01, sigma_hit=0.05)
 FIXED_5000 = MCLConfig(min_particles=5000, max_particles=5000, max_beams=60)
 EVERY_FRAME = MCLConfig(min_particles=5000, max_particles=5000, max_beams=60, update_min_d=0.0,
                         update_min_a=0.0)
@@ -211,6 +214,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     print(_accuracy_row("mcl (nav2 defaults: 500-2000 particles)", None, MCLConfig(), recs,
                         bounds))
     print(_accuracy_row("mcl 5000 particles", None, FIXED_5000, recs, bounds))
+    print(_accuracy_row("mcl tuned to this robot (alphas 0.01, sigma_hit 0.05)", None, TUNED,
+                        recs, bounds))
     print(_accuracy_row("dead-reckoning", DeadReckoningEstimator, None, recs, bounds))
     print(f"\nSpeed on one {args.scenario} recording (seed 1), best of 3, one core:\n")
     print("| setting | filter updates | CPU time (s) | wall time (s) | CPU ms per update | "
