@@ -146,14 +146,19 @@ def report_settings(plan: SweepPlan, quick: bool = False) -> ReportSettings:
 # ----------------------------------------------------------------------------------------------
 
 
+def _fmt(x: float, spec: str) -> str:
+    # huge values (a diverged filter's NEES) would swamp a fixed-point column
+    return format(x, ".3g") if abs(x) >= 1e5 else format(x, spec)
+
+
 def _cell(values: np.ndarray, col: Column) -> str:
     v = values[np.isfinite(values)] * col.scale
     if v.size == 0:
         return "-"
     mean = float(v.mean())
     if v.size == 1:
-        return format(mean, col.format)
-    return f"{format(mean, col.format)} ± {format(float(v.std(ddof=1)), col.format)}"
+        return _fmt(mean, col.format)
+    return f"{_fmt(mean, col.format)} ± {_fmt(float(v.std(ddof=1)), col.format)}"
 
 
 def with_params(df: Any) -> Any:
@@ -373,6 +378,9 @@ def render_report(plan: SweepPlan, results: str | Path, *, quick: bool = False,
             f"Machine: {platform.machine()}, Python {platform.python_version()}.", "")
     timing_at = len(doc.lines)
     for sec in settings.sections:
+        if sec.study in plan.skipped:
+            doc.add(f"## {sec.title or sec.study}", "", "Skipped in the quick variant.", "")
+            continue
         rows = _study_rows(plan, df, sec.study, available)
         doc.add(f"## {sec.title or sec.study}", "")
         if sec.text:

@@ -14,7 +14,7 @@ of workers or on the order runs finish in.
 Sweep file format::
 
     name = "default"
-    results = "results/default.csv"      # relative to the sweep file
+    results = "results/{commit}.csv"     # relative to the sweep file; {commit}: git HEAD
     seeds = 5                            # default for studies: a count (0..4) or a list
 
     [[study]]
@@ -28,7 +28,9 @@ Sweep file format::
     bound = true                         # compute the Cramer-Rao bound (error / bound ratios)
 
     [study.params.sir]                   # grid: every combination of the listed values
-    n_particles = [2000, 10000]
+    preset = ["paper", "default"]
+    "particles_min+particles_max" = [2000, 10000]   # "+" ties settings to one value
+    cloud_updates = "0,10,40"            # a tuple value is a string (a list is a grid)
 
     [quick]                              # what --quick changes, for development
     seeds = 1
@@ -97,7 +99,9 @@ IMAGE_STREAM = 0x1A6E
 class SourceSpec:
     """One recording source: a name for :func:`datasets.sources.load_source` plus changes.
 
-    n_cameras keeps only the scenario's first n camera mounts; scenario_set holds dotted
+    window ``(start, stop)`` keeps frames start..stop-1 (:meth:`Recording.window`), e.g. to
+    shorten a real recording; n_cameras keeps only the scenario's first n camera mounts;
+    scenario_set holds dotted
     ``section.field`` overrides of a simulated scenario (e.g. ``robot.duration``);
     detections: ``ideal`` (the simulator's) or ``images`` (rendered frames through the MOG2
     front end, :func:`datasets.detection.with_image_detections`).
@@ -108,8 +112,14 @@ class SourceSpec:
     n_cameras: int | None = None
     scenario_set: tuple[tuple[str, Any], ...] = ()
     detections: str = "ideal"
+    window: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
+        if self.window is not None:
+            if len(self.window) != 2 or not 0 <= self.window[0] < self.window[1]:
+                raise SweepError(f"window must be [start, stop] with 0 <= start < stop, "
+                                 f"got {list(self.window)}")
+            object.__setattr__(self, "window", (int(self.window[0]), int(self.window[1])))
         if not self.source:
             raise SweepError("a sweep source needs a name")
         if self.n_cameras is not None and self.n_cameras < 0:
@@ -128,6 +138,8 @@ class SourceSpec:
                 label += "[" + ",".join(f"{k}={v}" for k, v in self.scenario_set) + "]"
             if self.detections != "ideal":
                 label += f"[{self.detections}]"
+            if self.window is not None:
+                label += f"[{self.window[0]}:{self.window[1]}]"
             object.__setattr__(self, "label", label)
 
     @property
@@ -155,8 +167,11 @@ class RunSpec:
                  "set": [list(kv) for kv in self.source.scenario_set],
                  "estimator": self.estimator, "params": [list(kv) for kv in self.params],
                  "seed": self.seed}
-        if self.source.detections != "ideal":  # keeps the keys of older tables valid
+        # only set when used, which keeps the keys of older tables valid
+        if self.source.detections != "ideal":
             ident["detections"] = self.source.detections
+        if self.source.window is not None:
+            ident["window"] = list(self.source.window)
         return hashlib.sha1(json.dumps(ident, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
     @property
@@ -218,8 +233,12 @@ class Study:
         if not grid:
             return [()]
         keys = [k for k, _ in grid]
-        return [tuple(zip(keys, combo, strict=True))
-                for combo in itertools.product(*(vals for _, vals in grid))]
+        out = []
+        for combo in itertools.product(*(vals for _, vals in grid)):
+            # a key "a+b" sets several settings to one value (e.g. a fixed particle count)
+            out.append(tuple((name, value) for key, value in zip(keys, combo, strict=True)
+                             for name in key.split("+")))
+        return out
 
     def runs(self, available: Sequence[str]) -> list[RunSpec]:
         out = []
@@ -254,6 +273,8 @@ class SweepPlan:
     base_dir: Path
     quick: QuickSettings = field(default_factory=QuickSettings)
     report: Mapping[str, Any] = field(default_factory=dict)
+    #: Studies a quick variant dropped (the report says so instead of failing).
+    skipped: tuple[str, ...] = ()
 
     def study(self, name: str) -> Study | None:
         return next((s for s in self.studies if s.name == name), None)
@@ -291,17 +312,17 @@ class SweepPlan:
                 s, sources=sources, seeds=seeds,
                 save_seeds=tuple(x for x in s.save_seeds if x in seeds) or seeds[:1]
                 if s.save_seeds else ()))
-        results = _resolve(self.base_dir, q.results) if q.results else self.results.with_name(
-            self.results.stem + "-quick.csv")
+        results = (_resolve(self.base_dir, _fill_commit(q.results)) if q.results
+                   else self.results.with_name(self.results.stem + "-quick.csv"))
         return dataclasses.replace(self, name=self.name + "-quick", studies=tuple(studies),
-                                   results=results)
+                                   results=results,
+                                   skipped=tuple(s.name for s in self.studies if s.name in q.skip))
 
 
 def _merge_set(a: tuple[tuple[str, Any], ...], b: tuple[tuple[str, Any], ...]
                ) -> tuple[tuple[str, Any], ...]:
     d = dict(a)
-    for k, v in b:
-        d.setdefault(k, v)
+    d.update(b)
     return tuple(sorted(d.items()))
 
 
@@ -309,6 +330,12 @@ def _is_simulated(source: str) -> bool:
     from datasets.sources import is_simulated
 
     return is_simulated(source)
+
+
+def _fill_commit(path: str) -> str:
+    """``{commit}`` in a results path becomes the checkout's HEAD, so new code starts a new
+    table (uncommitted changes do not; rerun with a fresh table when they matter)."""
+    return path.replace("{commit}", git_commit() or "no-git") if "{commit}" in path else path
 
 
 def _resolve(base: Path, path: str) -> Path:
@@ -355,7 +382,7 @@ def _sources(value: Any, where: str) -> tuple[SourceSpec, ...]:
             continue
         if not isinstance(item, dict) or "source" not in item:
             raise SweepError(f"{where}: each source is a name or a table with 'source'")
-        unknown = set(item) - {"source", "label", "n_cameras", "set", "detections"}
+        unknown = set(item) - {"source", "label", "n_cameras", "set", "detections", "window"}
         if unknown:
             raise SweepError(f"{where}: unknown source key(s) {', '.join(sorted(unknown))}")
         sset = _scenario_set(item.get("set", {}), where)
@@ -367,8 +394,13 @@ def _sources(value: Any, where: str) -> tuple[SourceSpec, ...]:
             label = str(item.get("label", ""))
             if label and len(count_list) > 1:
                 label = f"{label}[{n}cam]"
+            window = item.get("window")
+            if window is not None and (not isinstance(window, list) or len(window) != 2
+                                       or not all(isinstance(w, int) for w in window)):
+                raise SweepError(f"{where}: window must be [start, stop] frame indices")
             out.append(SourceSpec(str(item["source"]), label, n, sset,
-                                  str(item.get("detections", "ideal"))))
+                                  str(item.get("detections", "ideal")),
+                                  None if window is None else (window[0], window[1])))
     return tuple(out)
 
 
@@ -444,7 +476,7 @@ def parse_sweep(data: Mapping[str, Any], base_dir: Path, default_name: str = "sw
     quick = QuickSettings(seeds=int(q.get("seeds", 1)), skip=_names(q.get("skip", []), "quick.skip"),
                           scenario_set=_scenario_set(q.get("set", {}), "quick"),
                           results=str(q.get("results", "")), output=str(q.get("output", "")))
-    results = _resolve(base_dir, str(data.get("results", f"results/{name}.csv")))
+    results = _resolve(base_dir, _fill_commit(str(data.get("results", f"results/{name}.csv"))))
     report = data.get("report", {})
     if not isinstance(report, dict):
         raise SweepError("[report] must be a table")
@@ -487,6 +519,14 @@ def load_run_recording(spec: SourceSpec, seed: int, cache_dir: Path | None = Non
     cache_dir: where recordings that are expensive to make (image-derived detections) are
     saved and looked up, so each is rendered once per sweep rather than once per run.
     """
+    if spec.window is not None:
+        whole = load_run_recording(dataclasses.replace(spec, label="", window=None), seed,
+                                   cache_dir)
+        start, stop = spec.window
+        if stop > whole.n_frames:
+            raise SweepError(f"window {start}:{stop} exceeds the {whole.n_frames} frames of "
+                             f"{spec.source}")
+        return whole.window(start, stop)
     if spec.detections != "ideal" and cache_dir is not None:
         from datasets.recording import RecordingError, load_recording, save_recording
 
@@ -751,14 +791,18 @@ def read_results(path: str | Path) -> Any:
 # ----------------------------------------------------------------------------------------------
 
 
+#: Imported once by the fork server; modules that may start threads (gtsam) are left out.
+_PRELOAD = ("numpy", "scipy.stats", "pandas", "datasets.sources", "datasets.simulator",
+            "estimators.registry", "eval.runner", "eval.score", "eval.sweep")
+
+
 @contextlib.contextmanager
 def make_executor(workers: int = 1, scheduler: str | None = None,
                   timeout: float = 20.0) -> Iterator[Executor]:
     """A local process pool with ``workers`` processes, or a Dask cluster's executor.
 
     scheduler: ``tcp://HOST:PORT`` of a running ``dask scheduler``; its workers must have
-    slacbench installed. timeout: seconds to wait for the scheduler. Worker processes are
-    spawned (not forked), so they start clean.
+    slacbench installed. timeout: seconds to wait for the scheduler.
     """
     if scheduler:
         try:
@@ -776,8 +820,11 @@ def make_executor(workers: int = 1, scheduler: str | None = None,
         return
     if workers < 1:
         raise SweepError(f"workers must be >= 1, got {workers}")
-    with ProcessPoolExecutor(max_workers=workers,
-                             mp_context=multiprocessing.get_context("spawn")) as pool:
+    # Workers fork from a single-threaded server that has imported the heavy modules once:
+    # they start clean (no threads of the caller) and fast (no import per pool).
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(list(_PRELOAD))
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
         yield pool
 
 

@@ -9,6 +9,9 @@ from eval.commands.sweep import add_executor_arguments
 
 DEFAULT_BASELINE = "reports/baseline.json"
 DEFAULT_SUBSET = "reports/regress.toml"
+#: Metrics printed per entry by ``slac baseline`` (the file holds them all).
+SHOWN = ("robot_ate_m", "camera_trans_err_m", "camera_yaw_err_deg", "beacon_trans_err_m",
+         "nees_robot")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -53,7 +56,7 @@ def run_baseline(args: argparse.Namespace) -> int:
                                  sweep_name=args.subset)
     path = baseline.save(Path(args.baseline))
     for e in baseline.entries:
-        shown = ", ".join(f"{k}={v:.4g}" for k, v in list(e.metrics.items())[:4])
+        shown = ", ".join(f"{k}={e.metrics[k]:.4g}" for k in SHOWN if k in e.metrics)
         print(f"{e.status:<11} {e.name}: {shown}{' ' + e.error if e.error else ''}")
     print(f"wrote {path} ({len(baseline.entries)} entries)")
     return 0

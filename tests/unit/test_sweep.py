@@ -127,8 +127,8 @@ set = { "robot.duration" = 2.0 }
     assert {r.seed for r in runs} == {0}
     assert {r.study for r in runs} == {"basic"}
     assert quick.results != load_sweep(path).results
-    # the study's own override wins over the quick one
-    assert dict(runs[0].source.scenario_set)["robot.duration"] == 4.0
+    # the quick override wins over the study's own
+    assert dict(runs[0].source.scenario_set)["robot.duration"] == 2.0
 
 
 def test_cli_reports_a_bad_sweep_file_in_one_line(tmp_path: Path, capsys) -> None:
@@ -280,3 +280,29 @@ def test_unreachable_scheduler_is_a_clear_error() -> None:
     with pytest.raises(SweepError, match="Dask scheduler"), \
             make_executor(scheduler=f"tcp://127.0.0.1:{_free_port()}", timeout=2.0):
         pass
+
+
+def test_tied_settings_and_windows(tmp_path: Path) -> None:
+    from eval.sweep import RunSpec, SourceSpec, execute_run
+
+    plan = parse_sweep({"study": [{
+        "name": "a", "estimators": ["sir"],
+        "sources": [{"source": "tiny-2cam", "window": [0, 12], "detections": "ideal"}],
+        "params": {"sir": {"particles_min+particles_max": [100, 300], "preset": "paper"}}}]},
+        tmp_path)
+    runs = plan.runs(["sir"])
+    assert [r.params for r in runs] == [
+        (("particles_min", "100"), ("particles_max", "100"), ("preset", "paper")),
+        (("particles_min", "300"), ("particles_max", "300"), ("preset", "paper"))]
+    assert runs[0].source.label == "tiny-2cam[0:12]"
+    # executed in this process: a window shortens the recording; too long a window fails
+    short = RunSpec(SourceSpec("tiny-2cam", window=(0, 12)), "dead-reckoning", (), 0,
+                    with_bound=False)
+    row = execute_run(short)
+    assert (row["status"], row["n_frames"]) == ("ok", "12")
+    long = RunSpec(SourceSpec("tiny-2cam", window=(0, 5000)), "dead-reckoning", (), 0,
+                   with_bound=False)
+    row = execute_run(long)
+    assert row["status"] == "failed" and "exceeds" in row["error"]
+    with pytest.raises(SweepError, match="detections"):
+        SourceSpec("tiny-2cam", detections="sketches")
