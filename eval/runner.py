@@ -28,6 +28,11 @@ from estimators.base import Estimate, Estimator, OnlineEstimator
 #: Second entry of the estimator's seed sequence (keeps it apart from the simulator's streams).
 ESTIMATOR_STREAM = 0x5EED
 
+#: Information the Cramér-Rao bound of eval.bound models. An estimator that also uses anything
+#: else (a laser on a map, surveyed beacon positions) can legitimately beat that bound, so its
+#: error/bound ratios would mislead and are left out (NaN).
+BOUND_INFORMATION = frozenset({"odometry", "cameras", "ranges"})
+
 
 class RunError(ValueError):
     """An estimator cannot run on the given recording."""
@@ -46,6 +51,11 @@ class RunResult:
     bound: Any
     metrics: Mapping[str, float]
     wall_seconds: float
+
+
+def bound_applies(estimator: Estimator) -> bool:  # type: ignore[type-arg]
+    """True when the estimator uses only information the bound models (see BOUND_INFORMATION)."""
+    return set(estimator.uses) <= BOUND_INFORMATION
 
 
 def estimator_rng(seed: int) -> np.random.Generator:
@@ -94,7 +104,7 @@ def run_estimator(
             est.progress = None
     wall = time.perf_counter() - t0
     bound = None
-    if with_bound and recording.ground_truth is not None:
+    if with_bound and recording.ground_truth is not None and bound_applies(est):
         bound = compute_bound(recording)
     metrics = dict(score(recording, estimate, bound))
     metrics["wall_seconds"] = wall
