@@ -85,8 +85,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         "max_tempering_stages": 1,
         "robot_roughening": 0.0,
     },
+    # Ours, from the multi-seed runs documented in the README: the joint shrinkage scope and
+    # up to 40 tempering stages (the first update hit an 8-stage cap and collapsed early).
     "default": {
-        "particles_min": 5_000,
+        "particles_min": 10_000,
         "particles_max": 50_000,
         "resampler": "systematic",
         "resample_threshold": 0.5,
@@ -96,9 +98,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "walk_scale": 1e-4,
         "walk_offset": 0.002,
         "shrinkage_discount": 0.98,
-        "shrinkage_scope": "static",
+        "shrinkage_scope": "joint",
         "tempering_ess": 0.5,
-        "max_tempering_stages": 8,
+        "max_tempering_stages": 40,
         "robot_roughening": 0.0,
     },
 }

@@ -82,15 +82,21 @@ def _paper_cycle_config(n: int) -> SIRConfig:
     return SIRConfig(preset="paper", particles_min=n, particles_max=n, resampler="systematic")
 
 
-def _time(fn, repeats: int = REPEATS) -> float:  # type: ignore[no-untyped-def]
-    """Median wall time of fn() (ms) after one warm-up call."""
-    fn()
-    times = []
+def _time_pair(first, second, repeats: int = REPEATS) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+    """Median wall times (ms) of two callables, alternated call by call after one warm-up each
+    so that both see the same machine load."""
+    first()
+    second()
+    a, b = [], []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times))
+        first()
+        t1 = time.perf_counter()
+        second()
+        t2 = time.perf_counter()
+        a.append(t1 - t0)
+        b.append(t2 - t1)
+    return 1e3 * float(np.median(a)), 1e3 * float(np.median(b))
 
 
 def _cycle_timer(rec: Recording, n: int, config: SIRConfig):  # type: ignore[no-untyped-def]
@@ -137,7 +143,8 @@ def peak_rss_mb(n: int, n_cameras: int) -> tuple[float, float, float]:
 
 def main() -> None:
     print("One cycle = predict + weight + resample + estimate; median of "
-          f"{REPEATS} cycles (ms). peer: numpy + filterpy.monte_carlo.systematic_resample.")
+          f"{REPEATS} cycles (ms), peer and sir alternated. peer: numpy + "
+          "filterpy.monte_carlo.systematic_resample.")
     print()
     print("| particles | cameras | peer ms | sir ms | speed-up | sir particles/s |")
     print("|---|---|---|---|---|---|")
@@ -147,8 +154,9 @@ def main() -> None:
         for n in PARTICLES:
             particles = sample_prior(rec, n, np.random.default_rng(1))
             rng = np.random.default_rng(3)
-            peer_ms = _time(lambda p=particles, r=rng, rc=rec, wk=walk: naive_cycle(p, rc, wk, r))
-            sir_ms = _time(_cycle_timer(rec, n, _paper_cycle_config(n)))
+            peer_ms, sir_ms = _time_pair(
+                lambda p=particles, r=rng, rc=rec, wk=walk: naive_cycle(p, rc, wk, r),
+                _cycle_timer(rec, n, _paper_cycle_config(n)))
             print(f"| {n:,} | {n_cameras} | {peer_ms:.1f} | {sir_ms:.1f} | "
                   f"{peer_ms / sir_ms:.1f}x | {n / sir_ms * 1e3:,.0f} |", flush=True)
     extra, array_mb, before = peak_rss_mb(200_000, 3)

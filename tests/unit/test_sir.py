@@ -188,11 +188,11 @@ def test_converges_on_small_scenario(seed):
     cfg = SIRConfig(particles_min=2000, particles_max=4000)
     est = SIRParticleFilter(cfg).run(rec, np.random.default_rng(seed))
     metrics = score(rec, est, compute_bound(rec))
-    prior_err = _camera_errors(rec, rec.prior.camera_mean)
     final_err = _camera_errors(rec, est.final_cameras)
-    # Priors are 0.5 m / 10 deg per axis; every camera must end well inside that and within a
-    # few times its Cramer-Rao bound (the 10-seed accuracy table is measured separately).
-    assert final_err.mean() < 0.5 * prior_err.mean(), (final_err, prior_err)
+    # Priors are 0.5 m / 10 deg per axis; every camera must end well inside that spread and
+    # within a few times its Cramer-Rao bound (the 10-seed accuracy table is measured apart).
+    prior_spread = np.sqrt(rec.prior.camera_cov[:, 0, 0] + rec.prior.camera_cov[:, 1, 1])
+    assert np.all(final_err < 0.5 * prior_spread), (final_err, prior_spread)
     for k in range(rec.n_cameras):
         assert metrics[f"camera{k}_trans_err_over_bound"] < 3.5, metrics
         assert metrics[f"camera{k}_yaw_err_over_bound"] < 3.5, metrics
