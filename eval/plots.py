@@ -23,10 +23,11 @@ Artifact = Mapping[str, np.ndarray]
 _DPI = 110
 
 
-def _save(fig: Any, path: str | Path) -> Path:
+def _save(fig: Any, path: str | Path, layout: bool = True) -> Path:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
+    if layout:
+        fig.tight_layout()
     fig.savefig(p, dpi=_DPI)
     plt.close(fig)
     return p
@@ -130,32 +131,45 @@ def particle_clouds(art: Artifact, path: str | Path, title: str = "") -> Path | 
     updates = art.get("diag.cloud_updates")
     if clouds is None or updates is None or clouds.ndim != 3 or clouds.shape[0] == 0:
         return None
+    from matplotlib.lines import Line2D
+
     n_cam = art["truth.cameras"].shape[0] if "truth.cameras" in art else 0
     c = clouds.shape[0]
-    fig, axes = plt.subplots(1, c, figsize=(4.4 * c, 3.9), squeeze=False)
+    fig, axes = plt.subplots(1, c, figsize=(4.4 * c, 3.9), squeeze=False, sharex=True,
+                             sharey=True)
     colors = _colors()
+    cam_colors = [colors[(j + 1) % len(colors)] for j in range(n_cam)]
     for i, ax in enumerate(axes.flat):
         cloud = clouds[i]
         k = int(updates[i])
         _room(ax, art)
-        ax.plot(cloud[:, 0], cloud[:, 1], ".", ms=1.0, color="0.35", alpha=0.4, label="robot")
+        ax.plot(cloud[:, 0], cloud[:, 1], ".", ms=1.0, color="0.35", alpha=0.4)
         for j in range(n_cam):
             base = 3 + 3 * j
             ax.plot(cloud[:, base], cloud[:, base + 1], ".", ms=1.0, alpha=0.4,
-                    color=colors[(j + 1) % len(colors)], label=f"camera {j + 1}")
+                    color=cam_colors[j])
         if "truth.cameras" in art:
-            _camera_marks(ax, art["truth.cameras"], "k", "true cameras", "*")
+            _camera_marks(ax, art["truth.cameras"], "k", None, "*")
         if "truth.robot" in art and k < art["truth.robot"].shape[0]:
             tx, ty = art["truth.robot"][k, :2]
-            ax.plot([tx], [ty], "kx", ms=9, mew=2, label="true robot")
+            ax.plot([tx], [ty], "kx", ms=9, mew=2)
         ax.set_title(f"update {k}")
-        ax.set_aspect("equal")
+        ax.set_aspect("equal", adjustable="box")
         ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
-    axes.flat[0].legend(fontsize=7, loc="best", markerscale=6)
+    axes.flat[0].set_ylabel("y (m)")
+    # legend markers at a readable size (the clouds' own dots are tiny)
+    handles = [Line2D([], [], ls="none", marker="o", ms=5, color="0.35", label="robot")]
+    handles += [Line2D([], [], ls="none", marker="o", ms=5, color=cam_colors[j],
+                       label=f"camera {j + 1}") for j in range(n_cam)]
+    handles += [Line2D([], [], ls="none", marker="*", ms=8, color="k", label="true cameras"),
+                Line2D([], [], ls="none", marker="x", ms=7, mew=2, color="k",
+                       label="true robot")]
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8,
+               frameon=False)
     if title:
         fig.suptitle(title)
-    return _save(fig, path)
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    return _save(fig, path, layout=False)
 
 
 def camera_convergence(art: Artifact, path: str | Path, camera: int = 0,
@@ -186,7 +200,7 @@ def camera_convergence(art: Artifact, path: str | Path, camera: int = 0,
         if bound is not None:
             sd = bound[:, camera, d] * scale[d]
             ax.fill_between(t, -2 * sd, 2 * sd, color="C3", alpha=0.18,
-                            label="Cramer-Rao 2 sigma")
+                            label="Cramér-Rao 2 sigma")
         ax.axhline(0.0, color="k", lw=0.6)
         ax.set_ylabel(labels[d])
         ax.grid(alpha=0.3)

@@ -149,3 +149,13 @@ def test_paper_figures_draw_from_arrays(tmp_path: Path) -> None:
     assert plots.particle_clouds({"robot": art["robot"]}, tmp_path / "none.png") is None
     assert plots.camera_convergence({"robot": art["robot"]}, tmp_path / "none.png") is None
     assert not (tmp_path / "none.png").exists()
+
+
+def test_cli_renders_from_saved_results(swept, capsys) -> None:
+    from eval.cli import main
+
+    sweep_file = swept.base_dir / "sweep.toml"
+    assert main(["report", str(sweep_file), "--render-only"]) == 0
+    assert "report:" in capsys.readouterr().out
+    assert (swept.base_dir / "out" / "README.md").is_file()
+    assert main(["report", str(swept.base_dir / "missing.toml")]) == 2
