@@ -47,13 +47,13 @@ def pixel_to_bearing_range(pixels: ArrayLike, intrinsics: CameraIntrinsics, heig
     fwd, left = local[:, 0], local[:, 1]
     rng = np.hypot(fwd, left)
     bearing = np.arctan2(left, fwd)
-    f, s = intrinsics.f, intrinsics.skew
+    f = intrinsics.f
     dv = px[:, 1] - intrinsics.cy
-    # depth = f h / dv; lateral (right) = ((u - cx) depth - s h) / f; left = -right.
+    # depth = f h / dv; lateral (right) = ((u - cx) depth - skew h) / f; left = -right. The
+    # skew only shifts the lateral offset, so it drops out of the derivatives.
     d_depth_dv = -depth / dv
     d_right_du = depth / f
     d_right_dv = (px[:, 0] - intrinsics.cx) / f * d_depth_dv
-    del s  # skew only shifts the lateral offset: no effect on the derivatives
     j_point = np.zeros((px.shape[0], 2, 2))  # rows [fwd, left], columns [u, v]
     j_point[:, 0, 1] = d_depth_dv
     j_point[:, 1, 0] = -d_right_du
