@@ -34,6 +34,7 @@ left out of the table; runs that failed or could not run are listed under each t
 
 from __future__ import annotations
 
+import os
 import platform
 import time
 from collections.abc import Mapping, Sequence
@@ -156,9 +157,12 @@ def _cell(values: np.ndarray, col: Column) -> str:
     if v.size == 0:
         return "-"
     mean = float(v.mean())
-    if v.size == 1:
-        return _fmt(mean, col.format)
-    return f"{_fmt(mean, col.format)} ± {_fmt(float(v.std(ddof=1)), col.format)}"
+    text = _fmt(mean, col.format)
+    if v.size > 1:
+        text += f" ± {_fmt(float(v.std(ddof=1)), col.format)}"
+    if v.size < values.size:  # e.g. a convergence update only some seeds reached
+        text += f" ({v.size}/{values.size})"
+    return text
 
 
 def with_params(df: Any) -> Any:
@@ -403,9 +407,14 @@ def render_report(plan: SweepPlan, results: str | Path, *, quick: bool = False,
         total = time.perf_counter() - started if started is not None else sum(t.values())
         compute = float(np.nansum(df.get("wall_seconds", np.zeros(0)).to_numpy(float)))
         parts = ", ".join(f"{k} {v:.0f} s" for k, v in t.items())
-        doc.lines.insert(timing_at, f"`make report` took **{total / 60:.1f} min** "
-                                    f"({total:.0f} s: {parts}); the estimator runs in the table "
-                                    f"took {compute / 60:.1f} min of compute in all.\n")
+        load = f"{os.getloadavg()[0]:.1f}" if hasattr(os, "getloadavg") else "unknown"
+        if "sweep" in t:
+            what = f"`make report` took **{total / 60:.1f} min** ({total:.0f} s: {parts})"
+        else:
+            what = f"Rendered from saved results in {total:.0f} s (no runs)"
+        doc.lines.insert(timing_at, f"{what}, on {os.cpu_count()} cores with load average "
+                                    f"{load} at the end; the estimator runs in the table took "
+                                    f"{compute / 60:.1f} min of compute in all.\n")
     readme = out / "README.md"
     tmp = out / ".README.md.tmp"
     tmp.write_text("\n".join(doc.lines).rstrip() + "\n")
