@@ -15,6 +15,7 @@ $(STAMP): pyproject.toml tests/plugin_example/pyproject.toml
 
 test: $(STAMP)
 	$(PY) -m pytest tests
+	$(VENV)/bin/slac regress --no-progress
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check estimators datasets eval tests
@@ -28,6 +29,10 @@ report: $(STAMP)
 
 report-quick: $(STAMP)
 	$(VENV)/bin/slac report reports/default.toml --quick
+
+# Deliberately replace the accuracy baseline that `slac regress` (in `make test`) checks.
+baseline: $(STAMP)
+	$(VENV)/bin/slac baseline reports/regress.toml --baseline reports/baseline.json
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache
