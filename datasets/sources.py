@@ -1,7 +1,9 @@
 """Resolve what a user names on the command line into a :class:`Recording`.
 
 A source is one of: a built-in scenario name (``paper-3cam``) or a scenario TOML path, which is
-simulated with the given seed; a directory written by ``slac simulate`` (or
+simulated with the given seed; the same with the suffix ``+images`` (``paper-3cam+images``), whose
+detections come from rendered camera frames through the MOG2 front end instead of ideal
+projections; a directory written by ``slac simulate`` (or
 :func:`datasets.recording.save_recording`); or a real data set named in :data:`REAL_DATASETS`.
 """
 
@@ -14,6 +16,9 @@ from pathlib import Path
 from datasets.recording import Recording, RecordingError, load_recording
 from datasets.scenario import ScenarioError, builtin_scenarios, load_scenario
 from datasets.simulator import simulate
+
+#: Suffix of a scenario source whose detections come from rendered images.
+IMAGES_SUFFIX = "+images"
 
 #: Real recordings shipped inside installed packages: name -> "module:function" returning a
 #: Recording. Nothing is downloaded.
@@ -57,16 +62,23 @@ def load_source(spec: str, seed: int) -> Recording:
     path = Path(spec)
     if path.is_dir():
         return load_recording(path)
+    images = spec.endswith(IMAGES_SUFFIX)
+    name = spec[: -len(IMAGES_SUFFIX)] if images else spec
+    path = Path(name)
     try:
-        scenario = load_scenario(spec)
+        scenario = load_scenario(name)
     except ScenarioError as exc:
         if path.suffix or path.exists():
             raise
         raise SourceError(
             f"unknown source {spec!r}: not a scenario, recording directory or data set; "
             f"known: {', '.join(source_names())}") from exc
+    if images:
+        from datasets.detection import simulate_with_images
+
+        return simulate_with_images(scenario, seed)
     return simulate(scenario, seed)
 
 
-__all__ = ["REAL_DATASETS", "RecordingError", "SourceError", "is_simulated", "load_source",
+__all__ = ["IMAGES_SUFFIX", "REAL_DATASETS", "RecordingError", "SourceError", "is_simulated", "load_source",
            "source_names"]

@@ -89,3 +89,17 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
     assert "Traceback" not in proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("error:") and message in lines[0], proc.stderr
+
+
+def test_image_derived_source_runs_through_the_same_recording_type():
+    from datasets.sources import load_source
+
+    ideal = load_source("tiny-2cam", 1)
+    images = load_source("tiny-2cam+images", 1)
+    assert images.n_frames == ideal.n_frames
+    assert np.array_equal(images.odometry, ideal.odometry)
+    seen = images.cameras.detected & ideal.cameras.detected
+    assert seen.sum() > 50
+    # Rendered centroids sit within a few pixels of the ideal detections (2 px noise + bias).
+    diff = images.cameras.detections[seen] - ideal.cameras.detections[seen]
+    assert np.median(np.abs(diff)) < 6.0
