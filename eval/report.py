@@ -376,7 +376,7 @@ def render_report(plan: SweepPlan, results: str | Path, *, quick: bool = False,
     ok = int((df["status"] == "ok").sum())
     commits = sorted({c for c in df.get("git_commit", []) if isinstance(c, str) and c})
     doc.add(f"Generated {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} from "
-            f"`{_rel(results, out)}` ({len(df)} runs, {ok} finished; code "
+            f"`{_rel(results, Path.cwd())}` ({len(df)} runs, {ok} finished; code "
             f"{', '.join(f'`{c}`' for c in commits[-3:]) or 'unknown'}). "
             f"Registered estimators: {', '.join(f'`{n}`' for n in available)}. "
             f"Machine: {platform.machine()}, Python {platform.python_version()}.", "")
