@@ -81,7 +81,8 @@ class BeaconLocalizationEstimator(OnlineEstimator[BeaconLocalizationConfig, _Sta
 
     name = "beacon-localization"
     config_type = BeaconLocalizationConfig
-    uses = ("odometry", "ranges")
+    # The surveyed beacon positions are information the SLAC bound does not have.
+    uses = ("odometry", "ranges", "surveyed_beacons")
 
     def supports(self, recording: Recording) -> str | None:
         if recording.ranges is None or recording.ranges.value.size == 0:
