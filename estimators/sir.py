@@ -85,8 +85,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "max_tempering_stages": 1,
         "robot_roughening": 0.0,
     },
-    # Ours, from the multi-seed runs documented in the README: the joint shrinkage scope and
-    # up to 40 tempering stages (the first update hit an 8-stage cap and collapsed early).
+    # Ours, from the 10-seed runs documented in the README: gentle tempering (every stage
+    # keeps 80 % of the particles effective, up to 40 stages) is what brings the camera error
+    # to the bound; at 50 % the cloud collapsed onto wrong camera poses in the first updates.
     "default": {
         "particles_min": 10_000,
         "particles_max": 50_000,
@@ -99,7 +100,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "walk_offset": 0.002,
         "shrinkage_discount": 0.98,
         "shrinkage_scope": "joint",
-        "tempering_ess": 0.5,
+        "tempering_ess": 0.8,
         "max_tempering_stages": 40,
         "robot_roughening": 0.0,
     },
