@@ -21,14 +21,12 @@ from numpy.typing import ArrayLike, NDArray
 from datasets.recording import Recording
 from estimators.gtsam_factors import (
     FactorGraphError,
-    beacon_key,
-    calibration_key,
     camera_key,
     noise_model,
-    range_factor,
+    range_factors,
     robot_key,
 )
-from estimators.models import CameraIntrinsics, backproject
+from estimators.models import CameraIntrinsics, backproject, project_jacobians
 
 FloatArray = NDArray[np.float64]
 
@@ -43,21 +41,14 @@ def pixel_to_bearing_range(pixels: ArrayLike, intrinsics: CameraIntrinsics, heig
     px = np.atleast_2d(np.asarray(pixels, dtype=float))
     # Backprojecting through a camera at the origin gives the point in the camera's own frame:
     # x forward along the optical axis, y to the left.
-    local, depth = backproject(px, np.zeros(3), intrinsics, height)
+    local, _ = backproject(px, np.zeros(3), intrinsics, height)
     fwd, left = local[:, 0], local[:, 1]
     rng = np.hypot(fwd, left)
     bearing = np.arctan2(left, fwd)
-    f = intrinsics.f
-    dv = px[:, 1] - intrinsics.cy
-    # depth = f h / dv; lateral (right) = ((u - cx) depth - skew h) / f; left = -right. The
-    # skew only shifts the lateral offset, so it drops out of the derivatives.
-    d_depth_dv = -depth / dv
-    d_right_du = depth / f
-    d_right_dv = (px[:, 0] - intrinsics.cx) / f * d_depth_dv
-    j_point = np.zeros((px.shape[0], 2, 2))  # rows [fwd, left], columns [u, v]
-    j_point[:, 0, 1] = d_depth_dv
-    j_point[:, 1, 0] = -d_right_du
-    j_point[:, 1, 1] = -d_right_dv
+    # The pixel -> point map inverts the projection, so its Jacobian is the inverse of the
+    # model's projection Jacobian at the backprojected point (camera at the origin).
+    j_project, _ = project_jacobians(local, np.zeros(3), intrinsics, height)
+    j_point = np.linalg.inv(j_project[:, :, :2])  # rows [fwd, left], columns [u, v]
     r2 = rng**2
     j_br = np.zeros((px.shape[0], 2, 2))  # rows [bearing, range], columns [fwd, left]
     j_br[:, 0, 0] = -left / r2
@@ -111,13 +102,5 @@ def builtin_measurement_factors(recording: Recording, k: int, robust: str | None
             out.append(bearing_range_factor(robot_key(k), camera_key(j), rig.detections[k, j],
                                             rig.pixel_cov[j], rig.intrinsics[j],
                                             float(rig.heights[j]), robust, robust_k))
-    r = recording.ranges
-    if r is not None:
-        sl = r.at_frame(k)
-        for b, value in zip(r.beacon[sl].tolist(), r.value[sl].tolist(), strict=True):
-            cal = None
-            if r.calibration_groups:
-                cal = calibration_key(0 if r.calibration_groups == 1 else b)
-            out.append(range_factor(robot_key(k), beacon_key(b), value, r.sigma, cal, r.antenna,
-                                    robust, robust_k))
+    out.extend(range_factors(recording, k, robust, robust_k))
     return out
