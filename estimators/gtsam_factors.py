@@ -291,14 +291,20 @@ def measurement_factors(recording: Recording, k: int, robust: str | None = None,
             out.append(pixel_factor(robot_key(k), camera_key(int(j)), rig.detections[k, j],
                                     rig.pixel_cov[j], rig.intrinsics[j], float(rig.heights[j]),
                                     robust, robust_k))
-    r = recording.ranges
-    if r is not None:
-        sl = r.at_frame(k)
-        for b, value in zip(r.beacon[sl], r.value[sl], strict=True):
-            out.append(range_factor(robot_key(k), beacon_key(int(b)), float(value), r.sigma,
-                                    _calibration_of(recording, int(b)), r.antenna,
-                                    robust, robust_k))
+    out.extend(range_factors(recording, k, robust, robust_k))
     return out
+
+
+def range_factors(recording: Recording, k: int, robust: str | None = None,
+                  robust_k: float | None = None) -> list[gtsam.NonlinearFactor]:
+    """Range factors for every range taken at frame k (none without range data)."""
+    r = recording.ranges
+    if r is None:
+        return []
+    sl = r.at_frame(k)
+    return [range_factor(robot_key(k), beacon_key(b), value, r.sigma,
+                         _calibration_of(recording, b), r.antenna, robust, robust_k)
+            for b, value in zip(r.beacon[sl].tolist(), r.value[sl].tolist(), strict=True)]
 
 
 def frame_factors(recording: Recording, k: int, robust: str | None = None,
