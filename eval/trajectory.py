@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from estimators.models import wrap_angle
+from estimators.models import se2_compose, wrap_angle
 
 FloatArray = NDArray[np.float64]
 
@@ -65,13 +65,9 @@ def apply_se2(transform: ArrayLike, poses: ArrayLike) -> FloatArray:
     arr = np.asarray(poses, dtype=float)
     if arr.ndim != 2 or arr.shape[1] not in (2, 3):
         raise TrajectoryError(f"poses must be (N, 2) or (N, 3), got {arr.shape}")
-    c, s = np.cos(g[2]), np.sin(g[2])
-    out = np.empty_like(arr)
-    out[:, 0] = c * arr[:, 0] - s * arr[:, 1] + g[0]
-    out[:, 1] = s * arr[:, 0] + c * arr[:, 1] + g[1]
-    if arr.shape[1] == 3:
-        out[:, 2] = wrap_angle(arr[:, 2] + g[2])
-    return out
+    # A transform applied to a pose is the SE(2) composition g (+) pose; points get yaw 0.
+    poses3 = arr if arr.shape[1] == 3 else np.column_stack([arr, np.zeros(arr.shape[0])])
+    return se2_compose(g, poses3)[:, :arr.shape[1]]
 
 
 def _pair(est: ArrayLike, ref: ArrayLike, cols: int) -> tuple[FloatArray, FloatArray]:
