@@ -349,10 +349,8 @@ def project(
     """
     xyz = camera_frame(robot_poses, camera_poses, height)
     depth = xyz[..., 2]
-    safe = np.where(np.abs(depth) < 1e-9, 1e-9, depth)
-    u = (intrinsics.f * xyz[..., 0] + intrinsics.skew * xyz[..., 1]) / safe + intrinsics.cx
-    v = intrinsics.f * xyz[..., 1] / safe + intrinsics.cy
-    pixels = np.stack([u, v], axis=-1)
+    pixels = project_camera_points(xyz, intrinsics)
+    u, v = pixels[..., 0], pixels[..., 1]
     in_view = (
         (depth > MIN_DEPTH)
         & (u >= 0) & (u < intrinsics.width)
@@ -515,6 +513,13 @@ def cameras_log_likelihood(
 # ----------------------------------------------------------------------------------------------
 
 
+def _antenna_position(robot_poses: FloatArray, antenna: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """World x, y ``(N,)`` (m) of an antenna at offset ``(2,)`` (m) in the robot frame."""
+    c, s = np.cos(robot_poses[:, 2]), np.sin(robot_poses[:, 2])
+    return (robot_poses[:, 0] + c * antenna[0] - s * antenna[1],
+            robot_poses[:, 1] + s * antenna[0] + c * antenna[1])
+
+
 def predict_range(
     robot_poses: ArrayLike,
     beacons: ArrayLike,
@@ -529,10 +534,7 @@ def predict_range(
     r = np.atleast_2d(np.asarray(robot_poses, dtype=float))
     b = np.asarray(beacons, dtype=float)
     cal = np.asarray(calibration, dtype=float)
-    ant = np.asarray(antenna, dtype=float)
-    c, s = np.cos(r[:, 2]), np.sin(r[:, 2])
-    ax = r[:, 0] + c * ant[0] - s * ant[1]
-    ay = r[:, 1] + s * ant[0] + c * ant[1]
+    ax, ay = _antenna_position(r, np.asarray(antenna, dtype=float))
     dist = np.hypot(ax - b[..., 0], ay - b[..., 1])
     return cal[..., 0] * dist + cal[..., 1]
 
@@ -551,8 +553,7 @@ def range_jacobians(
     cal = np.broadcast_to(np.asarray(calibration, dtype=float), (n, 2))
     ant = np.asarray(antenna, dtype=float)
     c, s = np.cos(r[:, 2]), np.sin(r[:, 2])
-    ax = r[:, 0] + c * ant[0] - s * ant[1]
-    ay = r[:, 1] + s * ant[0] + c * ant[1]
+    ax, ay = _antenna_position(r, ant)
     ex, ey = ax - b[:, 0], ay - b[:, 1]
     dist = np.hypot(ex, ey)
     safe = np.where(dist < 1e-9, 1.0, dist)
