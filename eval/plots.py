@@ -92,8 +92,11 @@ def sweep_lines(df: Any, x: str, series: str, panels: Sequence[tuple[str, str]],
         if logx:
             ax.set_xscale("log")
         values = df[metric].to_numpy(float)
-        if i < len(logy) and logy[i] and np.all(values[np.isfinite(values)] > 0):
-            ax.set_yscale("log")
+        if i < len(logy) and logy[i] and np.any(values[np.isfinite(values)] > 0):
+            ax.set_yscale("log", nonpositive="mask")  # e.g. a batch smoother's 0 ms updates
+        xs_all = df[x].to_numpy(float)
+        if np.all(np.mod(xs_all[np.isfinite(xs_all)], 1.0) == 0) and not logx:
+            ax.set_xticks(np.unique(xs_all[np.isfinite(xs_all)]))
         ax.set_xlabel(xlabel)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3, which="both")

@@ -21,6 +21,7 @@ and a list of sections, each drawing one study::
     x = "param:particles_max"             # a parameter, or n_cameras
     series = "param:preset"               # a parameter, estimator or label
     panels = ["camera_pos_rmse_m", "ms_per_update"]
+    logy = ["camera_pos_rmse_m"]          # panels on a log axis (timing always is)
 
     [[report.section]]
     study = "comparison"
@@ -97,6 +98,7 @@ class Section:
     seed: int = 0
     source: str = ""
     box_metrics: tuple[str, ...] = ()
+    logy: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -129,7 +131,7 @@ def report_settings(plan: SweepPlan, quick: bool = False) -> ReportSettings:
         if unknown:
             raise ReportError(f"report section {i}: unknown key(s) {', '.join(sorted(unknown))}")
         kw: dict[str, Any] = dict(s)
-        for key in ("panels", "references", "box_metrics"):
+        for key in ("panels", "references", "box_metrics", "logy"):
             if key in kw:
                 kw[key] = tuple(str(v) for v in kw[key])
         sections.append(Section(**kw))
@@ -282,7 +284,7 @@ def _lines(doc: _Doc, sec: Section, rows: Any, settings: ReportSettings) -> None
     labels = {c.metric: c.label for c in settings.columns}
     panels = [(m, labels.get(m, m)) for m in (sec.panels or (settings.columns[0].metric,
                                                              "ms_per_update"))]
-    logy = [m in ("ms_per_update", "realtime_factor") for m, _ in panels]
+    logy = [m in ("ms_per_update", "realtime_factor") or m in sec.logy for m, _ in panels]
     name = f"{_slug(sec.study)}-lines.png"
     path = plots.sweep_lines(ok, sec.x, sec.series, panels, doc.out / name,
                              xlabel=sec.xlabel or sec.x.removeprefix("param:"),
