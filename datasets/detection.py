@@ -227,8 +227,7 @@ def detect_streams(
                           area=np.array(area, dtype=np.int64).reshape(-1, n_cameras))
 
 
-def _timed_poses(recording: Recording, warmup_frames: int) -> tuple[NDArray[np.float64],
-                                                                     NDArray[np.float64]]:
+def _timed_poses(recording: Recording) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     if recording.ground_truth is None or recording.ground_truth.robot is None:
         raise DetectionError("rendering needs a recording with the true robot trajectory")
     return np.asarray(recording.ground_truth.robot), np.asarray(recording.timestamps)
@@ -246,7 +245,9 @@ def simulated_frames(
     """
     if warmup_frames < 0:
         raise DetectionError("warmup_frames must be non-negative")
-    truth, t = _timed_poses(recording, warmup_frames)
+    truth, t = _timed_poses(recording)
+    if warmup_frames and t.shape[0] < 2:
+        raise DetectionError("a warm-up needs a recording of at least two frames (its frame rate)")
     if recording.n_cameras != len(scenario.cameras.mounts):
         raise DetectionError(f"recording has {recording.n_cameras} cameras, scenario "
                              f"{scenario.name!r} {len(scenario.cameras.mounts)}")
@@ -455,6 +456,15 @@ class CentroidBiasModel:
         return replace(recording, cameras=replace(rig, detections=det))
 
 
+#: Second entry of the seed sequence of the rendering stream, apart from the simulator's.
+IMAGE_STREAM_KEY = 0x1A6E
+
+
+def image_rng(seed: int) -> np.random.Generator:
+    """The generator that renders a simulated run's frames for ``simulate(scenario, seed)``."""
+    return np.random.default_rng(np.random.SeedSequence([seed, IMAGE_STREAM_KEY]))
+
+
 def simulate_with_images(
     scenario: Scenario, seed: int, render: RenderConfig | None = None,
     detector: DetectorConfig | None = None, warmup_frames: int = 20,
@@ -466,7 +476,7 @@ def simulate_with_images(
     from the simulator's own streams (trajectory, odometry and priors equal the ideal run's).
     """
     recording = simulate(scenario, seed)
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x1A6E]))
+    rng = image_rng(seed)
     return with_image_detections(recording, scenario, rng, render, detector, warmup_frames,
                                  pixel_sigma)
 
@@ -613,6 +623,14 @@ def _read_csv(path: str | Path, columns: tuple[str, ...]) -> list[list[str]]:
     return rows
 
 
+def _flag(text: str) -> bool:
+    """A CSV boolean: 1/0 or true/false; anything else is a ValueError, not a silent False."""
+    value = {"1": True, "true": True, "0": False, "false": False}.get(text.lower())
+    if value is None:
+        raise ValueError(f"detected must be 0 or 1, got {text!r}")
+    return value
+
+
 def read_detections_csv(path: str | Path) -> DetectionTable:
     """Read a detections CSV (see :data:`DETECTION_COLUMNS`); malformed -> DetectionError."""
     rows = _read_csv(path, DETECTION_COLUMNS)
@@ -622,7 +640,7 @@ def read_detections_csv(path: str | Path) -> DetectionTable:
         cam = np.array([int(r[0]) for r in rows], dtype=np.int64)
         frame = np.array([int(r[1]) for r in rows], dtype=np.int64)
         time = np.array([float(r[2]) for r in rows])
-        seen = np.array([r[3] in ("1", "true", "True") for r in rows])
+        seen = np.array([_flag(r[3]) for r in rows])
         pix = np.array([[float(r[4]) if r[4] else math.nan, float(r[5]) if r[5] else math.nan]
                         for r in rows])
         area = np.array([int(float(r[6])) if r[6] else 0 for r in rows], dtype=np.int64)

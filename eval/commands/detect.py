@@ -23,6 +23,7 @@ from datasets.detection import (
     DetectorConfig,
     detect_streams,
     detect_videos,
+    image_rng,
     read_detections_csv,
     read_odometry_csv,
     recording_from_files,
@@ -152,7 +153,7 @@ def _run_simulated(args: argparse.Namespace, config: DetectorConfig) -> int:
         raise DetectionError("--simulate needs --recording DIR")
     scenario = load_scenario(args.simulate)
     recording = simulate(scenario, args.seed)
-    rng = np.random.default_rng(np.random.SeedSequence([args.seed, 0x1A6E]))
+    rng = image_rng(args.seed)
     warm, stream = simulated_frames(recording, scenario, rng, RenderConfig.from_scenario(scenario),
                                     args.warmup)
     writers: list = []
@@ -163,8 +164,13 @@ def _run_simulated(args: argparse.Namespace, config: DetectorConfig) -> int:
         folder.mkdir(parents=True, exist_ok=True)
         fourcc = cv2.VideoWriter.fourcc(*"MJPG")
         size = (scenario.cameras.width, scenario.cameras.height)
-        writers = [cv2.VideoWriter(str(folder / f"cam{k}.avi"), fourcc, scenario.robot.rate, size)
-                   for k in range(recording.n_cameras)]
+        for k in range(recording.n_cameras):
+            writers.append(cv2.VideoWriter(str(folder / f"cam{k}.avi"), fourcc,
+                                           scenario.robot.rate, size))
+            if not writers[-1].isOpened():
+                for w in writers:
+                    w.release()
+                raise DetectionError(f"cannot open a video writer for {folder / f'cam{k}.avi'}")
 
     def tee(frames: Iterator[tuple[Image, ...]]) -> Iterator[tuple[Image, ...]]:
         for group in frames:

@@ -300,6 +300,13 @@ def test_bad_csv_files_are_refused(tmp_path):
     f.write_text("camera,frame,time_s,detected,u_px,v_px,area_px\n0,0,0.0,1,,,5\n")
     with pytest.raises(DetectionError, match="finite"):
         read_detections_csv(f)
+    # A flag that is neither 0 nor 1 is an error, not a frame without detection.
+    f.write_text("camera,frame,time_s,detected,u_px,v_px,area_px\n0,0,0.0,yes,10,20,5\n")
+    with pytest.raises(DetectionError, match="detected must be 0 or 1"):
+        read_detections_csv(f)
+    f.write_text("camera,frame,time_s,detected,u_px,v_px,area_px\n0,0,0.0,TRUE,10,20,5\n"
+                 "0,1,0.1,0,,,0\n")
+    assert read_detections_csv(f).detected.tolist() == [True, False]
     o = tmp_path / "o.csv"
     o.write_text("time_s,x_m,y_m,yaw_rad\n0,0,0,0\n0,1,0,0\n")
     with pytest.raises(DetectionError, match="increasing"):
