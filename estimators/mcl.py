@@ -41,7 +41,7 @@ covariance), or uniformly over free space with ``global_localization``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
@@ -360,7 +360,7 @@ class FreeSpaceSampler:
 # ----------------------------------------------------------------------------------------------
 
 
-@dataclass
+@dataclass(frozen=True)
 class _MCLState:
     particles: FloatArray
     weights: FloatArray
@@ -396,7 +396,7 @@ class MonteCarloLocalizer(OnlineEstimator[MCLConfig, _MCLState]):
     def supports(self, recording: Recording) -> str | None:
         if recording.laser is None:
             return "mcl needs laser scans; the recording has none"
-        if getattr(recording, "occupancy", None) is None and not self.config.map_file:
+        if recording.occupancy is None and not self.config.map_file:
             return "mcl needs an occupancy map of the environment; the recording has none"
         if recording.laser.angles.shape[0] < 2:
             return "mcl needs scans of at least two beams"
@@ -442,12 +442,12 @@ class MonteCarloLocalizer(OnlineEstimator[MCLConfig, _MCLState]):
         delta = odom - state.odom_at_update
         moved = (abs(delta[0]) > self.config.update_min_d or abs(delta[1]) > self.config.update_min_d
                  or abs(float(wrap_angle(delta[2]))) > self.config.update_min_a)
-        nxt = _replace_state(state, odom=odom, updated=False)
+        nxt = replace(state, odom=odom, updated=False)
         if not moved:
             return nxt
         increment = se2_between(state.odom_at_update, odom)
         moved_particles = sample_motion(state.particles, increment, self.config.odometry_noise, rng)
-        nxt = _replace_state(nxt, particles=moved_particles, odom_at_update=odom)
+        nxt = replace(nxt, particles=moved_particles, odom_at_update=odom)
         return self._update(nxt, k, rng)
 
     def _update(self, state: _MCLState, k: int, rng: np.random.Generator) -> _MCLState:
@@ -479,7 +479,7 @@ class MonteCarloLocalizer(OnlineEstimator[MCLConfig, _MCLState]):
             if w_diff > 0:
                 w_slow = w_fast = 0.0
         mean, cov, n_clusters = best_cluster_estimate(particles, weights)
-        return _replace_state(state, particles=particles, weights=weights, w_slow=w_slow,
+        return replace(state, particles=particles, weights=weights, w_slow=w_slow,
                               w_fast=w_fast, resample_count=count, estimate=mean,
                               estimate_cov=cov, n_clusters=n_clusters, updated=True)
 
@@ -490,9 +490,3 @@ class MonteCarloLocalizer(OnlineEstimator[MCLConfig, _MCLState]):
                         diagnostics={"particles": float(state.particles.shape[0]),
                                      "filter_update": float(state.updated),
                                      "clusters": float(state.n_clusters)})
-
-
-def _replace_state(state: _MCLState, **changes: object) -> _MCLState:
-    values = dict(state.__dict__)
-    values.update(changes)
-    return _MCLState(**values)  # type: ignore[arg-type]
