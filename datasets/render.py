@@ -16,6 +16,7 @@ Images are BGR ``uint8`` arrays of shape ``(height, width, 3)`` px.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, fields
@@ -444,19 +445,16 @@ class CameraRenderer:
         return np.asarray(cv2.addWeighted(img, gain, noise, 1.0, -128.0), dtype=np.uint8)
 
 
-_NOISE_TABLES: dict[float, NDArray[np.uint8]] = {}
-
-
+@functools.lru_cache(maxsize=8)
 def _noise_table(sigma: float) -> NDArray[np.uint8]:
     """Lookup table turning uniform bytes into Gaussian noise of std sigma, offset by 128.
 
-    Quantile mapping of 256 equiprobable levels: cheaper than drawing floats per pixel.
+    Quantile mapping of 256 equiprobable levels: cheaper than drawing floats per pixel. The
+    table is cached and shared, hence read-only.
     """
-    table = _NOISE_TABLES.get(sigma)
-    if table is None:
-        q = ndtri((np.arange(256) + 0.5) / 256.0)
-        table = np.clip(np.round(128.0 + sigma * q), 0, 255).astype(np.uint8)
-        _NOISE_TABLES[sigma] = table
+    q = ndtri((np.arange(256) + 0.5) / 256.0)
+    table = np.clip(np.round(128.0 + sigma * q), 0, 255).astype(np.uint8)
+    table.setflags(write=False)
     return table
 
 
