@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from datasets.recording import LaserScans
-from datasets.world import OCCUPIED, OccupancyGrid
+from datasets.world import OCCUPIED, OccupancyGrid, scenario_map
 from estimators.models import se2_compose
 
 
@@ -53,8 +53,12 @@ class LaserConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
             raise LaserConfigError("laser 'enabled' must be true or false")
-        if int(self.n_beams) != self.n_beams or self.n_beams < 2:
-            raise LaserConfigError(f"laser n_beams must be an integer >= 2, got {self.n_beams}")
+        n = self.n_beams
+        if (isinstance(n, bool) or not isinstance(n, int | float) or not math.isfinite(n)
+                or int(n) != n or n < 2):
+            raise LaserConfigError(f"laser n_beams must be an integer >= 2, got {n!r}")
+        # A TOML 181.0 is the integer 181 (numpy needs an int beam count).
+        object.__setattr__(self, "n_beams", int(n))
         if not 0 < self.fov_deg <= 360:
             raise LaserConfigError(f"laser fov_deg must be in (0, 360], got {self.fov_deg}")
         for name in ("max_range", "raycast_resolution"):
@@ -224,8 +228,6 @@ def simulate_laser(scenario: Any, truth: NDArray[np.float64],
     :class:`datasets.scenario.Scenario` (its ``[laser]`` and ``[map]`` tables); ``(None, None)``
     when ``[laser] enabled = false``. True ranges are cast on a grid of
     ``raycast_resolution``; the returned map has the ``[map]`` resolution."""
-    from datasets.world import scenario_map
-
     cfg = LaserConfig.from_section(scenario.section("laser"))
     if not cfg.enabled:
         return None, None

@@ -81,11 +81,14 @@ def test_default_laser_is_lms200_like() -> None:
     cfg = LaserConfig()
     assert cfg.n_beams == 181 and cfg.max_range == 8.0 and cfg.sigma == 0.01
     np.testing.assert_allclose(cfg.angles[[0, 90, -1]], [-math.pi / 2, 0.0, math.pi / 2])
+    # A whole float beam count from a TOML table is the integer.
+    assert LaserConfig.from_section({"n_beams": 181.0}).angles.shape == (181,)
 
 
 @pytest.mark.parametrize("table, message", [
     ({"n_beams": 1}, "n_beams"), ({"max_range": -1.0}, "max_range"),
     ({"p_short": 1.5}, "p_short"), ({"beams": 3}, "unknown key"), ({"fov_deg": 400}, "fov"),
+    ({"n_beams": "many"}, "n_beams"), ({"n_beams": 90.5}, "n_beams"),
 ])
 def test_bad_laser_config(table: dict[str, float], message: str) -> None:
     with pytest.raises(LaserConfigError, match=message):
