@@ -18,7 +18,6 @@ frame's measurements, relinearizing at each iterate), which is the option to com
 
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -39,6 +38,7 @@ from estimators.models import (
     range_jacobians,
     wrap_angle,
 )
+from estimators.range_init import initialize_beacons
 
 FloatArray = NDArray[np.float64]
 
@@ -335,10 +335,10 @@ class SLACExtendedKalmanFilter(OnlineEstimator[EKFConfig, _EKFState]):
         if lay.n_beacons:
             beacons = x[lay.beacons].reshape(lay.n_beacons, 2).copy()
             beacons_cov = np.stack([P[lay.beacon(j), lay.beacon(j)] for j in range(lay.n_beacons)])
-        g = lay.range_calibration_groups
-        if g:
-            start = 3 + 3 * lay.n_cameras + 2 * lay.n_beacons
-            cal = x[start:start + 2 * g].reshape(g, 2).copy()
+        if lay.range_calibration_groups:
+            # Group g is the one beacon g uses (beacon 0 for a single shared group).
+            cal = np.stack([x[lay.range_calibration(g)]
+                            for g in range(lay.range_calibration_groups)])
         return Snapshot(robot=x[:3].copy(), robot_cov=P[:3, :3].copy(), cameras=cams,
                         cameras_cov=cams_cov, beacons=beacons, beacons_cov=beacons_cov,
                         range_calibration=cal, diagnostics={"measurements_used": float(state.used)})
@@ -357,8 +357,8 @@ def initial_state(recording: Recording, use_range_initializer: bool = True
                   ) -> tuple[FloatArray, FloatArray]:
     """Joint mean ``(dim,)`` and block-diagonal covariance ``(dim, dim)`` from the prior.
 
-    On range data whose beacon prior is wide, the beacon means come from the range-only
-    initializer (``estimators.range_init``) when that module is installed.
+    With range data and ``use_range_initializer`` the beacon means and covariances come from
+    the range-only initializer (:func:`estimators.range_init.initialize_beacons`).
     """
     lay = recording.layout
     p = recording.prior
@@ -378,9 +378,8 @@ def initial_state(recording: Recording, use_range_initializer: bool = True
     for j in range(lay.n_beacons):
         x[lay.beacon(j)] = beacon_mean[j]
         P[lay.beacon(j), lay.beacon(j)] = beacon_cov[j]
-    start = 3 + 3 * lay.n_cameras + 2 * lay.n_beacons
     for g in range(lay.range_calibration_groups):
-        sl = slice(start + 2 * g, start + 2 * g + 2)
+        sl = lay.range_calibration(g)
         x[sl] = p.range_calibration_mean[g]
         P[sl, sl] = p.range_calibration_cov[g]
     return x, P
@@ -388,15 +387,7 @@ def initial_state(recording: Recording, use_range_initializer: bool = True
 
 def range_initial_guess(recording: Recording) -> tuple[FloatArray, FloatArray] | None:
     """Beacon means ``(m, 2)`` and covariances ``(m, 2, 2)`` (m, m^2) from the range-only
-    initializer, or None when the prior already pins the beacons or no initializer is installed.
-    """
+    initializer, or None for a recording without ranges or beacons."""
     if recording.ranges is None or not recording.n_beacons:
         return None
-    try:
-        range_init = importlib.import_module("estimators.range_init")
-    except ImportError:
-        return None
-    init = getattr(range_init, "initialize_beacons", None)
-    if init is None:
-        return None
-    return init(recording)  # type: ignore[no-any-return]
+    return initialize_beacons(recording)

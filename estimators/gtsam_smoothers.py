@@ -9,10 +9,10 @@ for a range the shared range factor. ``robust`` wraps the measurement factors in
 or Tukey kernel for outlier detections.
 
 Initial values: the robot by dead reckoning from the prior start pose, cameras at their prior
-means, beacons (range data) from :func:`estimators.range_init.initialize_beacons` when the
-prior leaves them unknown; the priors in the graph stay the recording's, so nothing is counted
-twice. Covariances are GTSAM marginals converted from its body-frame tangent to additive world
-``[x, y, yaw]`` (:func:`estimators.gtsam_factors.tangent_cov_to_world`).
+means, beacons (range data) from :func:`estimators.range_init.initialize_beacons`; the
+priors in the graph stay the recording's, so nothing is counted twice. Covariances are GTSAM
+marginals converted from its body-frame tangent to additive world ``[x, y, yaw]``
+(:func:`estimators.gtsam_factors.tangent_cov_to_world`).
 
 ``gtsam-batch`` returns the smoothed trajectory and the final calibration (repeated for every
 frame; its whole wall time is booked on the last frame). ``gtsam-isam2`` adds each frame's new
