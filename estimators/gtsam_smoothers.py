@@ -194,15 +194,12 @@ def _sensor_arrays(recording: Recording, values: gtsam.Values
     return cams, beacons, cal
 
 
-def _pose_cov(marginal: FloatArray, pose: FloatArray) -> FloatArray:
-    return tangent_cov_to_world(pose, marginal)
-
-
 def _sensor_covariances(recording: Recording, marginals: gtsam.Marginals | gtsam.ISAM2,
                         cams: FloatArray | None) -> tuple[FloatArray | None, FloatArray | None]:
     cams_cov = beacons_cov = None
     if cams is not None:
-        cams_cov = np.stack([_pose_cov(marginals.marginalCovariance(camera_key(j)), cams[j])
+        cams_cov = np.stack([tangent_cov_to_world(cams[j],
+                                                  marginals.marginalCovariance(camera_key(j)))
                              for j in range(recording.n_cameras)])
     if recording.n_beacons:
         beacons_cov = np.stack([_symmetric(marginals.marginalCovariance(beacon_key(j)))
@@ -302,7 +299,8 @@ class GtsamBatchSmoother(Estimator[BatchSmootherConfig]):
         robot_cov = cams_cov = beacons_cov = None
         if cfg.covariances:
             marginals = gtsam.Marginals(graph, result)
-            robot_cov = np.stack([_pose_cov(marginals.marginalCovariance(robot_key(k)), robot[k])
+            robot_cov = np.stack([tangent_cov_to_world(robot[k],
+                                                       marginals.marginalCovariance(robot_key(k)))
                                   for k in range(n_frames)])
             cams_cov, beacons_cov = _sensor_covariances(recording, marginals, cams)
         seconds = np.zeros(n_frames)
@@ -380,7 +378,7 @@ class Isam2Session:
         cams, beacons, cal = _sensor_arrays(rec, estimate)
         robot_cov = cams_cov = beacons_cov = None
         if self.config.covariances:
-            robot_cov = _pose_cov(self.isam.marginalCovariance(robot_key(k)), robot)
+            robot_cov = tangent_cov_to_world(robot, self.isam.marginalCovariance(robot_key(k)))
             cams_cov, beacons_cov = _sensor_covariances(rec, self.isam, cams)
         return Snapshot(robot=robot, robot_cov=robot_cov, cameras=cams, cameras_cov=cams_cov,
                         beacons=beacons, beacons_cov=beacons_cov, range_calibration=cal,
