@@ -49,20 +49,20 @@ def nees(est: ArrayLike, cov: ArrayLike, truth: ArrayLike,
     return out
 
 
-def robot_nees(est: ArrayLike, cov: ArrayLike | None, truth: ArrayLike) -> FloatArray:
-    """Per-frame robot pose NEES ``(T,)`` for poses ``(T, 3)`` and covariances ``(T, 3, 3)``."""
+def pose_nees(est: ArrayLike, cov: ArrayLike | None, truth: ArrayLike) -> FloatArray:
+    """NEES ``(N,)`` of planar poses ``(N, 3)`` (yaw wrapped) with covariances ``(N, 3, 3)``;
+    all NaN without covariances."""
     t = np.asarray(truth, dtype=float)
     if cov is None:
         return np.full(t.shape[0], np.nan)
     return nees(est, cov, t, angle_indices=(2,))
 
 
-def camera_nees(est: ArrayLike, cov: ArrayLike | None, truth: ArrayLike) -> FloatArray:
-    """Per-camera NEES ``(n,)`` of final camera poses ``(n, 3)`` with covariances ``(n, 3, 3)``."""
-    t = np.asarray(truth, dtype=float)
-    if cov is None:
-        return np.full(t.shape[0], np.nan)
-    return nees(est, cov, t, angle_indices=(2,))
+#: Per-frame robot pose NEES ``(T,)`` for poses ``(T, 3)`` and covariances ``(T, 3, 3)``.
+robot_nees = pose_nees
+
+#: Per-camera NEES ``(n,)`` of final camera poses ``(n, 3)`` with covariances ``(n, 3, 3)``.
+camera_nees = pose_nees
 
 
 def beacon_nees(est: ArrayLike, cov: ArrayLike | None, truth: ArrayLike) -> FloatArray:
