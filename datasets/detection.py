@@ -69,6 +69,14 @@ class DetectorConfig:
     grayscale: bool = False
 
     def __post_init__(self) -> None:
+        # OpenCV takes these as C ints: a whole float (a TOML 200.0) is the int, anything else
+        # is an error here rather than a TypeError from inside OpenCV at the first frame.
+        for name in ("history", "opening", "closing", "min_area", "max_area"):
+            v = getattr(self, name)
+            if (isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v)
+                    or int(v) != v):
+                raise DetectionError(f"{name} must be an integer, got {v!r}")
+            object.__setattr__(self, name, int(v))
         if self.history < 1:
             raise DetectionError("history must be at least one frame")
         if not (math.isfinite(self.var_threshold) and self.var_threshold > 0):

@@ -104,6 +104,11 @@ def test_config_validation_and_bad_frames():
         DetectorConfig(blob="biggest")  # type: ignore[arg-type]
     with pytest.raises(DetectionError, match="min_area"):
         DetectorConfig(min_area=100, max_area=10)
+    with pytest.raises(DetectionError, match="opening must be an integer"):
+        DetectorConfig(opening=2.5)
+    with pytest.raises(DetectionError, match="history must be an integer"):
+        DetectorConfig.from_mapping({"history": "long"})
+    assert DetectorConfig.from_mapping({"history": 200.0}).history == 200
     with pytest.raises(DetectionError, match="learning_rate"):
         DetectorConfig(learning_rate=2.0)
     with pytest.raises(DetectionError, match="uint8"):
