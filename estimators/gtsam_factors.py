@@ -23,7 +23,7 @@ Error sign: every factor's error is ``prediction - measurement``, whitened by it
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
 import gtsam
@@ -307,14 +307,23 @@ def range_factors(recording: Recording, k: int, robust: str | None = None,
             for b, value in zip(r.beacon[sl].tolist(), r.value[sl].tolist(), strict=True)]
 
 
+#: Builds frame k's measurement factors: ``(recording, k, robust, robust_k) -> factors``.
+MeasurementFactors = Callable[["Recording", int, str | None, float | None],
+                              list[gtsam.NonlinearFactor]]
+
+
 def frame_factors(recording: Recording, k: int, robust: str | None = None,
-                  robust_k: float | None = None) -> list[gtsam.NonlinearFactor]:
+                  robust_k: float | None = None,
+                  measurements: MeasurementFactors | None = None) -> list[gtsam.NonlinearFactor]:
     """Everything frame k adds: the odometry factor into k (for k >= 1) and its measurements.
 
-    Incremental smoothers add ``prior_factors`` once and then ``frame_factors`` per frame.
+    measurements: the measurement-factor builder (default :func:`measurement_factors`; the
+    built-in formulation passes its own). Incremental smoothers add ``prior_factors`` once
+    and then ``frame_factors`` per frame.
     """
+    build = measurement_factors if measurements is None else measurements
     out: list[gtsam.NonlinearFactor] = [odometry_factor(recording, k)] if k >= 1 else []
-    out.extend(measurement_factors(recording, k, robust, robust_k))
+    out.extend(build(recording, k, robust, robust_k))
     return out
 
 
@@ -327,11 +336,12 @@ def _frame_stop(recording: Recording, frames: int | None) -> int:
 
 
 def build_graph(recording: Recording, robust: str | None = None, frames: int | None = None,
-                robust_k: float | None = None) -> gtsam.NonlinearFactorGraph:
+                robust_k: float | None = None,
+                measurements: MeasurementFactors | None = None) -> gtsam.NonlinearFactorGraph:
     """The whole problem as a factor graph: priors, odometry, pixel and range factors.
 
     frames: use only frames ``0 .. frames-1`` (None: all). robust: kernel for the measurement
-    factors (priors and odometry stay Gaussian).
+    factors (priors and odometry stay Gaussian). measurements: as in :func:`frame_factors`.
     """
     if robust is not None and robust.lower() not in ROBUST_DEFAULT_K:
         raise FactorGraphError(
@@ -340,7 +350,7 @@ def build_graph(recording: Recording, robust: str | None = None, frames: int | N
     for f in prior_factors(recording):
         graph.add(f)
     for k in range(_frame_stop(recording, frames)):
-        for f in frame_factors(recording, k, robust, robust_k):
+        for f in frame_factors(recording, k, robust, robust_k, measurements):
             graph.add(f)
     return graph
 

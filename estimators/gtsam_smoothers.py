@@ -45,12 +45,14 @@ from estimators.ekf import range_initial_guess
 from estimators.gtsam_builtin import builtin_measurement_factors
 from estimators.gtsam_factors import (
     ROBUST_DEFAULT_K,
+    MeasurementFactors,
     beacon_key,
+    build_graph,
     calibration_key,
     camera_key,
+    frame_factors,
     initial_values,
     measurement_factors,
-    odometry_factor,
     pose2,
     pose_array,
     prior_factors,
@@ -147,26 +149,19 @@ class Isam2SmootherConfig(SmootherConfig):
 # ----------------------------------------------------------------------------------------------
 
 
+def _measurements(config: SmootherConfig) -> MeasurementFactors:
+    return builtin_measurement_factors if config.formulation == "builtin" else measurement_factors
+
+
 def frame_factor_list(recording: Recording, k: int, config: SmootherConfig
                       ) -> list[gtsam.NonlinearFactor]:
     """Factors frame k adds (odometry into k for k >= 1, then its measurements)."""
-    out: list[gtsam.NonlinearFactor] = [odometry_factor(recording, k)] if k >= 1 else []
-    if config.formulation == "builtin":
-        out.extend(builtin_measurement_factors(recording, k, config.kernel, config.kernel_k))
-    else:
-        out.extend(measurement_factors(recording, k, config.kernel, config.kernel_k))
-    return out
+    return frame_factors(recording, k, config.kernel, config.kernel_k, _measurements(config))
 
 
 def smoother_graph(recording: Recording, config: SmootherConfig) -> gtsam.NonlinearFactorGraph:
     """The whole recording's graph in the configured formulation."""
-    graph = gtsam.NonlinearFactorGraph()
-    for f in prior_factors(recording):
-        graph.add(f)
-    for k in range(recording.n_frames):
-        for f in frame_factor_list(recording, k, config):
-            graph.add(f)
-    return graph
+    return build_graph(recording, config.kernel, None, config.kernel_k, _measurements(config))
 
 
 def smoother_initial_values(recording: Recording) -> gtsam.Values:
