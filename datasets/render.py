@@ -507,6 +507,8 @@ def write_video(path: str | Path, frames: Iterable[Image], fps: float) -> int:
 
     Returns the number of frames written; raises :class:`RenderError` if no writer opens.
     """
+    if not (math.isfinite(fps) and fps > 0):
+        raise RenderError(f"video frame rate must be positive, got {fps}")
     out = Path(path)
     fourcc = cv2.VideoWriter.fourcc(*("MJPG" if out.suffix.lower() == ".avi" else "mp4v"))
     writer: cv2.VideoWriter | None = None

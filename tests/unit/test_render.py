@@ -142,6 +142,11 @@ def test_bad_pose_shape_is_refused(scene):
                            np.random.default_rng(0)))
 
 
+def test_video_needs_a_positive_frame_rate(tmp_path):
+    with pytest.raises(RenderError, match="frame rate"):
+        write_video(tmp_path / "v.avi", iter([np.zeros((8, 8, 3), np.uint8)]), 0.0)
+
+
 def test_png_and_video_output(tmp_path, scene):
     poses = np.array([[2.0 + 0.1 * i, 3.0, 0.0] for i in range(4)])
     t = np.arange(4) * 0.2
