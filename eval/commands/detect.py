@@ -111,6 +111,8 @@ def _start_pose(text: str | None) -> np.ndarray | None:
         x, y, yaw = (float(v) for v in text.split(","))
     except ValueError:
         raise DetectionError(f"--start must be X,Y,YAW_DEG, got {text!r}") from None
+    if not all(math.isfinite(v) for v in (x, y, yaw)):
+        raise DetectionError(f"--start must be finite, got {text!r}")
     return np.array([x, y, math.radians(yaw)])
 
 

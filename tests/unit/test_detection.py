@@ -348,3 +348,14 @@ def test_video_file_input(tmp_path):
     assert not table.detected[0] and table.detected[1:].all()
     # The robot drives along the optical axis row: u stays at the image centre.
     np.testing.assert_allclose(table.pixels[1:, 0], 320.0, atol=2.0)
+
+
+def test_start_pose_option_is_parsed_and_checked():
+    from eval.commands.detect import _start_pose
+
+    np.testing.assert_allclose(_start_pose("1,2,90"), [1.0, 2.0, np.pi / 2])
+    assert _start_pose(None) is None
+    with pytest.raises(DetectionError, match="finite"):
+        _start_pose("nan,0,0")
+    with pytest.raises(DetectionError, match="X,Y,YAW_DEG"):
+        _start_pose("1,2")
