@@ -261,11 +261,10 @@ def kld_resample(particles: FloatArray, weights: FloatArray, w_diff: float,
     m_max = config.max_particles
     cdf = np.cumsum(weights)
     idx = np.searchsorted(cdf, rng.random(m_max) * cdf[-1], side="right")
-    drawn = particles[np.minimum(idx, particles.shape[0] - 1)]
+    drawn = particles[np.minimum(idx, particles.shape[0] - 1)]  # fancy indexing: a new array
     if w_diff > 0:
         inject = rng.random(m_max) < w_diff
         if inject.any():
-            drawn = drawn.copy()
             drawn[inject] = random_poses.sample(int(inject.sum()), rng)
     # Running count of occupied bins after each draw, as AMCL's kd-tree leaf count.
     _, first = np.unique(_packed(bin_keys(drawn)), return_index=True)
