@@ -38,7 +38,7 @@ from estimators.models import (
     range_jacobians,
     wrap_angle,
 )
-from estimators.range_init import initialize_beacons
+from estimators.range_init import range_initial_guess
 
 FloatArray = NDArray[np.float64]
 
@@ -383,11 +383,3 @@ def initial_state(recording: Recording, use_range_initializer: bool = True
         x[sl] = p.range_calibration_mean[g]
         P[sl, sl] = p.range_calibration_cov[g]
     return x, P
-
-
-def range_initial_guess(recording: Recording) -> tuple[FloatArray, FloatArray] | None:
-    """Beacon means ``(m, 2)`` and covariances ``(m, 2, 2)`` (m, m^2) from the range-only
-    initializer, or None for a recording without ranges or beacons."""
-    if recording.ranges is None or not recording.n_beacons:
-        return None
-    return initialize_beacons(recording)

@@ -41,7 +41,6 @@ from estimators.base import (
     Snapshot,
     stack_snapshots,
 )
-from estimators.ekf import range_initial_guess
 from estimators.gtsam_builtin import builtin_measurement_factors
 from estimators.gtsam_factors import (
     ROBUST_DEFAULT_K,
@@ -60,6 +59,7 @@ from estimators.gtsam_factors import (
     tangent_cov_to_world,
 )
 from estimators.models import motion_predict
+from estimators.range_init import range_initial_guess
 
 FloatArray = NDArray[np.float64]
 

@@ -303,3 +303,11 @@ def initialize_beacons(recording: Recording, config: RangeInitConfig | None = No
             mean[j] = tri.position
             cov[j] = tri.covariance
     return mean, cov
+
+
+def range_initial_guess(recording: Recording) -> tuple[FloatArray, FloatArray] | None:
+    """Beacon means ``(m, 2)`` and covariances ``(m, 2, 2)`` (m, m^2) from the range-only
+    initializer, or None for a recording without ranges or beacons."""
+    if recording.ranges is None or not recording.n_beacons:
+        return None
+    return initialize_beacons(recording)

@@ -61,6 +61,7 @@ from estimators.base import (
     Snapshot,
     stack_snapshots,
 )
+from estimators.range_init import range_initial_guess
 from estimators.resampling import RESAMPLERS, get_resampler
 
 FloatArray = NDArray[np.float64]
@@ -160,6 +161,8 @@ class SIRConfig(EstimatorConfig):
     kld_bin_xy (m), kld_bin_yaw_deg (deg): histogram bin sizes over the joint state.
     cloud_updates: update indices at which to keep a particle cloud; cloud_size: its size.
     kernel: ``numba`` (compiled loops, the same numbers up to rounding) or ``numpy``.
+    use_range_initializer: with range data, draw the beacons from the range-only initializer
+    (:func:`estimators.range_init.initialize_beacons`) instead of the recording's broad prior.
     """
 
     preset: str = "default"
@@ -184,6 +187,7 @@ class SIRConfig(EstimatorConfig):
     cloud_updates: tuple[int, ...] = ()
     cloud_size: int = 2000
     kernel: str = "numba"
+    use_range_initializer: bool = True
 
     def __post_init__(self) -> None:
         if self.kernel not in KERNELS:
@@ -404,15 +408,22 @@ def wrap_state(particles: FloatArray, layout: models.StateLayout) -> FloatArray:
     return out
 
 
-def sample_prior(recording: Recording, n: int, rng: np.random.Generator) -> FloatArray:
-    """Draw n joint states ``(n, D)`` from the recording's Gaussian priors."""
+def sample_prior(recording: Recording, n: int, rng: np.random.Generator,
+                 beacon_prior: tuple[FloatArray, FloatArray] | None = None) -> FloatArray:
+    """Draw n joint states ``(n, D)`` from the recording's Gaussian priors.
+
+    beacon_prior: beacon means ``(m, 2)`` (m) and covariances ``(m, 2, 2)`` (m^2) replacing the
+    recording's beacon prior, e.g. from :func:`estimators.range_init.range_initial_guess`.
+    """
     layout = recording.layout
     p = recording.prior
+    beacon_mean, beacon_cov = (p.beacon_mean, p.beacon_cov) if beacon_prior is None \
+        else beacon_prior
     blocks: list[tuple[slice, FloatArray, FloatArray]] = [(layout.robot, p.robot_mean, p.robot_cov)]
     for k in range(layout.n_cameras):
         blocks.append((layout.camera(k), p.camera_mean[k], p.camera_cov[k]))
     for j in range(layout.n_beacons):
-        blocks.append((layout.beacon(j), p.beacon_mean[j], p.beacon_cov[j]))
+        blocks.append((layout.beacon(j), beacon_mean[j], beacon_cov[j]))
     for g in range(layout.range_calibration_groups):
         start = 3 + 3 * layout.n_cameras + 2 * layout.n_beacons + 2 * g
         blocks.append((slice(start, start + 2), p.range_calibration_mean[g],
@@ -535,7 +546,10 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
 
     def initialize(self, recording: Recording, rng: np.random.Generator) -> SIRState:
         s = self.config.settings()
-        particles = sample_prior(recording, s.particles_max, rng)
+        # A beacon heard from a wide prior is multimodal in range-only data; a particle cloud
+        # that size cannot cover it, so start from the range-only initializer's fit.
+        guess = range_initial_guess(recording) if self.config.use_range_initializer else None
+        particles = sample_prior(recording, s.particles_max, rng, guess)
         state = SIRState(particles, np.full(s.particles_max, -math.log(s.particles_max)),
                          recording.layout, ess=float(s.particles_max))
         return self._update(state, 0, recording, rng, s)
