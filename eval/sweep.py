@@ -656,7 +656,7 @@ def execute_run(spec: RunSpec, artifact_dir: str | None = None) -> dict[str, str
     the recording from the seed and source, so the row's metrics are reproducible anywhere.
     """
     from estimators import registry
-    from eval.runner import estimator_rng, versions
+    from eval.runner import bound_applies, estimator_rng, versions
 
     row = spec.id_row()
     row["versions"] = json.dumps(versions(), sort_keys=True)
@@ -678,7 +678,9 @@ def execute_run(spec: RunSpec, artifact_dir: str | None = None) -> dict[str, str
         estimate = est.run(recording, estimator_rng(spec.seed))
         wall = time.perf_counter() - t0
         bound = None
-        if spec.with_bound and recording.ground_truth is not None:
+        # The bound is cached per recording (many estimators share it), hence not
+        # eval.runner.run_estimator; which estimators it applies to is the runner's rule.
+        if spec.with_bound and recording.ground_truth is not None and bound_applies(est):
             try:
                 bound = _cached(_BOUNDS, (spec.source, spec.seed),
                                 lambda: _compute_bound(recording))

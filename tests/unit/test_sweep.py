@@ -306,3 +306,17 @@ def test_tied_settings_and_windows(tmp_path: Path) -> None:
     assert row["status"] == "failed" and "exceeds" in row["error"]
     with pytest.raises(SweepError, match="detections"):
         SourceSpec("tiny-2cam", detections="sketches")
+
+
+def test_bound_ratios_only_where_the_bound_applies() -> None:
+    """MCL uses a laser the bound does not model: its row carries no bound ratio."""
+    from eval.sweep import RunSpec, SourceSpec, execute_run
+
+    source = SourceSpec("paper-3cam", window=(0, 15))
+    rows = {name: execute_run(RunSpec(source, name, (), 0))
+            for name in ("dead-reckoning", "mcl")}
+    assert all(r["status"] == "ok" for r in rows.values()), rows
+    ratio = [c for c in rows["dead-reckoning"] if c.endswith("_over_bound")]
+    assert ratio and float(rows["dead-reckoning"]["robot_ate_over_bound"]) > 0
+    mcl_ratios = {c: v for c, v in rows["mcl"].items() if c.endswith("_over_bound")}
+    assert all(v in ("", "nan") for v in mcl_ratios.values()), mcl_ratios
