@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from datasets.recording import CameraRig, Prior, Recording
 from datasets.render import Image, RenderConfig, RenderScene, render_frames
-from datasets.scenario import Scenario
+from datasets.scenario import Scenario, build_section
 from datasets.simulator import camera_heights, camera_intrinsics_of, odometry_noise_of, simulate
 from estimators.models import project, relative_increments, wrap_angle
 
@@ -93,14 +93,8 @@ class DetectorConfig:
     @classmethod
     def from_mapping(cls, table: dict[str, Any]) -> DetectorConfig:
         """Settings from a TOML table; unknown keys raise :class:`DetectionError`."""
-        names = {f.name for f in fields(cls)}
-        unknown = set(table) - names
-        if unknown:
-            raise DetectionError(f"unknown key(s) in [detection]: {', '.join(sorted(unknown))}")
-        try:
-            return cls(**table)
-        except TypeError as exc:
-            raise DetectionError(f"[detection]: {exc}") from None
+        config: DetectorConfig = build_section(cls, table, "detection", DetectionError)
+        return config
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> DetectorConfig:

@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from datasets.recording import LaserScans
+from datasets.scenario import build_section
 from datasets.world import OCCUPIED, OccupancyGrid, scenario_map
 from estimators.models import se2_compose
 
@@ -79,14 +80,8 @@ class LaserConfig:
     @classmethod
     def from_section(cls, table: dict[str, Any]) -> LaserConfig:
         """Build from a scenario's ``[laser]`` table; unknown keys raise LaserConfigError."""
-        names = set(cls.__dataclass_fields__)
-        unknown = set(table) - names
-        if unknown:
-            raise LaserConfigError(f"unknown key(s) in [laser]: {', '.join(sorted(unknown))}")
-        try:
-            return cls(**table)
-        except TypeError as exc:
-            raise LaserConfigError(f"[laser]: {exc}") from None
+        config: LaserConfig = build_section(cls, table, "laser", LaserConfigError)
+        return config
 
     @property
     def angles(self) -> NDArray[np.float64]:

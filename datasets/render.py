@@ -19,7 +19,7 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.special import ndtri
 
-from datasets.scenario import Box, RoomConfig, Scenario
+from datasets.scenario import Box, RoomConfig, Scenario, build_section
 from datasets.simulator import camera_intrinsics_of, true_cameras
 from estimators.models import (
     MIN_DEPTH,
@@ -122,18 +122,12 @@ class RenderConfig:
     @classmethod
     def from_mapping(cls, table: dict[str, Any]) -> RenderConfig:
         """Settings from a TOML table; unknown keys raise :class:`RenderError`."""
-        names = {f.name for f in fields(cls)}
-        unknown = set(table) - names
-        if unknown:
-            raise RenderError(f"unknown key(s) in [render]: {', '.join(sorted(unknown))}")
-        kw = dict(table)
+        kw = dict(table) if isinstance(table, dict) else table
         for name in ("floor_colors", "wall_colors"):
-            if name in kw:
+            if isinstance(kw, dict) and name in kw:
                 kw[name] = tuple(tuple(c) for c in kw[name])
-        try:
-            return cls(**kw)
-        except TypeError as exc:
-            raise RenderError(f"[render]: {exc}") from None
+        config: RenderConfig = build_section(cls, kw, "render", RenderError)
+        return config
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> RenderConfig:

@@ -230,13 +230,28 @@ _SECTIONS: dict[str, type] = {
 }
 
 
-def _build(cls: type, table: dict[str, Any], where: str) -> Any:
+def build_section(cls: type, table: Any, where: str,
+                  error: type[Exception] = ScenarioError) -> Any:
+    """The frozen config ``cls(**table)`` of the TOML table ``[where]``.
+
+    A table that is not a mapping, an unknown key or a missing/ill-typed argument raises
+    ``error`` with a one-line message naming the section; the config's ``__post_init__``
+    validates the values.
+    """
+    if not isinstance(table, dict):
+        raise error(f"[{where}] must be a table")
+    unknown = set(table) - {f.name for f in fields(cls)}
+    if unknown:
+        raise error(f"unknown key(s) in [{where}]: {', '.join(sorted(unknown))}")
+    try:
+        return cls(**table)
+    except TypeError as exc:
+        raise error(f"[{where}]: {exc}") from None
+
+
+def _build(cls: type, table: Any, where: str) -> Any:
     if not isinstance(table, dict):
         raise ScenarioError(f"[{where}] must be a table")
-    names = {f.name for f in fields(cls)}
-    unknown = set(table) - names
-    if unknown:
-        raise ScenarioError(f"unknown key(s) in [{where}]: {', '.join(sorted(unknown))}")
     kw = dict(table)
     if cls is RoomConfig and "furniture" in kw:
         kw["furniture"] = tuple(_build(Box, b, "room.furniture") for b in kw["furniture"])
@@ -246,10 +261,7 @@ def _build(cls: type, table: dict[str, Any], where: str) -> Any:
         kw["positions"] = tuple((float(p[0]), float(p[1])) for p in kw["positions"])
     if cls is RobotConfig and "waypoints" in kw:
         kw["waypoints"] = tuple((float(p[0]), float(p[1])) for p in kw["waypoints"])
-    try:
-        return cls(**kw)
-    except TypeError as exc:
-        raise ScenarioError(f"[{where}]: {exc}") from None
+    return build_section(cls, kw, where)
 
 
 def scenario_from_dict(data: dict[str, Any], default_name: str = "") -> Scenario:

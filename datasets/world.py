@@ -24,6 +24,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
+from datasets.scenario import build_section
+
 FREE = 0
 OCCUPIED = 100
 UNKNOWN = -1
@@ -185,20 +187,12 @@ class MapConfig:
     @classmethod
     def from_section(cls, table: dict[str, Any]) -> MapConfig:
         """Build from a scenario's ``[map]`` table; unknown keys raise MapError."""
-        known = {"resolution", "wall_thickness", "margin", "doorways", "min_obstacle_height"}
-        unknown = set(table) - known
-        if unknown:
-            raise MapError(f"unknown key(s) in [map]: {', '.join(sorted(unknown))}")
-        kw = dict(table)
-        if "doorways" in kw:
-            try:
-                kw["doorways"] = tuple(Doorway(**d) for d in kw["doorways"])
-            except TypeError as exc:
-                raise MapError(f"[map] doorways: {exc}") from None
-        try:
-            return cls(**kw)
-        except TypeError as exc:
-            raise MapError(f"[map]: {exc}") from None
+        kw = dict(table) if isinstance(table, dict) else table
+        if isinstance(kw, dict) and "doorways" in kw:
+            kw["doorways"] = tuple(build_section(Doorway, d, "map.doorways", MapError)
+                                   for d in kw["doorways"])
+        config: MapConfig = build_section(cls, kw, "map", MapError)
+        return config
 
 
 def _inside(lo: float, hi: float, centers: NDArray[Any]) -> NDArray[np.bool_]:
