@@ -86,8 +86,6 @@ TIMING_COLUMNS = ("wall_seconds", "ms_per_update", "realtime_factor", "finished_
 STATUSES = ("ok", "failed", "unsupported")
 #: Where camera detections come from: the simulator's ideal ones, or rendered images.
 DETECTION_KINDS = ("ideal", "images")
-#: Seed-sequence entry of the image renderer's Generator (apart from simulator and estimator).
-IMAGE_STREAM = 0x1A6E
 
 
 # ----------------------------------------------------------------------------------------------
@@ -575,10 +573,9 @@ def load_run_recording(spec: SourceSpec, seed: int, cache_dir: Path | None = Non
             raise SweepError(f"scenario override {dotted}={value!r}: {exc}") from None
     recording = simulate(scenario, seed)
     if spec.detections == "images":
-        from datasets.detection import with_image_detections
+        from datasets.detection import image_rng, with_image_detections
 
-        rng = np.random.default_rng(np.random.SeedSequence([seed, IMAGE_STREAM]))
-        recording = with_image_detections(recording, scenario, rng)
+        recording = with_image_detections(recording, scenario, image_rng(seed))
     return recording
 
 

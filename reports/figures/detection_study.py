@@ -36,6 +36,7 @@ from datasets.detection import (
     ForegroundCentroidDetector,
     centroid_residuals,
     image_detections,
+    image_rng,
     simulated_frames,
     with_detections,
 )
@@ -71,7 +72,7 @@ def track_for(scenario: Scenario, seed: int, cache: Path) -> DetectionTrack:
         with np.load(path) as z:
             return DetectionTrack(pixels=z["pixels"], detected=z["detected"], area=z["area"])
     recording = simulate(scenario, seed)
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x1A6E]))
+    rng = image_rng(seed)
     t0 = time.perf_counter()
     track = image_detections(recording, scenario, rng)
     print(f"  {scenario.name} seed {seed}: rendered and detected in "
@@ -170,7 +171,7 @@ def figures(tracks, recordings, residuals, models, seed: int, transfer_residuals
 
     scenario = load_scenario(SCENARIO)
     recording = recordings[seed]
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x1A6E]))
+    rng = image_rng(seed)
     warm, run = simulated_frames(recording, scenario, rng)
     dets = [ForegroundCentroidDetector() for _ in range(recording.n_cameras)]
     for i, group in enumerate(warm):
