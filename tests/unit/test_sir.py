@@ -337,3 +337,20 @@ def test_numba_and_numpy_filters_agree():
             .run(rec, np.random.default_rng(11)) for kernel in ("numpy", "numba")]
     np.testing.assert_allclose(runs[1].cameras, runs[0].cameras, rtol=0, atol=1e-9)
     np.testing.assert_allclose(runs[1].robot_cov, runs[0].robot_cov, rtol=0, atol=1e-9)
+
+
+def test_beacons_are_drawn_from_the_range_initializer():
+    """With ranges, the beacon part of the initial cloud follows the range-only initializer."""
+    from estimators.range_init import range_initial_guess
+
+    rec = simulate(load_scenario("beacons-4"), 5)
+    guess = range_initial_guess(rec)
+    assert guess is not None
+    mean, cov = guess
+    p = sample_prior(rec, 20_000, np.random.default_rng(2), guess)
+    drawn = p[:, rec.layout.beacons].reshape(-1, rec.n_beacons, 2)
+    std = np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
+    np.testing.assert_array_less(np.abs(drawn.mean(0) - mean), 5 * std / math.sqrt(20_000) + 1e-9)
+    np.testing.assert_allclose(drawn.std(0), std, rtol=0.05)
+    off = apply_overrides(SIRConfig(), {"use_range_initializer": "false"})
+    assert off.use_range_initializer is False
