@@ -134,6 +134,7 @@ class BaselineEntry:
             "estimator": self.estimator, "source": self.source.source,
             "label": self.source.label, "n_cameras": self.source.n_cameras,
             "set": dict(self.source.scenario_set), "detections": self.source.detections,
+            "window": None if self.source.window is None else list(self.source.window),
             "params": dict(self.params),
             "seeds": list(self.seeds), "status": self.status, "error": self.error,
             "metrics": {k: {"value": _json_float(v), "tolerance": _json_float(self.tolerances[k]),
@@ -147,7 +148,8 @@ class BaselineEntry:
         try:
             src = SourceSpec(str(d["source"]), str(d.get("label", "")), d.get("n_cameras"),
                              tuple(sorted(dict(d.get("set", {})).items())),
-                             str(d.get("detections", "ideal")))
+                             str(d.get("detections", "ideal")),
+                             None if d.get("window") is None else tuple(d["window"]))
             metrics = {k: _float(v["value"]) for k, v in d["metrics"].items()}
             tol = {k: _float(v["tolerance"]) for k, v in d["metrics"].items()}
             better = {k: v.get("better", "lower") for k, v in d["metrics"].items()}

@@ -149,3 +149,18 @@ def test_malformed_baseline_files(tmp_path: Path) -> None:
     bad.write_text(json.dumps({"format": 1, "entries": [{"estimator": "a"}]}))
     with pytest.raises(RegressionError, match="malformed"):
         Baseline.load(bad)
+
+
+def test_baseline_entry_keeps_the_whole_source_spec(tmp_path: Path) -> None:
+    """A windowed, modified source comes back from the file as the same runs (same keys)."""
+    src = SourceSpec("paper-3cam", n_cameras=2, scenario_set=(("robot.duration", 20.0),),
+                     detections="images", window=(5, 40))
+    entry = BaselineEntry("sir", src, (("particles_max", "2000"),), (0, 3), {"e_m": 0.5},
+                          {"e_m": 0.05}, {"e_m": "lower"})
+    path = Baseline((entry,)).save(tmp_path / "b.json")
+    back = Baseline.load(path).entries[0]
+    assert back.source == src
+    assert [r.key for r in back.runs()] == [r.key for r in entry.runs()]
+    plain = BaselineEntry("sir", SourceSpec("tiny-2cam"), (), (0,), {}, {}, {})
+    assert Baseline.load(Baseline((plain,)).save(tmp_path / "p.json")).entries[0].source \
+        == plain.source
