@@ -23,14 +23,56 @@ FloatArray = NDArray[np.float64]
 _TWO_PI = 2.0 * math.pi
 
 
+@numba.njit(cache=True, inline="never")
+def _wrap_far(a: float) -> float:
+    return (a + math.pi) % _TWO_PI - math.pi
+
+
 @numba.njit(cache=True, inline="always")
 def _wrap(a: float) -> float:
-    # models.wrap_angle: (a + pi) mod 2 pi - pi. Angles already in range (nearly all of them
-    # after a small increment) skip the float modulo, which is the slowest step of the loop;
-    # the result differs from the modulo form by at most one rounding of pi.
+    # models.wrap_angle: (a + pi) mod 2 pi - pi. Angles in range or one turn out (every sum or
+    # difference of two wrapped angles) take a branch; only the rest call the float modulo,
+    # out of line: inlined, it keeps the compiler from optimizing the whole loop around it
+    # (3x slower moments). Results differ from the modulo form by at most one rounding of pi.
     if -math.pi <= a < math.pi:
         return a
-    return (a + math.pi) % _TWO_PI - math.pi
+    if math.pi <= a < 3.0 * math.pi:
+        return a - _TWO_PI
+    if -3.0 * math.pi <= a < -math.pi:
+        return a + _TWO_PI
+    return _wrap_far(a)
+
+
+# Taylor coefficients of sin and cos to degree 15 / 16: for |d| <= _POLY_RANGE the truncation
+# error is below 1e-16, and a polynomial costs a few multiply-adds against ~20 ns for a libm
+# sin or cos. Particle clouds are concentrated, so nearly every angle is within that range of
+# a reference angle.
+_S3, _S5, _S7, _S9, _S11, _S13, _S15 = (-1 / 6, 1 / 120, -1 / 5040, 1 / 362880, -1 / 39916800,
+                                        1 / 6227020800, -1 / 1307674368000)
+_C2, _C4, _C6, _C8, _C10, _C12, _C14, _C16 = (-1 / 2, 1 / 24, -1 / 720, 1 / 40320,
+                                              -1 / 3628800, 1 / 479001600, -1 / 87178291200,
+                                              1 / 20922789888000)
+_POLY_RANGE = 0.75
+
+
+@numba.njit(cache=True, inline="always")
+def _sincos_offset(d: float) -> tuple[float, float]:
+    """(sin d, cos d) for any d; a polynomial where |d| <= _POLY_RANGE."""
+    if -_POLY_RANGE <= d <= _POLY_RANGE:
+        d2 = d * d
+        s = d * (1.0 + d2 * (_S3 + d2 * (_S5 + d2 * (_S7 + d2 * (_S9 + d2 * (_S11 + d2 * (
+            _S13 + d2 * _S15)))))))
+        c = 1.0 + d2 * (_C2 + d2 * (_C4 + d2 * (_C6 + d2 * (_C8 + d2 * (_C10 + d2 * (
+            _C12 + d2 * (_C14 + d2 * _C16)))))))
+        return s, c
+    return math.sin(d), math.cos(d)
+
+
+@numba.njit(cache=True, inline="always")
+def _sincos_near(a: float, ref: float, sin_ref: float, cos_ref: float) -> tuple[float, float]:
+    """(sin a, cos a) through the angle-sum identities about ``ref`` (sin/cos given)."""
+    s, c = _sincos_offset(a - ref)
+    return sin_ref * c + cos_ref * s, cos_ref * c - sin_ref * s
 
 
 @numba.njit(cache=True)
@@ -46,16 +88,21 @@ def predict(particles: FloatArray, increment: FloatArray, increment_std: FloatAr
     columns (the robot's yaw and every camera's), wrapped after the walk.
     """
     n, d = particles.shape
-    out = particles.copy()
+    out = np.empty_like(particles)
+    ref = particles[0, 2]
+    sin_ref, cos_ref = math.sin(ref), math.cos(ref)
     for i in range(n):
         ux = increment[0] + rng.standard_normal() * increment_std[0]
         uy = increment[1] + rng.standard_normal() * increment_std[1]
         ut = increment[2] + rng.standard_normal() * increment_std[2]
         x, y, t = particles[i, 0], particles[i, 1], particles[i, 2]
-        c, s = math.cos(t), math.sin(t)
+        s, c = _sincos_near(t, ref, sin_ref, cos_ref)
         out[i, 0] = x + c * ux - s * uy
         out[i, 1] = y + s * ux + c * uy
         out[i, 2] = _wrap(t + ut)
+        if not walk:  # static columns copied while the row is in cache
+            for j in range(3, d):
+                out[i, j] = particles[i, j]
     if walk:
         for i in range(n):
             for j in range(3, d):
@@ -80,21 +127,28 @@ def cameras_log_likelihood(particles: FloatArray, camera_offsets: NDArray[np.int
     residual).
     """
     n = particles.shape[0]
+    c = camera_offsets.shape[0]
     out = np.zeros(n)
+    ref = np.empty(c)
+    sin_ref = np.empty(c)
+    cos_ref = np.empty(c)
+    for k in range(c):
+        ref[k] = particles[0, camera_offsets[k] + 2]
+        sin_ref[k], cos_ref[k] = math.sin(ref[k]), math.cos(ref[k])
     for i in range(n):
         rx, ry = particles[i, 0], particles[i, 1]
         total = 0.0
-        for k in range(camera_offsets.shape[0]):
+        for k in range(c):
             o = camera_offsets[k]
             dx = rx - particles[i, o]
             dy = ry - particles[i, o + 1]
-            cp, sp = math.cos(particles[i, o + 2]), math.sin(particles[i, o + 2])
+            sp, cp = _sincos_near(particles[i, o + 2], ref[k], sin_ref[k], cos_ref[k])
             x_cam = sp * dx - cp * dy
             z_cam = cp * dx + sp * dy
             y_cam = heights[k]
-            safe = 1e-9 if abs(z_cam) < 1e-9 else z_cam
-            u = (f[k] * x_cam + skew[k] * y_cam) / safe + cx[k]
-            v = f[k] * y_cam / safe + cy[k]
+            inv = 1.0 / (1e-9 if abs(z_cam) < 1e-9 else z_cam)
+            u = (f[k] * x_cam + skew[k] * y_cam) * inv + cx[k]
+            v = f[k] * y_cam * inv + cy[k]
             if z_cam <= MIN_DEPTH:
                 r0, r1 = width[k], height[k]
             else:
@@ -116,19 +170,24 @@ def weighted_moments(particles: FloatArray, weights: FloatArray, angle_mask: NDA
     camera, ...); pass ``D`` everywhere for the full covariance. Other entries are 0."""
     n, d = particles.shape
     mean = np.zeros(d)
+    # Circular means as ref + atan2(sum w sin(a - ref), sum w cos(a - ref)), which equals
+    # atan2(sum w sin a, sum w cos a) (rotation invariance) but needs no libm call for
+    # angles near ref, the first particle's.
+    ref = particles[0].copy()
     sin_sum = np.zeros(d)
     cos_sum = np.zeros(d)
     for i in range(n):
         w = weights[i]
         for j in range(d):
             if angle_mask[j]:
-                sin_sum[j] += w * math.sin(particles[i, j])
-                cos_sum[j] += w * math.cos(particles[i, j])
+                s, c = _sincos_offset(particles[i, j] - ref[j])
+                sin_sum[j] += w * s
+                cos_sum[j] += w * c
             else:
                 mean[j] += w * particles[i, j]
     for j in range(d):
         if angle_mask[j]:
-            mean[j] = math.atan2(sin_sum[j], cos_sum[j])
+            mean[j] = _wrap(ref[j] + math.atan2(sin_sum[j], cos_sum[j]))
     cov = np.zeros((d, d))
     dev = np.empty(d)
     for i in range(n):

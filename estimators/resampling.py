@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -45,10 +46,24 @@ def _cumulative(w: NDArray[np.float64]) -> NDArray[np.float64]:
     return c
 
 
+@numba.njit(cache=True)
+def _merge(cumulative: NDArray[np.float64], positions: NDArray[np.float64]) -> IntArray:
+    # np.searchsorted(cumulative, positions, side="right") clipped to the last particle, as
+    # one linear merge: the positions are sorted, so a binary search per draw is wasted work.
+    n = cumulative.shape[0]
+    out = np.empty(positions.shape[0], dtype=np.int64)
+    j = 0
+    for i in range(positions.shape[0]):
+        pos = positions[i]
+        while j < n - 1 and cumulative[j] <= pos:
+            j += 1
+        out[i] = j
+    return out
+
+
 def _from_positions(w: NDArray[np.float64], positions: NDArray[np.float64]) -> IntArray:
     """Indices of the particles whose cumulative-weight interval holds each sorted position."""
-    idx = np.searchsorted(_cumulative(w), positions, side="right")
-    return np.minimum(idx, w.size - 1).astype(np.int64)
+    return _merge(_cumulative(w), positions)
 
 
 def systematic(weights: ArrayLike, m: int, rng: np.random.Generator) -> IntArray:

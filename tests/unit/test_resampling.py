@@ -82,3 +82,18 @@ def test_effective_sample_size():
     assert effective_sample_size(np.ones(10)) == pytest.approx(10.0)
     assert effective_sample_size(np.array([1.0, 0.0, 0.0])) == pytest.approx(1.0)
     assert effective_sample_size(np.array([0.5, 0.25, 0.25])) == pytest.approx(1 / 0.375)
+
+
+@settings(max_examples=50, deadline=None)
+@given(weights_strategy, st.integers(1, 300), st.integers(0, 2**31))
+def test_merge_equals_searchsorted(w, m, seed):
+    """The compiled merge finds the same intervals as numpy's binary search."""
+    from estimators.resampling import _cumulative, _merge
+
+    p = np.asarray(w, dtype=float)
+    cum = _cumulative(p / p.sum())
+    positions = np.sort(np.random.default_rng(seed).random(m))
+    positions[: m // 3] = cum[np.random.default_rng(seed).integers(0, cum.size, m // 3)]
+    positions.sort()
+    expected = np.minimum(np.searchsorted(cum, positions, side="right"), cum.size - 1)
+    np.testing.assert_array_equal(_merge(cum, positions), expected)

@@ -354,3 +354,19 @@ def test_beacons_are_drawn_from_the_range_initializer():
     np.testing.assert_allclose(drawn.std(0), std, rtol=0.05)
     off = apply_overrides(SIRConfig(), {"use_range_initializer": "false"})
     assert off.use_range_initializer is False
+
+
+def test_compiled_angle_helpers_equal_libm_and_models():
+    """The kernels' polynomial sin/cos and branchy wrap agree with libm and models.wrap_angle."""
+    from estimators import _sir_kernels as kernels
+
+    for d in np.linspace(-4.0, 4.0, 4001):
+        s, c = kernels._sincos_offset(float(d))
+        assert abs(s - math.sin(d)) < 1e-14 and abs(c - math.cos(d)) < 1e-14, d
+        ref = 0.3
+        s, c = kernels._sincos_near(float(d), ref, math.sin(ref), math.cos(ref))
+        assert abs(s - math.sin(d)) < 1e-14 and abs(c - math.cos(d)) < 1e-14, d
+    angles = np.concatenate([np.linspace(-25.0, 25.0, 5001), [math.pi, -math.pi, 3 * math.pi]])
+    wrapped = np.array([kernels._wrap(float(a)) for a in angles])
+    np.testing.assert_allclose(wrapped, models.wrap_angle(angles), rtol=0, atol=1e-14)
+    assert np.all((wrapped >= -math.pi) & (wrapped < math.pi))
