@@ -8,6 +8,8 @@ paper's sampling (random walk on the cameras every update, resampling every upda
 systematic resampling and a fixed count, so both do the same work.
 Both run in this process on the same synthetic frame: n cameras on a circle of radius 4 m
 looking at the robot, every camera detecting it. Peak memory is measured in a child process.
+The last column is the floor the paper's sampling sets: the time to draw its ``N (3 + 3n)``
+standard normals in a compiled loop that does nothing else.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import subprocess
 import sys
 import time
 
+import numba
 import numpy as np
 from filterpy.monte_carlo import systematic_resample
 
@@ -76,6 +79,27 @@ def naive_cycle(particles: np.ndarray, rec: Recording, walk: np.ndarray,
     for j in layout.angle_indices:
         est[j] = math.atan2(np.sin(p[:, j]).mean(), np.cos(p[:, j]).mean())
     return p, est
+
+
+@numba.njit(cache=True)
+def _draw_normals(rng: np.random.Generator, count: int) -> float:
+    total = 0.0
+    for _ in range(count):
+        total += rng.standard_normal()
+    return total
+
+
+def normals_floor_ms(n: int, dim: int, repeats: int = REPEATS) -> float:
+    """Median time (ms) to draw the ``n * dim`` standard normals one paper-sampling cycle needs
+    (3 for the motion, 3 per camera for the walk), in a compiled loop, doing nothing else."""
+    rng = np.random.default_rng(4)
+    _draw_normals(rng, 10)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        _draw_normals(rng, n * dim)
+        times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times))
 
 
 def _paper_cycle_config(n: int) -> SIRConfig:
@@ -146,8 +170,9 @@ def main() -> None:
           f"{REPEATS} cycles (ms), peer and sir alternated. peer: numpy + "
           "filterpy.monte_carlo.systematic_resample.")
     print()
-    print("| particles | cameras | peer ms | sir ms | speed-up | sir particles/s |")
-    print("|---|---|---|---|---|---|")
+    print("| particles | cameras | peer ms | sir ms | speed-up | sir particles/s "
+          "| normal draws alone ms |")
+    print("|---|---|---|---|---|---|---|")
     for n_cameras in CAMERAS:
         rec = bench_recording(n_cameras)
         walk = walk_std(rec.layout, _paper_cycle_config(1000).settings())
@@ -157,8 +182,9 @@ def main() -> None:
             peer_ms, sir_ms = _time_pair(
                 lambda p=particles, r=rng, rc=rec, wk=walk: naive_cycle(p, rc, wk, r),
                 _cycle_timer(rec, n, _paper_cycle_config(n)))
+            floor = normals_floor_ms(n, rec.layout.dim)
             print(f"| {n:,} | {n_cameras} | {peer_ms:.1f} | {sir_ms:.1f} | "
-                  f"{peer_ms / sir_ms:.1f}x | {n / sir_ms * 1e3:,.0f} |", flush=True)
+                  f"{peer_ms / sir_ms:.1f}x | {n / sir_ms * 1e3:,.0f} | {floor:.1f} |", flush=True)
     extra, array_mb, before = peak_rss_mb(200_000, 3)
     print()
     print(f"Peak RSS during 3 sir cycles at 200,000 particles x 3 cameras: {extra:.0f} MB above "
