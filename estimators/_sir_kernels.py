@@ -164,41 +164,68 @@ def cameras_log_likelihood(particles: FloatArray, camera_offsets: NDArray[np.int
 def weighted_moments(particles: FloatArray, weights: FloatArray, angle_mask: NDArray[np.bool_],
                      block_end: NDArray[np.int64]) -> tuple[FloatArray, FloatArray]:
     """Eq. 17 and the spread: weighted mean ``(D,)`` (circular at angle columns) and the
-    weighted covariance ``(D, D)`` of the deviations (wrapped at angle columns), in two passes.
+    weighted covariance ``(D, D)`` of the deviations (wrapped at angle columns).
     weights ``(N,)`` normalized. Only entries (a, b) with ``a <= b < block_end[a]`` (and their
     mirror) are accumulated: block_end ``(D,)`` is the end column of a's block (robot, each
-    camera, ...); pass ``D`` everywhere for the full covariance. Other entries are 0."""
+    camera, ...); pass ``D`` everywhere for the full covariance. Other entries are 0.
+
+    One pass over the particles, about a reference state r (the first particle): with
+    e = x - r (wrapped at angles), mu = sum w e, M = sum w e e^T and delta the mean's offset
+    from r (mu for linear columns; atan2(sum w sin e, sum w cos e) at angles, the circular
+    mean), the covariance about the mean is ``M - delta mu^T - mu delta^T + delta delta^T``.
+    That holds when no deviation wraps differently about the mean than about r, which
+    |e| + |delta| < pi guarantees; a wider cloud takes a second pass about the mean.
+    """
     n, d = particles.shape
-    mean = np.zeros(d)
-    # Circular means as ref + atan2(sum w sin(a - ref), sum w cos(a - ref)), which equals
-    # atan2(sum w sin a, sum w cos a) (rotation invariance) but needs no libm call for
-    # angles near ref, the first particle's.
     ref = particles[0].copy()
+    mu = np.zeros(d)
     sin_sum = np.zeros(d)
     cos_sum = np.zeros(d)
+    second = np.zeros((d, d))
+    e = np.empty(d)
+    widest = 0.0
     for i in range(n):
         w = weights[i]
         for j in range(d):
+            v = particles[i, j] - ref[j]
             if angle_mask[j]:
-                s, c = _sincos_offset(particles[i, j] - ref[j])
+                v = _wrap(v)
+                widest = max(widest, abs(v))
+                s, c = _sincos_offset(v)
                 sin_sum[j] += w * s
                 cos_sum[j] += w * c
-            else:
-                mean[j] += w * particles[i, j]
+            e[j] = v
+            mu[j] += w * v
+        for a in range(d):
+            wa = w * e[a]
+            for b in range(a, block_end[a]):
+                second[a, b] += wa * e[b]
+    delta = mu.copy()
+    offset = 0.0
     for j in range(d):
         if angle_mask[j]:
-            mean[j] = _wrap(ref[j] + math.atan2(sin_sum[j], cos_sum[j]))
+            delta[j] = math.atan2(sin_sum[j], cos_sum[j])
+            offset = max(offset, abs(delta[j]))
+    mean = ref + delta
+    for j in range(d):
+        if angle_mask[j]:
+            mean[j] = _wrap(mean[j])
     cov = np.zeros((d, d))
-    dev = np.empty(d)
-    for i in range(n):
-        w = weights[i]
-        for j in range(d):
-            e = particles[i, j] - mean[j]
-            dev[j] = _wrap(e) if angle_mask[j] else e
+    if widest + offset < math.pi:
         for a in range(d):
-            wa = w * dev[a]
             for b in range(a, block_end[a]):
-                cov[a, b] += wa * dev[b]
+                cov[a, b] = (second[a, b] - delta[a] * mu[b] - mu[a] * delta[b]
+                             + delta[a] * delta[b])
+    else:
+        for i in range(n):
+            w = weights[i]
+            for j in range(d):
+                v = particles[i, j] - mean[j]
+                e[j] = _wrap(v) if angle_mask[j] else v
+            for a in range(d):
+                wa = w * e[a]
+                for b in range(a, block_end[a]):
+                    cov[a, b] += wa * e[b]
     for a in range(d):
         for b in range(a):
             cov[a, b] = cov[b, a]

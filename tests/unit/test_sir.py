@@ -370,3 +370,27 @@ def test_compiled_angle_helpers_equal_libm_and_models():
     wrapped = np.array([kernels._wrap(float(a)) for a in angles])
     np.testing.assert_allclose(wrapped, models.wrap_angle(angles), rtol=0, atol=1e-14)
     assert np.all((wrapped >= -math.pi) & (wrapped < math.pi))
+
+
+def test_compiled_moments_of_a_wide_cloud_equal_numpy_estimate():
+    """Angles straddling +-pi (one pass) or spread over the whole circle (second pass about
+    the mean) give numpy's moments."""
+    from estimators import _sir_kernels as kernels
+    from estimators.sir import angle_mask
+
+    rec = tiny()
+    layout = rec.layout
+    rng = np.random.default_rng(12)
+    for wide in (False, True):
+        p = sample_prior(rec, 4000, rng)
+        p[:, 5] = models.wrap_angle(3.0 + rng.normal(0.0, 0.4, 4000))  # straddles +-pi
+        if wide:
+            p[:, 2] = rng.uniform(-math.pi, math.pi, 4000)
+        w = rng.random(4000)
+        w /= w.sum()
+        mean, cov = kernels.weighted_moments(p, w, angle_mask(layout),
+                                             np.full(layout.dim, layout.dim, dtype=np.int64))
+        ref_mean = weighted_mean(p, w, layout.angle_indices)
+        ref_cov = weighted_covariance(deviations(p, ref_mean, layout.angle_indices), w)
+        np.testing.assert_allclose(mean, ref_mean, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(cov, ref_cov, rtol=0, atol=1e-12)
