@@ -228,6 +228,9 @@ _SECTIONS: dict[str, type] = {
     "room": RoomConfig, "robot": RobotConfig, "odometry": OdometryConfig,
     "cameras": CamerasConfig, "prior": PriorConfig, "beacons": BeaconsConfig,
 }
+#: Tables kept as they are for the modules that read them (``Scenario.section``): the laser
+#: (datasets/laser.py), the occupancy map (datasets/world.py), the renderer and the detector.
+OTHER_SECTIONS = ("laser", "map", "render", "detection")
 
 
 def build_section(cls: type, table: Any, where: str,
@@ -274,10 +277,13 @@ def scenario_from_dict(data: dict[str, Any], default_name: str = "") -> Scenario
             continue
         if key in _SECTIONS:
             kw[key] = _build(_SECTIONS[key], value, key)
-        elif isinstance(value, dict):
+        elif key in OTHER_SECTIONS:
+            if not isinstance(value, dict):
+                raise ScenarioError(f"[{key}] must be a table")
             extra.append((key, value))
         else:
-            raise ScenarioError(f"unknown top-level key {key!r}")
+            raise ScenarioError(f"unknown top-level key {key!r}; sections are "
+                                f"{', '.join([*_SECTIONS, *OTHER_SECTIONS])}")
     return Scenario(**kw, extra=tuple(extra))
 
 

@@ -93,6 +93,10 @@ def test_user_toml_path_and_bad_files(tmp_path):
     typo.write_text("[robot]\nsped = 1.0\n")
     with pytest.raises(ScenarioError, match="unknown key"):
         load_scenario(str(typo))
+    section_typo = tmp_path / "section.toml"
+    section_typo.write_text("[lazer]\nn_beams = 90\n")
+    with pytest.raises(ScenarioError, match="unknown top-level key 'lazer'"):
+        load_scenario(str(section_typo))
     neg = tmp_path / "neg.toml"
     neg.write_text("[robot]\nspeed = -1.0\n")
     with pytest.raises(ScenarioError, match="positive"):
