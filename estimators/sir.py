@@ -87,8 +87,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "robot_roughening": 0.0,
     },
     # Ours, from the 10-seed runs documented in the README: gentle tempering (every stage
-    # keeps 80 % of the particles effective, up to 40 stages) is what brings the camera error
-    # to the bound; at 50 % the cloud collapsed onto wrong camera poses in the first updates.
+    # keeps 90 % of the particles effective, up to 60 stages) is what brings the camera error
+    # to the bound; at 50 % the cloud collapsed onto wrong camera poses in the first updates,
+    # at 80 % the gauge-aligned camera error stayed 1.4-2.1x the bound.
     "default": {
         "particles_min": 10_000,
         "particles_max": 50_000,
@@ -101,8 +102,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "walk_offset": 0.002,
         "shrinkage_discount": 0.98,
         "shrinkage_scope": "joint",
-        "tempering_ess": 0.8,
-        "max_tempering_stages": 40,
+        "tempering_ess": 0.9,
+        "max_tempering_stages": 60,
         "robot_roughening": 0.0,
     },
 }
