@@ -309,15 +309,11 @@ def test_compiled_prediction_equals_sample_motion(walk):
     np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12)
 
 
-def test_compiled_moments_equal_numpy_estimate():
+def _assert_moments_equal_numpy(p, w, layout):
+    """The compiled moments (full and block-diagonal) against the numpy estimate, to 1e-12."""
     from estimators import _sir_kernels as kernels
     from estimators.sir import angle_mask, block_ends
 
-    rec = tiny()
-    layout = rec.layout
-    p = sample_prior(rec, 5000, np.random.default_rng(9))
-    w = np.random.default_rng(10).random(5000)
-    w /= w.sum()
     mean, cov = kernels.weighted_moments(p, w, angle_mask(layout),
                                          np.full(layout.dim, layout.dim, dtype=np.int64))
     ref_mean = weighted_mean(p, w, layout.angle_indices)
@@ -329,6 +325,21 @@ def test_compiled_moments_equal_numpy_estimate():
         sl = layout.camera(k)
         np.testing.assert_allclose(blocks[sl, sl], ref_cov[sl, sl], rtol=0, atol=1e-12)
     assert blocks[0, 5] == 0.0
+
+
+@pytest.mark.parametrize("cloud", ["prior", "straddling", "wide"])
+def test_compiled_moments_equal_numpy_estimate(cloud):
+    """Prior draws; a camera yaw straddling +-pi (still one pass); a robot heading over the
+    whole circle (the kernel's second pass about the mean)."""
+    rec = tiny()
+    rng = np.random.default_rng(9)
+    p = sample_prior(rec, 5000, rng)
+    if cloud != "prior":
+        p[:, 5] = models.wrap_angle(3.0 + rng.normal(0.0, 0.4, 5000))
+    if cloud == "wide":
+        p[:, 2] = rng.uniform(-math.pi, math.pi, 5000)
+    w = rng.random(5000)
+    _assert_moments_equal_numpy(p, w / w.sum(), rec.layout)
 
 
 def test_numba_and_numpy_filters_agree():
@@ -370,27 +381,3 @@ def test_compiled_angle_helpers_equal_libm_and_models():
     wrapped = np.array([kernels._wrap(float(a)) for a in angles])
     np.testing.assert_allclose(wrapped, models.wrap_angle(angles), rtol=0, atol=1e-14)
     assert np.all((wrapped >= -math.pi) & (wrapped < math.pi))
-
-
-def test_compiled_moments_of_a_wide_cloud_equal_numpy_estimate():
-    """Angles straddling +-pi (one pass) or spread over the whole circle (second pass about
-    the mean) give numpy's moments."""
-    from estimators import _sir_kernels as kernels
-    from estimators.sir import angle_mask
-
-    rec = tiny()
-    layout = rec.layout
-    rng = np.random.default_rng(12)
-    for wide in (False, True):
-        p = sample_prior(rec, 4000, rng)
-        p[:, 5] = models.wrap_angle(3.0 + rng.normal(0.0, 0.4, 4000))  # straddles +-pi
-        if wide:
-            p[:, 2] = rng.uniform(-math.pi, math.pi, 4000)
-        w = rng.random(4000)
-        w /= w.sum()
-        mean, cov = kernels.weighted_moments(p, w, angle_mask(layout),
-                                             np.full(layout.dim, layout.dim, dtype=np.int64))
-        ref_mean = weighted_mean(p, w, layout.angle_indices)
-        ref_cov = weighted_covariance(deviations(p, ref_mean, layout.angle_indices), w)
-        np.testing.assert_allclose(mean, ref_mean, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(cov, ref_cov, rtol=0, atol=1e-12)
