@@ -93,8 +93,7 @@ class DetectorConfig:
     @classmethod
     def from_mapping(cls, table: dict[str, Any]) -> DetectorConfig:
         """Settings from a TOML table; unknown keys raise :class:`DetectionError`."""
-        config: DetectorConfig = build_section(cls, table, "detection", DetectionError)
-        return config
+        return build_section(cls, table, "detection", DetectionError)
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> DetectorConfig:

@@ -80,8 +80,7 @@ class LaserConfig:
     @classmethod
     def from_section(cls, table: dict[str, Any]) -> LaserConfig:
         """Build from a scenario's ``[laser]`` table; unknown keys raise LaserConfigError."""
-        config: LaserConfig = build_section(cls, table, "laser", LaserConfigError)
-        return config
+        return build_section(cls, table, "laser", LaserConfigError)
 
     @property
     def angles(self) -> NDArray[np.float64]:

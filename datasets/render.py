@@ -59,6 +59,11 @@ def _color(name: str, value: Any) -> Color:
     return (c[0], c[1], c[2])
 
 
+def _color_list(value: Any) -> tuple[tuple[Any, ...], ...]:
+    """A TOML array of colour triples as a tuple of tuples (the frozen config's form)."""
+    return tuple(tuple(c) for c in value)
+
+
 @dataclass(frozen=True)
 class RenderConfig:
     """How the scene looks. Colours are BGR 0..255; lengths m; times s; noise in grey levels.
@@ -122,12 +127,8 @@ class RenderConfig:
     @classmethod
     def from_mapping(cls, table: dict[str, Any]) -> RenderConfig:
         """Settings from a TOML table; unknown keys raise :class:`RenderError`."""
-        kw = dict(table) if isinstance(table, dict) else table
-        for name in ("floor_colors", "wall_colors"):
-            if isinstance(kw, dict) and name in kw:
-                kw[name] = tuple(tuple(c) for c in kw[name])
-        config: RenderConfig = build_section(cls, kw, "render", RenderError)
-        return config
+        return build_section(cls, table, "render", RenderError,
+                             {"floor_colors": _color_list, "wall_colors": _color_list})
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> RenderConfig:

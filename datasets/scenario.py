@@ -9,11 +9,18 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, TypeVar
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+
+#: A frozen config dataclass built from a TOML table.
+_Config = TypeVar("_Config", bound="DataclassInstance")
 
 
 class ScenarioError(ValueError):
@@ -233,38 +240,52 @@ _SECTIONS: dict[str, type] = {
 OTHER_SECTIONS = ("laser", "map", "render", "detection")
 
 
-def build_section(cls: type, table: Any, where: str,
-                  error: type[Exception] = ScenarioError) -> Any:
+def build_section(cls: type[_Config], table: Any, where: str,
+                  error: type[Exception] = ScenarioError,
+                  convert: Mapping[str, Callable[[Any], Any]] | None = None) -> _Config:
     """The frozen config ``cls(**table)`` of the TOML table ``[where]``.
 
-    A table that is not a mapping, an unknown key or a missing/ill-typed argument raises
-    ``error`` with a one-line message naming the section; the config's ``__post_init__``
-    validates the values.
+    convert maps a key to the function that turns its TOML value into the field's type (nested
+    tables, arrays of pairs). A table that is not a mapping, an unknown key, a value its
+    converter rejects or a missing/ill-typed argument raises ``error`` with a one-line message
+    naming the section; the config's ``__post_init__`` validates the values.
     """
     if not isinstance(table, dict):
         raise error(f"[{where}] must be a table")
     unknown = set(table) - {f.name for f in fields(cls)}
     if unknown:
         raise error(f"unknown key(s) in [{where}]: {', '.join(sorted(unknown))}")
+    kw = dict(table)
+    for key, to_field in (convert or {}).items():
+        if key in kw:
+            try:
+                kw[key] = to_field(kw[key])
+            except error:
+                raise  # a nested table's own message already names it
+            except (TypeError, ValueError, IndexError) as exc:
+                raise error(f"[{where}] {key}: {exc}") from None
     try:
-        return cls(**table)
+        return cls(**kw)
     except TypeError as exc:
         raise error(f"[{where}]: {exc}") from None
 
 
-def _build(cls: type, table: Any, where: str) -> Any:
-    if not isinstance(table, dict):
-        raise ScenarioError(f"[{where}] must be a table")
-    kw = dict(table)
-    if cls is RoomConfig and "furniture" in kw:
-        kw["furniture"] = tuple(_build(Box, b, "room.furniture") for b in kw["furniture"])
-    if cls is CamerasConfig and "mounts" in kw:
-        kw["mounts"] = tuple(_build(CameraMount, m, "cameras.mounts") for m in kw["mounts"])
-    if cls is BeaconsConfig and "positions" in kw:
-        kw["positions"] = tuple((float(p[0]), float(p[1])) for p in kw["positions"])
-    if cls is RobotConfig and "waypoints" in kw:
-        kw["waypoints"] = tuple((float(p[0]), float(p[1])) for p in kw["waypoints"])
-    return build_section(cls, kw, where)
+def _pairs(value: Any) -> tuple[tuple[float, float], ...]:
+    return tuple((float(p[0]), float(p[1])) for p in value)
+
+
+#: How the nested values of each scenario section are read.
+_CONVERT: dict[type, dict[str, Callable[[Any], Any]]] = {
+    RoomConfig: {"furniture": lambda v: tuple(_build(Box, b, "room.furniture") for b in v)},
+    CamerasConfig: {"mounts": lambda v: tuple(_build(CameraMount, m, "cameras.mounts")
+                                               for m in v)},
+    BeaconsConfig: {"positions": _pairs},
+    RobotConfig: {"waypoints": _pairs},
+}
+
+
+def _build(cls: type[_Config], table: Any, where: str) -> _Config:
+    return build_section(cls, table, where, convert=_CONVERT.get(cls))
 
 
 def scenario_from_dict(data: dict[str, Any], default_name: str = "") -> Scenario:

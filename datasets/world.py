@@ -187,12 +187,8 @@ class MapConfig:
     @classmethod
     def from_section(cls, table: dict[str, Any]) -> MapConfig:
         """Build from a scenario's ``[map]`` table; unknown keys raise MapError."""
-        kw = dict(table) if isinstance(table, dict) else table
-        if isinstance(kw, dict) and "doorways" in kw:
-            kw["doorways"] = tuple(build_section(Doorway, d, "map.doorways", MapError)
-                                   for d in kw["doorways"])
-        config: MapConfig = build_section(cls, kw, "map", MapError)
-        return config
+        return build_section(cls, table, "map", MapError, {"doorways": lambda v: tuple(
+            build_section(Doorway, d, "map.doorways", MapError) for d in v)})
 
 
 def _inside(lo: float, hi: float, centers: NDArray[Any]) -> NDArray[np.bool_]:
