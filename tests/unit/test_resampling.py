@@ -92,8 +92,9 @@ def test_merge_equals_searchsorted(w, m, seed):
 
     p = np.asarray(w, dtype=float)
     cum = _cumulative(p / p.sum())
-    positions = np.sort(np.random.default_rng(seed).random(m))
-    positions[: m // 3] = cum[np.random.default_rng(seed).integers(0, cum.size, m // 3)]
+    rng = np.random.default_rng(seed)
+    positions = rng.random(m)
+    positions[: m // 3] = cum[rng.integers(0, cum.size, m // 3)]  # exact interval ends too
     positions.sort()
     expected = np.minimum(np.searchsorted(cum, positions, side="right"), cum.size - 1)
     np.testing.assert_array_equal(_merge(cum, positions), expected)
