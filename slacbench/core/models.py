@@ -707,3 +707,539 @@ class StateLayout:
     def angle_indices(self) -> tuple[int, ...]:
         """Indices of the state entries that are angles (need wrapping and circular means)."""
         return (2, *(3 + 3 * k + 2 for k in range(self.n_cameras)))
+
+
+# ----------------------------------------------------------------------------------------------
+# 6-DOF cameras with lens distortion
+# ----------------------------------------------------------------------------------------------
+#
+# A camera is an SE(3) pose in the world, the 6-vector ``[x, y, z, roll, pitch, yaw]`` (m, rad):
+# its centre (z above the floor) and the world-from-body rotation
+# ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (URDF's rpy, GTSAM's ``Rot3.Ypr(yaw, pitch, roll)``) of a
+# camera body frame with x forward along the optical axis, y left and z up (REP-103). Positive
+# pitch looks down, roll turns the image about the optical axis. The optical frame is the
+# planar model's (X right, Y down, Z forward), ``optical = OPTICAL_FROM_BODY @ body``, so a camera
+# with zero roll and pitch at ``z = h + point_height`` is the planar camera ``[x, y, yaw]`` at
+# height h above the detected point, pixel for pixel.
+#
+# The tangent of a camera pose is GTSAM's ``Pose3`` one: ``xi = [w, v]`` (rad, m), rotation first,
+# a right perturbation in the body frame, ``T (+) xi = T Exp(xi)`` (``Pose3.retract``). To first
+# order the rotation becomes ``R Exp(w)`` and the centre ``c + R v``. Jacobians with respect to a
+# camera are with respect to this tangent; :func:`camera6_params_to_tangent` chains them to the
+# Euler-angle vector, :func:`camera6_tangent_to_params` carries covariances back.
+#
+# Lenses follow OpenCV: undistorted normalized coordinates ``(x, y) = (X / Z, Y / Z)`` become
+# ``x' = x (1 + k1 r^2 + k2 r^4 + k3 r^6) + 2 p1 x y + p2 (r^2 + 2 x^2)`` and
+# ``y' = y (1 + k1 r^2 + k2 r^4 + k3 r^6) + p1 (r^2 + 2 y^2) + 2 p2 x y``, then
+# ``u = fx x' + skew y' + cx``, ``v = fy y' + cy`` (px).
+
+#: Rotation from a camera's body frame (x forward, y left, z up) to its optical frame
+#: (X right, Y down, Z forward).
+OPTICAL_FROM_BODY = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+OPTICAL_FROM_BODY.setflags(write=False)
+
+
+def _check_lens_number(name: str, value: object) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise InputError(f"lens intrinsics: {name} must be a number, got {value!r}")
+    if not np.isfinite(value):
+        raise InputError(f"lens intrinsics: {name} must be finite, got {value!r}")
+
+
+@dataclass(frozen=True)
+class LensIntrinsics:
+    """Intrinsics of a real lens, as an intrinsic (chessboard) calibration gives them.
+
+    Pinhole ``K = [[fx, skew, cx], [0, fy, cy], [0, 0, 1]]`` (px), the image size (px) and
+    OpenCV's distortion coefficients ``k1, k2, p1, p2, k3`` (dimensionless; all zero: none).
+    The radial polynomial must not fold back inside the image: a distortion whose radius stops
+    growing before the image's farthest corner maps two directions to one pixel, which no lens
+    does (the tangential terms are not part of that check).
+    """
+
+    fx: float = 400.0
+    fy: float = 400.0
+    cx: float = 320.0
+    cy: float = 240.0
+    skew: float = 0.0
+    width: int = 640
+    height: int = 480
+    k1: float = 0.0
+    k2: float = 0.0
+    p1: float = 0.0
+    p2: float = 0.0
+    k3: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3"):
+            _check_lens_number(name, getattr(self, name))
+        for name in ("fx", "fy"):
+            if getattr(self, name) <= 0:
+                raise InputError(f"lens intrinsics: {name} must be positive (px), "
+                                 f"got {getattr(self, name)!r}")
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value <= 0:
+                raise InputError(f"lens intrinsics: {name} must be a positive integer (px), got {value!r}")
+        fold = self.fold_radius()
+        if np.isfinite(fold):
+            s = fold**2
+            reach = fold * (1.0 + self.k1 * s + self.k2 * s**2 + self.k3 * s**3)
+            corner = float(np.max(np.hypot(*self.pixel_to_distorted(
+                np.array([[0.0, 0.0], [self.width, 0.0], [0.0, self.height],
+                          [self.width, self.height]])).T)))
+            if reach <= corner:
+                raise InputError(
+                    f"lens intrinsics: distortion (k1, k2, k3) = ({self.k1:g}, {self.k2:g}, {self.k3:g}) "
+                    f"folds back at normalized radius {reach:.4g}, inside the image (its farthest "
+                    f"corner lies at {corner:.4g})")
+
+    @classmethod
+    def from_pinhole(cls, intrinsics: CameraIntrinsics, k1: float = 0.0, k2: float = 0.0,
+                     p1: float = 0.0, p2: float = 0.0, k3: float = 0.0) -> LensIntrinsics:
+        """The planar model's intrinsics (``fx = fy = f``) with the given distortion."""
+        return cls(fx=intrinsics.f, fy=intrinsics.f, cx=intrinsics.cx, cy=intrinsics.cy,
+                   skew=intrinsics.skew, width=intrinsics.width, height=intrinsics.height,
+                   k1=k1, k2=k2, p1=p1, p2=p2, k3=k3)
+
+    def matrix(self) -> FloatArray:
+        """The 3x3 pinhole matrix K (px)."""
+        return np.array([[self.fx, self.skew, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def distortion(self) -> FloatArray:
+        """OpenCV's distortion vector ``(5,)``: ``k1, k2, p1, p2, k3``."""
+        return np.array([self.k1, self.k2, self.p1, self.p2, self.k3])
+
+    def fold_radius(self) -> float:
+        """Undistorted normalized radius where the radial distortion stops growing (inf: never).
+
+        The first positive root of ``d/dr [r (1 + k1 r^2 + k2 r^4 + k3 r^6)] = 0``; directions
+        beyond it are not imaged (their distorted pixel would be a ghost of a nearer direction).
+        """
+        roots = np.roots([7.0 * self.k3, 5.0 * self.k2, 3.0 * self.k1, 1.0])
+        real = roots[(np.abs(roots.imag) <= 1e-9 * np.maximum(1.0, np.abs(roots.real)))
+                     & (roots.real > 0)].real
+        return float(np.sqrt(real.min())) if real.size else float("inf")
+
+    def pixel_to_distorted(self, pixels: ArrayLike) -> FloatArray:
+        """Pixels ``(..., 2)`` px -> distorted normalized coordinates ``(..., 2)`` (K inverted)."""
+        px = np.asarray(pixels, dtype=float)
+        y = (px[..., 1] - self.cy) / self.fy
+        x = (px[..., 0] - self.cx - self.skew * y) / self.fx
+        return np.stack([x, y], axis=-1)
+
+
+#: One lens for every camera, or one per camera.
+Lenses = LensIntrinsics | tuple[LensIntrinsics, ...]
+
+
+@dataclass(frozen=True)
+class _LensArrays:
+    """Lens parameters as arrays that broadcast against a camera axis (``(C,)``) or scalars."""
+
+    fx: FloatArray
+    fy: FloatArray
+    cx: FloatArray
+    cy: FloatArray
+    skew: FloatArray
+    k1: FloatArray
+    k2: FloatArray
+    p1: FloatArray
+    p2: FloatArray
+    k3: FloatArray
+    width: FloatArray
+    height: FloatArray
+    fold: FloatArray
+
+
+def _lens_arrays(intrinsics: Lenses, n_cameras: int | None) -> _LensArrays:
+    """One lens for every camera (scalars), or one per camera along the camera axis ``(C,)``."""
+    lenses = (intrinsics,) if isinstance(intrinsics, LensIntrinsics) else tuple(intrinsics)
+    if not all(isinstance(lens, LensIntrinsics) for lens in lenses):
+        raise InputError("6-DOF cameras need LensIntrinsics")
+    if not isinstance(intrinsics, LensIntrinsics) and len(lenses) != n_cameras:
+        raise InputError(f"got {len(lenses)} lens intrinsics for {n_cameras} cameras")
+    names = ("fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3", "width", "height")
+    values = {name: np.array([float(getattr(lens, name)) for lens in lenses]) for name in names}
+    values["fold"] = np.array([lens.fold_radius() for lens in lenses])
+    if isinstance(intrinsics, LensIntrinsics):
+        values = {name: v[0] for name, v in values.items()}
+    return _LensArrays(**values)
+
+
+def _distort(x: FloatArray, y: FloatArray, lens: _LensArrays) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """OpenCV's distortion of undistorted normalized ``x, y`` (any shape): distorted ``x', y'``
+    and the Jacobian ``d(x', y') / d(x, y)`` ``(..., 2, 2)``."""
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (lens.k1 + r2 * (lens.k2 + r2 * lens.k3))
+    d_radial = lens.k1 + r2 * (2.0 * lens.k2 + 3.0 * r2 * lens.k3)  # d radial / d(r^2)
+    xd = x * radial + 2.0 * lens.p1 * x * y + lens.p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + lens.p1 * (r2 + 2.0 * y * y) + 2.0 * lens.p2 * x * y
+    jac = np.empty(np.broadcast(xd, yd).shape + (2, 2))
+    jac[..., 0, 0] = radial + 2.0 * x * x * d_radial + 2.0 * lens.p1 * y + 6.0 * lens.p2 * x
+    jac[..., 0, 1] = 2.0 * x * y * d_radial + 2.0 * lens.p1 * x + 2.0 * lens.p2 * y
+    jac[..., 1, 0] = 2.0 * x * y * d_radial + 2.0 * lens.p1 * x + 2.0 * lens.p2 * y
+    jac[..., 1, 1] = radial + 2.0 * y * y * d_radial + 6.0 * lens.p1 * y + 2.0 * lens.p2 * x
+    return xd, yd, jac
+
+
+#: Newton iterations of the undistortion; it converges quadratically, so a few suffice.
+_UNDISTORT_ITERATIONS = 20
+
+
+def _undistort(xd: FloatArray, yd: FloatArray, lens: _LensArrays) -> tuple[FloatArray, FloatArray]:
+    """Invert :func:`_distort` by Newton's method: undistorted ``x, y``, NaN where no direction
+    inside the fold radius has that distorted image."""
+    x, y = np.array(xd, dtype=float), np.array(yd, dtype=float)
+    # Iterates stay inside the fold circle, where the map is one-to-one.
+    limit = 0.999 * lens.fold
+    # Pixels far outside any image (a point behind the camera) may overflow; they end as NaN.
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        for _ in range(_UNDISTORT_ITERATIONS):
+            fx, fy, jac = _distort(x, y, lens)
+            ex, ey = fx - xd, fy - yd
+            if np.all(np.abs(ex) + np.abs(ey) <= 1e-15):
+                break
+            det = jac[..., 0, 0] * jac[..., 1, 1] - jac[..., 0, 1] * jac[..., 1, 0]
+            x = x - (jac[..., 1, 1] * ex - jac[..., 0, 1] * ey) / det
+            y = y - (jac[..., 0, 0] * ey - jac[..., 1, 0] * ex) / det
+            r = np.hypot(x, y)
+            shrink = np.where(r > limit, limit / r, 1.0)
+            x, y = x * shrink, y * shrink
+        fx, fy, _ = _distort(x, y, lens)
+        ok = (np.abs(fx - xd) + np.abs(fy - yd) <= 1e-9) & (np.hypot(x, y) <= lens.fold)
+    return np.where(ok, x, np.nan), np.where(ok, y, np.nan)
+
+
+def distort_normalized(normalized: ArrayLike, intrinsics: LensIntrinsics) -> FloatArray:
+    """Undistorted normalized coordinates ``(..., 2)`` -> distorted ones ``(..., 2)`` (OpenCV)."""
+    n = np.asarray(normalized, dtype=float)
+    xd, yd, _ = _distort(n[..., 0], n[..., 1], _lens_arrays(intrinsics, None))
+    return np.stack([xd, yd], axis=-1)
+
+
+def undistort_pixels(pixels: ArrayLike, intrinsics: LensIntrinsics) -> FloatArray:
+    """Pixels ``(..., 2)`` px -> undistorted normalized coordinates ``(..., 2)`` (``X/Z, Y/Z``).
+
+    The inverse of the lens model to 1e-15, by Newton's method; a pixel that no direction inside
+    the lens's fold radius reaches gives NaN.
+    """
+    d = intrinsics.pixel_to_distorted(pixels)
+    x, y = _undistort(d[..., 0], d[..., 1], _lens_arrays(intrinsics, None))
+    return np.stack([x, y], axis=-1)
+
+
+def project_lens_points(points_camera: ArrayLike, intrinsics: LensIntrinsics) -> FloatArray:
+    """Optical-frame points ``(..., 3)`` (m, Z > 0) -> pixels ``(..., 2)`` through the lens.
+
+    The 6-DOF counterpart of :func:`project_camera_points`, distortion included; callers clip
+    points with ``Z <= MIN_DEPTH`` first.
+    """
+    p = np.asarray(points_camera, dtype=float)
+    return _lens_pixels(p, _lens_arrays(intrinsics, None))[0]
+
+
+def _lens_pixels(optical: FloatArray, lens: _LensArrays) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Optical points ``(..., 3)`` -> pixels ``(..., 2)``, ``d pixel / d optical`` ``(..., 2, 3)``
+    and the undistorted normalized radius ``(...)``."""
+    z = optical[..., 2]
+    z = np.where(np.abs(z) < 1e-9, 1e-9, z)
+    x, y = optical[..., 0] / z, optical[..., 1] / z
+    xd, yd, d_jac = _distort(x, y, lens)
+    pixels = np.stack([lens.fx * xd + lens.skew * yd + lens.cx, lens.fy * yd + lens.cy], axis=-1)
+    k = np.zeros(d_jac.shape)
+    k[..., 0, 0] = lens.fx
+    k[..., 0, 1] = lens.skew
+    k[..., 1, 1] = lens.fy
+    normalized_jac = np.zeros(z.shape + (2, 3))
+    normalized_jac[..., 0, 0] = 1.0 / z
+    normalized_jac[..., 1, 1] = 1.0 / z
+    normalized_jac[..., 0, 2] = -x / z
+    normalized_jac[..., 1, 2] = -y / z
+    return pixels, k @ d_jac @ normalized_jac, np.hypot(x, y)
+
+
+def rotation_from_euler(rpy: ArrayLike) -> FloatArray:
+    """``[roll, pitch, yaw]`` ``(..., 3)`` rad -> ``R = Rz(yaw) Ry(pitch) Rx(roll)`` ``(..., 3, 3)``."""
+    a = np.asarray(rpy, dtype=float)
+    cr, sr = np.cos(a[..., 0]), np.sin(a[..., 0])
+    cp, sp = np.cos(a[..., 1]), np.sin(a[..., 1])
+    cy, sy = np.cos(a[..., 2]), np.sin(a[..., 2])
+    rows = [[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr]]
+    return np.stack([np.stack(row, axis=-1) for row in rows], axis=-2)
+
+
+def euler_from_rotation(rotation: ArrayLike) -> FloatArray:
+    """Rotation matrices ``(..., 3, 3)`` -> ``[roll, pitch, yaw]`` ``(..., 3)`` rad.
+
+    Pitch in [-pi/2, pi/2], roll and yaw in (-pi, pi]. At pitch +-pi/2 (a camera looking
+    straight down or up) only roll -+ yaw is defined: roll is set to 0 there.
+    """
+    r = np.asarray(rotation, dtype=float)
+    cos_pitch = np.hypot(r[..., 0, 0], r[..., 1, 0])
+    pitch = np.arctan2(-r[..., 2, 0], cos_pitch)
+    locked = cos_pitch < 1e-10
+    roll = np.where(locked, 0.0, np.arctan2(r[..., 2, 1], r[..., 2, 2]))
+    yaw = np.where(locked, np.arctan2(-r[..., 0, 1], r[..., 1, 1]),
+                   np.arctan2(r[..., 1, 0], r[..., 0, 0]))
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+def _hat(w: FloatArray) -> FloatArray:
+    """Skew-symmetric matrices ``(..., 3, 3)`` of vectors ``(..., 3)``: ``hat(a) b = a x b``."""
+    out = np.zeros(w.shape + (3,))
+    out[..., 0, 1], out[..., 0, 2] = -w[..., 2], w[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = w[..., 2], -w[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -w[..., 1], w[..., 0]
+    return out
+
+
+def _so3_coefficients(theta: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``sin(t)/t``, ``(1 - cos t)/t^2`` and ``(t - sin t)/t^3``, by their series near 0."""
+    small = theta < 1e-4
+    t = np.where(small, 1.0, theta)
+    t2 = theta * theta
+    a = np.where(small, 1.0 - t2 / 6.0, np.sin(t) / t)
+    b = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(t)) / t**2)
+    c = np.where(small, 1.0 / 6.0 - t2 / 120.0, (t - np.sin(t)) / t**3)
+    return a, b, c
+
+
+def so3_exp(rotation_vector: ArrayLike) -> FloatArray:
+    """Rodrigues' formula: rotation vectors ``(..., 3)`` rad -> rotation matrices ``(..., 3, 3)``."""
+    w = np.asarray(rotation_vector, dtype=float)
+    a, b, _ = _so3_coefficients(np.linalg.norm(w, axis=-1))
+    k = _hat(w)
+    return np.eye(3) + a[..., None, None] * k + b[..., None, None] * (k @ k)
+
+
+def so3_log(rotation: ArrayLike) -> FloatArray:
+    """Rotation matrices ``(..., 3, 3)`` -> rotation vectors ``(..., 3)`` rad, angle in [0, pi].
+
+    Near pi the axis comes from the symmetric part, where the antisymmetric one vanishes.
+    """
+    r = np.asarray(rotation, dtype=float)
+    w = 0.5 * np.stack([r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0],
+                        r[..., 1, 0] - r[..., 0, 1]], axis=-1)
+    sin = np.linalg.norm(w, axis=-1)
+    cos = 0.5 * (np.trace(r, axis1=-2, axis2=-1) - 1.0)
+    theta = np.arctan2(sin, cos)
+    ratio = np.where(sin > 1e-12, theta / np.where(sin > 1e-12, sin, 1.0), 1.0 + theta**2 / 6.0)
+    general = w * ratio[..., None]
+    # (R + R^T)/2 = cos I + (1 - cos) a a^T; its largest diagonal entry gives a well-scaled axis.
+    outer = (0.5 * (r + np.swapaxes(r, -1, -2)) - cos[..., None, None] * np.eye(3)) / (
+        1.0 - np.minimum(cos, 0.0))[..., None, None]
+    i = np.argmax(np.diagonal(outer, axis1=-2, axis2=-1), axis=-1)
+    column = np.take_along_axis(outer, i[..., None, None], axis=-1)[..., 0]
+    axis = column / np.linalg.norm(column, axis=-1, keepdims=True)
+    axis = np.where(np.sum(axis * w, axis=-1, keepdims=True) < 0, -axis, axis)
+    return np.where((cos < -0.9)[..., None], axis * theta[..., None], general)
+
+
+def camera6_rotations(cameras6: ArrayLike) -> FloatArray:
+    """World-from-body rotations ``(..., 3, 3)`` of cameras ``(..., 6)``."""
+    return rotation_from_euler(np.asarray(cameras6, dtype=float)[..., 3:6])
+
+
+def camera6_retract(cameras6: ArrayLike, tangent: ArrayLike) -> FloatArray:
+    """GTSAM's ``Pose3.retract``: cameras ``(..., 6)`` moved by ``T Exp(xi)``, ``xi = [w, v]``
+    ``(..., 6)`` (rad, m) in the body frame. Returns ``(..., 6)`` ``[x, y, z, roll, pitch, yaw]``."""
+    c = np.asarray(cameras6, dtype=float)
+    xi = np.asarray(tangent, dtype=float)
+    w, v = xi[..., :3], xi[..., 3:]
+    rot = camera6_rotations(c)
+    _, b, cc = _so3_coefficients(np.linalg.norm(w, axis=-1))
+    k = _hat(w)
+    left_jacobian = np.eye(3) + b[..., None, None] * k + cc[..., None, None] * (k @ k)
+    centre = c[..., :3] + (rot @ (left_jacobian @ v[..., None]))[..., 0]
+    rpy = euler_from_rotation(rot @ so3_exp(w))
+    return np.concatenate(np.broadcast_arrays(centre, rpy), axis=-1)
+
+
+def camera6_local(cameras6: ArrayLike, others: ArrayLike) -> FloatArray:
+    """GTSAM's ``Pose3.localCoordinates``: the tangent ``(..., 6)`` ``[w, v]`` with
+    ``camera6_retract(cameras6, xi) == others`` (poses ``(..., 6)``)."""
+    a = np.asarray(cameras6, dtype=float)
+    b = np.asarray(others, dtype=float)
+    ra, rb = camera6_rotations(a), camera6_rotations(b)
+    ra_t = np.swapaxes(ra, -1, -2)
+    w = so3_log(ra_t @ rb)
+    t = (ra_t @ (b[..., :3] - a[..., :3])[..., None])[..., 0]
+    theta = np.linalg.norm(w, axis=-1)
+    a_coef, b_coef, _ = _so3_coefficients(theta)
+    small = theta < 1e-4
+    safe = np.where(small, 1.0, theta)
+    # Inverse of the left Jacobian: I - hat/2 + (1 - t sin t / (2 (1 - cos t))) / t^2 hat^2.
+    d = np.where(small, 1.0 / 12.0 + theta**2 / 720.0,
+                 (1.0 - a_coef / (2.0 * b_coef)) / safe**2)
+    k = _hat(w)
+    inverse_left = np.eye(3) - 0.5 * k + d[..., None, None] * (k @ k)
+    v = (inverse_left @ t[..., None])[..., 0]
+    return np.concatenate(np.broadcast_arrays(w, v), axis=-1)
+
+
+def _euler_rate_matrix(cameras6: FloatArray) -> FloatArray:
+    """``W (..., 3, 3)`` with body angular rate ``w = W d[roll, pitch, yaw]``."""
+    roll, pitch = cameras6[..., 3], cameras6[..., 4]
+    cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
+    out = np.zeros(roll.shape + (3, 3))
+    out[..., 0, 0] = 1.0
+    out[..., 0, 2] = -sp
+    out[..., 1, 1] = cr
+    out[..., 1, 2] = sr * cp
+    out[..., 2, 1] = -sr
+    out[..., 2, 2] = cr * cp
+    return out
+
+
+def camera6_params_to_tangent(cameras6: ArrayLike) -> FloatArray:
+    """``(..., 6, 6)`` map of additive ``d[x, y, z, roll, pitch, yaw]`` to the tangent ``[w, v]``.
+
+    ``J_params = J_tangent @ camera6_params_to_tangent(c)`` turns a Jacobian with respect to the
+    tangent into one with respect to the Euler-angle vector. Defined at every pitch.
+    """
+    c = np.asarray(cameras6, dtype=float)
+    out = np.zeros(c.shape[:-1] + (6, 6))
+    out[..., :3, 3:] = _euler_rate_matrix(c)
+    out[..., 3:, :3] = np.swapaxes(camera6_rotations(c), -1, -2)
+    return out
+
+
+def camera6_tangent_to_params(cameras6: ArrayLike) -> FloatArray:
+    """``(..., 6, 6)`` map of the tangent ``[w, v]`` to additive ``d[x, y, z, roll, pitch, yaw]``.
+
+    The inverse of :func:`camera6_params_to_tangent`, e.g. a tangent covariance ``S`` becomes
+    ``M S M^T`` over the Euler-angle vector. Infinite at pitch +-pi/2 (Euler angles' gimbal lock).
+    """
+    c = np.asarray(cameras6, dtype=float)
+    roll, pitch = c[..., 3], c[..., 4]
+    cr, sr = np.cos(roll), np.sin(roll)
+    with np.errstate(divide="ignore"):
+        sec = 1.0 / np.cos(pitch)
+    tp = np.sin(pitch) * sec
+    out = np.zeros(c.shape[:-1] + (6, 6))
+    out[..., :3, 3:] = camera6_rotations(c)
+    out[..., 3, 0] = 1.0
+    out[..., 3, 1] = sr * tp
+    out[..., 3, 2] = cr * tp
+    out[..., 4, 1] = cr
+    out[..., 4, 2] = -sr
+    out[..., 5, 1] = sr * sec
+    out[..., 5, 2] = cr * sec
+    return out
+
+
+def _camera6_body(points: FloatArray, cameras6: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """World points ``(..., 3)`` into camera bodies ``(..., 3)`` (m), with the rotations."""
+    rot = camera6_rotations(cameras6)
+    body = np.einsum("...ji,...j->...i", rot, points - cameras6[..., :3])
+    return body, rot
+
+
+def camera6_frame(points: ArrayLike, cameras6: ArrayLike) -> FloatArray:
+    """World points ``(..., 3)`` ``[x, y, z]`` (m, z above the floor) into the optical frames of
+    cameras ``(..., 6)`` (broadcast): ``(..., 3)`` [X right, Y down, Z along the optical axis]."""
+    body, _ = _camera6_body(np.asarray(points, dtype=float), np.asarray(cameras6, dtype=float))
+    return body @ OPTICAL_FROM_BODY.T
+
+
+def _project6_setup(robot_poses: ArrayLike, cameras6: ArrayLike, point_height: ArrayLike
+                    ) -> tuple[FloatArray, FloatArray]:
+    """Robot points ``(N, 1, 3)`` and cameras ``(1 | N, C, 6)`` of :func:`project6`."""
+    r = np.atleast_2d(np.asarray(robot_poses, dtype=float))
+    c = np.asarray(cameras6, dtype=float)
+    if c.ndim == 1:
+        c = c[None]
+    if c.ndim == 2:
+        c = c[None]
+    if r.ndim != 2 or r.shape[1] not in (2, 3) or c.ndim != 3 or c.shape[-1] != 6:
+        raise InputError(f"project6 needs robot poses (N, 3) and cameras (C, 6) or (N, C, 6), got "
+                         f"{np.shape(robot_poses)} and {np.shape(cameras6)}")
+    h = np.broadcast_to(np.asarray(point_height, dtype=float), r.shape[:1])
+    points = np.stack([r[:, 0], r[:, 1], h], axis=-1)[:, None, :]
+    return points, c
+
+
+def project6(
+    robot_poses: ArrayLike,
+    cameras6: ArrayLike,
+    intrinsics: Lenses,
+    point_height: ArrayLike,
+) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """Project the robot's detected point through 6-DOF cameras with distorting lenses.
+
+    robot_poses: ``(N, 3)`` (or ``(3,)``: N = 1) planar poses (m, rad; the yaw is not used);
+    cameras6: ``(C, 6)`` (or ``(6,)``: C = 1), or ``(N, C, 6)`` one set per particle, each
+    ``[x, y, z, roll, pitch, yaw]`` (m, rad); intrinsics: one lens for all cameras or one per
+    camera; point_height: the detected point's height above the floor (m), scalar or ``(N,)``.
+    Returns ``pixels (N, C, 2)`` px, ``depth (N, C)`` m along the optical axis and
+    ``in_view (N, C)``: in front of the camera, inside the lens's fold radius and the image.
+    """
+    points, c = _project6_setup(robot_poses, cameras6, point_height)
+    lens = _lens_arrays(intrinsics, c.shape[1])
+    optical = camera6_frame(points, c)
+    pixels, _, radius = _lens_pixels(optical, lens)
+    depth = optical[..., 2]
+    u, v = pixels[..., 0], pixels[..., 1]
+    in_view = ((depth > MIN_DEPTH) & (radius <= lens.fold)
+               & (u >= 0) & (u < lens.width) & (v >= 0) & (v < lens.height))
+    return pixels, depth, in_view
+
+
+def project6_jacobians(
+    robot_poses: ArrayLike,
+    cameras6: ArrayLike,
+    intrinsics: Lenses,
+    point_height: ArrayLike,
+) -> tuple[FloatArray, FloatArray]:
+    """Analytic Jacobians of :func:`project6` pixels (same arguments), distortion included.
+
+    Returns ``J_robot (N, C, 2, 3)`` w.r.t. additive ``[x, y, yaw]`` (px/m, the yaw column is
+    zero) and ``J_camera (N, C, 2, 6)`` w.r.t. the camera's tangent ``[w, v]`` (px/rad, px/m;
+    right perturbation, GTSAM's ``Pose3`` convention).
+    """
+    points, c = _project6_setup(robot_poses, cameras6, point_height)
+    lens = _lens_arrays(intrinsics, c.shape[1])
+    body, rot = _camera6_body(points, c)
+    _, d_optical, _ = _lens_pixels(body @ OPTICAL_FROM_BODY.T, lens)
+    d_body = d_optical @ OPTICAL_FROM_BODY
+    n, cams = body.shape[0], body.shape[1]
+    j_robot = np.zeros((n, cams, 2, 3))
+    # body = R^T (p - c): d body / d p = R^T, of which the robot moves only x and y.
+    j_robot[..., :2] = np.einsum("...ki,...ji->...kj", d_body, rot[..., :2, :])
+    j_camera = np.empty((n, cams, 2, 6))
+    # To first order body' = body + hat(body) w - v under T Exp([w, v]).
+    j_camera[..., :3] = d_body @ _hat(body)
+    j_camera[..., 3:] = -d_body
+    return j_robot, j_camera
+
+
+def backproject6(
+    pixels: ArrayLike,
+    cameras6: ArrayLike,
+    intrinsics: Lenses,
+    point_height: ArrayLike,
+) -> tuple[FloatArray, FloatArray]:
+    """Invert :func:`project6`: pixels to the points at ``point_height`` that they see.
+
+    pixels: ``(..., C, 2)`` px; cameras6: ``(..., C, 6)`` (broadcast); intrinsics: one lens or
+    one per camera; point_height: m above the floor. Returns world points ``(..., C, 2)`` (x, y in
+    m) and their depth ``(..., C)`` m along the optical axis; NaN where the pixel's ray does not
+    meet the plane in front of the camera or the pixel has no undistorted direction.
+    """
+    px = np.asarray(pixels, dtype=float)
+    c = np.asarray(cameras6, dtype=float)
+    lens = _lens_arrays(intrinsics, c.shape[-2] if c.ndim >= 2 else 1)
+    yd = (px[..., 1] - lens.cy) / lens.fy
+    xd = (px[..., 0] - lens.cx - lens.skew * yd) / lens.fx
+    x, y = _undistort(xd, yd, lens)
+    # The ray with optical Z = 1, in the body frame (x forward, y left, z up), then the world.
+    ray_body = np.stack(np.broadcast_arrays(np.ones_like(x), -x, -y), axis=-1)
+    ray = np.einsum("...ij,...j->...i", camera6_rotations(c), ray_body)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = (np.asarray(point_height, dtype=float) - c[..., 2]) / ray[..., 2]
+    depth = np.where(depth > MIN_DEPTH, depth, np.nan)
+    points = c[..., :2] + depth[..., None] * ray[..., :2]
+    return points, depth
