@@ -36,7 +36,7 @@ def _non_negative(name: str, *values: float) -> None:
             raise ScenarioError(f"{name} must be non-negative, got {v}")
 
 
-def _numbers(config: Any, where: str) -> None:
+def numbers_of(config: Any, where: str) -> None:
     """Check that every ``float`` and ``int`` field of a config holds a number and store it as
     that type: TOML gives strings, booleans and arrays as readily as numbers, and ``"b" > "a"``
     would pass a range check. An ``int`` field takes an integral float (640.0)."""
@@ -72,7 +72,7 @@ class Box:
     height: float = 0.75
 
     def __post_init__(self) -> None:
-        _numbers(self, "room.furniture")
+        numbers_of(self, "room.furniture")
         if not (self.x1 > self.x0 and self.y1 > self.y0):
             raise ScenarioError("furniture box needs x1 > x0 and y1 > y0")
         _positive("furniture height", self.height)
@@ -88,7 +88,7 @@ class RoomConfig:
     furniture: tuple[Box, ...] = ()
 
     def __post_init__(self) -> None:
-        _numbers(self, "room")
+        numbers_of(self, "room")
         _positive("room size", self.width, self.depth, self.wall_height)
         object.__setattr__(self, "furniture", tuple(self.furniture))
         for i, b in enumerate(self.furniture):
@@ -127,7 +127,7 @@ class RobotConfig:
     detected_point_height: float = 0.25
 
     def __post_init__(self) -> None:
-        _numbers(self, "robot")
+        numbers_of(self, "robot")
         if self.path not in ("loop", "lawnmower", "waypoints", "custom"):
             raise ScenarioError(f"unknown robot path {self.path!r}")
         _positive("robot speed/duration/rate/turn rate", self.speed, self.duration, self.rate,
@@ -161,7 +161,7 @@ class OdometryConfig:
     wheel_scale_error: float = 0.0
 
     def __post_init__(self) -> None:
-        _numbers(self, "odometry")
+        numbers_of(self, "odometry")
         _positive("odometry noise floors", self.trans_floor, self.rot_floor)
         _non_negative("odometry noise", self.trans_per_m, self.rot_per_rad, self.rot_per_m)
         if not (math.isfinite(self.wheel_scale_error) and abs(self.wheel_scale_error) < 0.5):
@@ -178,7 +178,7 @@ class CameraMount:
     mount_height: float = 1.2
 
     def __post_init__(self) -> None:
-        _numbers(self, "cameras.mounts")
+        numbers_of(self, "cameras.mounts")
         if not all(math.isfinite(v) for v in (self.x, self.y, self.yaw_deg)):
             raise ScenarioError("camera pose must be finite")
         _positive("camera mount height", self.mount_height)
@@ -200,7 +200,7 @@ class CamerasConfig:
     mounts: tuple[CameraMount, ...] = ()
 
     def __post_init__(self) -> None:
-        _numbers(self, "cameras")
+        numbers_of(self, "cameras")
         _positive("camera intrinsics", self.f, float(self.width), float(self.height))
         if not all(math.isfinite(v) for v in (self.skew, self.cx, self.cy)):
             raise ScenarioError("[cameras] skew, cx and cy must be finite")
@@ -225,7 +225,7 @@ class PriorConfig:
     camera_sigma_yaw_deg: float = 10.0
 
     def __post_init__(self) -> None:
-        _numbers(self, "prior")
+        numbers_of(self, "prior")
         _positive("prior sigmas", self.robot_sigma_xy, self.robot_sigma_yaw_deg,
                   self.camera_sigma_xy, self.camera_sigma_yaw_deg)
 
@@ -252,7 +252,7 @@ class BeaconsConfig:
     offset_prior_sigma: float = 0.2
 
     def __post_init__(self) -> None:
-        _numbers(self, "beacons")
+        numbers_of(self, "beacons")
         _positive("beacon range sigma/scale/max_range/prior_sigma", self.sigma, self.scale,
                   self.max_range, self.prior_sigma, self.scale_prior_sigma,
                   self.offset_prior_sigma)
@@ -300,8 +300,9 @@ class Scenario:
         from slacbench.datasets.laser import LaserConfig
 
         per_frame = 160.0  # timestamps, true poses, odometry and their noisy copies
-        # detections (2 floats) and mask per camera; sight lines of 64 points past furniture
-        per_frame += len(self.cameras.mounts) * (40.0 + (3072.0 if self.room.furniture else 0.0))
+        per_frame += len(self.cameras.mounts) * 40.0  # detections (2 floats) and mask per camera
+        # one camera's sight lines against every box at a time: a few (T, boxes) float arrays
+        per_frame += len(self.room.furniture) * (64.0 if self.cameras.mounts else 0.0)
         per_frame += len(self.beacons.positions) * 32.0
         total = 0.0
         try:
@@ -363,13 +364,44 @@ def _build(cls: type[Config], table: Any, where: str) -> Config:
     return build_section(cls, table, where, ScenarioError, convert=_CONVERT.get(cls))
 
 
+#: What a ``[building]`` table lays out, so a file with one may not give it: whole sections,
+#: and single keys of the others.
+_BUILDING_SETS: dict[str, tuple[str, ...]] = {
+    "room": (), "robot": ("path", "speed", "duration", "rate", "margin", "lane_spacing",
+                          "waypoints"),
+    "cameras": ("mounts",),
+}
+
+
+def _refuse_building_keys(data: dict[str, Any]) -> None:
+    for section, keys in _BUILDING_SETS.items():
+        table = data.get(section)
+        if table is None:
+            continue
+        if not keys:
+            raise ScenarioError(f"[{section}] cannot be given with [building], which lays it out")
+        if isinstance(table, dict):
+            taken = sorted(k for k in table if k in keys)
+            if taken:
+                raise ScenarioError(f"[{section}] {', '.join(taken)}: set by [building] "
+                                    f"(a file with [building] may not give them)")
+
+
 def scenario_from_dict(data: dict[str, Any], default_name: str = "") -> Scenario:
-    """Build a Scenario from a parsed TOML document."""
+    """Build a Scenario from a parsed TOML document; one with a ``[building]`` table is laid
+    out by :func:`slacbench.datasets.building.building_scenario`, its other sections applying
+    to everything the building leaves open (robot body, intrinsics, noise, priors, beacons)."""
     kw: dict[str, Any] = {"name": data.get("name", default_name),
                           "description": data.get("description", "")}
+    building = None
+    if "building" in data:
+        from slacbench.datasets.building import BuildingConfig
+
+        _refuse_building_keys(data)
+        building = _build(BuildingConfig, data["building"], "building")
     extra = []
     for key, value in data.items():
-        if key in ("name", "description"):
+        if key in ("name", "description", "building"):
             continue
         if key in _SECTIONS:
             kw[key] = _build(_SECTIONS[key], value, key)
@@ -379,8 +411,12 @@ def scenario_from_dict(data: dict[str, Any], default_name: str = "") -> Scenario
             extra.append((key, value))
         else:
             raise ScenarioError(f"unknown top-level key {key!r}; sections are "
-                                f"{', '.join([*_SECTIONS, *OTHER_SECTIONS])}")
+                                f"{', '.join([*_SECTIONS, 'building', *OTHER_SECTIONS])}")
     scenario = Scenario(**kw, extra=tuple(extra))
+    if building is not None:
+        from slacbench.datasets.building import building_scenario
+
+        scenario = building_scenario(building, scenario)
     check_placement(scenario)
     _check_laser_and_map(scenario)
     return scenario

@@ -185,21 +185,41 @@ def simulate_detections(
 
 def _occluded(truth: NDArray[np.float64], camera: NDArray[np.float64],
               scenario: Scenario) -> NDArray[np.bool_]:
-    """Frames where furniture taller than the sight line hides the robot from a camera."""
-    hidden = np.zeros(truth.shape[0], dtype=bool)
-    if not scenario.room.furniture:
-        return hidden
-    s = np.linspace(0.0, 1.0, 64)[None, :]
-    xs = camera[0] + s * (truth[:, :1] - camera[0])
-    ys = camera[1] + s * (truth[:, 1:2] - camera[1])
-    # Height of the sight line from the camera down to the robot's detected point.
+    """Frames ``(T,)`` where a box (furniture, or a full-height interior wall) rises above the
+    sight line from the camera down to the robot's detected point and hides the robot.
+
+    Exact for the segment: a box hides the robot when the stretch of the sight line over its
+    footprint (the slab interval) overlaps the stretch that runs below its top, before the
+    robot is reached. Sampling the line instead would let it pass through a thin wall.
+    """
+    boxes = scenario.room.furniture
+    if not boxes:
+        return np.zeros(truth.shape[0], dtype=bool)
+    lo = np.array([[b.x0, b.y0] for b in boxes])  # (B, 2)
+    hi = np.array([[b.x1, b.y1] for b in boxes])
+    tops = np.array([b.height for b in boxes])  # (B,)
+    start = np.asarray(camera[:2], dtype=float)
+    d = truth[:, :2] - start  # (T, 2): the sight line is start + s d, s in [0, 1]
+    enter = np.zeros((truth.shape[0], len(boxes)))
+    leave = np.ones((truth.shape[0], len(boxes)))
+    for axis in (0, 1):
+        da = d[:, axis:axis + 1]  # (T, 1)
+        flat = np.abs(da) < 1e-12
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ta = (lo[None, :, axis] - start[axis]) / da
+            tb = (hi[None, :, axis] - start[axis]) / da
+        between = (lo[:, axis] < start[axis]) & (start[axis] < hi[:, axis])  # (B,)
+        # A line parallel to this axis is over the box all along or never.
+        near = np.where(flat, np.where(between, -np.inf, np.inf), np.minimum(ta, tb))
+        far = np.where(flat, np.where(between, np.inf, -np.inf), np.maximum(ta, tb))
+        enter = np.maximum(enter, near)
+        leave = np.minimum(leave, far)
+    # Height of the sight line falls linearly from the mount to the detected point.
     mounts = {(m.x, m.y): m.mount_height for m in scenario.cameras.mounts}
     top = mounts.get((float(camera[0]), float(camera[1])), scenario.room.wall_height)
-    z = top + s * (scenario.robot.detected_point_height - top)
-    for b in scenario.room.furniture:
-        inside = (xs > b.x0) & (xs < b.x1) & (ys > b.y0) & (ys < b.y1) & (z < b.height)
-        hidden |= inside[:, :-1].any(axis=1)
-    return hidden
+    drop = top - scenario.robot.detected_point_height
+    below = (top - tops) / drop  # (B,): past this fraction of the line it is below the top
+    return np.asarray((np.maximum(enter, below[None, :]) < leave).any(axis=1))
 
 
 def simulate_ranges(truth: NDArray[np.float64], scenario: Scenario,

@@ -1,0 +1,430 @@
+"""A building laid out from a seed: rooms on both sides of a corridor, wall cameras, a drive.
+
+A scenario file with a ``[building]`` table is expanded here into an ordinary
+:class:`~slacbench.datasets.scenario.Scenario`, so the simulator, laser, map, rendering and
+every estimator work on it unchanged:
+
+- the floor ``width x depth`` (m) is the scenario's ``room``; a corridor runs along x across
+  the whole floor, with ``ceil(rooms / 2)`` rooms north of it and ``floor(rooms / 2)`` south;
+- interior walls (corridor walls with a door gap per room, partitions between rooms) are
+  full-height boxes in ``room.furniture``, so they block the laser and hide the robot from
+  cameras; furniture boxes stand in the middle of each room;
+- wall cameras are mounted on the walls of each room and of the corridor, looking into it;
+  they are ordered round-robin over corridor and rooms, so the first N are spread over the
+  building (a sweep's ``n_cameras = N`` keeps them);
+- the drive is a ``custom`` closed route: along the corridor, through each room's door, one
+  lap of the room inset by ``route_margin`` and out again (north rooms going east, south rooms
+  coming back west). It is driven by the simulator's path follower and checked to keep the
+  robot's radius clear of every wall and box.
+
+Room widths, the corridor's position, doors, camera mounts and furniture are drawn from
+``numpy.random.default_rng(layout_seed)`` only: the same config gives the same building.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from slacbench.datasets.scenario import (
+    Box,
+    CameraMount,
+    RobotConfig,
+    RoomConfig,
+    Scenario,
+    ScenarioError,
+    numbers_of,
+)
+from slacbench.datasets.simulator import simulate_trajectory
+
+#: Distance (m) of a camera's optical centre from the wall face it is mounted on (its bracket).
+_BRACKET = 0.02
+#: Closest a camera sits to a room corner or a door jamb (m).
+_CAMERA_CLEARANCE = 0.3
+#: Shortest side (m) of the lap driven inside a room.
+_MIN_LAP_SIDE = 1.0
+#: Gap (m) kept between the lap and the furniture in the middle of a room, beyond the robot's
+#: radius: the path follower cuts the lap's corners.
+_FURNITURE_GAP = 0.5
+#: Angle (deg) between a corridor side-wall camera's axis and the corridor.
+_CORRIDOR_CAMERA_ANGLE = 25.0
+
+
+@dataclass(frozen=True)
+class BuildingConfig:
+    """A building (the ``[building]`` table of a scenario file).
+
+    width, depth: the floor (m); rooms: number of rooms (north row ``ceil(rooms / 2)``, south
+    row the rest); corridor_width, door_width, wall_thickness, wall_height (m);
+    cameras_per_room, cameras_per_corridor: wall cameras; ceiling_cameras_per_room: reserved
+    for ceiling cameras, which need the 6-DOF camera model (only 0 today);
+    camera_mount_height: height of the wall cameras above the floor (m); furniture_per_room:
+    boxes in the middle of each room; route_margin: distance (m) of the lap inside each room
+    from its walls; speed (m/s) and rate (Hz) of the drive; duration (s): 0 drives the route
+    once, a longer duration goes on around it; layout_seed: the seed of the layout.
+    """
+
+    width: float = 30.0
+    depth: float = 20.0
+    rooms: int = 6
+    corridor_width: float = 2.4
+    door_width: float = 1.2
+    wall_thickness: float = 0.1
+    wall_height: float = 2.5
+    cameras_per_room: int = 3
+    cameras_per_corridor: int = 6
+    ceiling_cameras_per_room: int = 0
+    camera_mount_height: float = 1.2
+    furniture_per_room: int = 2
+    route_margin: float = 1.5
+    speed: float = 0.5
+    rate: float = 5.0
+    duration: float = 0.0
+    layout_seed: int = 0
+
+    def __post_init__(self) -> None:
+        numbers_of(self, "building")
+        for name in ("width", "depth", "corridor_width", "door_width", "wall_thickness",
+                     "wall_height", "camera_mount_height", "route_margin", "speed", "rate"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ScenarioError(f"[building] {name} must be positive, got {v:g}")
+        if not (math.isfinite(self.duration) and self.duration >= 0):
+            raise ScenarioError(f"[building] duration must be 0 (one tour of the route) or "
+                                f"positive (s), got {self.duration:g}")
+        if self.rooms < 1:
+            raise ScenarioError(f"[building] rooms must be at least 1, got {self.rooms}")
+        for name in ("cameras_per_room", "cameras_per_corridor", "furniture_per_room",
+                     "layout_seed"):
+            if getattr(self, name) < 0:
+                raise ScenarioError(f"[building] {name} must be >= 0, got {getattr(self, name)}")
+        if self.ceiling_cameras_per_room != 0:
+            raise ScenarioError(f"[building] ceiling_cameras_per_room must be 0 (got "
+                                f"{self.ceiling_cameras_per_room}): ceiling cameras need the "
+                                "6-DOF camera model; the planar model has wall cameras only")
+        if self.camera_mount_height > self.wall_height:
+            raise ScenarioError(f"[building] camera_mount_height {self.camera_mount_height:g} m "
+                                f"is above the walls (wall_height {self.wall_height:g} m)")
+        if self.door_width / 2 + _CAMERA_CLEARANCE > self.route_margin:
+            # the door faces the lap's near side, so it lies route_margin or more off the corners
+            raise ScenarioError(f"[building] door_width {self.door_width:g} m is too wide for "
+                                f"route_margin {self.route_margin:g} m (at most "
+                                f"{2 * (self.route_margin - _CAMERA_CLEARANCE):g} m)")
+        if self.corridor_width < 2 * _CAMERA_CLEARANCE:
+            raise ScenarioError(f"[building] corridor_width {self.corridor_width:g} m is too "
+                                "narrow to drive")
+        side = self.min_room_side
+        for row in (self.north_rooms, self.rooms - self.north_rooms):
+            if row and self.width - (row - 1) * self.wall_thickness < row * side:
+                raise ScenarioError(
+                    f"[building] rooms: {row} rooms in a row need a floor at least "
+                    f"{row * side + (row - 1) * self.wall_thickness:g} m wide (width = "
+                    f"{self.width:g} m, rooms at least {side:g} m with route_margin "
+                    f"{self.route_margin:g} m)")
+        rows = 2 if self.rooms > 1 else 1
+        need = rows * side + self.corridor_width + rows * self.wall_thickness
+        if self.depth < need:
+            raise ScenarioError(f"[building] depth {self.depth:g} m is below the {need:g} m that "
+                                f"{rows} row(s) of rooms at least {side:g} m deep and a "
+                                f"{self.corridor_width:g} m corridor need")
+
+    @property
+    def north_rooms(self) -> int:
+        """Rooms north of the corridor (the rest are south of it)."""
+        return (self.rooms + 1) // 2
+
+    @property
+    def min_room_side(self) -> float:
+        """Shortest side (m) a room may have: its lap, inset by route_margin, at least 1 m."""
+        return 2 * self.route_margin + _MIN_LAP_SIDE
+
+
+@dataclass(frozen=True)
+class Space:
+    """A room or the corridor: its free rectangle ``[x0, x1] x [y0, y1]`` (m) inside its walls,
+    and for a room the x (m) of the centre of its door and whether it lies north of the
+    corridor."""
+
+    x0: float
+    y0: float
+    x1: float
+    y1: float
+    door_x: float = math.nan
+    north: bool = True
+
+
+@dataclass(frozen=True)
+class Layout:
+    """The drawn building: the corridor, the rooms (north row west to east, then south row
+    west to east), interior walls and furniture as boxes, and the camera mounts per space
+    (corridor first, then the rooms in order)."""
+
+    corridor: Space
+    rooms: tuple[Space, ...]
+    walls: tuple[Box, ...]
+    furniture: tuple[Box, ...]
+    mounts: tuple[tuple[CameraMount, ...], ...]
+
+
+def _row_spans(rng: np.random.Generator, n: int, config: BuildingConfig) -> list[tuple[float, float]]:
+    """x ranges (m) of ``n`` rooms side by side across the floor, separated by partitions."""
+    t, side = config.wall_thickness, config.min_room_side
+    free = config.width - (n - 1) * t
+    widths = side + (free - n * side) * rng.dirichlet(np.full(n, 4.0))
+    spans, x = [], 0.0
+    for w in widths:
+        spans.append((x, x + float(w)))
+        x += float(w) + t
+    spans[-1] = (spans[-1][0], config.width)  # the last room ends on the outer wall exactly
+    return spans
+
+
+def _wall_with_doors(x_from: float, x_to: float, y0: float, y1: float, height: float,
+                     doors: list[tuple[float, float]]) -> list[Box]:
+    """The boxes of a wall along x from ``x_from`` to ``x_to`` (m), thickness ``y0..y1``, with
+    the door gaps ``[(start, end)]`` (m) left open."""
+    boxes, x = [], x_from
+    for a, b in sorted(doors):
+        if a > x:
+            boxes.append(Box(x, y0, a, y1, height))
+        x = b
+    if x_to > x:
+        boxes.append(Box(x, y0, x_to, y1, height))
+    return boxes
+
+
+def _room_cameras(rng: np.random.Generator, room: Space, config: BuildingConfig,
+                  door_side_y: float) -> list[CameraMount]:
+    """``cameras_per_room`` mounts spread around the room's walls, off its corners and its
+    door, each aimed at a random point of the room's middle."""
+    w, d = room.x1 - room.x0, room.y1 - room.y0
+    perimeter = 2 * (w + d)
+    k = config.cameras_per_room
+    phase = rng.random()
+    mounts = []
+    # The walls walked counter-clockwise from the south-west corner: start, direction, length.
+    walls = (((room.x0, room.y0), (1, 0), w), ((room.x1, room.y0), (0, 1), d),
+             ((room.x1, room.y1), (-1, 0), w), ((room.x0, room.y1), (0, -1), d))
+    ends = np.cumsum([length for _, _, length in walls])
+    for j in range(k):
+        at = (phase + j) / k * perimeter
+        wall = min(int(np.searchsorted(ends, at)), 3)
+        (sx, sy), (ux, uy), length = walls[wall]
+        s = at - (ends[wall] - length)
+        s = min(max(s, _CAMERA_CLEARANCE), length - _CAMERA_CLEARANCE)
+        x, y = sx + ux * s, sy + uy * s
+        on_door_wall = uy == 0 and abs(sy - door_side_y) < 1e-9
+        half_gap = config.door_width / 2 + _CAMERA_CLEARANCE
+        if on_door_wall and abs(x - room.door_x) < half_gap:
+            # Off the door, to the side with more wall left.
+            x = room.door_x + (half_gap if room.door_x < (room.x0 + room.x1) / 2 else -half_gap)
+        nx, ny = -uy, ux  # inward normal of a counter-clockwise walk
+        x, y = x + nx * _BRACKET, y + ny * _BRACKET
+        aim_x = (room.x0 + room.x1) / 2 + rng.uniform(-w / 4, w / 4)
+        aim_y = (room.y0 + room.y1) / 2 + rng.uniform(-d / 4, d / 4)
+        yaw = math.degrees(math.atan2(aim_y - y, aim_x - x))
+        mounts.append(CameraMount(x, y, yaw, config.camera_mount_height))
+    return mounts
+
+
+def _corridor_cameras(rng: np.random.Generator, corridor: Space, config: BuildingConfig,
+                      door_gaps: list[tuple[float, float, bool]]) -> list[CameraMount]:
+    """``cameras_per_corridor`` mounts: one on each end wall looking along the corridor, the
+    rest on its side walls (alternately south and north, off the doors) looking along it toward
+    its farther end, ``_CORRIDOR_CAMERA_ANGLE`` off its axis."""
+    k = config.cameras_per_corridor
+    mid_y = (corridor.y0 + corridor.y1) / 2
+    h = config.camera_mount_height
+    mounts = []
+    if k >= 1:
+        mounts.append(CameraMount(corridor.x0 + _BRACKET, mid_y, 0.0, h))
+    if k >= 2:
+        mounts.append(CameraMount(corridor.x1 - _BRACKET, mid_y, 180.0, h))
+    n_side = max(0, k - 2)
+    span = corridor.x1 - corridor.x0
+    for j in range(n_side):
+        north = j % 2 == 1
+        x = corridor.x0 + (j + 0.5 + rng.uniform(-0.3, 0.3)) / n_side * span
+        x = min(max(x, corridor.x0 + _CAMERA_CLEARANCE), corridor.x1 - _CAMERA_CLEARANCE)
+        for a, b, door_north in door_gaps:
+            if door_north == north and a - _CAMERA_CLEARANCE < x < b + _CAMERA_CLEARANCE:
+                x = a - _CAMERA_CLEARANCE if x - a < b - x else b + _CAMERA_CLEARANCE
+        y = corridor.y1 - _BRACKET if north else corridor.y0 + _BRACKET
+        east = x < (corridor.x0 + corridor.x1) / 2
+        inward = -_CORRIDOR_CAMERA_ANGLE if north else _CORRIDOR_CAMERA_ANGLE
+        yaw = inward if east else 180.0 - inward
+        mounts.append(CameraMount(x, y, (yaw + 180.0) % 360.0 - 180.0, h))
+    return mounts
+
+
+def _furniture(rng: np.random.Generator, room: Space, config: BuildingConfig,
+               robot_radius: float) -> list[Box]:
+    """``furniture_per_room`` boxes (tables, desks, cabinets: 0.5..1.6 m, 0.45..1.0 m tall)
+    inside the room's lap, clear of it by the robot's radius and a gap, not touching each
+    other."""
+    inset = config.route_margin + robot_radius + _FURNITURE_GAP
+    x0, x1, y0, y1 = room.x0 + inset, room.x1 - inset, room.y0 + inset, room.y1 - inset
+    boxes: list[Box] = []
+    if config.furniture_per_room == 0:
+        return boxes
+    if x1 - x0 < 0.5 or y1 - y0 < 0.5:
+        raise ScenarioError(f"[building] furniture_per_room: a room of {room.x1 - room.x0:.2f} x "
+                            f"{room.y1 - room.y0:.2f} m has no space for furniture inside its "
+                            f"lap (route_margin {config.route_margin:g} m)")
+    for _ in range(config.furniture_per_room):
+        for _attempt in range(200):
+            w = rng.uniform(0.5, min(1.6, x1 - x0))
+            d = rng.uniform(0.5, min(1.6, y1 - y0))
+            bx, by = rng.uniform(x0, x1 - w), rng.uniform(y0, y1 - d)
+            box = Box(bx, by, bx + w, by + d, float(rng.uniform(0.45, 1.0)))
+            if all(box.x0 > o.x1 + 0.3 or box.x1 < o.x0 - 0.3 or box.y0 > o.y1 + 0.3
+                   or box.y1 < o.y0 - 0.3 for o in boxes):
+                boxes.append(box)
+                break
+        else:
+            raise ScenarioError(f"[building] furniture_per_room: {config.furniture_per_room} "
+                                f"boxes do not fit a room of {room.x1 - room.x0:.2f} x "
+                                f"{room.y1 - room.y0:.2f} m")
+    return boxes
+
+
+def draw_layout(config: BuildingConfig, robot_radius: float) -> Layout:
+    """The building ``config`` describes, drawn from its ``layout_seed`` (a pure function)."""
+    rng = np.random.default_rng(config.layout_seed)
+    t, cw, side = config.wall_thickness, config.corridor_width, config.min_room_side
+    n_north = config.north_rooms
+    n_south = config.rooms - n_north
+    if n_south:
+        free = config.depth - cw - 2 * t
+        south_depth = float(free * rng.uniform(0.4, 0.6))
+        south_depth = min(max(south_depth, side), free - side)
+        corridor = Space(0.0, south_depth + t, config.width, south_depth + t + cw)
+    else:
+        corridor = Space(0.0, 0.0, config.width, cw)
+    rooms = []
+    for north, n in ((True, n_north), (False, n_south)):
+        y0, y1 = (corridor.y1 + t, config.depth) if north else (0.0, corridor.y0 - t)
+        for a, b in _row_spans(rng, n, config):
+            lo, hi = a + config.route_margin + _CAMERA_CLEARANCE, b - config.route_margin - \
+                _CAMERA_CLEARANCE
+            door_x = float(rng.uniform(lo, hi)) if hi > lo else (a + b) / 2
+            rooms.append(Space(a, y0, b, y1, door_x, north))
+    h = config.wall_height
+    half = config.door_width / 2
+    walls: list[Box] = []
+    for north in (True, False):
+        row = [r for r in rooms if r.north == north]
+        if not row:
+            continue
+        y0, y1 = (corridor.y1, corridor.y1 + t) if north else (corridor.y0 - t, corridor.y0)
+        walls += _wall_with_doors(0.0, config.width, y0, y1, h,
+                                  [(r.door_x - half, r.door_x + half) for r in row])
+        walls += [Box(west.x1, west.y0, east.x0, west.y1, h)
+                  for west, east in zip(row[:-1], row[1:], strict=True)]
+    door_gaps = [(r.door_x - half, r.door_x + half, r.north) for r in rooms]
+    mounts = [tuple(_corridor_cameras(rng, corridor, config, door_gaps))]
+    mounts += [tuple(_room_cameras(rng, r, config, r.y0 if r.north else r.y1)) for r in rooms]
+    furniture = [b for r in rooms for b in _furniture(rng, r, config, robot_radius)]
+    return Layout(corridor, tuple(rooms), tuple(walls), tuple(furniture), tuple(mounts))
+
+
+def route_waypoints(layout: Layout, config: BuildingConfig) -> NDArray[np.float64]:
+    """The closed route ``(W, 2)`` (m): north rooms west to east, then south rooms east to west;
+    for each room the corridor point opposite its door, the lap's near side behind the door,
+    the lap's four corners, and back out. The route's end joins its start (no U-turn)."""
+    mid_y = (layout.corridor.y0 + layout.corridor.y1) / 2
+    m = config.route_margin
+    north = sorted((r for r in layout.rooms if r.north), key=lambda r: r.door_x)
+    south = sorted((r for r in layout.rooms if not r.north), key=lambda r: -r.door_x)
+    points: list[tuple[float, float]] = []
+    for r in north + south:
+        near_y, far_y = (r.y0 + m, r.y1 - m) if r.north else (r.y1 - m, r.y0 + m)
+        # Turn toward the side the robot goes on to (east in the north row, west in the south).
+        ahead, behind = (r.x1 - m, r.x0 + m) if r.north else (r.x0 + m, r.x1 - m)
+        points += [(r.door_x, mid_y), (r.door_x, near_y), (ahead, near_y), (ahead, far_y),
+                   (behind, far_y), (behind, near_y), (r.door_x, near_y), (r.door_x, mid_y)]
+    out = [points[0]]
+    for p in points[1:]:
+        if math.hypot(p[0] - out[-1][0], p[1] - out[-1][1]) > 1e-9:
+            out.append(p)
+    if math.hypot(out[-1][0] - out[0][0], out[-1][1] - out[0][1]) < 1e-9:
+        out.pop()  # the route closes on its first point
+    return np.array(out, dtype=float)
+
+
+def route_length(waypoints: NDArray[np.float64]) -> float:
+    """Length (m) of the closed polyline through ``waypoints`` ``(W, 2)`` (m), back to the start."""
+    legs = np.diff(np.vstack([waypoints, waypoints[:1]]), axis=0)
+    return float(np.hypot(legs[:, 0], legs[:, 1]).sum())
+
+
+def clearance(points: NDArray[np.float64], room: RoomConfig) -> NDArray[np.float64]:
+    """Distance (m) from each point ``(T, 2)`` (m) to the nearest box of ``room.furniture`` or
+    outer wall, ``(T,)``; negative inside a box or outside the room."""
+    x, y = points[:, 0], points[:, 1]
+    nearest = np.minimum.reduce([x, room.width - x, y, room.depth - y])
+    for b in room.furniture:
+        dx = np.maximum.reduce([b.x0 - x, np.zeros_like(x), x - b.x1])
+        dy = np.maximum.reduce([b.y0 - y, np.zeros_like(y), y - b.y1])
+        inside = (dx == 0) & (dy == 0)
+        depth_in = np.minimum.reduce([x - b.x0, b.x1 - x, y - b.y0, b.y1 - y])
+        nearest = np.minimum(nearest, np.where(inside, -depth_in, np.hypot(dx, dy)))
+    return nearest
+
+
+def building_scenario(config: BuildingConfig, base: Scenario) -> Scenario:
+    """``base`` with its room, drive and camera mounts replaced by the building's.
+
+    base supplies everything the building does not lay out: the robot's body and turn rate,
+    camera intrinsics and noise, odometry, priors, beacons and the other tables. Raises
+    ScenarioError when the drive as the robot follows it would touch a wall or a box.
+    """
+    robot = base.robot
+    if config.door_width < 2 * robot.radius:
+        raise ScenarioError(f"[building] door_width {config.door_width:g} m is narrower than "
+                            f"the robot ({2 * robot.radius:g} m)")
+    layout = draw_layout(config, robot.radius)
+    room = RoomConfig(width=config.width, depth=config.depth, wall_height=config.wall_height,
+                      furniture=layout.walls + layout.furniture)
+    waypoints = route_waypoints(layout, config)
+    tour = route_length(waypoints) / config.speed
+    if 0 < config.duration < tour:
+        raise ScenarioError(f"[building] duration {config.duration:g} s is shorter than one tour "
+                            f"of the route ({tour:.1f} s at {config.speed:g} m/s)")
+    duration = config.duration if config.duration > 0 else math.ceil(tour * config.rate) / \
+        config.rate
+    drive = dataclasses.replace(robot, path="custom", speed=config.speed, rate=config.rate,
+                                duration=duration,
+                                waypoints=tuple((float(x), float(y)) for x, y in waypoints))
+    _check_drive(drive, room, config)
+    cameras = dataclasses.replace(base.cameras, mounts=_round_robin(layout.mounts))
+    return dataclasses.replace(base, room=room, robot=drive, cameras=cameras)
+
+
+def _round_robin(groups: tuple[tuple[CameraMount, ...], ...]) -> tuple[CameraMount, ...]:
+    """Mounts taken one from each group in turn, so that any prefix is spread over them."""
+    longest = max((len(g) for g in groups), default=0)
+    return tuple(g[j] for j in range(longest) for g in groups if j < len(g))
+
+
+@functools.lru_cache(maxsize=16)
+def _check_drive(drive: RobotConfig, room: RoomConfig, config: BuildingConfig) -> None:
+    """Refuse a drive whose true path comes closer to a wall or box than the robot's radius."""
+    path = simulate_trajectory(drive, room, np.random.default_rng(0))
+    gap = clearance(path[:, :2], room) - drive.radius
+    k = int(np.argmin(gap))
+    if gap[k] < 0:
+        raise ScenarioError(
+            f"[building] the drive of layout_seed {config.layout_seed} hits a wall or box at "
+            f"({path[k, 0]:.2f}, {path[k, 1]:.2f}) m at {k / drive.rate:.1f} s (robot radius "
+            f"{drive.radius:g} m): widen door_width or corridor_width, or raise [robot] "
+            "max_turn_rate")
+
+
+__all__ = ["BuildingConfig", "Layout", "Space", "building_scenario", "clearance", "draw_layout",
+           "route_length", "route_waypoints"]
