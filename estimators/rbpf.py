@@ -1,0 +1,747 @@
+"""Rao-Blackwellized particle filter (FastSLAM 2.0 style) for SLAC, ``rbpf``.
+
+Particles sample the robot's planar pose only. Given a particle's robot path the sensors are
+independent, so each particle carries a Gaussian per camera over its planar extrinsics
+``[x, y, yaw]`` and, with range data, one Gaussian over every beacon position and the range
+calibration together (the calibration groups couple the beacons). One update at frame k:
+
+1. Proposal (FastSLAM 2.0): the motion prior ``x_{k-1} (+) u`` with the odometry covariance
+   mapped through the motion Jacobian, combined in information form with each observed
+   sensor's marginal measurement model (pixels or ranges linearized at the sensor's mean, its
+   covariance added to the measurement noise), relinearized ``proposal_iterations`` times.
+   The robot pose is drawn from that Gaussian. A frame without measurements draws from the
+   motion model itself (:func:`models.sample_motion`).
+2. Weight: the marginal likelihood of the frame's measurements under the linearized model
+   (motion, sensor and measurement noise together), computed through the same information
+   form so its cost is linear in the observed sensors. A particle whose camera mean puts the
+   robot behind that camera gets the camera's pixel likelihood of a residual as large as the
+   image (:func:`models.pixel_log_likelihood`) and leaves the camera unchanged.
+3. Sensor update: an iterated EKF per observed sensor with the sampled robot pose held fixed.
+4. Resampling (:mod:`slacbench.estimators.resampling`) when the effective sample size drops
+   below ``resample_threshold * N``.
+
+Sensor Gaussians live in a :class:`GaussianPool` (means ``(M, d)``, covariances ``(M, d, d)``)
+that particles reference through an index table ``(N, L)``: resampling copies table rows, never
+Gaussians, and an update writes a new slot for the particles it changes (copy-on-write), the
+slots no particle references any more being reclaimed. The cost of a frame is linear in the
+particles times the sensors that measured the robot, apart from the estimate itself (below)
+and resampling, which copies ``N x L`` indices.
+
+The estimate after each update: the robot's weighted mean (circular yaw) and covariance, and
+for every sensor the moments of the particles' Gaussian mixture (weighted mean, and the
+weighted covariances plus the spread of the means), so a covariance covers both the
+per-particle uncertainty and the disagreement between particles.
+
+Per-update diagnostics: ``ess`` (after weighting, before resampling), ``resampled`` (0/1),
+``measurements_used`` (camera detections and ranges of the frame), ``pool_slots`` (live
+Gaussians).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from types import MappingProxyType
+
+import numpy as np
+from numpy.typing import NDArray
+
+from slacbench.core import models
+from slacbench.core.recording import Recording
+from slacbench.estimators.base import ConfigError, EstimatorConfig, OnlineEstimator, Snapshot
+from slacbench.estimators.particles import normalize_log_weights, normalized_weights, weighted_moments
+from slacbench.estimators.range_init import range_initial_guess
+from slacbench.estimators.resampling import RESAMPLERS, get_resampler
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class RBPFConfig(EstimatorConfig):
+    """Settings of :class:`RaoBlackwellizedParticleFilter`; the defaults are the ``default``
+    preset, :meth:`presets` holds it and ``fast`` as complete configs.
+
+    particles: number of robot-pose particles N (fixed).
+    resampler: ``systematic`` | ``stratified`` | ``residual`` | ``multinomial``.
+    resample_threshold: resample when ESS < threshold * N (1.0: after every weighted update).
+    iterations: Gauss-Newton iterations of each sensor's iterated-EKF update (1: plain EKF).
+    proposal_iterations: linearizations of the robot proposal (1: FastSLAM 2.0's one, at the
+    motion prior's mean; more relinearize at the proposal's mean).
+    use_range_initializer: with range data, start the beacons from the range-only initializer
+    (:func:`slacbench.estimators.range_init.range_initial_guess`) instead of the broad prior.
+    """
+
+    particles: int = 200
+    resampler: str = "systematic"
+    resample_threshold: float = 0.5
+    iterations: int = 3
+    proposal_iterations: int = 2
+    use_range_initializer: bool = True
+
+    @classmethod
+    def presets(cls) -> Mapping[str, RBPFConfig]:
+        """``default`` (these defaults) and ``fast`` (fewer particles, one linearization)."""
+        return PRESETS
+
+    def __post_init__(self) -> None:
+        for name in ("particles", "iterations", "proposal_iterations"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+                raise ConfigError(f"rbpf {name} must be an integer, not {v!r}")
+        if self.particles < 1:
+            raise ConfigError("rbpf particles must be at least 1")
+        if not 1 <= self.iterations <= 50:
+            raise ConfigError("rbpf iterations must be between 1 and 50")
+        if not 1 <= self.proposal_iterations <= 10:
+            raise ConfigError("rbpf proposal_iterations must be between 1 and 10")
+        if self.resampler not in RESAMPLERS:
+            raise ConfigError(f"rbpf resampler must be one of {', '.join(sorted(RESAMPLERS))}, "
+                              f"not {self.resampler!r}")
+        if not (isinstance(self.resample_threshold, (int, float))
+                and 0.0 < self.resample_threshold <= 1.0):
+            raise ConfigError("rbpf resample_threshold must be in (0, 1]")
+
+
+PRESETS: Mapping[str, RBPFConfig] = MappingProxyType({
+    "default": RBPFConfig(),
+    "fast": RBPFConfig(particles=50, iterations=2, proposal_iterations=1),
+})
+
+
+# ----------------------------------------------------------------------------------------------
+# Copy-on-write Gaussian storage
+# ----------------------------------------------------------------------------------------------
+
+
+class GaussianPool:
+    """Gaussians of dimension d in slots: means ``(M, d)``, covariances ``(M, d, d)`` and the
+    number of table entries referencing each slot ``refs (M,)``.
+
+    The one mutable object of a filter run: a state hands its pool on to the state ``step``
+    makes from it, so the earlier state must not be used afterwards. A written slot is never
+    changed while referenced; :meth:`add` fills free slots (growing the arrays when none are
+    left) and :meth:`release` frees the slots whose last reference went.
+    """
+
+    def __init__(self, dim: int, capacity: int) -> None:
+        self.means = np.zeros((capacity, dim))
+        self.covs = np.zeros((capacity, dim, dim))
+        self.refs = np.zeros(capacity, dtype=np.int64)
+        self._free = np.arange(capacity - 1, -1, -1, dtype=np.int64)  # a stack, top at the end
+        self._n_free = capacity
+
+    @property
+    def live(self) -> int:
+        """Slots referenced by at least one particle."""
+        return int(self.refs.shape[0] - self._n_free)
+
+    def nbytes(self) -> int:
+        return int(self.means.nbytes + self.covs.nbytes + self.refs.nbytes + self._free.nbytes)
+
+    def add(self, means: FloatArray, covs: FloatArray) -> IntArray:
+        """Store k Gaussians ``(k, d)``, ``(k, d, d)``, each referenced once; their slots ``(k,)``."""
+        k = means.shape[0]
+        if k > self._n_free:
+            self._grow(k)
+        slots = self._free[self._n_free - k:self._n_free][::-1].copy()
+        self._n_free -= k
+        self.means[slots] = means
+        self.covs[slots] = covs
+        self.refs[slots] = 1
+        return slots
+
+    def release(self, slots: IntArray) -> None:
+        """Drop one reference per entry of ``slots`` (repeats allowed); free emptied slots."""
+        used, counts = np.unique(slots, return_counts=True)
+        self.refs[used] -= counts
+        emptied = used[self.refs[used] == 0]
+        self._push_free(emptied)
+
+    def recount(self, tables: list[IntArray]) -> None:
+        """Set the references from the index tables that use this pool (after resampling)."""
+        m = self.refs.shape[0]
+        refs = np.zeros(m, dtype=np.int64)
+        for table in tables:
+            refs += np.bincount(table.ravel(), minlength=m)
+        self.refs = refs
+        free = np.flatnonzero(refs == 0)[::-1]
+        self._free[:free.size] = free
+        self._n_free = int(free.size)
+
+    def _push_free(self, slots: IntArray) -> None:
+        self._free[self._n_free:self._n_free + slots.size] = slots
+        self._n_free += int(slots.size)
+
+    def _grow(self, needed: int) -> None:
+        old = self.refs.shape[0]
+        new = max(2 * old, old + needed)
+        d = self.means.shape[1]
+        means = np.zeros((new, d))
+        covs = np.zeros((new, d, d))
+        refs = np.zeros(new, dtype=np.int64)
+        means[:old], covs[:old], refs[:old] = self.means, self.covs, self.refs
+        free = np.empty(new, dtype=np.int64)
+        free[:self._n_free] = self._free[:self._n_free]
+        added = np.arange(new - 1, old - 1, -1, dtype=np.int64)
+        free[self._n_free:self._n_free + added.size] = added
+        self.means, self.covs, self.refs, self._free = means, covs, refs, free
+        self._n_free += int(added.size)
+
+
+# ----------------------------------------------------------------------------------------------
+# One frame's measurements of one sensor
+# ----------------------------------------------------------------------------------------------
+
+#: Predicted measurements ``(n, k)``, their Jacobians w.r.t. the robot ``(n, k, 3)`` and the
+#: sensor ``(n, k, d)``, and which rows the model applies to ``(n,)``, for robot poses
+#: ``(n, 3)`` and sensor states ``(n, d)``.
+Prediction = tuple[FloatArray, FloatArray, FloatArray, BoolArray]
+
+
+@dataclass(frozen=True)
+class SensorMeasurement:
+    """The k measurements one sensor made in a frame: values ``z (k,)`` (px or m), noise
+    covariance ``R (k, k)``, the pool and table column of the sensor's Gaussians, the model
+    and, for particles where it does not apply, their log-likelihood ``(n,)``."""
+
+    pool: str
+    column: int
+    z: FloatArray
+    R: FloatArray
+    predict: Callable[[FloatArray, FloatArray], Prediction]
+    outside_log_likelihood: Callable[[FloatArray, FloatArray], FloatArray] | None = None
+
+
+def camera_measurement(recording: Recording, k: int, c: int) -> SensorMeasurement:
+    """Camera c's detection at frame k through :func:`models.project` and its Jacobians."""
+    rig = recording.cameras
+    assert rig is not None
+    intr, height, cov = rig.intrinsics[c], float(rig.heights[c]), rig.pixel_cov[c]
+    z = np.array(rig.detections[k, c], dtype=float)
+
+    def predict(poses: FloatArray, cams: FloatArray) -> Prediction:
+        pixels, depth, _ = models.project(poses, cams, intr, height)
+        j_robot, j_cam = models.project_jacobians(poses, cams, intr, height)
+        return pixels, j_robot, j_cam, depth > models.MIN_DEPTH
+
+    def behind(poses: FloatArray, cams: FloatArray) -> FloatArray:
+        pixels, depth, _ = models.project(poses, cams, intr, height)
+        return models.pixel_log_likelihood(pixels, depth, z, cov, intr)
+
+    return SensorMeasurement("cameras", c, z, np.array(cov, dtype=float), predict, behind)
+
+
+def range_measurement(recording: Recording, k: int) -> SensorMeasurement | None:
+    """Frame k's ranges as one measurement of the beacon block ``[beacon_1 .. beacon_m,
+    calibration_1 .. calibration_g]`` through :func:`models.predict_range`, or None."""
+    rm = recording.ranges
+    if rm is None or not recording.n_beacons:
+        return None
+    sl = rm.at_frame(k)
+    beacons = rm.beacon[sl].astype(np.int64)
+    if beacons.size == 0:
+        return None
+    layout = recording.layout
+    values = np.array(rm.value[sl], dtype=float)
+    antenna = np.asarray(rm.antenna, dtype=float)
+    offset = 3 + 3 * layout.n_cameras  # the block's columns in the joint layout
+    dim = beacon_block_dim(layout)
+
+    def predict(poses: FloatArray, block: FloatArray) -> Prediction:
+        n, rows = poses.shape[0], beacons.size
+        h = np.empty((n, rows))
+        a = np.zeros((n, rows, 3))
+        jac = np.zeros((n, rows, dim))
+        for i, j in enumerate(beacons.tolist()):
+            b = layout.beacon(j)
+            bcols = slice(b.start - offset, b.stop - offset)
+            cal: FloatArray | tuple[float, float] = (1.0, 0.0)
+            if layout.range_calibration_groups:
+                g = layout.range_calibration(j)
+                gcols = slice(g.start - offset, g.stop - offset)
+                cal = block[:, gcols]
+            h[:, i] = models.predict_range(poses, block[:, bcols], cal, antenna)
+            j_r, j_b, j_cal = models.range_jacobians(poses, block[:, bcols], cal, antenna)
+            a[:, i] = j_r
+            jac[:, i, bcols] = j_b
+            if layout.range_calibration_groups:
+                jac[:, i, gcols] = j_cal
+        return h, a, jac, np.ones(n, dtype=bool)
+
+    return SensorMeasurement("beacons", 0, values, rm.sigma**2 * np.eye(beacons.size), predict)
+
+
+def beacon_block_dim(layout: models.StateLayout) -> int:
+    """Dimension of the beacon block: 2 per beacon and per calibration group."""
+    return 2 * layout.n_beacons + 2 * layout.range_calibration_groups
+
+
+def frame_measurements(recording: Recording, k: int) -> list[SensorMeasurement]:
+    """Every camera detection and the ranges of frame k."""
+    out: list[SensorMeasurement] = []
+    rig = recording.cameras
+    if rig is not None:
+        out.extend(camera_measurement(recording, k, int(c))
+                   for c in np.flatnonzero(rig.detected[k]))
+    ranges = range_measurement(recording, k)
+    if ranges is not None:
+        out.append(ranges)
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Batched Gaussian algebra over particles
+# ----------------------------------------------------------------------------------------------
+
+
+def _sym(a: NDArray[np.floating]) -> FloatArray:
+    """The symmetric part of square matrices ``(..., d, d)`` (rounding leaves them lopsided)."""
+    return np.asarray(0.5 * (a + np.swapaxes(a, -1, -2)), dtype=np.float64)
+
+
+def _wrapped(diff: FloatArray, angle_cols: tuple[int, ...]) -> FloatArray:
+    out = diff.copy()
+    for j in angle_cols:
+        out[..., j] = models.wrap_angle(out[..., j])
+    return out
+
+
+def sensor_angle_columns(pool: str) -> tuple[int, ...]:
+    """Angle columns of a pool's sensor state: the camera yaw; none in the beacon block."""
+    return (2,) if pool == "cameras" else ()
+
+
+def iterated_update(poses: FloatArray, means: FloatArray, covs: FloatArray,
+                    meas: SensorMeasurement, iterations: int) -> tuple[FloatArray, FloatArray]:
+    """Iterated-EKF update of n sensor Gaussians ``(n, d)``, ``(n, d, d)`` with the robot at
+    ``poses (n, 3)``: Gauss-Newton on the measurement, relinearized at each iterate; the
+    covariance from the last linearization (Joseph form). Returns new means and covariances."""
+    angles = sensor_angle_columns(meas.pool)
+    x = means.copy()
+    gain = jac = np.zeros((means.shape[0], means.shape[1], meas.z.size))
+    for _ in range(iterations):
+        h, _, jac, _ = meas.predict(poses, x)
+        s = _sym(jac @ covs @ np.swapaxes(jac, 1, 2) + meas.R)
+        gain = np.swapaxes(np.linalg.solve(s, jac @ covs), 1, 2)
+        lin = meas.z - h - np.einsum("nkd,nd->nk", jac, _wrapped(means - x, angles))
+        x = means + np.einsum("ndk,nk->nd", gain, lin)
+        for j in angles:
+            x[:, j] = models.wrap_angle(x[:, j])
+    eye = np.eye(means.shape[1])
+    i_kh = eye - gain @ jac
+    cov = i_kh @ covs @ np.swapaxes(i_kh, 1, 2) + gain @ meas.R @ np.swapaxes(gain, 1, 2)
+    return x, _sym(cov)
+
+
+# ----------------------------------------------------------------------------------------------
+# The filter state
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass
+class RBPFState:
+    """Robot poses ``(N, 3)``, normalized log-weights ``(N,)``, the sensor pools and index
+    tables (``cameras`` ``(N, n)``, ``beacons`` ``(N, 1)``), and what the last update did."""
+
+    poses: FloatArray
+    log_weights: FloatArray
+    pools: dict[str, GaussianPool]
+    tables: dict[str, IntArray]
+    layout: models.StateLayout
+    ess: float
+    #: each particle's pose at frame 0 ``(N, 3)``, resampled with it: the gauge it carries
+    starts: FloatArray
+    gauge: GaugePrior
+    resampled: bool = False
+    used: int = 0
+
+    def moved(self, poses: FloatArray, log_weights: FloatArray, tables: dict[str, IntArray],
+              ess: float, starts: FloatArray | None = None, resampled: bool = False,
+              used: int = 0) -> RBPFState:
+        """The state after an update, sharing the pools (see :class:`GaussianPool`)."""
+        return RBPFState(poses, log_weights, self.pools, tables, self.layout, ess,
+                         self.starts if starts is None else starts, self.gauge, resampled, used)
+
+
+class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
+    """FastSLAM 2.0 over the robot pose with per-particle sensor Gaussians (``rbpf``)."""
+
+    name = "rbpf"
+    config_type = RBPFConfig
+    uses = ("odometry", "cameras", "ranges")
+
+    def supports(self, recording: Recording) -> str | None:
+        if recording.n_cameras == 0 and recording.n_beacons == 0:
+            return "rbpf calibrates cameras or range beacons; the recording has neither"
+        return None
+
+    def memory_needs(self, recording: Recording) -> dict[str, float]:
+        """Adds the sensor pools (at most one Gaussian per particle and sensor, plus the
+        slots an update writes before it frees the old ones, growing by doubling: twice
+        that), the index tables and their resampled copies, and the per-update mixture
+        moments, which gather every particle's camera Gaussians ``(N, n, 3 + 9)``."""
+        needs = super().memory_needs(recording)
+        n = self.config.particles
+        layout = recording.layout
+        cams = layout.n_cameras
+        db = beacon_block_dim(layout)
+        slot_bytes = 8.0 * (3 + 9 + 2)
+        pools = 2.0 * (n * (cams + 1) + cams) * slot_bytes
+        if db:
+            pools += 2.0 * (2 * n + 1) * 8.0 * (db + db * db + 2)
+        needs[f"sensor pools of {n} particles x {cams} cameras"] = pools
+        needs[f"index tables and mixture moments of {n} particles"] = \
+            8.0 * n * (3 * (cams + 1) + 3 * 12 * cams + 3 * db * (db + 1) + 40)
+        return needs
+
+    # -- the online interface ----------------------------------------------------------------
+
+    def initialize(self, recording: Recording, rng: np.random.Generator) -> RBPFState:
+        n = self.config.particles
+        layout = recording.layout
+        prior = recording.prior
+        pools: dict[str, GaussianPool] = {}
+        tables: dict[str, IntArray] = {}
+        if layout.n_cameras:
+            pool = GaussianPool(3, 2 * layout.n_cameras + 2 * n)
+            slots = pool.add(np.array(prior.camera_mean, dtype=float),
+                             np.array(prior.camera_cov, dtype=float))
+            pool.refs[slots] = n  # every particle starts on the prior's one Gaussian per camera
+            pools["cameras"] = pool
+            tables["cameras"] = np.tile(slots, (n, 1))
+        if layout.n_beacons:
+            mean, cov = _beacon_block_prior(recording, self.config.use_range_initializer)
+            pool = GaussianPool(mean.size, 2 * n + 2)
+            slots = pool.add(mean[None], cov[None])
+            pool.refs[slots] = n
+            pools["beacons"] = pool
+            tables["beacons"] = np.tile(slots, (n, 1))
+        # Frame 0: the proposal's prior is the robot prior itself, the same for every particle.
+        mean0 = np.broadcast_to(np.asarray(prior.robot_mean, dtype=float), (n, 3)).copy()
+        cov0 = np.broadcast_to(np.asarray(prior.robot_cov, dtype=float), (n, 3, 3)).copy()
+        state = RBPFState(mean0, np.full(n, -math.log(n)), pools, tables, layout, float(n),
+                          mean0, GaugePrior.of(recording))
+        first = self._update(state, mean0, cov0, 0, recording, rng)
+        return first.moved(first.poses, first.log_weights, first.tables, first.ess,
+                           starts=first.poses, resampled=first.resampled, used=first.used)
+
+    def step(self, state: RBPFState, k: int, recording: Recording,
+             rng: np.random.Generator) -> RBPFState:
+        u = np.asarray(recording.odometry[k], dtype=float)
+        noise = recording.odometry_noise
+        predicted = models.motion_predict(state.poses, u)
+        _, j_u = models.motion_jacobians(state.poses, u[None])
+        q = models.odometry_covariance(u, noise)
+        motion_cov = _sym(j_u @ q @ np.swapaxes(j_u, 1, 2))
+        return self._update(state, predicted, motion_cov, k, recording, rng,
+                            previous=state.poses, increment=u)
+
+    def snapshot(self, state: RBPFState) -> Snapshot:
+        """The cloud's moments, moved to the gauge the priors give (:class:`GaugePrior`)."""
+        w = normalized_weights(state.log_weights)
+        robot, robot_cov = weighted_moments(state.poses, w, (2,))
+        start, start_cov = weighted_moments(state.starts, w, (2,))
+        layout = state.layout
+        cameras = cameras_cov = beacons = beacons_cov = calibration = None
+        if layout.n_cameras:
+            pool, table = state.pools["cameras"], state.tables["cameras"]
+            cameras, cameras_cov = mixture_moments(pool.means, pool.covs, table, w, (2,))
+        if layout.n_beacons:
+            pool, table = state.pools["beacons"], state.tables["beacons"]
+            mean, cov = mixture_moments(pool.means, pool.covs, table, w, ())
+            m, g = layout.n_beacons, layout.range_calibration_groups
+            beacons = mean[0, :2 * m].reshape(m, 2)
+            beacons_cov = np.stack([cov[0, 2 * j:2 * j + 2, 2 * j:2 * j + 2] for j in range(m)])
+            if g:
+                calibration = mean[0, 2 * m:].reshape(g, 2)
+        gauge = state.gauge
+        shift, missing = gauge.fit(start, start_cov, cameras, beacons)
+        robot, robot_cov = gauge.apply(robot[None], robot_cov[None], shift, missing)
+        if cameras is not None and cameras_cov is not None:
+            cameras, cameras_cov = gauge.apply(cameras, cameras_cov, shift, missing)
+        if beacons is not None and beacons_cov is not None:
+            beacons, beacons_cov = gauge.apply(beacons, beacons_cov, shift, missing)
+        live = sum(p.live for p in state.pools.values())
+        return Snapshot(robot=robot[0], robot_cov=robot_cov[0], cameras=cameras,
+                        cameras_cov=cameras_cov, beacons=beacons, beacons_cov=beacons_cov,
+                        range_calibration=calibration,
+                        diagnostics={"ess": state.ess, "resampled": float(state.resampled),
+                                     "measurements_used": float(state.used),
+                                     "pool_slots": float(live),
+                                     "gauge_shift_m": float(np.hypot(shift[0], shift[1])),
+                                     "gauge_shift_deg": float(np.degrees(shift[2]))})
+
+    # -- one update ---------------------------------------------------------------------------
+
+    def _update(self, state: RBPFState, prior_mean: FloatArray, prior_cov: FloatArray, k: int,
+                recording: Recording, rng: np.random.Generator,
+                previous: FloatArray | None = None,
+                increment: FloatArray | None = None) -> RBPFState:
+        """Propose, weight, update the observed sensors and resample for frame k, from the
+        per-particle Gaussian ``prior_mean (N, 3)``, ``prior_cov (N, 3, 3)`` of the pose."""
+        cfg = self.config
+        measurements = frame_measurements(recording, k)
+        pools, tables = state.pools, dict(state.tables)
+        log_w = state.log_weights
+        if not measurements:
+            if previous is None:  # frame 0 without measurements: a draw from the prior
+                poses = _draw(prior_mean, prior_cov, rng)
+            else:
+                assert increment is not None
+                poses = models.sample_motion(previous, increment, recording.odometry_noise, rng)
+            _, ess = normalize_log_weights(log_w)
+            return state.moved(poses, log_w, tables, ess)
+        sensors = [(m, pools[m.pool].means[tables[m.pool][:, m.column]],
+                    pools[m.pool].covs[tables[m.pool][:, m.column]]) for m in measurements]
+        poses, log_lik, valid = propose(prior_mean, prior_cov, sensors, cfg.proposal_iterations,
+                                        rng)
+        for (meas, means, covs), ok in zip(sensors, valid, strict=True):
+            # The sampled pose decides which particles the sensor's model applies to.
+            _, _, _, front = meas.predict(poses[ok], means[ok])
+            rows = np.flatnonzero(ok)[front]
+            if rows.size == 0:
+                continue
+            new_means, new_covs = iterated_update(poses[rows], means[rows], covs[rows], meas,
+                                                  cfg.iterations)
+            pool = pools[meas.pool]
+            table = tables[meas.pool].copy() if tables[meas.pool] is state.tables[meas.pool] \
+                else tables[meas.pool]
+            pool.release(table[rows, meas.column])
+            table[rows, meas.column] = pool.add(new_means, new_covs)
+            tables[meas.pool] = table
+        log_w, ess = normalize_log_weights(log_w + log_lik)
+        resampled = ess < cfg.resample_threshold * poses.shape[0] or cfg.resample_threshold >= 1.0
+        starts = state.starts
+        if resampled:
+            n = poses.shape[0]
+            idx = get_resampler(cfg.resampler)(normalized_weights(log_w), n, rng)
+            poses = poses[idx]
+            starts = starts[idx]
+            tables = {name: t[idx] for name, t in tables.items()}
+            for name, pool in pools.items():
+                pool.recount([tables[name]])
+            log_w = np.full(n, -math.log(n))
+        return state.moved(poses, log_w, tables, ess, starts, resampled, len(measurements))
+
+
+@dataclass(frozen=True)
+class GaugePrior:
+    """What fixes the gauge: the rigid motion of the whole scene (robot path and every sensor
+    together) that no measurement sees, so that only the priors on the robot's start pose and
+    on the sensors determine it.
+
+    Resampling forgets it: descendants of a few ancestors share those ancestors' start poses,
+    so the cloud's gauge wanders and its spread shrinks (the long-run inconsistency of FastSLAM,
+    Bailey et al. 2006). The snapshot therefore takes the gauge from the priors in closed form:
+    the small rigid motion ``delta = (tx, ty, theta)`` (m, m, rad; rotation about the prior start
+    position) that best fits the cloud's start pose and sensor means to their priors (one
+    Gauss-Newton step of the weighted least squares), applied to every reported pose, with the
+    part of its posterior covariance ``Lambda^-1`` that the cloud's own start-pose spread no
+    longer holds added to every reported covariance.
+
+    pivot ``(2,)`` m; start_mean ``(3,)``, start_info ``(3, 3)``; camera_mean ``(n, 3)``,
+    camera_info ``(n, 3, 3)``; beacon_mean ``(m, 2)``, beacon_info ``(m, 2, 2)``.
+    """
+
+    pivot: FloatArray
+    start_mean: FloatArray
+    start_info: FloatArray
+    camera_mean: FloatArray
+    camera_info: FloatArray
+    beacon_mean: FloatArray
+    beacon_info: FloatArray
+
+    @classmethod
+    def of(cls, recording: Recording) -> GaugePrior:
+        """The recording's priors (the surveyed beacon prior, not the range initializer's
+        fit, which the ranges themselves made)."""
+        p = recording.prior
+        mean = np.array(p.robot_mean, dtype=float)
+        def info(cov: FloatArray, d: int) -> FloatArray:
+            c = np.asarray(cov, dtype=np.float64).reshape(-1, d, d)
+            return np.asarray(np.linalg.inv(c) if c.shape[0] else c, dtype=np.float64)
+
+        return cls(mean[:2].copy(), mean, info(p.robot_cov, 3)[0],
+                   np.array(p.camera_mean, dtype=float).reshape(-1, 3), info(p.camera_cov, 3),
+                   np.array(p.beacon_mean, dtype=float).reshape(-1, 2), info(p.beacon_cov, 2))
+
+    def jacobian(self, points: FloatArray) -> FloatArray:
+        """``(k, 3, 3)`` derivative of poses ``(k, 3)`` (or ``(k, 2)`` points: the first two
+        rows apply) w.r.t. delta at delta = 0."""
+        jac = np.zeros((points.shape[0], 3, 3))
+        jac[:, 0, 0] = jac[:, 1, 1] = jac[:, 2, 2] = 1.0
+        jac[:, 0, 2] = -(points[:, 1] - self.pivot[1])
+        jac[:, 1, 2] = points[:, 0] - self.pivot[0]
+        return jac
+
+    def fit(self, start: FloatArray, start_cov: FloatArray, cameras: FloatArray | None,
+            beacons: FloatArray | None) -> tuple[FloatArray, FloatArray]:
+        """The gauge shift delta ``(3,)`` and the covariance ``(3, 3)`` to add, from the
+        cloud's start pose ``(3,)`` with its spread ``(3, 3)`` and sensor means."""
+        terms: list[tuple[FloatArray, FloatArray, FloatArray]] = []
+        r0 = start - self.start_mean
+        r0[2] = float(models.wrap_angle(r0[2]))
+        terms.append((self.jacobian(start[None])[0], self.start_info, r0))
+        if cameras is not None:
+            rc = cameras - self.camera_mean
+            rc[:, 2] = models.wrap_angle(rc[:, 2])
+            for jac, info, r in zip(self.jacobian(cameras), self.camera_info, rc, strict=True):
+                terms.append((jac, info, r))
+        if beacons is not None:
+            rb = beacons - self.beacon_mean
+            for jac, info, r in zip(self.jacobian(beacons), self.beacon_info, rb, strict=True):
+                terms.append((jac[:2], info, r))
+        lam = sum(j.T @ i @ j for j, i, _ in terms)
+        grad = sum(j.T @ i @ r for j, i, r in terms)
+        shift = np.asarray(-np.linalg.solve(lam, grad), dtype=np.float64)
+        posterior = _sym(np.linalg.inv(lam))
+        # Only the part of the gauge's posterior the cloud's spread no longer holds.
+        values, vectors = np.linalg.eigh(_sym(posterior - start_cov))
+        missing = (vectors * np.maximum(values, 0.0)) @ vectors.T
+        return shift, _sym(missing)
+
+    def apply(self, poses: FloatArray, covs: FloatArray, shift: FloatArray,
+              missing: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Poses ``(k, 3)`` or points ``(k, 2)`` and their covariances moved by the rigid
+        motion delta, with the gauge covariance ``missing (3, 3)`` added."""
+        d = poses.shape[1]
+        c, s = math.cos(shift[2]), math.sin(shift[2])
+        rot = np.array([[c, -s], [s, c]])
+        out = poses.copy()
+        out[:, :2] = (poses[:, :2] - self.pivot) @ rot.T + self.pivot + shift[:2]
+        turn = np.eye(d)
+        turn[:2, :2] = rot
+        if d == 3:
+            out[:, 2] = models.wrap_angle(poses[:, 2] + shift[2])
+        jac = self.jacobian(out)[:, :d]
+        cov = turn @ covs @ turn.T + jac @ missing @ np.swapaxes(jac, 1, 2)
+        return out, _sym(cov)
+
+
+def propose(prior_mean: FloatArray, prior_cov: FloatArray,
+            sensors: list[tuple[SensorMeasurement, FloatArray, FloatArray]], iterations: int,
+            rng: np.random.Generator) -> tuple[FloatArray, FloatArray, list[BoolArray]]:
+    """FastSLAM 2.0 proposal and weight for N particles.
+
+    prior_mean ``(N, 3)``, prior_cov ``(N, 3, 3)``: each particle's Gaussian over its pose
+    before the frame's measurements; sensors: per measurement, the particles' sensor means
+    ``(N, d)`` and covariances ``(N, d, d)``. Each measurement is linearized at the sensor mean
+    and the current linearization pose (first the prior mean, then the proposal's mean);
+    ``Z = H P H^T + R`` is its noise once the sensor is marginalized, and
+    ``Lambda = prior_cov^-1 + sum A^T Z^-1 A``, ``b = sum A^T Z^-1 r`` (A the Jacobian w.r.t.
+    the robot, r the innovation at the prior mean) give the proposal ``N(prior_mean +
+    Lambda^-1 b, Lambda^-1)``. The log-weight is the log-density of the measurements under
+    the linearized model, ``log N(r; 0, Z + A prior_cov A^T)``, evaluated through the matrix
+    determinant lemma and Woodbury so it needs 3 x 3 and k x k solves only.
+
+    Returns the sampled poses ``(N, 3)``, log-likelihoods ``(N,)`` and, per measurement, the
+    particles ``(N,)`` whose sensor mean has the robot in front of it at the linearization pose.
+    """
+    n = prior_mean.shape[0]
+    prior_info = np.linalg.inv(prior_cov)
+    lin = prior_mean
+    info = prior_info
+    b = np.zeros((n, 3))
+    quad = np.zeros(n)
+    logdet_z = np.zeros(n)
+    outside = np.zeros(n)
+    valid: list[BoolArray] = []
+    for it in range(iterations):
+        info = prior_info.copy()
+        b = np.zeros((n, 3))
+        quad = np.zeros(n)
+        logdet_z = np.zeros(n)
+        outside = np.zeros(n)
+        valid = []
+        offset = _wrapped(prior_mean - lin, (2,))
+        for meas, means, covs in sensors:
+            h, a, jac, ok = meas.predict(lin, means)
+            valid.append(ok)
+            rows = np.flatnonzero(ok)
+            if rows.size < n and meas.outside_log_likelihood is not None:
+                away = np.flatnonzero(~ok)
+                outside[away] += meas.outside_log_likelihood(lin[away], means[away])
+            if rows.size == 0:
+                continue
+            a_r, j_r, p_r = a[rows], jac[rows], covs[rows]
+            z_cov = _sym(j_r @ p_r @ np.swapaxes(j_r, 1, 2) + meas.R)
+            z_info = np.linalg.inv(z_cov)
+            r = meas.z - h[rows] - np.einsum("nkj,nj->nk", a_r, offset[rows])
+            at_zi = np.swapaxes(a_r, 1, 2) @ z_info
+            info[rows] += at_zi @ a_r
+            b[rows] += np.einsum("njk,nk->nj", at_zi, r)
+            quad[rows] += np.einsum("nk,nkl,nl->n", r, z_info, r)
+            logdet_z[rows] += np.linalg.slogdet(z_cov)[1] + meas.z.size * models.LOG_2PI
+        info = _sym(info)
+        cov = _sym(np.linalg.inv(info))
+        mean = prior_mean + np.einsum("nij,nj->ni", cov, b)
+        mean[:, 2] = models.wrap_angle(mean[:, 2])
+        if it + 1 < iterations:
+            lin = mean
+    poses = _draw(mean, cov, rng)
+    log_lik = (-0.5 * (quad - np.einsum("ni,nij,nj->n", b, cov, b) + logdet_z
+                       + np.linalg.slogdet(info)[1] + np.linalg.slogdet(prior_cov)[1])
+               + outside)
+    return poses, log_lik, valid
+
+
+def _draw(mean: FloatArray, cov: FloatArray, rng: np.random.Generator) -> FloatArray:
+    """One draw per row of ``N(mean (N, 3), cov (N, 3, 3))``, yaw wrapped."""
+    chol = np.linalg.cholesky(cov)
+    out = mean + np.einsum("nij,nj->ni", chol, rng.standard_normal(mean.shape))
+    out[:, 2] = models.wrap_angle(out[:, 2])
+    return out
+
+
+def mixture_moments(means: FloatArray, covs: FloatArray, table: IntArray, weights: FloatArray,
+                    angle_cols: tuple[int, ...]) -> tuple[FloatArray, FloatArray]:
+    """Moments of each sensor's Gaussian mixture over the particles.
+
+    means ``(M, d)``, covs ``(M, d, d)``: the pool; table ``(N, L)`` slots per particle and
+    sensor; weights ``(N,)`` normalized. Returns means ``(L, d)`` (circular at angle columns)
+    and covariances ``(L, d, d)``: the weighted covariances plus the weighted spread of the
+    means. Slots shared by several particles are gathered once with their summed weight.
+    """
+    n_sensors = table.shape[1]
+    d = means.shape[1]
+    out_mean = np.empty((n_sensors, d))
+    out_cov = np.empty((n_sensors, d, d))
+    for c in range(n_sensors):
+        slots, inverse = np.unique(table[:, c], return_inverse=True)
+        w = np.bincount(inverse, weights=weights, minlength=slots.size)
+        m = means[slots]
+        mean = w @ m
+        for j in angle_cols:
+            mean[j] = math.atan2(float(w @ np.sin(m[:, j])), float(w @ np.cos(m[:, j])))
+        dev = _wrapped(m - mean, angle_cols)
+        cov = np.einsum("s,sij->ij", w, covs[slots]) + np.einsum("si,sj->ij", dev * w[:, None], dev)
+        out_mean[c] = mean
+        out_cov[c] = _sym(cov)
+    return out_mean, out_cov
+
+
+def _beacon_block_prior(recording: Recording, use_initializer: bool
+                        ) -> tuple[FloatArray, FloatArray]:
+    """Mean ``(D_b,)`` and block-diagonal covariance ``(D_b, D_b)`` of the beacon block."""
+    layout = recording.layout
+    prior = recording.prior
+    beacon_mean = np.array(prior.beacon_mean, dtype=float)
+    beacon_cov = np.array(prior.beacon_cov, dtype=float)
+    guess = range_initial_guess(recording) if use_initializer else None
+    if guess is not None:
+        beacon_mean, beacon_cov = guess
+    dim = beacon_block_dim(layout)
+    mean = np.zeros(dim)
+    cov = np.zeros((dim, dim))
+    for j in range(layout.n_beacons):
+        mean[2 * j:2 * j + 2] = beacon_mean[j]
+        cov[2 * j:2 * j + 2, 2 * j:2 * j + 2] = beacon_cov[j]
+    start = 2 * layout.n_beacons
+    for g in range(layout.range_calibration_groups):
+        sl = slice(start + 2 * g, start + 2 * g + 2)
+        mean[sl] = prior.range_calibration_mean[g]
+        cov[sl, sl] = prior.range_calibration_cov[g]
+    return mean, cov
