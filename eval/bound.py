@@ -7,14 +7,24 @@ Jacobians depend on the true state and on which measurements exist, but not on t
 values, the bound is the same for every noise realization with the same detection pattern; it
 is a deterministic function of the recording.
 
-What is computed (all covariances in additive world coordinates ``[x m, y m, yaw rad]``):
+The problem is linearized directly in additive world coordinates ``[x m, y m, yaw rad]`` from
+the shared model's Jacobians (:mod:`slacbench.core.models`: the pose composition for odometry,
+:func:`~slacbench.core.models.project_jacobians`, :func:`~slacbench.core.models.range_jacobians`),
+which is the GTSAM graph's linearization up to the change of tangent coordinates. Nothing of
+the size of the whole problem is ever inverted: the information is sparse (robot poses form a
+block-tridiagonal chain, each measurement couples one pose to one or two sensors) and only the
+static state (cameras, beacons, calibration; ``s`` numbers) is dense.
+
+What is computed (all covariances in additive world coordinates):
 
 - Linearization point: the truth, with prior means and odometry centred on it (see
   :func:`centred_recording`), so the bound does not depend on the noise realization.
 - Smoothing bound: with all frames, the marginal covariance of every robot pose ``(T, 3, 3)``,
-  camera ``(n, 3, 3)``, beacon ``(m, 2, 2)`` and range calibration group ``(g, 2, 2)``, from
-  ``gtsam.Marginals``. Robot ATE bound ``sqrt(mean_k trace(cov_k[:2, :2]))`` (m) and heading
-  bound ``sqrt(mean_k cov_k[2, 2])`` (rad).
+  camera ``(n, 3, 3)``, beacon ``(m, 2, 2)`` and range calibration group ``(g, 2, 2)``: the
+  sparse information is Schur-complemented onto the static state, eliminating the robot chain
+  block-tridiagonally in O(T s^2); robot blocks follow from the same factorization. Robot ATE
+  bound ``sqrt(mean_k trace(cov_k[:2, :2]))`` (m) and heading bound ``sqrt(mean_k cov_k[2, 2])``
+  (rad).
 - Gauge-aligned bounds. Odometry and detections determine robot and sensors only relative to
   each other; the world frame is pinned only by the priors. The aligned error of
   :mod:`slacbench.eval.cameras` removes the best-fit SE(2) transform of the estimated sensor positions
@@ -22,14 +32,16 @@ What is computed (all covariances in additive world coordinates ``[x m, y m, yaw
   error: with ``G`` the ``(2k, 3)`` matrix of rows ``[I_2, J (p_j - mean p)]``, ``J`` the
   90-degree rotation, the aligned position error is ``(I - G G^+) dp`` and each yaw error
   drops the fitted rotation. The aligned bound is ``M Sigma M^T`` over the sensors' joint
-  covariance (NaN for fewer than two sensors). For the robot the same projection over all T
-  positions gives the aligned ATE bound.
+  covariance (NaN for fewer than two sensors); ``M - I`` has rank 3, so its per-sensor blocks
+  need only the diagonal blocks of Sigma and three combinations of its columns. For the robot
+  the same projection over all T positions gives the aligned ATE bound.
 - Filtering bound after every update: the information of frames ``0..k`` only, marginalized
-  onto ``[robot pose k, sensors]``. It is computed by an information-form recursion over the
-  linearized factors (add frame k's factors, Schur-complement the previous pose away), which is
-  exact for the linearized problem; at the last frame it equals the smoothing bound of the
-  sensors. Gives camera ``(T, n, 3, 3)`` (absolute and aligned), beacon ``(T, m, 2, 2)`` and the
-  filtered robot pose ``(T, 3, 3)``.
+  onto ``[robot pose k, sensors]``, by the covariance form of the information recursion (a
+  Kalman filter at the truth: odometry propagates the robot, frame k's measurements are a
+  low-rank update touching the sensors seen at k), which is exact for the linearized problem
+  and costs O(r s^2) per frame for r measurement rows; at the last frame it equals the
+  smoothing bound of the sensors. Gives camera ``(T, n, 3, 3)`` (absolute and aligned), beacon
+  ``(T, m, 2, 2)`` and the filtered robot pose ``(T, 3, 3)``.
 
 Scalar summaries use the root of summed variances: camera translation bound
 ``sqrt(var_x + var_y)`` (m, the RMS translation error an efficient estimator would reach) and
@@ -39,18 +51,17 @@ yaw bound ``sqrt(var_yaw)`` (reported in deg).
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
-import gtsam
 import numpy as np
+import scipy.linalg
+import scipy.linalg.lapack
 import scipy.sparse as sp
 from numpy.typing import NDArray
-from scipy.sparse.linalg import splu
 
 from slacbench.core import models
 from slacbench.core.errors import InputError
 from slacbench.core.models import relative_increments
-from slacbench.estimators import gtsam_factors as gf
 
 if TYPE_CHECKING:
     from slacbench.core.recording import Recording
@@ -180,42 +191,92 @@ def _yaw_deg(cov: FloatArray) -> FloatArray:
 # ----------------------------------------------------------------------------------------------
 
 
+def _gauge_alignment_factors(positions: FloatArray,
+                             with_yaw: bool) -> tuple[FloatArray, FloatArray]:
+    """Low-rank form ``M = I + L F`` of :func:`gauge_alignment_map` (k >= 2 sensors).
+
+    Returns ``L (d k, 3)``: how the fitted transform ``[tx m, ty m, theta rad]`` moves each
+    sensor's error, and ``F (3, d k)``: the fitted transform from the errors (zero on yaws).
+    """
+    p = np.asarray(positions, dtype=float)
+    k = p.shape[0]
+    d = 3 if with_yaw else 2
+    c = p - p.mean(axis=0)  # centring only improves conditioning; the residual is the same
+    g = np.zeros((k, 2, 3))
+    g[:, 0, 0] = 1.0
+    g[:, 1, 1] = 1.0
+    g[:, 0, 2] = -c[:, 1]
+    g[:, 1, 2] = c[:, 0]
+    g2 = g.reshape(2 * k, 3)
+    # Fitted transform from the position errors: gauge = -pinv(G) dp.
+    fit = -np.linalg.solve(g2.T @ g2, g2.T).reshape(3, k, 2)
+    lmap = np.zeros((k, d, 3))
+    lmap[:, :2] = g
+    fmap = np.zeros((3, k, d))
+    fmap[:, :, :2] = fit
+    if with_yaw:
+        lmap[:, 2, 2] = 1.0  # each yaw error drops the fitted rotation
+    return lmap.reshape(d * k, 3), fmap.reshape(3, d * k)
+
+
 def gauge_alignment_map(positions: FloatArray, with_yaw: bool) -> FloatArray:
     """Linear map from sensor errors to gauge-aligned errors, linearized at the truth.
 
     positions: ``(k, 2)`` true positions (m). The error vector stacks per sensor ``[dx, dy]``
     (or ``[dx, dy, dyaw]`` with ``with_yaw``). Returns ``(d k, d k)``; all NaN for k < 2.
     """
-    p = np.asarray(positions, dtype=float)
-    k = p.shape[0]
+    k = np.asarray(positions).shape[0]
     d = 3 if with_yaw else 2
     if k < 2:
         return np.full((d * k, d * k), np.nan)
-    c = p - p.mean(axis=0)  # centring only improves conditioning; the residual is the same
-    g = np.zeros((2 * k, 3))
-    g[0::2, 0] = 1.0
-    g[1::2, 1] = 1.0
-    g[0::2, 2] = -c[:, 1]
-    g[1::2, 2] = c[:, 0]
-    # Fitted transform from the position errors: gauge = -pinv(G) dp.
-    fit = -np.linalg.solve(g.T @ g, g.T)  # (3, 2k)
-    pos_idx = np.concatenate([[d * j, d * j + 1] for j in range(k)])
-    m = np.eye(d * k)
-    m[np.ix_(pos_idx, pos_idx)] += g @ fit
-    if with_yaw:
-        yaw_idx = np.arange(k) * 3 + 2
-        m[np.ix_(yaw_idx, pos_idx)] += fit[2][None, :]
-    return m
+    lmap, fmap = _gauge_alignment_factors(positions, with_yaw)
+    return np.eye(d * k) + lmap @ fmap
 
 
-def _aligned_blocks(joint: FloatArray, positions: FloatArray, d: int) -> FloatArray:
-    """Per-sensor ``(k, d, d)`` blocks of ``M joint M^T``."""
-    k = positions.shape[0]
-    m = gauge_alignment_map(positions, with_yaw=(d == 3))
-    if k < 2:
-        return np.full((k, d, d), np.nan)
-    full = m @ joint @ m.T
-    return np.stack([full[d * j:d * j + d, d * j:d * j + d] for j in range(k)])
+@dataclass(frozen=True)
+class _Alignment:
+    """The gauge alignment of one kind of sensor as ``M = I + L F`` (see
+    :func:`_gauge_alignment_factors`); ``None`` factors for fewer than two sensors."""
+
+    k: int
+    d: int
+    lmap: FloatArray | None  # (d k, 3)
+    fmap: FloatArray | None  # (3, d k)
+
+    def __post_init__(self) -> None:
+        if (self.lmap is None) != (self.k < 2):
+            raise ValueError("alignment factors exist exactly for two or more sensors")
+
+    @classmethod
+    def of(cls, positions: FloatArray, with_yaw: bool) -> _Alignment:
+        k, d = positions.shape[0], 3 if with_yaw else 2
+        if k < 2:
+            return cls(k, d, None, None)
+        return cls(k, d, *_gauge_alignment_factors(positions, with_yaw))
+
+    def project(self, joint: FloatArray) -> FloatArray:
+        """``F joint``: ``(d k, d k)`` -> ``(3, d k)`` (NaN for fewer than two sensors)."""
+        if self.fmap is None:
+            return np.full((3, self.d * self.k), np.nan)
+        return self.fmap @ joint
+
+    def blocks(self, diag: FloatArray, f_joint: FloatArray) -> FloatArray:
+        """Per-sensor blocks ``(..., k, d, d)`` of ``M joint M^T``.
+
+        diag: ``(..., k, d, d)`` the joint covariance's diagonal blocks; f_joint:
+        ``(..., 3, d k)`` its :meth:`project`. Only these are needed because ``M - I`` has
+        rank 3: block j is ``S_jj + L_j (F S)_j + (F S)_j^T L_j^T + L_j (F S F^T) L_j^T``.
+        """
+        if self.lmap is None or self.fmap is None:
+            return np.full(diag.shape, np.nan)
+        k, d = self.k, self.d
+        lj = self.lmap.reshape(k, d, 3)
+        fs_j = f_joint.reshape(f_joint.shape[:-1] + (k, d))  # (..., 3, k, d)
+        cross = np.einsum("jab,...bjc->...jac", lj, fs_j)
+        fsf = f_joint @ self.fmap.T  # (..., 3, 3)
+        fsf = 0.5 * (fsf + np.swapaxes(fsf, -1, -2))
+        gauge = np.einsum("jab,...bc,jdc->...jad", lj, fsf, lj)
+        return diag + cross + np.swapaxes(cross, -1, -2) + gauge
 
 
 # ----------------------------------------------------------------------------------------------
@@ -223,37 +284,15 @@ def _aligned_blocks(joint: FloatArray, positions: FloatArray, d: int) -> FloatAr
 # ----------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class _Linearized:
-    """Whitened Jacobian blocks of one factor: keys and ``(rows, dim)`` blocks."""
-
-    keys: tuple[int, ...]
-    blocks: tuple[FloatArray, ...]
-
-
-def _key_dim(key: int) -> int:
-    return 3 if chr(gtsam.Symbol(key).chr()) in "xc" else 2
-
-
-def _blocks(factor: gtsam.GaussianFactor) -> _Linearized:
-    a, _ = factor.jacobian()
-    keys = tuple(int(k) for k in factor.keys())
-    blocks, col = [], 0
-    for key in keys:
-        d = _key_dim(key)
-        blocks.append(np.asarray(a[:, col:col + d]))
-        col += d
-    return _Linearized(keys, tuple(blocks))
-
-
 def centred_recording(recording: Recording) -> tuple[Recording, tuple[str, ...]]:
     """The recording with every prior mean at the truth and odometry equal to the true increments.
 
-    The Fisher information of a Gaussian prior or increment is its inverse covariance whatever
-    the measured value, but GTSAM's manifold factors linearized away from their measurement
-    would bend it slightly (the SE(2) log's Jacobian); centring them makes the bound exact and
-    independent of the noise realization. Pixel and range Jacobians do not involve the
-    measured values at all.
+    This is the linearization point of the bound. The Fisher information of a Gaussian prior
+    is its inverse covariance whatever the measured value, but the odometry covariance depends
+    on the increment, so it is taken at the true one; a factor graph built from the centred
+    recording (:mod:`slacbench.estimators.gtsam_factors`) has zero error at the truth, and its
+    manifold factors linearize to exactly the model used here. Pixel and range Jacobians do not
+    involve the measured values at all.
     """
     gt = recording.ground_truth
     if gt is None or gt.robot is None:
@@ -281,20 +320,231 @@ def centred_recording(recording: Recording) -> tuple[Recording, tuple[str, ...]]
     return centred, at_prior
 
 
-def _static_layout(recording: Recording) -> tuple[dict[int, int], int]:
-    """Offsets of sensor variables inside the static block: cameras, beacons, calibration."""
-    offsets: dict[int, int] = {}
-    pos = 0
-    for j in range(recording.n_cameras):
-        offsets[gf.camera_key(j)] = pos
-        pos += 3
-    for j in range(recording.n_beacons):
-        offsets[gf.beacon_key(j)] = pos
-        pos += 2
-    for g in range(recording.prior.range_calibration_mean.shape[0]):
-        offsets[gf.calibration_key(g)] = pos
-        pos += 2
-    return offsets, pos
+@dataclass(frozen=True)
+class _StaticLayout:
+    """Offsets inside the static state: cameras ``[x, y, yaw]``, then beacons ``[x, y]``, then
+    range calibration groups ``[scale, offset]``."""
+
+    n_cameras: int
+    n_beacons: int
+    n_groups: int
+
+    def __post_init__(self) -> None:
+        if min(self.n_cameras, self.n_beacons, self.n_groups) < 0:
+            raise ValueError("sensor counts must be non-negative")
+
+    @property
+    def beacon0(self) -> int:
+        return 3 * self.n_cameras
+
+    @property
+    def calibration0(self) -> int:
+        return self.beacon0 + 2 * self.n_beacons
+
+    @property
+    def dim(self) -> int:
+        return self.calibration0 + 2 * self.n_groups
+
+    def split(self, static: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Diagonal blocks of ``(..., s, s)``: cameras ``(..., n, 3, 3)``, beacons
+        ``(..., m, 2, 2)``, calibration groups ``(..., g, 2, 2)``."""
+        return (_diagonal_blocks(static, 0, self.n_cameras, 3),
+                _diagonal_blocks(static, self.beacon0, self.n_beacons, 2),
+                _diagonal_blocks(static, self.calibration0, self.n_groups, 2))
+
+
+def _diagonal_blocks(cov: FloatArray, start: int, count: int, d: int) -> FloatArray:
+    """``(..., count, d, d)`` diagonal blocks (a copy) of ``cov (..., N, N)`` from index
+    ``start``."""
+    part = cov[..., start:start + d * count, start:start + d * count]
+    split = part.reshape(part.shape[:-2] + (count, d, count, d))
+    return np.moveaxis(np.diagonal(split, axis1=-4, axis2=-2), -1, -3).copy()
+
+
+@dataclass(frozen=True)
+class _LinearModel:
+    """The SLAC problem linearized at the truth, in additive world coordinates.
+
+    State: robot poses ``[x m, y m, yaw rad]`` per frame and the static state of
+    :class:`_StaticLayout`. Odometry: ``dx_k = transition[k-1] dx_{k-1} + w``, ``w`` of
+    covariance ``process_cov[k-1]`` (the increment noise pushed through the pose composition).
+    Measurements (pixels and ranges): whitened Jacobian rows, sorted by frame; row i involves
+    the robot at ``row_frame[i]`` through ``row_robot[i] (3,)`` and static entries
+    ``row_cols[i] (4,)`` with values ``row_vals[i] (4,)`` (unused slots hold value 0).
+    """
+
+    layout: _StaticLayout
+    robot_prior_cov: FloatArray  # (3, 3)
+    static_prior_cov: FloatArray  # (s, s), block diagonal
+    transition: FloatArray  # (T-1, 3, 3)
+    process_cov: FloatArray  # (T-1, 3, 3)
+    row_frame: NDArray[np.intp]  # (R,)
+    row_robot: FloatArray  # (R, 3)
+    row_cols: NDArray[np.intp]  # (R, 4)
+    row_vals: FloatArray  # (R, 4)
+
+    def __post_init__(self) -> None:
+        t1, r, s = self.transition.shape[0], self.row_frame.shape[0], self.layout.dim
+        if (self.robot_prior_cov.shape != (3, 3) or self.static_prior_cov.shape != (s, s)
+                or self.transition.shape != (t1, 3, 3) or self.process_cov.shape != (t1, 3, 3)
+                or self.row_robot.shape != (r, 3) or self.row_cols.shape != (r, 4)
+                or self.row_vals.shape != (r, 4)):
+            raise ValueError("inconsistent shapes in the linearized model")
+        if r and (np.any(np.diff(self.row_frame) < 0) or self.row_frame[-1] > t1):
+            raise ValueError("measurement rows must be sorted by frame and inside the recording")
+
+    @property
+    def n_frames(self) -> int:
+        return self.transition.shape[0] + 1
+
+    def frame_rows(self) -> NDArray[np.intp]:
+        """``(T + 1,)``: rows of frame k are ``frame_rows[k]:frame_rows[k + 1]``."""
+        return np.searchsorted(self.row_frame, np.arange(self.n_frames + 1))
+
+
+def _whitener(cov: FloatArray) -> FloatArray:
+    """``(..., d, d)`` W with ``W^T W = cov^-1``: whitened rows are ``W @ J``."""
+    # cov = C C^T (Cholesky), so cov^-1 = C^-T C^-1 and W = C^-1.
+    chol = np.linalg.cholesky(cov)
+    return np.linalg.solve(chol, np.broadcast_to(np.eye(cov.shape[-1]), cov.shape))
+
+
+def _linearize(recording: Recording) -> _LinearModel:
+    """Linearize a centred recording (:func:`centred_recording`) at its truth, from the shared
+    model's Jacobians (:mod:`slacbench.core.models`)."""
+    gt = recording.ground_truth
+    assert gt is not None and gt.robot is not None
+    robot = np.asarray(gt.robot, dtype=float)
+    p = recording.prior
+    layout = _StaticLayout(recording.n_cameras, recording.n_beacons,
+                           p.range_calibration_mean.shape[0])
+    # x_k = x_{k-1} (+) (u_k + w_k): the composition's Jacobians carry state and noise.
+    u = np.asarray(recording.odometry, dtype=float)[1:]
+    transition, noise_map = models.se2_compose_jacobians(robot[:-1], u)
+    q = models.odometry_covariance(u, recording.odometry_noise)
+    process = noise_map @ q @ np.swapaxes(noise_map, -1, -2)
+
+    static_prior = np.zeros((layout.dim, layout.dim))
+    for start, covs in ((0, p.camera_cov), (layout.beacon0, p.beacon_cov),
+                        (layout.calibration0, p.range_calibration_cov)):
+        for j, c in enumerate(np.asarray(covs, dtype=float)):
+            d = c.shape[0]
+            static_prior[start + d * j:start + d * j + d, start + d * j:start + d * j + d] = c
+
+    frames, robot_rows, cols, vals = [], [], [], []
+    rig = recording.cameras
+    if rig is not None:
+        cams = np.asarray(gt.cameras, dtype=float)
+        for j in range(recording.n_cameras):
+            seen = np.flatnonzero(rig.detected[:, j])
+            if not seen.size:
+                continue
+            j_r, j_c = models.project_jacobians(robot[seen], cams[j], rig.intrinsics[j],
+                                                float(rig.heights[j]))
+            w = _whitener(np.asarray(rig.pixel_cov[j], dtype=float))
+            frames.append(np.repeat(seen, 2))
+            robot_rows.append((w @ j_r).reshape(-1, 3))
+            cols.append(np.broadcast_to(np.array([3 * j, 3 * j + 1, 3 * j + 2, 3 * j]),
+                                        (2 * seen.size, 4)))
+            val = np.zeros((2 * seen.size, 4))
+            val[:, :3] = (w @ j_c).reshape(-1, 3)
+            vals.append(val)
+    r = recording.ranges
+    if r is not None and r.frame.size:
+        beacon = np.asarray(r.beacon, dtype=np.intp)
+        group = np.zeros_like(beacon) if r.calibration_groups <= 1 else beacon
+        cal = (np.asarray(gt.range_calibration, dtype=float)[group] if r.calibration_groups
+               else np.array([1.0, 0.0]))
+        j_r, j_b, j_cal = models.range_jacobians(robot[r.frame], np.asarray(gt.beacons)[beacon],
+                                                 cal, r.antenna)
+        b0 = layout.beacon0 + 2 * beacon
+        g0 = layout.calibration0 + 2 * group
+        frames.append(np.asarray(r.frame, dtype=np.intp))
+        robot_rows.append(j_r / r.sigma)
+        cols.append(np.stack([b0, b0 + 1, g0, g0 + 1], axis=1) if r.calibration_groups
+                    else np.stack([b0, b0 + 1, b0, b0], axis=1))
+        val = np.zeros((beacon.size, 4))
+        val[:, :2] = j_b / r.sigma
+        if r.calibration_groups:
+            val[:, 2:] = j_cal / r.sigma
+        vals.append(val)
+    frame = np.concatenate(frames) if frames else np.zeros(0, dtype=np.intp)
+    order = np.argsort(frame, kind="stable")
+
+    def stacked(parts: list[FloatArray], width: int, dtype: type) -> NDArray[Any]:
+        return (np.concatenate(parts)[order] if parts else np.zeros((0, width))).astype(dtype)
+
+    return _LinearModel(
+        layout=layout, robot_prior_cov=np.asarray(p.robot_cov, dtype=float),
+        static_prior_cov=static_prior, transition=transition, process_cov=process,
+        row_frame=frame[order].astype(np.intp), row_robot=stacked(robot_rows, 3, float),
+        row_cols=stacked(cols, 4, np.intp), row_vals=stacked(vals, 4, float))
+
+
+# ----------------------------------------------------------------------------------------------
+# The robot chain: block-tridiagonal information
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _ChainCholesky:
+    """Cholesky factor ``L`` of a symmetric positive definite block-tridiagonal matrix.
+
+    inv_diag: ``(T, b, b)`` inverses of L's diagonal blocks; lower: ``(T-1, b, b)`` its
+    sub-diagonal blocks ``L[k+1, k]``. Built by :func:`_factor_chain`.
+    """
+
+    inv_diag: FloatArray
+    lower: FloatArray
+
+    def __post_init__(self) -> None:
+        t, b = self.inv_diag.shape[0], self.inv_diag.shape[1]
+        if self.inv_diag.shape != (t, b, b) or self.lower.shape != (max(t - 1, 0), b, b):
+            raise ValueError("chain factor blocks have inconsistent shapes")
+
+    def solve(self, rhs: FloatArray) -> FloatArray:
+        """``A^-1 rhs`` for ``rhs (T, b, q)``; returns ``(T, b, q)``."""
+        z, low = self.inv_diag, self.lower
+        y = np.empty_like(rhs)
+        y[0] = z[0] @ rhs[0]
+        for k in range(1, rhs.shape[0]):
+            y[k] = z[k] @ (rhs[k] - low[k - 1] @ y[k - 1])
+        x = np.empty_like(rhs)
+        x[-1] = z[-1].T @ y[-1]
+        for k in range(rhs.shape[0] - 2, -1, -1):
+            x[k] = z[k].T @ (y[k] - low[k].T @ x[k + 1])
+        return x
+
+    def inverse_diagonal(self) -> FloatArray:
+        """``(T, b, b)`` diagonal blocks of ``A^-1``, without forming it.
+
+        From ``A^-1 L = L^-T``: ``S_kk = Z_k^T Z_k + G_k^T S_{k+1,k+1} G_k`` with
+        ``Z_k = L_kk^-1`` and ``G_k = L_{k+1,k} Z_k``.
+        """
+        z, low = self.inv_diag, self.lower
+        out = np.empty_like(z)
+        out[-1] = z[-1].T @ z[-1]
+        g = low @ z[:-1]
+        zz = np.swapaxes(z, -1, -2) @ z
+        for k in range(z.shape[0] - 2, -1, -1):
+            out[k] = zz[k] + g[k].T @ out[k + 1] @ g[k]
+        return 0.5 * (out + np.swapaxes(out, -1, -2))
+
+
+def _factor_chain(diag: FloatArray, sub: FloatArray) -> _ChainCholesky:
+    """Factor the block-tridiagonal SPD matrix with diagonal blocks ``diag (T, b, b)`` and
+    sub-diagonal blocks ``sub (T-1, b, b)`` (``A[k+1, k]``); raises ``LinAlgError`` if it is
+    not positive definite."""
+    t, b = diag.shape[0], diag.shape[1]
+    inv_diag = np.empty((t, b, b))
+    lower = np.empty((max(t - 1, 0), b, b))
+    eye = np.eye(b)
+    for k in range(t):
+        block = diag[k] - lower[k - 1] @ lower[k - 1].T if k else diag[k]
+        inv_diag[k] = np.linalg.solve(np.linalg.cholesky(block), eye)
+        if k < t - 1:
+            lower[k] = sub[k] @ inv_diag[k].T
+    return _ChainCholesky(inv_diag, lower)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -305,207 +555,227 @@ def _static_layout(recording: Recording) -> tuple[dict[int, int], int]:
 def compute_bound(recording: Recording) -> CramerRaoBound:
     """The Cramér-Rao bound of ``recording`` at its ground truth (see the module docstring)."""
     recording, at_prior = centred_recording(recording)
-    values = gf.initial_values(recording, "truth")
+    model = _linearize(recording)
     gt = recording.ground_truth
     assert gt is not None and gt.robot is not None
     truth_robot = np.asarray(gt.robot)
     truth_cams = np.asarray(gt.cameras) if recording.n_cameras else np.zeros((0, 3))
     truth_beacons = np.asarray(gt.beacons) if recording.n_beacons else np.zeros((0, 2))
-    n_frames, n, m = recording.n_frames, recording.n_cameras, recording.n_beacons
-    n_groups = recording.prior.range_calibration_mean.shape[0]
+    layout = model.layout
+    n = layout.n_cameras
+    cam_align = _Alignment.of(truth_cams[:, :2], with_yaw=True)
+    beacon_align = _Alignment.of(truth_beacons, with_yaw=False)
 
-    # One nonlinear graph, linearized once: its Gaussian factors feed both gtsam.Marginals
-    # and the per-update recursion.
-    graph = gtsam.NonlinearFactorGraph()
-    sizes = []
-    for group in [gf.prior_factors(recording)] + [gf.frame_factors(recording, k)
-                                                   for k in range(n_frames)]:
-        for f in group:
-            graph.add(f)
-        sizes.append(len(group))
-    linear = graph.linearize(values)
-    lin_all = [_blocks(linear.at(i)) for i in range(linear.size())]
-    bounds_ = np.cumsum([0] + sizes)
-    priors = lin_all[bounds_[0]:bounds_[1]]
-    per_frame = [lin_all[bounds_[k + 1]:bounds_[k + 2]] for k in range(n_frames)]
+    smooth = _smooth(model, truth_robot)
+    camera_cov, beacon_cov, cal_cov = layout.split(smooth.static_cov)
+    cams_joint = smooth.static_cov[:3 * n, :3 * n]
+    beacons_joint = smooth.static_cov[layout.beacon0:layout.calibration0,
+                                      layout.beacon0:layout.calibration0]
+    trace_xy = smooth.robot_cov[:, 0, 0] + smooth.robot_cov[:, 1, 1]
 
-    # -- smoothing bound from the whole graph -----------------------------------------------
-    marginals = gtsam.Marginals(linear, values)
-    robot_cov = np.stack([
-        models.tangent_cov_to_world(truth_robot[k], marginals.marginalCovariance(gf.robot_key(k)))
-        for k in range(n_frames)])
-    sensor_keys = ([gf.camera_key(j) for j in range(n)] + [gf.beacon_key(j) for j in range(m)]
-                   + [gf.calibration_key(g) for g in range(n_groups)])
-    offsets, s_dim = _static_layout(recording)
-    to_world = _static_to_world(truth_cams, offsets, s_dim)
-    if sensor_keys:
-        joint = marginals.jointMarginalCovariance(sensor_keys)
-        raw = np.block([[joint.at(a, b) for b in sensor_keys] for a in sensor_keys])
-        static_cov = to_world @ raw @ to_world.T
-    else:
-        static_cov = np.zeros((0, 0))
-    camera_cov, beacon_cov, cal_cov = _split_static(static_cov, n, m, n_groups)
-
-    trace_xy = robot_cov[:, 0, 0] + robot_cov[:, 1, 1]
-    ate_aligned = _aligned_ate_bound(recording, priors, per_frame, truth_robot, trace_xy)
-
-    # -- filtering bound after every update --------------------------------------------------
-    robot_filter, static_per_update = _filter_recursion(priors, per_frame, n_frames, offsets,
-                                                         s_dim, truth_robot)
-    static_per_update = np.einsum("ij,tjk,lk->til", to_world, static_per_update, to_world)
-    cam_t = np.zeros((n_frames, n, 3, 3))
-    cam_aligned_t = np.zeros((n_frames, n, 3, 3))
-    beacon_t = np.zeros((n_frames, m, 2, 2))
-    for k in range(n_frames):
-        c_k, b_k, _ = _split_static(static_per_update[k], n, m, n_groups)
-        cam_t[k], beacon_t[k] = c_k, b_k
-        cam_aligned_t[k] = _aligned_blocks(static_per_update[k][:3 * n, :3 * n], truth_cams[:, :2], 3)
-
+    robot_filter, cam_t, beacon_t, f_cam_t = _filter(model, cam_align)
     return CramerRaoBound(
-        robot_cov=robot_cov,
+        robot_cov=smooth.robot_cov,
         robot_filter_cov=robot_filter,
         camera_cov=camera_cov,
-        camera_cov_aligned=_aligned_blocks(static_cov[:3 * n, :3 * n], truth_cams[:, :2], 3),
+        camera_cov_aligned=cam_align.blocks(camera_cov, cam_align.project(cams_joint)),
         camera_cov_per_update=cam_t,
-        camera_cov_aligned_per_update=cam_aligned_t,
+        camera_cov_aligned_per_update=cam_align.blocks(cam_t, f_cam_t),
         beacon_cov=beacon_cov,
-        beacon_cov_aligned=_aligned_blocks(static_cov[3 * n:3 * n + 2 * m, 3 * n:3 * n + 2 * m],
-                                           truth_beacons, 2),
+        beacon_cov_aligned=beacon_align.blocks(beacon_cov, beacon_align.project(beacons_joint)),
         beacon_cov_per_update=beacon_t,
         calibration_cov=cal_cov,
         robot_ate_m=float(np.sqrt(np.mean(trace_xy))),
-        robot_ate_aligned_m=ate_aligned,
-        robot_heading_rad=float(np.sqrt(np.mean(robot_cov[:, 2, 2]))),
+        robot_ate_aligned_m=smooth.ate_aligned_m,
+        robot_heading_rad=float(np.sqrt(np.mean(smooth.robot_cov[:, 2, 2]))),
         linearized_at_prior=at_prior,
     )
 
 
-def _static_to_world(truth_cams: FloatArray, offsets: dict[int, int], s_dim: int) -> FloatArray:
-    """``(s, s)`` map of the static block from GTSAM tangents to additive world coordinates."""
-    t = np.eye(s_dim)
-    for j in range(truth_cams.shape[0]):
-        o = offsets[gf.camera_key(j)]
-        t[o:o + 3, o:o + 3] = models.pose_tangent_to_world(float(truth_cams[j, 2]))
-    return t
+def _information(model: _LinearModel) -> sp.csr_matrix:
+    """Sparse Fisher information ``(3T + s, 3T + s)`` of the whole problem: ``A^T A`` over the
+    whitened Jacobian ``A`` of priors, odometry and measurements; robot poses first (time
+    order), then the static state."""
+    t, s = model.n_frames, model.layout.dim
+    rows, cols, vals = [], [], []
+    row = 0
+
+    def block(jac: FloatArray, col0: NDArray[np.intp]) -> None:
+        # jac (N, r, d) whitened blocks, placed at rows row.., columns col0[i]..col0[i]+d.
+        nonlocal row
+        num, r, d = jac.shape
+        rr = row + np.arange(num * r).reshape(num, r)
+        rows.append(np.repeat(rr[:, :, None], d, axis=2).ravel())
+        cols.append(np.broadcast_to(col0[:, None, None] + np.arange(d), (num, r, d)).ravel())
+        vals.append(jac.ravel())
+
+    def advance(count: int) -> None:
+        nonlocal row
+        row += count
+
+    # Priors: robot start and every static block, whitened.
+    block(_whitener(model.robot_prior_cov)[None], np.array([0]))
+    advance(3)
+    prior = model.static_prior_cov
+    if s:
+        w = _whitener(prior)  # block diagonal, so its whitener is too
+        block(w[None], np.array([3 * t]))
+        advance(s)
+    # Odometry: residual dx_k - F dx_{k-1}, covariance Q.
+    if t > 1:
+        w = _whitener(model.process_cov)
+        k = np.arange(1, t)
+        block(-w @ model.transition, 3 * (k - 1))
+        block(w, 3 * k)
+        advance(3 * (t - 1))
+    # Measurements: one whitened row each.
+    r = model.row_frame.shape[0]
+    rr = row + np.arange(r)
+    rows += [np.repeat(rr, 3), np.repeat(rr, 4)]
+    cols += [(3 * model.row_frame[:, None] + np.arange(3)).ravel(),
+             (3 * t + model.row_cols).ravel()]
+    vals += [model.row_robot.ravel(), model.row_vals.ravel()]
+    row += r
+    a = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(row, 3 * t + s))
+    a.eliminate_zeros()  # the padding of the measurement rows and the prior's off-blocks
+    return (a.T @ a).tocsr()
 
 
-def _split_static(cov: FloatArray, n: int, m: int,
-                  n_groups: int) -> tuple[FloatArray, FloatArray, FloatArray]:
-    cams = np.array([cov[3 * j:3 * j + 3, 3 * j:3 * j + 3] for j in range(n)]).reshape(n, 3, 3)
-    b0 = 3 * n
-    beacons = np.array([cov[b0 + 2 * j:b0 + 2 * j + 2, b0 + 2 * j:b0 + 2 * j + 2]
-                        for j in range(m)]).reshape(m, 2, 2)
-    c0 = b0 + 2 * m
-    cal = np.array([cov[c0 + 2 * g:c0 + 2 * g + 2, c0 + 2 * g:c0 + 2 * g + 2]
-                    for g in range(n_groups)]).reshape(n_groups, 2, 2)
-    return cams, beacons, cal
+@dataclass(frozen=True)
+class _Smoothing:
+    """Smoothing marginals (additive world coordinates): robot ``(T, 3, 3)``, the static
+    state's joint covariance ``(s, s)`` and the aligned ATE bound (m)."""
+
+    robot_cov: FloatArray
+    static_cov: FloatArray
+    ate_aligned_m: float
 
 
-def _filter_recursion(
-    priors: list[_Linearized], per_frame: list[list[_Linearized]], n_frames: int,
-    offsets: dict[int, int], s_dim: int, truth_robot: FloatArray,
-) -> tuple[FloatArray, FloatArray]:
-    """Information of frames 0..k on ``[robot_k (3), sensors (s)]`` for every k.
+def _smooth(model: _LinearModel, truth_robot: FloatArray) -> _Smoothing:
+    """Marginals of the whole problem by a Schur complement onto the static state.
 
-    Returns the filtered robot covariance ``(T, 3, 3)`` (world) and the sensors' joint
-    covariance ``(T, s, s)`` (GTSAM tangent coordinates).
+    The robot chain's information ``A_rr`` is block tridiagonal, so it is factored in O(T)
+    (:func:`_factor_chain`); with ``W = A_rr^-1 A_rs``, the static covariance is
+    ``S_ss = (A_ss - A_sr W)^-1`` (s x s, dense: every camera is coupled to every other
+    through the trajectory) and the robot blocks are ``(A_rr^-1)_kk + W_k S_ss W_k^T``.
     """
-    dim = 3 + s_dim
-    robot_out = np.zeros((n_frames, 3, 3))
-    static_out = np.zeros((n_frames, s_dim, s_dim))
-
-    def add(info: FloatArray, lin: _Linearized, k: int, prev: int | None) -> None:
-        # Columns: current robot 0..2, sensors 3..3+s, previous robot (when present) at the end.
-        rows = lin.blocks[0].shape[0]
-        a = np.zeros((rows, info.shape[0]))
-        for key, block in zip(lin.keys, lin.blocks, strict=True):
-            if key == gf.robot_key(k):
-                a[:, 0:3] = block
-            elif prev is not None and key == gf.robot_key(prev):
-                a[:, dim:dim + 3] = block
-            else:
-                o = 3 + offsets[key]
-                a[:, o:o + block.shape[1]] = block
-        info += a.T @ a
-
-    info = np.zeros((dim, dim))
-    for lin in priors:
-        add(info, lin, 0, None)
-    for k in range(n_frames):
-        if k > 0:
-            # Augment with the previous pose at the end, then marginalize it out.
-            aug = np.zeros((dim + 3, dim + 3))
-            aug[3:dim, 3:dim] = info[3:, 3:]
-            aug[dim:, dim:] = info[:3, :3]
-            aug[dim:, 3:dim] = info[:3, 3:]
-            aug[3:dim, dim:] = info[3:, :3]
-            for lin in per_frame[k]:
-                if gf.robot_key(k - 1) in lin.keys:
-                    add(aug, lin, k, k - 1)
-            keep, old = aug[:dim, :dim], aug[dim:, dim:]
-            cross = aug[:dim, dim:]
-            info = keep - cross @ np.linalg.solve(old, cross.T)
-            info = 0.5 * (info + info.T)
-        for lin in per_frame[k]:
-            if k == 0 or gf.robot_key(k - 1) not in lin.keys:
-                add(info, lin, k, None)
-        cov = np.linalg.inv(info)
-        robot_out[k] = models.tangent_cov_to_world(truth_robot[k], cov[:3, :3])
-        static_out[k] = 0.5 * (cov[3:, 3:] + cov[3:, 3:].T)
-    return robot_out, static_out
+    t, s = model.n_frames, model.layout.dim
+    info = _information(model)
+    # Block-tridiagonal entries of the robot chain, read from the sparse matrix.
+    i, j = np.meshgrid(np.arange(3), np.arange(3), indexing="ij")
+    k = np.arange(t)[:, None, None]
+    diag = np.asarray(info[(3 * k + i).ravel(), (3 * k + j).ravel()]).reshape(t, 3, 3)
+    k1 = k[:-1]
+    sub = np.asarray(info[(3 * k1 + 3 + i).ravel(), (3 * k1 + j).ravel()]).reshape(t - 1, 3, 3)
+    chain = _factor_chain(diag, sub)
+    coupling = info[:3 * t, 3 * t:].toarray().reshape(t, 3, s)
+    w = chain.solve(coupling)  # (T, 3, s)
+    schur = info[3 * t:, 3 * t:].toarray() - np.einsum("tis,tiu->su", coupling, w)
+    static_cov = _spd_inverse(schur)
+    ws = w @ static_cov  # (T, 3, s)
+    robot_cov = chain.inverse_diagonal() + np.einsum("tis,tjs->tij", ws, w)
+    robot_cov = 0.5 * (robot_cov + np.swapaxes(robot_cov, -1, -2))
+    return _Smoothing(robot_cov, static_cov,
+                      _aligned_ate_bound(chain, w, static_cov, truth_robot, robot_cov))
 
 
-def _aligned_ate_bound(recording: Recording, priors: list[_Linearized],
-                       per_frame: list[list[_Linearized]], truth_robot: FloatArray,
-                       trace_xy: FloatArray) -> float:
+def _spd_inverse(a: FloatArray) -> FloatArray:
+    """Inverse of a small symmetric positive definite matrix ``(s, s)`` by Cholesky; raises
+    ``LinAlgError`` if it is not positive definite (a sensor the data cannot determine)."""
+    if a.shape[0] == 0:
+        return np.zeros((0, 0))
+    inv = scipy.linalg.cho_solve(scipy.linalg.cho_factor(a, lower=True), np.eye(a.shape[0]))
+    return 0.5 * (inv + inv.T)
+
+
+def _aligned_ate_bound(chain: _ChainCholesky, w: FloatArray, static_cov: FloatArray,
+                       truth_robot: FloatArray, robot_cov: FloatArray) -> float:
     """Bound on the SE(2)-aligned ATE: ``sqrt((tr S_qq - tr((G^T G)^-1 G^T S_qq G)) / T)``.
 
-    S_qq is the joint covariance of all robot positions; ``G^T S_qq G`` needs only three
-    solves with the sparse information matrix of the whole problem.
+    S_qq is the joint covariance of all robot positions; with ``R`` the ``(3T, 3)`` functionals
+    ``G`` on the robot rows, ``R^T S_rr R = R^T A_rr^-1 R + (W^T R)^T S_ss (W^T R)``: three
+    chain solves.
     """
-    n_frames = recording.n_frames
-    if n_frames < 2:
+    t = truth_robot.shape[0]
+    if t < 2:
         return float("nan")
-    offsets, s_dim = _static_layout(recording)
-    dim = 3 * n_frames + s_dim
-
-    def column(key: int) -> int:
-        if chr(gtsam.Symbol(key).chr()) == "x":
-            return 3 * int(gtsam.Symbol(key).index())
-        return 3 * n_frames + offsets[key]
-
-    rows_i, cols_i, vals = [], [], []
-    row = 0
-    for lin in priors + [f for frame in per_frame for f in frame]:
-        r = lin.blocks[0].shape[0]
-        for key, block in zip(lin.keys, lin.blocks, strict=True):
-            d = block.shape[1]
-            rows_i.append(np.repeat(np.arange(row, row + r), d))
-            cols_i.append(np.tile(np.arange(column(key), column(key) + d), r))
-            vals.append(block.ravel())
-        row += r
-    a = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows_i), np.concatenate(cols_i))),
-                      shape=(row, dim))
-    info = (a.T @ a).tocsc()
-    # Functionals G^T dq in world coordinates, pulled back to GTSAM's tangent per pose.
     c = truth_robot[:, :2] - truth_robot[:, :2].mean(axis=0)
-    g_world = np.zeros((n_frames, 2, 3))
-    g_world[:, 0, 0] = 1.0
-    g_world[:, 1, 1] = 1.0
-    g_world[:, 0, 2] = -c[:, 1]
-    g_world[:, 1, 2] = c[:, 0]
-    rhs = np.zeros((dim, 3))
-    for k in range(n_frames):
-        t = models.pose_tangent_to_world(float(truth_robot[k, 2]))[:2, :]  # (2, 3): d_world_xy / d_xi
-        rhs[3 * k:3 * k + 3] = t.T @ g_world[k]
-    # Robot poses come in time order and sensors last, so the natural ordering of this
-    # block-tridiagonal-plus-arrow matrix has almost no fill-in; SPD needs no pivoting.
-    sol = splu(info, permc_spec="NATURAL", diag_pivot_thresh=0.0,
-               options={"SymmetricMode": True}).solve(rhs)
-    gsg = rhs.T @ sol
-    gtg = np.einsum("kij,kil->jl", g_world, g_world)
+    g = np.zeros((t, 3, 3))  # per pose: rows x, y (yaw row zero), columns tx, ty, theta
+    g[:, 0, 0] = 1.0
+    g[:, 1, 1] = 1.0
+    g[:, 0, 2] = -c[:, 1]
+    g[:, 1, 2] = c[:, 0]
+    wr = np.einsum("tis,tij->sj", w, g)  # (s, 3)
+    gsg = np.einsum("tij,tik->jk", g, chain.solve(g)) + wr.T @ static_cov @ wr
+    gtg = np.einsum("tij,tik->jk", g, g)
     explained = float(np.trace(np.linalg.solve(gtg, gsg)))
-    return float(np.sqrt(max(float(np.sum(trace_xy)) - explained, 0.0) / n_frames))
+    total = float(np.sum(robot_cov[:, 0, 0] + robot_cov[:, 1, 1]))
+    return float(np.sqrt(max(total - explained, 0.0) / t))
+
+
+def _filter(model: _LinearModel, cam_align: _Alignment
+            ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Filtering bound after every update: frames 0..k marginalized onto ``[robot_k, static]``.
+
+    The covariance form of the information recursion (a Kalman filter at the truth, exact for
+    the linearized problem): odometry propagates the robot rows; frame k's measurements are a
+    rank-r update with ``r`` their rows, ``P -= B^T B`` with ``B = chol(H P H^T + I)^-1 H P``,
+    where H touches only the robot and the sensors measured at k. No inverse of the state.
+
+    Returns the robot ``(T, 3, 3)``, camera ``(T, n, 3, 3)`` and beacon ``(T, m, 2, 2)``
+    covariances and the cameras' joint covariance projected for alignment ``(T, 3, 3n)``
+    (:meth:`_Alignment.project`).
+    """
+    layout, t = model.layout, model.n_frames
+    n, m, dim = layout.n_cameras, layout.n_beacons, 3 + layout.dim
+    robot_out = np.empty((t, 3, 3))
+    cam_out = np.empty((t, n, 3, 3))
+    beacon_out = np.empty((t, m, 2, 2))
+    f_cam_out = np.empty((t, 3, 3 * n))
+    p = np.zeros((dim, dim))
+    p[:3, :3] = model.robot_prior_cov
+    p[3:, 3:] = model.static_prior_cov
+    bounds = model.frame_rows()
+    for k in range(t):
+        if k:
+            a = model.transition[k - 1]
+            p[:3] = a @ p[:3]
+            p[3:, :3] = p[:3, 3:].T  # written from the rows, so P stays exactly symmetric
+            corner = p[:3, :3] @ a.T
+            p[:3, :3] = 0.5 * (corner + corner.T) + model.process_cov[k - 1]
+        lo, hi = bounds[k], bounds[k + 1]
+        if hi > lo:
+            p = _measurement_update(p, model.row_robot[lo:hi], model.row_cols[lo:hi],
+                                    model.row_vals[lo:hi])
+        robot_out[k] = p[:3, :3]
+        cams = p[3:3 + 3 * n, 3:3 + 3 * n]
+        cam_out[k] = _diagonal_blocks(cams, 0, n, 3)
+        beacon_out[k] = _diagonal_blocks(p, 3 + layout.beacon0, m, 2)
+        f_cam_out[k] = cam_align.project(cams)
+    return robot_out, cam_out, beacon_out, f_cam_out
+
+
+def _measurement_update(p: FloatArray, robot: FloatArray, cols: NDArray[np.intp],
+                        vals: FloatArray) -> FloatArray:
+    """Covariance ``(N, N)`` after one frame's whitened rows (:class:`_LinearModel`):
+    ``robot (r, 3)`` on the robot, ``vals (r, 4)`` at static columns ``cols (r, 4)``.
+
+    H has at most seven entries per row, so ``P H^T`` and ``H P H^T`` are gathered column
+    combinations; only ``B^T B`` is a dense product (the rank-r update itself).
+    """
+    state_cols = 3 + cols
+    pht = p[:, :3] @ robot.T + np.einsum("nrk,rk->nr", p[:, state_cols], vals)  # (N, r)
+    innovation = (robot @ pht[:3] + np.einsum("rk,rkl->rl", vals, pht[state_cols])
+                  + np.eye(robot.shape[0]))
+    chol = np.linalg.cholesky(0.5 * (innovation + innovation.T))
+    # An explicit inverse of the small triangular factor and one product beat a triangular
+    # solve with N right-hand sides; the upper triangle stays zero.
+    chol_inv, info = scipy.linalg.lapack.dtrtri(chol, lower=1)
+    if info:
+        raise np.linalg.LinAlgError("singular innovation in the filtering bound")
+    b = chol_inv @ pht.T  # (r, N)
+    return p - b.T @ b
 
 
 # ----------------------------------------------------------------------------------------------
