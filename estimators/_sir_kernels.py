@@ -6,11 +6,23 @@ in the same order, so the compiled filter and the numpy filter give the same par
 floating-point rounding; ``tests/unit/test_sir.py`` checks every kernel against its reference to
 1e-12. Rows are particles: ``(N, D)`` joint states ``[robot(3), camera_1(3) ..., ...]``.
 Nothing is modified in place; every kernel returns new arrays.
+
+Passes over the particle array run on numba's threads (``prange``), split into ``CHUNKS``
+fixed row ranges whatever the thread count: a row's numbers never depend on which thread
+computed it, and every sum is taken chunk by chunk and the chunks' sums added in chunk order,
+so the same inputs give the same bits on 1 thread or 16. Random numbers are drawn on the
+calling thread, in the order of the reference, before the threaded pass that uses them.
+Arrays smaller than ``PARALLEL_MIN_ENTRIES`` run on the calling thread alone (the same chunks,
+so the same numbers): waking threads costs more than such a pass.
 """
 
 from __future__ import annotations
 
 import math
+import os
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
 
 import numba
 import numpy as np
@@ -18,9 +30,25 @@ from numpy.typing import NDArray
 
 from slacbench.core.models import LOG_2PI, MIN_DEPTH
 
+# Numba's OpenMP threads spin between passes by default; on a shared or oversubscribed machine
+# the spinning threads take the cores the working ones wait for (a 200k-particle cycle measured
+# 2.3x slower than on one thread). Waiting threads sleep instead unless the user chose a policy;
+# read when numba starts its threads, at the first threaded pass.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 
 _TWO_PI = 2.0 * math.pi
+
+#: Fixed row ranges of every threaded pass (more chunks than threads, for load balance).
+CHUNKS = 64
+#: Particle-array entries (N x D) from which a pass uses more than the calling thread.
+PARALLEL_MIN_ENTRIES = 1 << 18
+
+#: Columns of a camera table (:func:`camera_table`), one row per camera that saw the robot.
+(_F, _SKEW, _CX, _CY, _WIDTH, _HEIGHT, _Y_CAM, _INFO_UU, _INFO_UV, _INFO_VV, _LOG_NORM,
+ _DET_U, _DET_V) = range(13)
 
 
 @numba.njit(cache=True, inline="never")
@@ -75,7 +103,159 @@ def _sincos_near(a: float, ref: float, sin_ref: float, cos_ref: float) -> tuple[
     return sin_ref * c + cos_ref * s, cos_ref * c - sin_ref * s
 
 
+@numba.njit(cache=True, inline="always")
+def _chunk_rows(n: int, chunk: int) -> tuple[int, int]:
+    """Rows ``[start, stop)`` of chunk ``chunk`` of ``CHUNKS`` over n rows."""
+    return chunk * n // CHUNKS, (chunk + 1) * n // CHUNKS
+
+
+@contextmanager
+def _threads_for(entries: int) -> Iterator[None]:
+    """Run the enclosed kernels on numba's threads only when the array is large enough."""
+    if entries >= PARALLEL_MIN_ENTRIES:
+        yield
+        return
+    previous = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(previous)
+
+
+def _sized(entries: int, kernel: Callable[..., Any], *args: Any) -> Any:
+    with _threads_for(entries):
+        return kernel(*args)
+
+
+# ----------------------------------------------------------------------------------------------
+# Prediction and the camera likelihood (eq. 12-16), one pass over the rows
+# ----------------------------------------------------------------------------------------------
+
+
 @numba.njit(cache=True)
+def _standard_normals(rng: np.random.Generator, n: int, d: int, walk: bool) -> FloatArray:
+    """``(n, d)``: the motion's standard normals in columns 0-2 (drawn first, row by row), then,
+    if ``walk``, the walk's in columns 3.. (row by row); without the walk those columns are
+    left unset (the prediction overwrites them)."""
+    out = np.empty((n, d))
+    for i in range(n):
+        for j in range(3):
+            out[i, j] = rng.standard_normal()
+    if walk:
+        for i in range(n):
+            for j in range(3, d):
+                out[i, j] = rng.standard_normal()
+    return out
+
+
+@numba.njit(cache=True, inline="always")
+def _move_row(particles: FloatArray, out: FloatArray, i: int, increment: FloatArray,
+              increment_std: FloatArray, walk_std: FloatArray, walk: bool,
+              angle_mask: NDArray[np.bool_], ref: float, sin_ref: float, cos_ref: float) -> None:
+    """Row i of the prediction: ``out[i]`` holds the row's standard normals on entry and the
+    moved state on return (the robot by the noisy increment, static columns walked or copied)."""
+    d = particles.shape[1]
+    ux = increment[0] + out[i, 0] * increment_std[0]
+    uy = increment[1] + out[i, 1] * increment_std[1]
+    ut = increment[2] + out[i, 2] * increment_std[2]
+    x, y, t = particles[i, 0], particles[i, 1], particles[i, 2]
+    s, c = _sincos_near(t, ref, sin_ref, cos_ref)
+    out[i, 0] = x + c * ux - s * uy
+    out[i, 1] = y + s * ux + c * uy
+    out[i, 2] = _wrap(t + ut)
+    if walk:
+        for j in range(3, d):
+            v = particles[i, j] + out[i, j] * walk_std[j - 3]
+            out[i, j] = _wrap(v) if angle_mask[j] else v
+    else:
+        for j in range(3, d):
+            out[i, j] = particles[i, j]
+
+
+@numba.njit(cache=True, inline="always")
+def _row_log_likelihood(particles: FloatArray, i: int, offsets: IntArray, table: FloatArray,
+                        ref: FloatArray, sin_ref: FloatArray, cos_ref: FloatArray) -> float:
+    """Log-likelihood of row i: the sum over the table's cameras of eq. 16."""
+    rx, ry = particles[i, 0], particles[i, 1]
+    total = 0.0
+    for k in range(offsets.shape[0]):
+        o = offsets[k]
+        dx = rx - particles[i, o]
+        dy = ry - particles[i, o + 1]
+        sp, cp = _sincos_near(particles[i, o + 2], ref[k], sin_ref[k], cos_ref[k])
+        x_cam = sp * dx - cp * dy
+        z_cam = cp * dx + sp * dy
+        y_cam = table[k, _Y_CAM]
+        inv = 1.0 / (1e-9 if abs(z_cam) < 1e-9 else z_cam)
+        u = (table[k, _F] * x_cam + table[k, _SKEW] * y_cam) * inv + table[k, _CX]
+        v = table[k, _F] * y_cam * inv + table[k, _CY]
+        if z_cam <= MIN_DEPTH:
+            r0, r1 = table[k, _WIDTH], table[k, _HEIGHT]
+        else:
+            r0, r1 = u - table[k, _DET_U], v - table[k, _DET_V]
+        maha = (r0 * r0 * table[k, _INFO_UU] + 2.0 * r0 * r1 * table[k, _INFO_UV]
+                + r1 * r1 * table[k, _INFO_VV])
+        total += -0.5 * maha + table[k, _LOG_NORM]
+    return total
+
+
+@numba.njit(cache=True)
+def _yaw_references(particles: FloatArray, offsets: IntArray
+                    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Each camera's yaw in row 0 with its sine and cosine: the likelihood's sincos references."""
+    c = offsets.shape[0]
+    ref = np.empty(c)
+    sin_ref = np.empty(c)
+    cos_ref = np.empty(c)
+    for k in range(c):
+        ref[k] = particles[0, offsets[k] + 2]
+        sin_ref[k], cos_ref[k] = math.sin(ref[k]), math.cos(ref[k])
+    return ref, sin_ref, cos_ref
+
+
+@numba.njit(cache=True, parallel=True)
+def _predict_weigh(particles: FloatArray, normals: FloatArray, increment: FloatArray,
+                   increment_std: FloatArray, walk_std: FloatArray, walk: bool,
+                   angle_mask: NDArray[np.bool_], offsets: IntArray, table: FloatArray
+                   ) -> tuple[FloatArray, FloatArray]:
+    # One pass: each row is moved and, while it is in cache, weighed. ``normals`` (from
+    # _standard_normals, owned by the caller's kernel) becomes the moved array.
+    n = particles.shape[0]
+    out = normals
+    ll = np.zeros(n)
+    if n == 0:
+        return out, ll
+    ref = particles[0, 2]
+    sin_ref, cos_ref = math.sin(ref), math.cos(ref)
+    # Row 0 first: its moved camera yaws are the likelihood's references.
+    _move_row(particles, out, 0, increment, increment_std, walk_std, walk, angle_mask, ref,
+              sin_ref, cos_ref)
+    cam_ref, cam_sin, cam_cos = _yaw_references(out, offsets)
+    ll[0] = _row_log_likelihood(out, 0, offsets, table, cam_ref, cam_sin, cam_cos)
+    for chunk in numba.prange(CHUNKS):
+        start, stop = _chunk_rows(n, chunk)
+        for i in range(max(start, 1), stop):
+            _move_row(particles, out, i, increment, increment_std, walk_std, walk, angle_mask,
+                      ref, sin_ref, cos_ref)
+            ll[i] = _row_log_likelihood(out, i, offsets, table, cam_ref, cam_sin, cam_cos)
+    return out, ll
+
+
+@numba.njit(cache=True, parallel=True)
+def _log_likelihood(particles: FloatArray, offsets: IntArray, table: FloatArray) -> FloatArray:
+    n = particles.shape[0]
+    ll = np.zeros(n)
+    if n == 0:
+        return ll
+    ref, sin_ref, cos_ref = _yaw_references(particles, offsets)
+    for chunk in numba.prange(CHUNKS):
+        start, stop = _chunk_rows(n, chunk)
+        for i in range(start, stop):
+            ll[i] = _row_log_likelihood(particles, i, offsets, table, ref, sin_ref, cos_ref)
+    return ll
+
+
 def predict(particles: FloatArray, increment: FloatArray, increment_std: FloatArray,
             walk_std: FloatArray, walk: bool, angle_mask: NDArray[np.bool_],
             rng: np.random.Generator) -> FloatArray:
@@ -87,82 +267,172 @@ def predict(particles: FloatArray, increment: FloatArray, increment_std: FloatAr
     rad) and increment_std ``(3,)``; walk_std ``(D - 3,)``; angle_mask ``(D,)`` flags the angle
     columns (the robot's yaw and every camera's), wrapped after the walk.
     """
+    moved, _ = predict_log_likelihood(particles, increment, increment_std, walk_std, walk,
+                                      angle_mask, rng, np.zeros(0, dtype=np.int64),
+                                      np.zeros((0, 13)))
+    return moved
+
+
+def predict_log_likelihood(particles: FloatArray, increment: FloatArray,
+                           increment_std: FloatArray, walk_std: FloatArray, walk: bool,
+                           angle_mask: NDArray[np.bool_], rng: np.random.Generator,
+                           offsets: IntArray, table: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """:func:`predict`, then :func:`cameras_log_likelihood` of the moved rows, in one pass:
+    the moved particles ``(N, D)`` and their log-likelihood ``(N,)`` (0 with no cameras)."""
     n, d = particles.shape
-    out = np.empty_like(particles)
-    ref = particles[0, 2]
-    sin_ref, cos_ref = math.sin(ref), math.cos(ref)
-    for i in range(n):
-        ux = increment[0] + rng.standard_normal() * increment_std[0]
-        uy = increment[1] + rng.standard_normal() * increment_std[1]
-        ut = increment[2] + rng.standard_normal() * increment_std[2]
-        x, y, t = particles[i, 0], particles[i, 1], particles[i, 2]
-        s, c = _sincos_near(t, ref, sin_ref, cos_ref)
-        out[i, 0] = x + c * ux - s * uy
-        out[i, 1] = y + s * ux + c * uy
-        out[i, 2] = _wrap(t + ut)
-        if not walk:  # static columns copied while the row is in cache
-            for j in range(3, d):
-                out[i, j] = particles[i, j]
-    if walk:
-        for i in range(n):
-            for j in range(3, d):
-                v = particles[i, j] + rng.standard_normal() * walk_std[j - 3]
-                out[i, j] = _wrap(v) if angle_mask[j] else v
-    return out
+    normals = _standard_normals(rng, n, d, walk)
+    return _sized(n * d, _predict_weigh, np.ascontiguousarray(particles), normals,
+                  np.asarray(increment, dtype=np.float64), increment_std, walk_std, walk,
+                  angle_mask, offsets, table)
 
 
-@numba.njit(cache=True)
-def cameras_log_likelihood(particles: FloatArray, camera_offsets: NDArray[np.int64],
-                           detections: FloatArray, f: FloatArray, skew: FloatArray,
-                           cx: FloatArray, cy: FloatArray, width: FloatArray, height: FloatArray,
-                           heights: FloatArray, info: FloatArray, log_norm: FloatArray
+def cameras_log_likelihood(particles: FloatArray, offsets: IntArray, table: FloatArray
                            ) -> FloatArray:
     """Eq. 15-16 for the cameras that saw the robot: log-likelihood ``(N,)``.
 
-    For the c seen cameras: camera_offsets ``(c,)`` column of each camera's x in the state;
-    detections ``(c, 2)`` px; intrinsics f, skew, cx, cy, image width/height ``(c,)`` px;
-    heights ``(c,)`` m; info ``(c, 2, 2)`` inverse pixel covariances; log_norm ``(c,)`` =
-    ``-0.5 logdet(cov) - log(2 pi)``. Same formulas as :func:`models.project` and
+    offsets ``(c,)``: the state column of each seen camera's x; table ``(c, 13)``: its
+    intrinsics, height, inverse pixel covariance, log normalizer and detection
+    (:func:`camera_table`). Same formulas as :func:`models.project` and
     :func:`models.pixel_log_likelihood` (a point behind the camera scores an image-sized
     residual).
     """
-    n = particles.shape[0]
-    c = camera_offsets.shape[0]
-    out = np.zeros(n)
-    ref = np.empty(c)
-    sin_ref = np.empty(c)
-    cos_ref = np.empty(c)
-    for k in range(c):
-        ref[k] = particles[0, camera_offsets[k] + 2]
-        sin_ref[k], cos_ref[k] = math.sin(ref[k]), math.cos(ref[k])
-    for i in range(n):
-        rx, ry = particles[i, 0], particles[i, 1]
-        total = 0.0
-        for k in range(c):
-            o = camera_offsets[k]
-            dx = rx - particles[i, o]
-            dy = ry - particles[i, o + 1]
-            sp, cp = _sincos_near(particles[i, o + 2], ref[k], sin_ref[k], cos_ref[k])
-            x_cam = sp * dx - cp * dy
-            z_cam = cp * dx + sp * dy
-            y_cam = heights[k]
-            inv = 1.0 / (1e-9 if abs(z_cam) < 1e-9 else z_cam)
-            u = (f[k] * x_cam + skew[k] * y_cam) * inv + cx[k]
-            v = f[k] * y_cam * inv + cy[k]
-            if z_cam <= MIN_DEPTH:
-                r0, r1 = width[k], height[k]
-            else:
-                r0, r1 = u - detections[k, 0], v - detections[k, 1]
-            maha = (r0 * r0 * info[k, 0, 0] + 2.0 * r0 * r1 * info[k, 0, 1]
-                    + r1 * r1 * info[k, 1, 1])
-            total += -0.5 * maha + log_norm[k]
-        out[i] = total
+    p = np.ascontiguousarray(particles)
+    return _sized(p.size, _log_likelihood, p, offsets, table)
+
+
+def camera_table(detections: FloatArray, f: FloatArray, skew: FloatArray, cx: FloatArray,
+                 cy: FloatArray, width: FloatArray, height: FloatArray, heights: FloatArray,
+                 covariances: FloatArray) -> FloatArray:
+    """The ``(c, 13)`` table of :func:`cameras_log_likelihood` for c seen cameras: detections
+    ``(c, 2)`` px; intrinsics f, skew, cx, cy, image width and height ``(c,)`` px; heights
+    ``(c,)`` m; pixel covariances ``(c, 2, 2)`` px^2."""
+    info = np.linalg.inv(covariances)
+    return np.column_stack([f, skew, cx, cy, width, height, heights, info[:, 0, 0],
+                            info[:, 0, 1], info[:, 1, 1], log_norms(covariances),
+                            detections[:, 0], detections[:, 1]]).astype(np.float64)
+
+
+def log_norms(covariances: FloatArray) -> FloatArray:
+    """``-0.5 logdet(cov) - log(2 pi)`` per 2x2 pixel covariance ``(c, 2, 2)`` -> ``(c,)``."""
+    _, logdet = np.linalg.slogdet(covariances)
+    return -0.5 * logdet - LOG_2PI
+
+
+# ----------------------------------------------------------------------------------------------
+# Resampling's gather and the weighted moments (eq. 17)
+# ----------------------------------------------------------------------------------------------
+
+
+@numba.njit(cache=True, parallel=True)
+def _gather(particles: FloatArray, indices: IntArray) -> FloatArray:
+    m = indices.shape[0]
+    d = particles.shape[1]
+    out = np.empty((m, d))
+    for chunk in numba.prange(CHUNKS):
+        start, stop = _chunk_rows(m, chunk)
+        for i in range(start, stop):
+            src = indices[i]
+            for j in range(d):
+                out[i, j] = particles[src, j]
     return out
 
 
-@numba.njit(cache=True)
+def gather(particles: FloatArray, indices: IntArray) -> FloatArray:
+    """``particles[indices]``: rows ``(M, D)`` of particles ``(N, D)`` at indices ``(M,)``."""
+    p = np.ascontiguousarray(particles)
+    idx = np.asarray(indices, dtype=np.int64)
+    if idx.size and (idx.min() < 0 or idx.max() >= p.shape[0]):
+        raise IndexError("particle index out of range")
+    return _sized(idx.shape[0] * p.shape[1], _gather, p, idx)
+
+
+@numba.njit(cache=True, inline="always")
+def _deviation_row(particles: FloatArray, i: int, centre: FloatArray,
+                   angle_mask: NDArray[np.bool_], e: FloatArray) -> None:
+    for j in range(particles.shape[1]):
+        v = particles[i, j] - centre[j]
+        e[j] = _wrap(v) if angle_mask[j] else v
+
+
+@numba.njit(cache=True, inline="always")
+def _accumulate_second(w: float, e: FloatArray, block_end: IntArray, second: FloatArray) -> None:
+    for a in range(e.shape[0]):
+        wa = w * e[a]
+        for b in range(a, block_end[a]):
+            second[a, b] += wa * e[b]
+
+
+@numba.njit(cache=True, parallel=True)
+def _moments_about_reference(particles: FloatArray, weights: FloatArray,
+                             angle_mask: NDArray[np.bool_], block_end: IntArray, ref: FloatArray
+                             ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, float]:
+    # Per chunk: sum w e, sum w sin e, sum w cos e (angles), sum w e e^T (in-block), max |e|.
+    n, d = particles.shape
+    mu = np.zeros((CHUNKS, d))
+    sin_sum = np.zeros((CHUNKS, d))
+    cos_sum = np.zeros((CHUNKS, d))
+    second = np.zeros((CHUNKS, d, d))
+    widest = np.zeros(CHUNKS)
+    for chunk in numba.prange(CHUNKS):
+        start, stop = _chunk_rows(n, chunk)
+        e = np.empty(d)
+        c_mu = np.zeros(d)
+        c_sin = np.zeros(d)
+        c_cos = np.zeros(d)
+        c_second = np.zeros((d, d))
+        c_widest = 0.0
+        for i in range(start, stop):
+            w = weights[i]
+            _deviation_row(particles, i, ref, angle_mask, e)
+            for j in range(d):
+                v = e[j]
+                if angle_mask[j]:
+                    c_widest = max(c_widest, abs(v))
+                    s, c = _sincos_offset(v)
+                    c_sin[j] += w * s
+                    c_cos[j] += w * c
+                c_mu[j] += w * v
+            _accumulate_second(w, e, block_end, c_second)
+        mu[chunk] = c_mu
+        sin_sum[chunk] = c_sin
+        cos_sum[chunk] = c_cos
+        second[chunk] = c_second
+        widest[chunk] = c_widest
+    # Chunk sums added in chunk order: the same bits whatever the thread count.
+    total_mu = np.zeros(d)
+    total_sin = np.zeros(d)
+    total_cos = np.zeros(d)
+    total_second = np.zeros((d, d))
+    for chunk in range(CHUNKS):
+        total_mu += mu[chunk]
+        total_sin += sin_sum[chunk]
+        total_cos += cos_sum[chunk]
+        total_second += second[chunk]
+    return total_mu, total_sin, total_cos, total_second, widest.max()
+
+
+@numba.njit(cache=True, parallel=True)
+def _second_moment_about(particles: FloatArray, weights: FloatArray,
+                         angle_mask: NDArray[np.bool_], block_end: IntArray, centre: FloatArray
+                         ) -> FloatArray:
+    n, d = particles.shape
+    second = np.zeros((CHUNKS, d, d))
+    for chunk in numba.prange(CHUNKS):
+        start, stop = _chunk_rows(n, chunk)
+        e = np.empty(d)
+        c_second = np.zeros((d, d))
+        for i in range(start, stop):
+            _deviation_row(particles, i, centre, angle_mask, e)
+            _accumulate_second(weights[i], e, block_end, c_second)
+        second[chunk] = c_second
+    total = np.zeros((d, d))
+    for chunk in range(CHUNKS):
+        total += second[chunk]
+    return total
+
+
 def weighted_moments(particles: FloatArray, weights: FloatArray, angle_mask: NDArray[np.bool_],
-                     block_end: NDArray[np.int64]) -> tuple[FloatArray, FloatArray]:
+                     block_end: IntArray) -> tuple[FloatArray, FloatArray]:
     """Eq. 17 and the spread: weighted mean ``(D,)`` (circular at angle columns) and the
     weighted covariance ``(D, D)`` of the deviations (wrapped at angle columns).
     weights ``(N,)`` normalized. Only entries (a, b) with ``a <= b < block_end[a]`` (and their
@@ -176,63 +446,32 @@ def weighted_moments(particles: FloatArray, weights: FloatArray, angle_mask: NDA
     That holds when no deviation wraps differently about the mean than about r, which
     |e| + |delta| < pi guarantees; a wider cloud takes a second pass about the mean.
     """
-    n, d = particles.shape
-    ref = particles[0].copy()
-    mu = np.zeros(d)
-    sin_sum = np.zeros(d)
-    cos_sum = np.zeros(d)
-    second = np.zeros((d, d))
-    e = np.empty(d)
-    widest = 0.0
-    for i in range(n):
-        w = weights[i]
-        for j in range(d):
-            v = particles[i, j] - ref[j]
-            if angle_mask[j]:
-                v = _wrap(v)
-                widest = max(widest, abs(v))
-                s, c = _sincos_offset(v)
-                sin_sum[j] += w * s
-                cos_sum[j] += w * c
-            e[j] = v
-            mu[j] += w * v
-        for a in range(d):
-            wa = w * e[a]
-            for b in range(a, block_end[a]):
-                second[a, b] += wa * e[b]
+    p = np.ascontiguousarray(particles)
+    w = np.ascontiguousarray(weights, dtype=np.float64)
+    ends = np.asarray(block_end, dtype=np.int64)
+    ref = p[0].copy()
+    mu, sin_sum, cos_sum, second, widest = _sized(p.size, _moments_about_reference, p, w,
+                                                  angle_mask, ends, ref)
     delta = mu.copy()
-    offset = 0.0
-    for j in range(d):
-        if angle_mask[j]:
-            delta[j] = math.atan2(sin_sum[j], cos_sum[j])
-            offset = max(offset, abs(delta[j]))
+    angles = np.flatnonzero(angle_mask)
+    delta[angles] = np.arctan2(sin_sum[angles], cos_sum[angles])
+    offset = float(np.max(np.abs(delta[angles]))) if angles.size else 0.0
     mean = ref + delta
-    for j in range(d):
-        if angle_mask[j]:
-            mean[j] = _wrap(mean[j])
-    cov = np.zeros((d, d))
+    mean[angles] = _wrap_array(mean[angles])
+    in_block = np.arange(p.shape[1])[None, :] < ends[:, None]
+    in_block &= np.arange(p.shape[1])[None, :] >= np.arange(p.shape[1])[:, None]
     if widest + offset < math.pi:
-        for a in range(d):
-            for b in range(a, block_end[a]):
-                cov[a, b] = (second[a, b] - delta[a] * mu[b] - mu[a] * delta[b]
-                             + delta[a] * delta[b])
+        upper = second - np.outer(delta, mu) - np.outer(mu, delta) + np.outer(delta, delta)
     else:
-        for i in range(n):
-            w = weights[i]
-            for j in range(d):
-                v = particles[i, j] - mean[j]
-                e[j] = _wrap(v) if angle_mask[j] else v
-            for a in range(d):
-                wa = w * e[a]
-                for b in range(a, block_end[a]):
-                    cov[a, b] += wa * e[b]
-    for a in range(d):
-        for b in range(a):
-            cov[a, b] = cov[b, a]
+        upper = _sized(p.size, _second_moment_about, p, w, angle_mask, ends, mean)
+    upper = np.where(in_block, upper, 0.0)
+    cov = upper + np.triu(upper, 1).T
     return mean, cov
 
 
-def log_norms(covariances: FloatArray) -> FloatArray:
-    """``-0.5 logdet(cov) - log(2 pi)`` per 2x2 pixel covariance ``(c, 2, 2)`` -> ``(c,)``."""
-    _, logdet = np.linalg.slogdet(covariances)
-    return -0.5 * logdet - LOG_2PI
+@numba.njit(cache=True)
+def _wrap_array(a: FloatArray) -> FloatArray:
+    out = np.empty_like(a)
+    for j in range(a.shape[0]):
+        out[j] = _wrap(a[j])
+    return out

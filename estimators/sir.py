@@ -324,12 +324,21 @@ def frame_log_likelihood(particles: FloatArray, k: int, recording: Recording,
     rig = recording.cameras
     if rig is not None and bool(rig.detected[k].any()):
         if kernel == "numba":
-            total = _compiled_cameras_log_likelihood(particles, k, recording)
+            from slacbench.estimators import _sir_kernels as kernels
+
+            total = kernels.cameras_log_likelihood(particles, *_camera_table(k, recording))
         else:
             cams = particles[:, layout.cameras].reshape(particles.shape[0], layout.n_cameras, 3)
             total = models.cameras_log_likelihood(
                 particles[:, :3], cams, rig.detections[k], rig.detected[k], rig.intrinsics,
                 rig.heights, rig.pixel_cov)
+    return _plus_ranges_log_likelihood(total, particles, k, recording)
+
+
+def _plus_ranges_log_likelihood(total: FloatArray | None, particles: FloatArray, k: int,
+                                recording: Recording) -> FloatArray | None:
+    """``total`` ``(N,)`` (None: nothing yet) plus the log-likelihood of frame k's ranges."""
+    layout = recording.layout
     ranges = recording.ranges
     if ranges is not None:
         sl = ranges.at_frame(k)
@@ -344,24 +353,53 @@ def frame_log_likelihood(particles: FloatArray, k: int, recording: Recording,
     return total
 
 
-def _compiled_cameras_log_likelihood(particles: FloatArray, k: int,
-                                     recording: Recording) -> FloatArray:
+def _camera_table(k: int, recording: Recording) -> tuple[NDArray[np.int64], FloatArray]:
+    """State offsets ``(c,)`` and the compiled likelihood's camera table ``(c, 13)`` of the
+    cameras that saw the robot at frame k (c = 0 when none did)."""
     from slacbench.estimators import _sir_kernels as kernels
 
     rig = recording.cameras
-    assert rig is not None
+    if rig is None:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 13))
     seen = np.flatnonzero(rig.detected[k])
     intr = [rig.intrinsics[j] for j in seen]
 
     def col(name: str) -> FloatArray:
         return np.array([float(getattr(c, name)) for c in intr])
 
-    cov = rig.pixel_cov[seen]
-    return kernels.cameras_log_likelihood(
-        np.ascontiguousarray(particles), (3 + 3 * seen).astype(np.int64),
-        np.ascontiguousarray(rig.detections[k][seen]), col("f"), col("skew"), col("cx"),
-        col("cy"), col("width"), col("height"), np.ascontiguousarray(rig.heights[seen]),
-        np.asarray(np.linalg.inv(cov), dtype=np.float64), kernels.log_norms(cov))
+    table = kernels.camera_table(rig.detections[k][seen], col("f"), col("skew"), col("cx"),
+                                 col("cy"), col("width"), col("height"), rig.heights[seen],
+                                 rig.pixel_cov[seen])
+    return (3 + 3 * seen).astype(np.int64), table
+
+
+def predict_and_weigh(particles: FloatArray, k: int, recording: Recording,
+                      walk: FloatArray | None, rng: np.random.Generator,
+                      kernel: str = "numpy") -> tuple[FloatArray, FloatArray | None]:
+    """:func:`predict_particles` by frame k's odometry, then :func:`frame_log_likelihood` of
+    the moved particles ``(N, D)``: the moved particles and their log-likelihood ``(N,)`` (None
+    when the frame has no measurement). The compiled kernel moves and weighs each row in one
+    pass; the random numbers and the results are the same either way."""
+    increment = recording.odometry[k]
+    noise = recording.odometry_noise
+    layout = recording.layout
+    if kernel == "numba" and noise.kind == "increment":
+        from slacbench.estimators import _sir_kernels as kernels
+
+        offsets, table = _camera_table(k, recording)
+        moved, cam_ll = kernels.predict_log_likelihood(
+            particles, np.asarray(increment, dtype=float), _increment_std(increment, noise),
+            walk if walk is not None else np.zeros(layout.dim - 3), walk is not None,
+            angle_mask(layout), rng, offsets, table)
+        return moved, _plus_ranges_log_likelihood(cam_ll if offsets.size else None, moved, k,
+                                                  recording)
+    moved = predict_particles(particles, increment, noise, layout, walk, rng, kernel)
+    return moved, frame_log_likelihood(moved, k, recording, kernel)
+
+
+def _increment_std(increment: FloatArray, noise: models.OdometryNoise) -> FloatArray:
+    """Std ``(3,)`` of ``increment``-kind odometry noise about an increment (m, m, rad)."""
+    return np.sqrt(np.diagonal(models.odometry_covariance(increment, noise)))
 
 
 def predict_particles(particles: FloatArray, increment: FloatArray, noise: models.OdometryNoise,
@@ -372,9 +410,8 @@ def predict_particles(particles: FloatArray, increment: FloatArray, noise: model
     if kernel == "numba" and noise.kind == "increment":
         from slacbench.estimators import _sir_kernels as kernels
 
-        std = np.sqrt(np.diagonal(models.odometry_covariance(increment, noise)))
         return kernels.predict(np.ascontiguousarray(particles),
-                               np.asarray(increment, dtype=float), std,
+                               np.asarray(increment, dtype=float), _increment_std(increment, noise),
                                walk if walk is not None else np.zeros(layout.dim - 3),
                                walk is not None, angle_mask(layout), rng)
     out = particles.copy()
@@ -438,7 +475,8 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         guess = range_initial_guess(recording) if self.config.use_range_initializer else None
         particles = sample_prior(recording, n, rng, guess)
         state = SIRState(particles, np.full(n, -math.log(n)), recording.layout, ess=float(n))
-        return self._update(state, 0, recording, rng)
+        return self._update(state, 0, recording, rng,
+                            frame_log_likelihood(particles, 0, recording, self.config.kernel))
 
     def step(self, state: SIRState, k: int, recording: Recording,
              rng: np.random.Generator) -> SIRState:
@@ -446,11 +484,10 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         layout = state.layout
         walk = (walk_std(layout, cfg) if cfg.static_noise == "random-walk" and layout.dim > 3
                 else None)
-        particles = predict_particles(state.particles, recording.odometry[k],
-                                      recording.odometry_noise, layout, walk, rng, cfg.kernel)
+        particles, ll = predict_and_weigh(state.particles, k, recording, walk, rng, cfg.kernel)
         moved = SIRState(particles, state.log_weights, layout, ess=state.ess,
                          clouds=state.clouds)
-        return self._update(moved, k, recording, rng)
+        return self._update(moved, k, recording, rng, ll)
 
     def snapshot(self, state: SIRState) -> Snapshot:
         layout = state.layout
@@ -503,9 +540,11 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
 
     # -- one measurement update --------------------------------------------------------------
 
-    def _update(self, state: SIRState, k: int, recording: Recording,
-                rng: np.random.Generator) -> SIRState:
-        """Weight (tempered if needed), resample when the ESS is low, keep a cloud if asked."""
+    def _update(self, state: SIRState, k: int, recording: Recording, rng: np.random.Generator,
+                ll: FloatArray | None) -> SIRState:
+        """Weight by frame k's log-likelihood ``ll`` ``(N,)`` of the state's particles (None:
+        no measurement), tempered if needed; resample when the ESS is low; keep a cloud if
+        asked."""
         cfg = self.config
         particles, log_w = state.particles, state.log_weights
         n = particles.shape[0]
@@ -513,7 +552,6 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         def loglik(p: FloatArray) -> FloatArray | None:
             return frame_log_likelihood(p, k, recording, cfg.kernel)
 
-        ll = loglik(particles)
         stages = 0
         resampled = False
         ess = float(n)
@@ -570,7 +608,12 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
             idx = np.sort(candidates[:m])
         else:
             idx = resample(w, n, rng)
-        new = particles[idx]
+        if cfg.kernel == "numba":
+            from slacbench.estimators import _sir_kernels as kernels
+
+            new = kernels.gather(particles, idx)
+        else:
+            new = particles[idx]
         if cfg.static_noise == "shrinkage" and layout.dim > 3:
             new = _shrink_static(new, layout, cfg.shrinkage_discount, rng,
                                  first_column=0 if cfg.shrinkage_scope == "joint" else 3)

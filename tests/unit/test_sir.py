@@ -353,3 +353,53 @@ def test_compiled_angle_helpers_equal_libm_and_models():
     wrapped = np.array([kernels._wrap(float(a)) for a in angles])
     np.testing.assert_allclose(wrapped, models.wrap_angle(angles), rtol=0, atol=1e-14)
     assert np.all((wrapped >= -math.pi) & (wrapped < math.pi))
+
+
+def test_fused_prediction_and_weighting_equal_the_separate_kernels():
+    """One pass that moves and weighs each row gives the bits of predict, then weigh."""
+    from slacbench.estimators.sir import predict_and_weigh, predict_particles, walk_std
+
+    rec = tiny()
+    layout = rec.layout
+    p = sample_prior(rec, 2000, np.random.default_rng(12))
+    k = int(np.flatnonzero(rec.cameras.detected.all(axis=1))[0])
+    for walk in (None, walk_std(layout, PRESETS["paper"])):
+        moved, ll = predict_and_weigh(p, k, rec, walk, np.random.default_rng(13), "numba")
+        ref = predict_particles(p, rec.odometry[k], rec.odometry_noise, layout, walk,
+                                np.random.default_rng(13), "numba")
+        np.testing.assert_array_equal(moved, ref)
+        np.testing.assert_array_equal(ll, frame_log_likelihood(ref, k, rec, "numba"))
+        numpy_moved, numpy_ll = predict_and_weigh(p, k, rec, walk, np.random.default_rng(13))
+        np.testing.assert_allclose(moved, numpy_moved, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(ll, numpy_ll, rtol=1e-12, atol=1e-9)
+
+
+def test_threaded_kernels_give_the_same_bits_on_any_thread_count(monkeypatch):
+    """Fixed chunks and chunk-ordered sums: 1 thread and all of them agree bit for bit."""
+    import numba
+
+    from slacbench.estimators import _sir_kernels as kernels
+    from slacbench.estimators.sir import angle_mask, block_ends, predict_and_weigh, walk_std
+
+    monkeypatch.setattr(kernels, "PARALLEL_MIN_ENTRIES", 0)  # thread even these small arrays
+    rec = tiny()
+    layout = rec.layout
+    p = sample_prior(rec, 5000, np.random.default_rng(14))
+    k = int(np.flatnonzero(rec.cameras.detected.all(axis=1))[0])
+    w = np.random.default_rng(15).random(5000)
+    w /= w.sum()
+    idx = np.sort(np.random.default_rng(16).integers(0, 5000, 5000))
+    outputs = []
+    full = numba.get_num_threads()
+    for threads in (1, full):
+        numba.set_num_threads(threads)
+        try:
+            moved, ll = predict_and_weigh(p, k, rec, walk_std(layout, PRESETS["paper"]),
+                                          np.random.default_rng(17), "numba")
+            mean, cov = kernels.weighted_moments(moved, w, angle_mask(layout), block_ends(layout))
+            outputs.append((moved, ll, mean, cov, kernels.gather(moved, idx)))
+        finally:
+            numba.set_num_threads(full)
+    for one, many in zip(*outputs, strict=True):
+        np.testing.assert_array_equal(one, many)
+    np.testing.assert_array_equal(outputs[0][4], outputs[0][0][idx])
