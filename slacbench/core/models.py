@@ -752,9 +752,9 @@ class LensIntrinsics:
 
     Pinhole ``K = [[fx, skew, cx], [0, fy, cy], [0, 0, 1]]`` (px), the image size (px) and
     OpenCV's distortion coefficients ``k1, k2, p1, p2, k3`` (dimensionless; all zero: none).
-    The radial polynomial must not fold back inside the image: a distortion whose radius stops
-    growing before the image's farthest corner maps two directions to one pixel, which no lens
-    does (the tangential terms are not part of that check).
+    The distortion must not fold back inside the image: a radial polynomial that stops growing
+    before the image's border leaves pixels that no direction reaches (and maps two directions
+    to one pixel), which no lens does.
     """
 
     fx: float = 400.0
@@ -781,18 +781,31 @@ class LensIntrinsics:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | np.integer) or value <= 0:
                 raise InputError(f"lens intrinsics: {name} must be a positive integer (px), got {value!r}")
-        fold = self.fold_radius()
-        if np.isfinite(fold):
-            s = fold**2
-            reach = fold * (1.0 + self.k1 * s + self.k2 * s**2 + self.k3 * s**3)
-            corner = float(np.max(np.hypot(*self.pixel_to_distorted(
-                np.array([[0.0, 0.0], [self.width, 0.0], [0.0, self.height],
-                          [self.width, self.height]])).T)))
-            if reach <= corner:
-                raise InputError(
-                    f"lens intrinsics: distortion (k1, k2, k3) = ({self.k1:g}, {self.k2:g}, {self.k3:g}) "
-                    f"folds back at normalized radius {reach:.4g}, inside the image (its farthest "
-                    f"corner lies at {corner:.4g})")
+        # Every pixel of the image border must be the image of a direction; then so is the inside.
+        edge = np.linspace(0.0, 1.0, 17)
+        border = np.concatenate([np.stack([edge * self.width, np.zeros(17)], -1),
+                                 np.stack([edge * self.width, np.full(17, float(self.height))], -1),
+                                 np.stack([np.zeros(17), edge * self.height], -1),
+                                 np.stack([np.full(17, float(self.width)), edge * self.height], -1)])
+        coefficients = (f"distortion (k1, k2, p1, p2, k3) = ({self.k1:g}, {self.k2:g}, {self.p1:g}, "
+                        f"{self.p2:g}, {self.k3:g})")
+        directions = undistort_pixels(border, self)
+        unreached = np.isnan(directions).any(axis=-1)
+        if unreached.any():
+            u, v = border[np.argmax(unreached)]
+            raise InputError(f"lens intrinsics: {coefficients} folds back inside the image: no "
+                             f"direction reaches pixel ({u:g}, {v:g})")
+        # Nor may the map fold inside the border (the tangential terms can bend it over where
+        # the radial growth nearly stalls): its Jacobian stays positive on the imaged disc.
+        radius = np.linspace(0.0, float(np.hypot(*directions.T).max()), 48)[:, None]
+        angle = np.linspace(0.0, 2.0 * np.pi, 48, endpoint=False)[None, :]
+        j00, j01, j11 = _distort_jacobian(radius * np.cos(angle), radius * np.sin(angle),
+                                          _lens_arrays(self, None))
+        folded = j00 * j11 - j01 * j01 <= 0
+        if folded.any():
+            where = float(np.broadcast_to(radius, folded.shape)[folded].min())
+            raise InputError(f"lens intrinsics: {coefficients} folds back inside the image at "
+                             f"normalized radius {where:.4g}")
 
     @classmethod
     def from_pinhole(cls, intrinsics: CameraIntrinsics, k1: float = 0.0, k2: float = 0.0,
@@ -867,66 +880,133 @@ def _lens_arrays(intrinsics: Lenses, n_cameras: int | None) -> _LensArrays:
     return _LensArrays(**values)
 
 
-def _distort(x: FloatArray, y: FloatArray, lens: _LensArrays) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """OpenCV's distortion of undistorted normalized ``x, y`` (any shape): distorted ``x', y'``
-    and the Jacobian ``d(x', y') / d(x, y)`` ``(..., 2, 2)``."""
-    r2 = x * x + y * y
+def _distort(x: FloatArray, y: FloatArray, lens: _LensArrays) -> tuple[FloatArray, FloatArray]:
+    """OpenCV's distortion of undistorted normalized ``x, y`` (any shape): distorted ``x', y'``."""
+    xx, yy, xy = x * x, y * y, x * y
+    r2 = xx + yy
     radial = 1.0 + r2 * (lens.k1 + r2 * (lens.k2 + r2 * lens.k3))
-    d_radial = lens.k1 + r2 * (2.0 * lens.k2 + 3.0 * r2 * lens.k3)  # d radial / d(r^2)
-    xd = x * radial + 2.0 * lens.p1 * x * y + lens.p2 * (r2 + 2.0 * x * x)
-    yd = y * radial + lens.p1 * (r2 + 2.0 * y * y) + 2.0 * lens.p2 * x * y
-    jac = np.empty(np.broadcast(xd, yd).shape + (2, 2))
-    jac[..., 0, 0] = radial + 2.0 * x * x * d_radial + 2.0 * lens.p1 * y + 6.0 * lens.p2 * x
-    jac[..., 0, 1] = 2.0 * x * y * d_radial + 2.0 * lens.p1 * x + 2.0 * lens.p2 * y
-    jac[..., 1, 0] = 2.0 * x * y * d_radial + 2.0 * lens.p1 * x + 2.0 * lens.p2 * y
-    jac[..., 1, 1] = radial + 2.0 * y * y * d_radial + 6.0 * lens.p1 * y + 2.0 * lens.p2 * x
-    return xd, yd, jac
+    return (x * radial + 2.0 * lens.p1 * xy + lens.p2 * (r2 + 2.0 * xx),
+            y * radial + lens.p1 * (r2 + 2.0 * yy) + 2.0 * lens.p2 * xy)
 
 
-#: Newton iterations of the undistortion; it converges quadratically, so a few suffice.
-_UNDISTORT_ITERATIONS = 20
+def _distort_jacobian(x: FloatArray, y: FloatArray, lens: _LensArrays
+                      ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Entries ``d x'/d x``, ``d x'/d y`` (= ``d y'/d x``) and ``d y'/d y`` of :func:`_distort`."""
+    xx, yy = x * x, y * y
+    r2 = xx + yy
+    radial = 1.0 + r2 * (lens.k1 + r2 * (lens.k2 + r2 * lens.k3))
+    growth = 2.0 * (lens.k1 + r2 * (2.0 * lens.k2 + 3.0 * r2 * lens.k3))  # 2 d radial / d r^2
+    cross = x * y * growth + 2.0 * lens.p1 * x + 2.0 * lens.p2 * y
+    return (radial + xx * growth + 2.0 * lens.p1 * y + 6.0 * lens.p2 * x, cross,
+            radial + yy * growth + 6.0 * lens.p1 * y + 2.0 * lens.p2 * x)
+
+
+#: Safeguarded Newton iterations on the radial distortion; bisection alone needs about 55.
+_RADIAL_ITERATIONS = 80
+#: Damped Newton iterations adding the tangential terms to the radial solution, and the
+#: halvings of one step; a few iterations suffice for every lens but near-stalled ones.
+_UNDISTORT_ITERATIONS = 30
+_STEP_HALVINGS = 30
+
+
+def _radial(r: FloatArray, lens: _LensArrays) -> tuple[FloatArray, FloatArray]:
+    """Distorted radius ``r (1 + k1 r^2 + k2 r^4 + k3 r^6)`` and its derivative in r."""
+    s = r * r
+    return (r * (1.0 + s * (lens.k1 + s * (lens.k2 + s * lens.k3))),
+            1.0 + s * (3.0 * lens.k1 + s * (5.0 * lens.k2 + 7.0 * s * lens.k3)))
+
+
+def _radial_inverse(rd: FloatArray, lens: _LensArrays) -> FloatArray:
+    """Undistorted radius whose radial image is ``rd`` (>= 0), on [0, fold]; the fold radius
+    where ``rd`` lies beyond what the lens reaches. Newton's steps inside a shrinking bracket,
+    bisection where a step leaves it, so it converges for every lens."""
+    fold = np.broadcast_to(lens.fold, rd.shape)
+    unbounded = ~np.isfinite(fold)
+    hi = np.where(unbounded, np.maximum(2.0 * rd, 1.0), fold)
+    # Without a fold the radial image grows without bound: doubling brackets every radius.
+    for _ in range(64):
+        short = unbounded & (_radial(hi, lens)[0] < rd)
+        if not short.any():
+            break
+        hi = np.where(short, 2.0 * hi, hi)
+    lo = np.zeros_like(hi)
+    r = np.clip(rd, lo, hi)
+    for _ in range(_RADIAL_ITERATIONS):
+        f, df = _radial(r, lens)
+        f = f - rd
+        lo = np.where(f <= 0, r, lo)
+        hi = np.where(f >= 0, r, hi)
+        newton = r - f / df
+        step = np.where((newton > lo) & (newton < hi), newton, 0.5 * (lo + hi))
+        done = not np.any(np.abs(step - r) > 1e-15 * (1.0 + r))
+        r = step
+        if done:
+            break
+    return r
 
 
 def _undistort(xd: FloatArray, yd: FloatArray, lens: _LensArrays) -> tuple[FloatArray, FloatArray]:
-    """Invert :func:`_distort` by Newton's method: undistorted ``x, y``, NaN where no direction
-    inside the fold radius has that distorted image."""
-    x, y = np.array(xd, dtype=float), np.array(yd, dtype=float)
-    # Iterates stay inside the fold circle, where the map is one-to-one.
-    limit = 0.999 * lens.fold
+    """Invert :func:`_distort`: undistorted ``x, y``, NaN where no direction inside the fold
+    radius has that distorted image. The radial terms are inverted first (one-dimensional and
+    monotonic up to the fold), damped Newton steps on the whole map then add the tangential ones."""
     # Pixels far outside any image (a point behind the camera) may overflow; they end as NaN.
     with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        rd = np.hypot(xd, yd)
+        r = _radial_inverse(rd, lens)
+        scale = np.where(rd > 0, r / np.where(rd > 0, rd, 1.0), 1.0)
+        x, y = xd * scale, yd * scale
+
+        def residual(x: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+            fx, fy = _distort(x, y, lens)
+            return fx - xd, fy - yd, np.hypot(fx - xd, fy - yd)
+
+        def inside_fold(x: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
+            # Iterates stay inside the fold circle, where the map is one-to-one.
+            radius = np.hypot(x, y)
+            shrink = np.where(radius > lens.fold, lens.fold / radius, 1.0)
+            return x * shrink, y * shrink
+
+        ex, ey, error = residual(x, y)
         for _ in range(_UNDISTORT_ITERATIONS):
-            fx, fy, jac = _distort(x, y, lens)
-            ex, ey = fx - xd, fy - yd
-            if np.all(np.abs(ex) + np.abs(ey) <= 1e-15):
+            open_ = error > 1e-15
+            if not open_.any():
                 break
-            det = jac[..., 0, 0] * jac[..., 1, 1] - jac[..., 0, 1] * jac[..., 1, 0]
-            x = x - (jac[..., 1, 1] * ex - jac[..., 0, 1] * ey) / det
-            y = y - (jac[..., 0, 0] * ey - jac[..., 1, 0] * ex) / det
-            r = np.hypot(x, y)
-            shrink = np.where(r > limit, limit / r, 1.0)
-            x, y = x * shrink, y * shrink
-        fx, fy, _ = _distort(x, y, lens)
-        ok = (np.abs(fx - xd) + np.abs(fy - yd) <= 1e-9) & (np.hypot(x, y) <= lens.fold)
+            j00, j01, j11 = _distort_jacobian(x, y, lens)
+            det = j00 * j11 - j01 * j01
+            dx = (j11 * ex - j01 * ey) / det
+            dy = (j00 * ey - j01 * ex) / det
+            # Where the full step does not reduce the residual (a lens whose radial growth
+            # nearly stalls bends the map strongly), halve it until it does.
+            t = np.ones_like(error)
+            for _ in range(_STEP_HALVINGS):
+                xn, yn = inside_fold(x - t * dx, y - t * dy)
+                exn, eyn, errn = residual(xn, yn)
+                worse = open_ & ~(errn < error)
+                if not worse.any():
+                    break
+                t = np.where(worse, 0.5 * t, t)
+            better = open_ & ~worse
+            x, y = np.where(better, xn, x), np.where(better, yn, y)
+            ex, ey = np.where(better, exn, ex), np.where(better, eyn, ey)
+            error = np.where(better, errn, error)
+        ok = (error <= 1e-12) & (np.hypot(x, y) <= lens.fold)
     return np.where(ok, x, np.nan), np.where(ok, y, np.nan)
 
 
 def distort_normalized(normalized: ArrayLike, intrinsics: LensIntrinsics) -> FloatArray:
     """Undistorted normalized coordinates ``(..., 2)`` -> distorted ones ``(..., 2)`` (OpenCV)."""
     n = np.asarray(normalized, dtype=float)
-    xd, yd, _ = _distort(n[..., 0], n[..., 1], _lens_arrays(intrinsics, None))
-    return np.stack([xd, yd], axis=-1)
+    return np.stack(_distort(n[..., 0], n[..., 1], _lens_arrays(intrinsics, None)), axis=-1)
 
 
 def undistort_pixels(pixels: ArrayLike, intrinsics: LensIntrinsics) -> FloatArray:
     """Pixels ``(..., 2)`` px -> undistorted normalized coordinates ``(..., 2)`` (``X/Z, Y/Z``).
 
-    The inverse of the lens model to 1e-15, by Newton's method; a pixel that no direction inside
-    the lens's fold radius reaches gives NaN.
+    The inverse of the lens model to rounding (about 1e-15); a pixel that no direction inside the
+    lens's fold radius reaches gives NaN.
     """
     d = intrinsics.pixel_to_distorted(pixels)
-    x, y = _undistort(d[..., 0], d[..., 1], _lens_arrays(intrinsics, None))
-    return np.stack([x, y], axis=-1)
+    return np.stack(_undistort(d[..., 0], d[..., 1], _lens_arrays(intrinsics, None)), axis=-1)
 
 
 def project_lens_points(points_camera: ArrayLike, intrinsics: LensIntrinsics) -> FloatArray:
@@ -939,24 +1019,32 @@ def project_lens_points(points_camera: ArrayLike, intrinsics: LensIntrinsics) ->
     return _lens_pixels(p, _lens_arrays(intrinsics, None))[0]
 
 
-def _lens_pixels(optical: FloatArray, lens: _LensArrays) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Optical points ``(..., 3)`` -> pixels ``(..., 2)``, ``d pixel / d optical`` ``(..., 2, 3)``
-    and the undistorted normalized radius ``(...)``."""
+def _normalized(optical: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Undistorted normalized ``X / Z``, ``Y / Z`` and ``1 / Z`` of optical points ``(..., 3)``."""
     z = optical[..., 2]
-    z = np.where(np.abs(z) < 1e-9, 1e-9, z)
-    x, y = optical[..., 0] / z, optical[..., 1] / z
-    xd, yd, d_jac = _distort(x, y, lens)
+    inv_z = 1.0 / np.where(np.abs(z) < 1e-9, 1e-9, z)
+    return optical[..., 0] * inv_z, optical[..., 1] * inv_z, inv_z
+
+
+def _lens_pixels(optical: FloatArray, lens: _LensArrays) -> tuple[FloatArray, FloatArray]:
+    """Optical points ``(..., 3)`` -> pixels ``(..., 2)`` and undistorted normalized radius."""
+    x, y, _ = _normalized(optical)
+    xd, yd = _distort(x, y, lens)
     pixels = np.stack([lens.fx * xd + lens.skew * yd + lens.cx, lens.fy * yd + lens.cy], axis=-1)
-    k = np.zeros(d_jac.shape)
-    k[..., 0, 0] = lens.fx
-    k[..., 0, 1] = lens.skew
-    k[..., 1, 1] = lens.fy
-    normalized_jac = np.zeros(z.shape + (2, 3))
-    normalized_jac[..., 0, 0] = 1.0 / z
-    normalized_jac[..., 1, 1] = 1.0 / z
-    normalized_jac[..., 0, 2] = -x / z
-    normalized_jac[..., 1, 2] = -y / z
-    return pixels, k @ d_jac @ normalized_jac, np.hypot(x, y)
+    return pixels, np.hypot(x, y)
+
+
+def _lens_pixel_jacobian(optical: FloatArray, lens: _LensArrays) -> FloatArray:
+    """``d pixel / d optical`` ``(..., 2, 3)`` of :func:`_lens_pixels`."""
+    x, y, inv_z = _normalized(optical)
+    j00, j01, j11 = _distort_jacobian(x, y, lens)
+    # d pixel / d normalized = K[:2, :2] @ d distorted / d normalized.
+    a00 = (lens.fx * j00 + lens.skew * j01) * inv_z
+    a01 = (lens.fx * j01 + lens.skew * j11) * inv_z
+    a10 = lens.fy * j01 * inv_z
+    a11 = lens.fy * j11 * inv_z
+    rows = [[a00, a01, -(a00 * x + a01 * y)], [a10, a11, -(a10 * x + a11 * y)]]
+    return np.stack([np.stack(row, axis=-1) for row in rows], axis=-2)
 
 
 def rotation_from_euler(rpy: ArrayLike) -> FloatArray:
@@ -1134,7 +1222,9 @@ def camera6_tangent_to_params(cameras6: ArrayLike) -> FloatArray:
 def _camera6_body(points: FloatArray, cameras6: FloatArray) -> tuple[FloatArray, FloatArray]:
     """World points ``(..., 3)`` into camera bodies ``(..., 3)`` (m), with the rotations."""
     rot = camera6_rotations(cameras6)
-    body = np.einsum("...ji,...j->...i", rot, points - cameras6[..., :3])
+    d = points - cameras6[..., :3]
+    # body = R^T d, written out: batched 3x3 products are slow in numpy.
+    body = d[..., 0:1] * rot[..., 0, :] + d[..., 1:2] * rot[..., 1, :] + d[..., 2:3] * rot[..., 2, :]
     return body, rot
 
 
@@ -1142,7 +1232,12 @@ def camera6_frame(points: ArrayLike, cameras6: ArrayLike) -> FloatArray:
     """World points ``(..., 3)`` ``[x, y, z]`` (m, z above the floor) into the optical frames of
     cameras ``(..., 6)`` (broadcast): ``(..., 3)`` [X right, Y down, Z along the optical axis]."""
     body, _ = _camera6_body(np.asarray(points, dtype=float), np.asarray(cameras6, dtype=float))
-    return body @ OPTICAL_FROM_BODY.T
+    return _optical_from_body(body)
+
+
+def _optical_from_body(body: FloatArray) -> FloatArray:
+    """``OPTICAL_FROM_BODY @ body`` for points ``(..., 3)``: X = -y, Y = -z, Z = x."""
+    return np.stack([-body[..., 1], -body[..., 2], body[..., 0]], axis=-1)
 
 
 def _project6_setup(robot_poses: ArrayLike, cameras6: ArrayLike, point_height: ArrayLike
@@ -1180,7 +1275,7 @@ def project6(
     points, c = _project6_setup(robot_poses, cameras6, point_height)
     lens = _lens_arrays(intrinsics, c.shape[1])
     optical = camera6_frame(points, c)
-    pixels, _, radius = _lens_pixels(optical, lens)
+    pixels, radius = _lens_pixels(optical, lens)
     depth = optical[..., 2]
     u, v = pixels[..., 0], pixels[..., 1]
     in_view = ((depth > MIN_DEPTH) & (radius <= lens.fold)
@@ -1203,15 +1298,17 @@ def project6_jacobians(
     points, c = _project6_setup(robot_poses, cameras6, point_height)
     lens = _lens_arrays(intrinsics, c.shape[1])
     body, rot = _camera6_body(points, c)
-    _, d_optical, _ = _lens_pixels(body @ OPTICAL_FROM_BODY.T, lens)
-    d_body = d_optical @ OPTICAL_FROM_BODY
+    d_optical = _lens_pixel_jacobian(_optical_from_body(body), lens)
+    # d pixel / d body = d_optical @ OPTICAL_FROM_BODY.
+    d_body = np.stack([d_optical[..., 2], -d_optical[..., 0], -d_optical[..., 1]], axis=-1)
     n, cams = body.shape[0], body.shape[1]
     j_robot = np.zeros((n, cams, 2, 3))
     # body = R^T (p - c): d body / d p = R^T, of which the robot moves only x and y.
-    j_robot[..., :2] = np.einsum("...ki,...ji->...kj", d_body, rot[..., :2, :])
+    for j in range(2):
+        j_robot[..., j] = np.sum(d_body * rot[..., None, j, :], axis=-1)
     j_camera = np.empty((n, cams, 2, 6))
-    # To first order body' = body + hat(body) w - v under T Exp([w, v]).
-    j_camera[..., :3] = d_body @ _hat(body)
+    # To first order body' = body + hat(body) w - v under T Exp([w, v]); g^T hat(b) = g x b.
+    j_camera[..., :3] = np.cross(d_body, body[..., None, :])
     j_camera[..., 3:] = -d_body
     return j_robot, j_camera
 
@@ -1235,9 +1332,9 @@ def backproject6(
     yd = (px[..., 1] - lens.cy) / lens.fy
     xd = (px[..., 0] - lens.cx - lens.skew * yd) / lens.fx
     x, y = _undistort(xd, yd, lens)
-    # The ray with optical Z = 1, in the body frame (x forward, y left, z up), then the world.
-    ray_body = np.stack(np.broadcast_arrays(np.ones_like(x), -x, -y), axis=-1)
-    ray = np.einsum("...ij,...j->...i", camera6_rotations(c), ray_body)
+    # The ray with optical Z = 1 is (1, -x, -y) in the body frame (x forward, y left, z up).
+    rot = camera6_rotations(c)
+    ray = rot[..., :, 0] - x[..., None] * rot[..., :, 1] - y[..., None] * rot[..., :, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         depth = (np.asarray(point_height, dtype=float) - c[..., 2]) / ray[..., 2]
     depth = np.where(depth > MIN_DEPTH, depth, np.nan)

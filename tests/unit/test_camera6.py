@@ -208,6 +208,30 @@ def test_backprojection_inverts_projection(lens):
                        lens.pixel_to_distorted(px[view[:, 0], 0]), atol=1e-14)
 
 
+def test_undistortion_inverts_every_valid_lens():
+    """Random calibrations (barrel to pincushion, with tangential terms): every lens that passes
+    validation maps every pixel of its image, corners included, back to a direction."""
+    rng = np.random.default_rng(8)
+    u, v = np.meshgrid(np.linspace(0, 640, 33), np.linspace(0, 480, 25))
+    pixels = np.stack([u, v], axis=-1)
+    accepted = 0
+    for _ in range(60):
+        fx = rng.uniform(150, 800)
+        kwargs = dict(fx=fx, fy=fx * rng.uniform(0.97, 1.03), cx=rng.uniform(250, 390),
+                      cy=rng.uniform(190, 290), k1=rng.uniform(-0.6, 0.4), k2=rng.uniform(-0.3, 0.3),
+                      k3=rng.uniform(-0.1, 0.1), p1=rng.uniform(-5e-3, 5e-3), p2=rng.uniform(-5e-3, 5e-3))
+        try:
+            lens = m.LensIntrinsics(**kwargs)
+        except InputError as err:
+            assert "folds back" in str(err)
+            continue
+        accepted += 1
+        normalized = m.undistort_pixels(pixels, lens)
+        assert np.isfinite(normalized).all()
+        assert np.abs(m.distort_normalized(normalized, lens) - lens.pixel_to_distorted(pixels)).max() < 1e-14
+    assert accepted >= 30
+
+
 def test_pixels_above_the_horizon_and_beyond_the_lens_give_nan():
     cam = np.array([0.0, 0.0, 2.0, 0.0, np.radians(20), 0.0])
     lens = m.LensIntrinsics()
@@ -231,7 +255,10 @@ def test_pixels_above_the_horizon_and_beyond_the_lens_give_nan():
     ({"fx": 0.0}, "fx"), ({"fy": -300.0}, "fy"), ({"fx": float("nan")}, "fx"),
     ({"cx": float("inf")}, "cx"), ({"skew": "0"}, "skew"), ({"k1": float("nan")}, "k1"),
     ({"p2": None}, "p2"), ({"width": 0}, "width"), ({"height": 480.5}, "height"),
-    ({"width": True}, "width"), ({"k1": -0.5}, "folds back"), ({"k2": -0.2}, "folds back"),
+    ({"width": True}, "width"), ({"k1": -0.5}, "no direction reaches pixel"),
+    ({"k2": -0.2}, "no direction reaches pixel"),
+    # Radially monotonic inside the image, but the tangential terms bend the map over.
+    ({"k1": -0.456, "k2": 0.0996, "p1": 0.003, "p2": 0.02}, "folds back inside the image at"),
 ])
 def test_bad_intrinsics_are_one_line_input_errors(kwargs, field):
     with pytest.raises(InputError, match=field) as err:
