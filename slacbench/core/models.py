@@ -1219,6 +1219,22 @@ def camera6_tangent_to_params(cameras6: ArrayLike) -> FloatArray:
     return out
 
 
+def camera6_world_from_optical(cameras6: ArrayLike) -> FloatArray:
+    """Homogeneous world-from-optical transforms ``(..., 4, 4)`` of cameras ``(..., 6)`` (m).
+
+    The ``Pose3`` of GTSAM's ``PinholeCamera`` (whose ``Cal3DS2`` is this lens model without
+    k3) and the inverse of OpenCV's extrinsics ``[R | t]``. Its right-perturbation tangent is the
+    body one turned into the optical frame: ``xi_optical = blkdiag(F, F) @ xi_body`` with
+    ``F = OPTICAL_FROM_BODY``.
+    """
+    c = np.asarray(cameras6, dtype=float)
+    out = np.zeros(c.shape[:-1] + (4, 4))
+    out[..., :3, :3] = camera6_rotations(c) @ OPTICAL_FROM_BODY.T
+    out[..., :3, 3] = c[..., :3]
+    out[..., 3, 3] = 1.0
+    return out
+
+
 def _camera6_body(points: FloatArray, cameras6: FloatArray) -> tuple[FloatArray, FloatArray]:
     """World points ``(..., 3)`` into camera bodies ``(..., 3)`` (m), with the rotations."""
     rot = camera6_rotations(cameras6)

@@ -20,6 +20,9 @@ WIDE = m.LensIntrinsics(fx=300.0, fy=305.0, cx=322.0, cy=236.0, k1=-0.28, k2=0.0
 PINCUSHION = m.LensIntrinsics(fx=520.0, fy=515.0, cx=318.0, cy=244.0, k1=0.12, k2=-0.03,
                               p1=-8e-4, p2=6e-4)
 
+#: A ceiling camera looking straight down (pitch 90 deg, the Euler angles' gimbal lock).
+STRAIGHT_DOWN = np.array([0.5, -1.0, 2.8, 0.0, np.pi / 2, 0.7])
+
 
 def random_tilted_camera(rng: np.random.Generator) -> np.ndarray:
     """A wall or ceiling camera: 1.5-3 m up, pitched 10-80 deg down, rolled a little."""
@@ -85,8 +88,7 @@ def test_planar_camera_is_the_special_case():
 @pytest.mark.parametrize("lens", [WIDE, PINCUSHION], ids=["barrel", "pincushion"])
 def test_pixels_match_opencv_project_points(lens):
     rng = np.random.default_rng(1)
-    for _ in range(8):
-        cam = random_tilted_camera(rng)
+    for cam in [STRAIGHT_DOWN, *(random_tilted_camera(rng) for _ in range(8))]:
         robots = visible_floor_points(cam, lens, 60, rng)
         px, depth, view = m.project6(robots, cam, lens, POINT_HEIGHT)
         assert view.all() and (depth > 0).all()
@@ -100,8 +102,7 @@ def test_pixels_match_opencv_project_points(lens):
 @pytest.mark.parametrize("lens", [WIDE, PINCUSHION], ids=["barrel", "pincushion"])
 def test_jacobians_match_central_differences(lens):
     rng = np.random.default_rng(2)
-    for _ in range(6):
-        cam = random_tilted_camera(rng)
+    for cam in [STRAIGHT_DOWN, *(random_tilted_camera(rng) for _ in range(6))]:
         robots = visible_floor_points(cam, lens, 4, rng)
         jr, jc = m.project6_jacobians(robots, cam, lens, POINT_HEIGHT)
         assert jr.shape == (4, 1, 2, 3) and jc.shape == (4, 1, 2, 6)
@@ -114,6 +115,30 @@ def test_jacobians_match_central_differences(lens):
             assert np.allclose(jr[i, 0], nr, rtol=0, atol=1e-6 * np.abs(nr).max())
             assert np.allclose(jc[i, 0], nc, rtol=0, atol=1e-6 * np.abs(nc).max())
             assert not jr[i, 0, :, 2].any()  # a centroid has no heading
+
+
+def test_pixels_and_jacobians_match_gtsam_pinhole_camera():
+    """GTSAM's PinholeCamera<Cal3DS2> (no k3) on the world-from-optical Pose3 is the same model:
+    same pixels, same point Jacobian, and its pose Jacobian is ours in the optical frame."""
+    rng = np.random.default_rng(9)
+    lens = m.LensIntrinsics(fx=300.0, fy=305.0, cx=322.0, cy=236.0, skew=0.7, k1=-0.28, k2=0.09,
+                            p1=1e-3, p2=-5e-4)
+    calibration = gtsam.Cal3DS2(lens.fx, lens.fy, lens.skew, lens.cx, lens.cy, lens.k1, lens.k2,
+                                lens.p1, lens.p2)
+    to_optical = np.kron(np.eye(2), m.OPTICAL_FROM_BODY)
+    for _ in range(5):
+        cam = random_tilted_camera(rng)
+        camera = gtsam.PinholeCameraCal3DS2(gtsam.Pose3(m.camera6_world_from_optical(cam)), calibration)
+        robots = visible_floor_points(cam, lens, 5, rng)
+        px, _, _ = m.project6(robots, cam, lens, POINT_HEIGHT)
+        jr, jc = m.project6_jacobians(robots, cam, lens, POINT_HEIGHT)
+        for i, robot in enumerate(robots):
+            d_pose, d_point = np.zeros((2, 6), order="F"), np.zeros((2, 3), order="F")
+            expected = camera.project(np.array([robot[0], robot[1], POINT_HEIGHT]), d_pose, d_point,
+                                      np.zeros((2, 9), order="F"))
+            assert np.allclose(px[i, 0], expected, rtol=0, atol=1e-9)
+            assert np.allclose(jr[i, 0, :, :2], d_point[:, :2], rtol=1e-9, atol=1e-9)
+            assert np.allclose(jc[i, 0], d_pose @ to_optical, rtol=1e-9, atol=1e-9)
 
 
 def test_euler_parameter_jacobian_and_covariance_maps():
