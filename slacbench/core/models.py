@@ -867,11 +867,15 @@ class _LensArrays:
 
 def _lens_arrays(intrinsics: Lenses, n_cameras: int | None) -> _LensArrays:
     """One lens for every camera (scalars), or one per camera along the camera axis ``(C,)``."""
-    lenses = (intrinsics,) if isinstance(intrinsics, LensIntrinsics) else tuple(intrinsics)
-    if not all(isinstance(lens, LensIntrinsics) for lens in lenses):
-        raise InputError("6-DOF cameras need LensIntrinsics")
+    if isinstance(intrinsics, LensIntrinsics):
+        lenses: tuple[LensIntrinsics, ...] = (intrinsics,)
+    elif isinstance(intrinsics, tuple | list) and all(isinstance(x, LensIntrinsics) for x in intrinsics):
+        lenses = tuple(intrinsics)
+    else:
+        raise TypeError(f"6-DOF cameras need LensIntrinsics or a tuple of them, got {intrinsics!r}")
+    # Callers build lenses and cameras from one validated rig: a mismatch is a bug, not input.
     if not isinstance(intrinsics, LensIntrinsics) and len(lenses) != n_cameras:
-        raise InputError(f"got {len(lenses)} lens intrinsics for {n_cameras} cameras")
+        raise ValueError(f"got {len(lenses)} lens intrinsics for {n_cameras} cameras")
     names = ("fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3", "width", "height")
     values = {name: np.array([float(getattr(lens, name)) for lens in lenses]) for name in names}
     values["fold"] = np.array([lens.fold_radius() for lens in lenses])
@@ -1266,7 +1270,7 @@ def _project6_setup(robot_poses: ArrayLike, cameras6: ArrayLike, point_height: A
     if c.ndim == 2:
         c = c[None]
     if r.ndim != 2 or r.shape[1] not in (2, 3) or c.ndim != 3 or c.shape[-1] != 6:
-        raise InputError(f"project6 needs robot poses (N, 3) and cameras (C, 6) or (N, C, 6), got "
+        raise ValueError(f"project6 needs robot poses (N, 3) and cameras (C, 6) or (N, C, 6), got "
                          f"{np.shape(robot_poses)} and {np.shape(cameras6)}")
     h = np.broadcast_to(np.asarray(point_height, dtype=float), r.shape[:1])
     points = np.stack([r[:, 0], r[:, 1], h], axis=-1)[:, None, :]

@@ -3,6 +3,8 @@ Jacobians, the GTSAM Pose3 chart, backprojection, validation and what a path mak
 
 from __future__ import annotations
 
+import re
+
 import cv2
 import gtsam
 import numpy as np
@@ -291,12 +293,16 @@ def test_bad_intrinsics_are_one_line_input_errors(kwargs, field):
     assert "\n" not in str(err.value)
 
 
-def test_mismatched_cameras_and_lenses_are_input_errors():
+def test_mismatched_cameras_and_lenses_are_bugs_not_input_errors():
+    """A rig's lenses and cameras come from one validated source: a mismatch keeps its traceback."""
     cams = np.zeros((2, 6))
-    with pytest.raises(InputError, match="2 cameras"):
-        m.project6(np.zeros(3), cams, (WIDE,), POINT_HEIGHT)
-    with pytest.raises(InputError, match="cameras"):
-        m.project6(np.zeros(3), np.zeros((2, 3)), WIDE, POINT_HEIGHT)
+    for call, error in [(lambda: m.project6(np.zeros(3), cams, (WIDE,), POINT_HEIGHT), "2 cameras"),
+                        (lambda: m.project6(np.zeros(3), np.zeros((2, 3)), WIDE, POINT_HEIGHT), "(C, 6)")]:
+        with pytest.raises(ValueError, match=re.escape(error)) as err:
+            call()
+        assert not isinstance(err.value, InputError)
+    with pytest.raises(TypeError, match="LensIntrinsics"):
+        m.project6(np.zeros(3), cams[0], m.CameraIntrinsics(), POINT_HEIGHT)
 
 
 def _path_jacobians(path: np.ndarray, cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
