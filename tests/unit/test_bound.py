@@ -1,5 +1,6 @@
-"""Cramér-Rao bound: agreement with dense and per-prefix GTSAM marginals, monotonicity, gauge
-alignment against the nonlinear alignment, and the expected size on paper-3cam."""
+"""Cramér-Rao bound: agreement with dense and per-prefix GTSAM marginals (every field, every
+update, with cameras, beacons and range calibration), monotonicity, gauge alignment against
+the nonlinear alignment, and the expected size on paper-3cam."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import pytest
 from slacbench.core import models
 from slacbench.core.models import project
 from slacbench.core.recording import Recording
-from slacbench.datasets.scenario import load_scenario
+from slacbench.datasets.scenario import load_scenario, scenario_from_dict
 from slacbench.datasets.simulator import simulate
 from slacbench.estimators import gtsam_factors as gf
 from slacbench.eval import bound as bd
@@ -35,12 +36,13 @@ def _paper() -> bd.CramerRaoBound:
     return bd.compute_bound(simulate(load_scenario("paper-3cam"), seed=0))
 
 
-def _dense_world_covariance(rec: Recording) -> np.ndarray:
-    """Full covariance (additive world coordinates, keys_of order) by a dense inverse."""
+def _dense_world_covariance(rec: Recording, frames: int | None = None) -> np.ndarray:
+    """Full covariance (additive world coordinates, keys_of order) of the GTSAM graph of the
+    first ``frames`` frames (None: all), linearized at the truth, by a dense inverse."""
     rec, _ = bd.centred_recording(rec)
-    values = gf.initial_values(rec, "truth")
-    graph = gf.build_graph(rec)
-    keys = list(gf.keys_of(rec))
+    values = gf.initial_values(rec, "truth", frames=frames)
+    graph = gf.build_graph(rec, frames=frames)
+    keys = list(gf.keys_of(rec, frames=frames))
     ordering = gtsam.Ordering()
     for k in keys:
         ordering.push_back(k)
@@ -75,6 +77,75 @@ def test_smoothing_bound_matches_dense_inverse() -> None:
     expected = np.sqrt(np.trace(m @ s_qq @ m.T) / t)
     assert b.robot_ate_aligned_m == pytest.approx(expected, rel=1e-6)
     assert b.robot_ate_m == pytest.approx(np.sqrt(np.trace(s_qq) / t), rel=1e-6)
+
+
+def _blocks(cov: np.ndarray, d: int) -> np.ndarray:
+    """``(k, d, d)`` diagonal blocks of ``cov (d k, d k)``."""
+    k = cov.shape[0] // d
+    return np.array([cov[d * j:d * j + d, d * j:d * j + d] for j in range(k)]).reshape(k, d, d)
+
+
+def _assert_cov_close(got: np.ndarray, want: np.ndarray, rtol: float = 1e-8) -> None:
+    """Covariances ``(..., d, d)`` equal entry by entry relative to ``sqrt(var_i var_j)``."""
+    var = np.diagonal(want, axis1=-2, axis2=-1)
+    scale = np.sqrt(var[..., :, None] * var[..., None, :])
+    assert np.all(var > 0)
+    assert float(np.max(np.abs(got - want) / scale)) < rtol
+
+
+@pytest.mark.parametrize("groups", [0, 1, 3])
+def test_bound_equals_dense_inverse_of_every_prefix(groups: int) -> None:
+    """Every field of the sparse bound against dense inverses of the GTSAM information of each
+    prefix of a recording with two cameras, three beacons and range calibration."""
+    scenario = scenario_from_dict({
+        "name": "cameras-and-beacons", "room": {"width": 6.0, "depth": 5.0},
+        "robot": {"path": "loop", "duration": 20.0, "margin": 1.5},
+        "cameras": {"pixel_sigma": 2.0, "mounts": [
+            {"x": 0.0, "y": 2.5, "yaw_deg": 0.0, "mount_height": 1.2},
+            {"x": 6.0, "y": 1.0, "yaw_deg": 160.0, "mount_height": 1.2}]},
+        "beacons": {"positions": [[0.5, 0.5], [5.5, 4.5], [0.5, 4.5]], "rate": 0.5,
+                    "scale": 1.05, "calibration_groups": groups}})
+    rec = simulate(scenario, seed=1).window(0, 20)
+    b = bd.compute_bound(rec)
+    t, n, m = rec.n_frames, rec.n_cameras, rec.n_beacons
+    truth = rec.ground_truth
+    cam_map = bd.gauge_alignment_map(truth.cameras[:, :2], with_yaw=True)
+    beacon_map = bd.gauge_alignment_map(truth.beacons, with_yaw=False)
+
+    def sensors(cov: np.ndarray, frames: int) -> tuple[np.ndarray, ...]:
+        c0, b0 = 3 * frames, 3 * frames + 3 * n
+        cams = cov[c0:b0, c0:b0]
+        beacons = cov[b0:b0 + 2 * m, b0:b0 + 2 * m]
+        aligned = cam_map @ cams @ cam_map.T
+        cal = cov[b0 + 2 * m:, b0 + 2 * m:]
+        return (_blocks(cams, 3), _blocks(aligned, 3), _blocks(beacons, 2),
+                _blocks(beacon_map @ beacons @ beacon_map.T, 2), _blocks(cal, 2))
+
+    for k in range(t):
+        cov = _dense_world_covariance(rec, frames=k + 1)
+        cams, aligned, beacons, _, _ = sensors(cov, k + 1)
+        _assert_cov_close(b.robot_filter_cov[k], cov[3 * k:3 * k + 3, 3 * k:3 * k + 3])
+        _assert_cov_close(b.camera_cov_per_update[k], cams)
+        _assert_cov_close(b.camera_cov_aligned_per_update[k], aligned)
+        _assert_cov_close(b.beacon_cov_per_update[k], beacons)
+    # The whole recording: the smoothing bound.
+    cams, aligned, beacons, beacons_aligned, cal = sensors(cov, t)
+    robot = np.stack([cov[3 * k:3 * k + 3, 3 * k:3 * k + 3] for k in range(t)])
+    _assert_cov_close(b.robot_cov, robot)
+    _assert_cov_close(b.camera_cov, cams)
+    _assert_cov_close(b.camera_cov_aligned, aligned)
+    _assert_cov_close(b.beacon_cov, beacons)
+    _assert_cov_close(b.beacon_cov_aligned, beacons_aligned)
+    assert b.calibration_cov.shape == (groups, 2, 2)
+    if groups:
+        _assert_cov_close(b.calibration_cov, cal)
+    pos = np.concatenate([[3 * k, 3 * k + 1] for k in range(t)])
+    q_map = bd.gauge_alignment_map(truth.robot[:, :2], with_yaw=False)
+    s_qq = cov[np.ix_(pos, pos)]
+    assert b.robot_ate_m == pytest.approx(np.sqrt(np.trace(s_qq) / t), rel=1e-9)
+    assert b.robot_ate_aligned_m == pytest.approx(np.sqrt(np.trace(q_map @ s_qq @ q_map.T) / t),
+                                                  rel=1e-9)
+    assert b.robot_heading_rad == pytest.approx(np.sqrt(np.mean(robot[:, 2, 2])), rel=1e-9)
 
 
 def test_per_update_bound_matches_prefix_graphs() -> None:
