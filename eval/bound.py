@@ -191,6 +191,19 @@ def _yaw_deg(cov: FloatArray) -> FloatArray:
 # ----------------------------------------------------------------------------------------------
 
 
+def _gauge_rows(positions: FloatArray) -> FloatArray:
+    """``(k, 2, 3)``: how a small SE(2) motion ``[tx m, ty m, theta rad]`` about the centroid
+    moves each of the positions ``(k, 2)`` (m): ``[I_2, J (p_j - mean p)]``."""
+    p = np.asarray(positions, dtype=float)
+    c = p - p.mean(axis=0)  # centring only improves conditioning; the residual is the same
+    g = np.zeros((p.shape[0], 2, 3))
+    g[:, 0, 0] = 1.0
+    g[:, 1, 1] = 1.0
+    g[:, 0, 2] = -c[:, 1]
+    g[:, 1, 2] = c[:, 0]
+    return g
+
+
 def _gauge_alignment_factors(positions: FloatArray,
                              with_yaw: bool) -> tuple[FloatArray, FloatArray]:
     """Low-rank form ``M = I + L F`` of :func:`gauge_alignment_map` (k >= 2 sensors).
@@ -198,15 +211,9 @@ def _gauge_alignment_factors(positions: FloatArray,
     Returns ``L (d k, 3)``: how the fitted transform ``[tx m, ty m, theta rad]`` moves each
     sensor's error, and ``F (3, d k)``: the fitted transform from the errors (zero on yaws).
     """
-    p = np.asarray(positions, dtype=float)
-    k = p.shape[0]
+    k = positions.shape[0]
     d = 3 if with_yaw else 2
-    c = p - p.mean(axis=0)  # centring only improves conditioning; the residual is the same
-    g = np.zeros((k, 2, 3))
-    g[:, 0, 0] = 1.0
-    g[:, 1, 1] = 1.0
-    g[:, 0, 2] = -c[:, 1]
-    g[:, 1, 2] = c[:, 0]
+    g = _gauge_rows(positions)
     g2 = g.reshape(2 * k, 3)
     # Fitted transform from the position errors: gauge = -pinv(G) dp.
     fit = -np.linalg.solve(g2.T @ g2, g2.T).reshape(3, k, 2)
@@ -700,12 +707,8 @@ def _aligned_ate_bound(chain: _ChainCholesky, w: FloatArray, static_cov: FloatAr
     t = truth_robot.shape[0]
     if t < 2:
         return float("nan")
-    c = truth_robot[:, :2] - truth_robot[:, :2].mean(axis=0)
     g = np.zeros((t, 3, 3))  # per pose: rows x, y (yaw row zero), columns tx, ty, theta
-    g[:, 0, 0] = 1.0
-    g[:, 1, 1] = 1.0
-    g[:, 0, 2] = -c[:, 1]
-    g[:, 1, 2] = c[:, 0]
+    g[:, :2] = _gauge_rows(truth_robot[:, :2])
     wr = np.einsum("tis,tij->sj", w, g)  # (s, 3)
     gsg = np.einsum("tij,tik->jk", g, chain.solve(g)) + wr.T @ static_cov @ wr
     gtg = np.einsum("tij,tik->jk", g, g)
