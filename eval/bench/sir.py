@@ -1,15 +1,21 @@
-"""Benchmark of one SIR cycle (predict, weight, resample, estimate) against a plain numpy peer.
+"""Benchmark of the SIR's cycle (predict, weight, resample, estimate) against peer implementations.
 
-The peer is the straightforward implementation of the paper's cycle: numpy odometry sampling
-and a random walk on every camera, the pixel likelihood of every camera through
-:func:`slacbench.core.models.cameras_log_likelihood`, ``filterpy.monte_carlo.systematic_resample``,
-and the weighted (circular) mean. ``sir`` runs the same cycle through its own ``step`` with the
-paper's sampling (random walk on the cameras every update, resampling every update) but
-systematic resampling and a fixed count, so both do the same work.
-Both run in this process on the same synthetic frame: n cameras on a circle of radius 4 m
-looking at the robot, every camera detecting it. Peak memory is measured in a child process.
+Table 1: ``sir`` runs the paper's sampling (random walk on the cameras every update, resampling
+every update) through its own ``step`` and ``snapshot``, with systematic resampling and a fixed
+count so every peer does the same work; the peers of :mod:`slacbench.eval.bench.peers` (numpy +
+filterpy, Stone Soup, ``particles``) run the same model and cycle. All run in this process on
+the same synthetic frame: n cameras on a circle of radius 4 m looking at the robot, every camera
+detecting it; the callables are alternated call by call so that all see the same machine load.
 The last column is the floor the paper's sampling sets: the time to draw its ``N (3 + 3n)``
-standard normals in a compiled loop that does nothing else.
+standard normals in a compiled loop that does nothing else. Peak memory is measured in a child
+process.
+
+Table 2: where the joint state stops scaling. At the particle count of the ``default`` preset
+(``SIRConfig().particles_max``), the time per update and the peak memory against the number of
+cameras: the paper's cycle (one likelihood pass per update) and one stage of the ``default``
+preset (resampled and moved by its joint Liu-West shrinkage, whose cost grows with the square
+of the state's size); the ``default`` preset runs several such stages per update when it
+tempers. Real time at 5 Hz is 200 ms per update.
 """
 
 from __future__ import annotations
@@ -19,14 +25,20 @@ import math
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 
 import numba
 import numpy as np
-from filterpy.monte_carlo import systematic_resample
 
 from slacbench.core import models
 from slacbench.core.recording import CameraRig, GroundTruth, Prior, Recording
 from slacbench.estimators.sir import SIRConfig, SIRParticleFilter, SIRState, sample_prior, walk_std
+from slacbench.eval.bench.peers import (
+    CycleModel,
+    installed_peer_names,
+    installed_peers,
+    missing_peers,
+)
 
 PARTICLES = (20_000, 50_000, 200_000)
 CAMERAS = (3, 5, 10)
@@ -59,29 +71,6 @@ def bench_recording(n_cameras: int) -> Recording:
                      ground_truth=GroundTruth(robot=truth, cameras=cams))
 
 
-def naive_cycle(particles: np.ndarray, rec: Recording, walk: np.ndarray,
-                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """The straightforward numpy cycle; returns the resampled particles and the estimate."""
-    layout = rec.layout
-    n = particles.shape[0]
-    p = particles.copy()
-    p[:, :3] = models.sample_motion(p[:, :3], rec.odometry[1], rec.odometry_noise, rng)
-    p[:, 3:] += rng.normal(0.0, 1.0, (n, layout.dim - 3)) * walk
-    rig = rec.cameras
-    assert rig is not None
-    cams = p[:, 3:].reshape(n, layout.n_cameras, 3)
-    ll = models.cameras_log_likelihood(p[:, :3], cams, rig.detections[1], rig.detected[1],
-                                       rig.intrinsics, rig.heights, rig.pixel_cov)
-    w = np.exp(ll - ll.max())
-    w /= w.sum()
-    idx = systematic_resample(w)  # filterpy draws its one offset from numpy's global state
-    p = p[idx]
-    est = p.mean(axis=0)
-    for j in layout.angle_indices:
-        est[j] = math.atan2(np.sin(p[:, j]).mean(), np.cos(p[:, j]).mean())
-    return p, est
-
-
 @numba.njit(cache=True)
 def _draw_normals(rng: np.random.Generator, count: int) -> float:
     total = 0.0
@@ -108,37 +97,60 @@ def _paper_cycle_config(n: int) -> SIRConfig:
                                resampler="systematic")
 
 
-def _time_pair(first, second, repeats: int = REPEATS) -> tuple[float, float]:  # type: ignore[no-untyped-def]
-    """Median wall times (ms) of two callables, alternated call by call after one warm-up each
-    so that both see the same machine load."""
-    first()
-    second()
-    a, b = [], []
+def _default_stage_config(n: int) -> SIRConfig:
+    """One stage of the ``default`` preset at a fixed count: no tempering, resampled and moved
+    by the joint shrinkage at every update."""
+    return dataclasses.replace(SIRConfig(), particles_min=n, particles_max=n, tempering_ess=0.0,
+                               max_tempering_stages=1, resample_threshold=1.0)
+
+
+CONFIGS: dict[str, Callable[[int], SIRConfig]] = {"paper": _paper_cycle_config,
+                                                   "default-stage": _default_stage_config}
+
+
+@dataclasses.dataclass(frozen=True)
+class Timing:
+    """Wall times (ms) of repeated calls: median, fastest and slowest."""
+
+    median: float
+    low: float
+    high: float
+
+    def spread(self) -> str:
+        return f"{self.low:.1f}-{self.high:.1f}"
+
+
+def time_alternating(callables: dict[str, Callable[[], object]],
+                     repeats: int) -> dict[str, Timing]:
+    """Wall times of ``repeats`` calls of each callable, alternated call by call after one
+    warm-up each so that all see the same machine load."""
+    for call in callables.values():
+        call()
+    times: dict[str, list[float]] = {name: [] for name in callables}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        first()
-        t1 = time.perf_counter()
-        second()
-        t2 = time.perf_counter()
-        a.append(t1 - t0)
-        b.append(t2 - t1)
-    return 1e3 * float(np.median(a)), 1e3 * float(np.median(b))
+        for name, call in callables.items():
+            t0 = time.perf_counter()
+            call()
+            times[name].append(1e3 * (time.perf_counter() - t0))
+    return {name: Timing(float(np.median(t)), min(t), max(t)) for name, t in times.items()}
 
 
-def _cycle_timer(rec: Recording, n: int, config: SIRConfig):  # type: ignore[no-untyped-def]
+def _cycle_timer(rec: Recording, n: int, config: SIRConfig) -> Callable[[], object]:
+    """One sir update (``step`` and ``snapshot``) at frame 1, every call from the same cloud."""
     filt = SIRParticleFilter(config)
     particles = sample_prior(rec, n, np.random.default_rng(1))
     state = SIRState(particles, np.full(n, -math.log(n)), rec.layout)
     rng = np.random.default_rng(2)
 
-    def cycle() -> None:
-        filt.snapshot(filt.step(state, 1, rec, rng))
+    def cycle() -> object:
+        return filt.snapshot(filt.step(state, 1, rec, rng))
 
     return cycle
 
 
-def peak_rss_mb(n: int, n_cameras: int) -> tuple[float, float, float]:
-    """Peak RSS of a child process over 3 sir cycles at n particles, above its RSS before them.
+def peak_rss_mb(n: int, n_cameras: int, config: str = "paper") -> tuple[float, float, float]:
+    """Peak RSS of a child process over 3 sir updates at n particles (``CONFIGS[config]``),
+    above its RSS before them.
 
     Returns (peak increase MB, particle array MB, baseline RSS MB). The child resets the
     kernel's high-water mark (``/proc/self/clear_refs``) after building the state, so imports
@@ -146,11 +158,12 @@ def peak_rss_mb(n: int, n_cameras: int) -> tuple[float, float, float]:
     """
     code = (
         "import numpy as np\n"
-        "from slacbench.eval.bench.sir import bench_recording, _cycle_timer, _paper_cycle_config\n"
+        "from slacbench.eval.bench.sir import bench_recording, _cycle_timer, CONFIGS\n"
         f"rec = bench_recording({n_cameras})\n"
-        "warm = _cycle_timer(rec, 1000, _paper_cycle_config(1000))\n"
+        f"make = CONFIGS[{config!r}]\n"
+        "warm = _cycle_timer(rec, 1000, make(1000))\n"
         "warm()\n"
-        f"cycle = _cycle_timer(rec, {n}, _paper_cycle_config({n}))\n"
+        f"cycle = _cycle_timer(rec, {n}, make({n}))\n"
         "def status(key):\n"
         "    for line in open('/proc/self/status'):\n"
         "        if line.startswith(key):\n"
@@ -167,31 +180,77 @@ def peak_rss_mb(n: int, n_cameras: int) -> tuple[float, float, float]:
     return (peak - before) / 1024.0, array_mb, before / 1024.0
 
 
-def main() -> None:
-    print("One cycle = predict + weight + resample + estimate; median of "
-          f"{REPEATS} cycles (ms), peer and sir alternated. peer: numpy + "
-          "filterpy.monte_carlo.systematic_resample.")
+def peer_table() -> None:
+    """Table 1: sir against every installed peer, particle counts x camera counts."""
+    for line in missing_peers():
+        print(line)
+    names = installed_peer_names()
+    print(f"One cycle = predict + weight + resample + estimate; median of {REPEATS} cycles (ms), "
+          "every implementation alternated call by call; x: the peer's time / sir's.")
     print()
-    print("| particles | cameras | peer ms | sir ms | speed-up | sir particles/s "
-          "| normal draws alone ms |")
-    print("|---|---|---|---|---|---|---|")
+    print("| particles | cameras | sir ms | sir range ms | "
+          + " | ".join(f"{name} ms (x)" for name in names) + " | normal draws alone ms |")
+    print("|---|---|---|---|" + "---|" * len(names) + "---|")
     for n_cameras in CAMERAS:
         rec = bench_recording(n_cameras)
-        walk = walk_std(rec.layout, _paper_cycle_config(1000))
+        model = CycleModel(rec, walk_std(rec.layout, _paper_cycle_config(1000)))
         for n in PARTICLES:
             particles = sample_prior(rec, n, np.random.default_rng(1))
-            rng = np.random.default_rng(3)
-            peer_ms, sir_ms = _time_pair(
-                lambda p=particles, r=rng, rc=rec, wk=walk: naive_cycle(p, rc, wk, r),
-                _cycle_timer(rec, n, _paper_cycle_config(n)))
+            calls: dict[str, Callable[[], object]] = {
+                "sir": _cycle_timer(rec, n, _paper_cycle_config(n))}
+            calls.update(installed_peers(model, particles, np.random.default_rng(3),
+                                         REPEATS + 1))
+            timed = time_alternating(calls, REPEATS)
+            sir = timed["sir"]
+            cells = " | ".join(f"{timed[name].median:.1f} ({timed[name].median / sir.median:.1f}x)"
+                               for name in names)
             floor = normals_floor_ms(n, rec.layout.dim)
-            print(f"| {n:,} | {n_cameras} | {peer_ms:.1f} | {sir_ms:.1f} | "
-                  f"{peer_ms / sir_ms:.1f}x | {n / sir_ms * 1e3:,.0f} | {floor:.1f} |", flush=True)
+            print(f"| {n:,} | {n_cameras} | {sir.median:.1f} | {sir.spread()} | {cells} | "
+                  f"{floor:.1f} |", flush=True)
+            del calls, timed
     extra, array_mb, before = peak_rss_mb(200_000, 3)
     print()
     print(f"Peak RSS during 3 sir cycles at 200,000 particles x 3 cameras: {extra:.0f} MB above "
           f"the {before:.0f} MB before them; the particle array is {array_mb:.1f} MB, so the "
           f"cycle holds at most {extra / array_mb:.1f} extra copies' worth.")
+
+
+#: Camera counts of table 2 and the update budget of real time at 5 Hz (ms).
+SCALING_CAMERAS = (1, 3, 10, 24, 50, 100)
+REALTIME_MS = 200.0
+SCALING_REPEATS = 3
+
+
+def scaling_table() -> None:
+    """Table 2: time per update and peak memory against the number of cameras."""
+    n = SIRConfig().particles_max
+    print(f"sir at {n:,} particles (the default preset's particles_max), median of "
+          f"{SCALING_REPEATS} updates after a warm-up; memory: peak RSS above the start during "
+          f"3 updates (child process); real time at 5 Hz: {REALTIME_MS:.0f} ms per update.")
+    print()
+    print("| cameras | state size | paper cycle ms (range) | default stage ms (range) | "
+          "paper peak MB | default stage peak MB | particle array MB | within 5 Hz |")
+    print("|---|---|---|---|---|---|---|---|")
+    for n_cameras in SCALING_CAMERAS:
+        rec = bench_recording(n_cameras)
+        timed = time_alternating({name: _cycle_timer(rec, n, make(n))
+                                  for name, make in CONFIGS.items()}, SCALING_REPEATS)
+        paper, stage = timed["paper"], timed["default-stage"]
+        paper_mb, array_mb, _ = peak_rss_mb(n, n_cameras, "paper")
+        stage_mb, _, _ = peak_rss_mb(n, n_cameras, "default-stage")
+        verdict = ("yes" if stage.median <= REALTIME_MS else
+                   "paper cycle only" if paper.median <= REALTIME_MS else "no")
+        print(f"| {n_cameras} | {rec.layout.dim} | {paper.median:.1f} ({paper.spread()}) | "
+              f"{stage.median:.1f} ({stage.spread()}) | {paper_mb:.0f} | {stage_mb:.0f} | "
+              f"{array_mb:.1f} | {verdict} |", flush=True)
+
+
+def main() -> None:
+    print(f"numba threads: {numba.get_num_threads()} (NUMBA_NUM_THREADS to change)")
+    print()
+    peer_table()
+    print()
+    scaling_table()
 
 
 if __name__ == "__main__":
