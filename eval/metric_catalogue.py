@@ -24,16 +24,23 @@ from pathlib import Path
 from typing import Literal
 
 from slacbench.core.errors import InputError
+from slacbench.eval.divergence import DIVERGED_RESIDUAL
 
-#: m: metres; deg: degrees; 1: dimensionless; s: seconds; ms: milliseconds; update: an update index.
-Unit = Literal["m", "deg", "1", "s", "ms", "update"]
+#: m: metres; deg: degrees; 1: dimensionless; s: seconds; ms: milliseconds; update: an update
+#: index; MB: megabytes (2^20 bytes).
+Unit = Literal["m", "deg", "1", "s", "ms", "update", "MB"]
 #: As ``slacbench.eval.regress`` compares: ``ideal`` means closer to :attr:`MetricSpec.ideal`.
 Better = Literal["lower", "higher", "ideal"]
 #: error: estimate against truth; bound: Cramér-Rao bound (a property of the recording, not of
-#: the estimator); ratio: error / bound; timing: wall clock (a property of the machine).
-Kind = Literal["error", "bound", "ratio", "consistency", "convergence", "timing"]
-Group = Literal["robot", "cameras", "convergence", "beacons", "calibration", "consistency", "timing"]
-Need = Literal["truth", "cameras", "beacons", "calibration", "covariance", "bound", "two sensors"]
+#: the estimator); ratio: error / bound; divergence: the estimate against its own measurements
+#: (:mod:`slacbench.eval.divergence`); timing: wall clock and memory: resident memory (both
+#: properties of the machine as much as of the code).
+Kind = Literal["error", "bound", "ratio", "consistency", "convergence", "divergence", "timing",
+               "memory"]
+Group = Literal["robot", "cameras", "convergence", "beacons", "calibration", "consistency",
+                "divergence", "timing", "memory"]
+Need = Literal["truth", "cameras", "beacons", "calibration", "covariance", "bound", "two sensors",
+               "measurements"]
 
 #: What each :data:`Need` means; without it the metric is NaN.
 NEEDS: Mapping[Need, str] = {
@@ -45,6 +52,7 @@ NEEDS: Mapping[Need, str] = {
     "bound": "the Cramér-Rao bound (not computed for estimators that use information it does "
              "not model)",
     "two sensors": "at least two cameras (beacons) to align",
+    "measurements": "detections (ranges) of cameras (beacons) the estimator uses and estimates",
 }
 
 #: Placeholders of per-sensor patterns and what they count.
@@ -219,11 +227,29 @@ CATALOGUE: tuple[MetricSpec, ...] = (
     MetricSpec("nees_beacons", "1", "consistency", "consistency",
                "mean over beacons of the final beacon NEES", ("truth", "beacons", "covariance"),
                better="ideal", ideal=2.0),
+    # divergence
+    MetricSpec("residual_p75", "1", "divergence", "divergence",
+               "75th percentile over every detection and range of the run of the normalized "
+               "residual of "
+               "the final sensor estimates with the robot pose estimated at its frame: the "
+               "Mahalanobis norm of the robot's projection through the camera minus the detected "
+               "pixel under the pixel covariance (behind the camera: the image size), or "
+               "|predicted - measured range| / range sigma; about 1.7 for a consistent estimate",
+               ("measurements",)),
+    MetricSpec("diverged", "1", "divergence", "divergence",
+               "1 when the estimate left the support of its data: ``residual_p75`` above "
+               f"{DIVERGED_RESIDUAL:g} sigmas, or a NaN or infinite estimate; else 0 (tables and "
+               "sweep summaries count diverged runs apart from the others)"),
     # timing
     MetricSpec("ms_per_update", "ms", "timing", "timing", "median wall time of one update"),
     MetricSpec("realtime_factor", "1", "timing", "timing",
                "recording duration (last minus first timestamp) / total update wall time",
                better="higher"),
+    # memory
+    MetricSpec("peak_memory_mb", "MB", "memory", "memory",
+               "peak increase of the process's resident memory during the estimator's run "
+               "over its resident memory at the start (sampled from /proc/self/statm and the "
+               "kernel's high-water mark)"),
 )
 
 #: The report's table columns when its sweep file lists none, in this order.
@@ -351,6 +377,13 @@ def is_timing(name: str) -> bool:
     """True for a catalogued wall-clock metric (machine-dependent, spread over decades)."""
     spec = find(name)
     return spec is not None and spec.kind == "timing"
+
+
+def is_machine_dependent(name: str) -> bool:
+    """True for a catalogued metric of the machine as much as of the code: wall clock and
+    resident memory (they differ between identical runs; the regression never compares them)."""
+    spec = find(name)
+    return spec is not None and spec.kind in ("timing", "memory")
 
 
 def of_kind(kinds: Iterable[Kind]) -> tuple[MetricSpec, ...]:

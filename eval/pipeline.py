@@ -22,6 +22,7 @@ from slacbench.core.errors import InputError
 from slacbench.core.recording import Recording
 from slacbench.datasets.sources import SourceSpec
 from slacbench.estimators.base import Estimator, OnlineEstimator
+from slacbench.eval.memory import PeakMemory
 from slacbench.eval.run_record import BoundStd, RunRecord, Scene
 from slacbench.eval.trajectory import SE2, Alignment
 
@@ -103,6 +104,8 @@ def run_estimator(
     recorded as ``bound_error`` and the metrics stand without it. progress(done, total) is
     called after each update of an online estimator. alignment: the robot trajectory alignment
     of the ``robot_*_aligned_*`` metrics (:class:`~slacbench.eval.trajectory.Alignment`).
+    The rise of resident memory during ``estimator.run`` is measured
+    (:class:`~slacbench.eval.memory.PeakMemory`) and kept as the ``peak_memory_mb`` metric.
     Raises :class:`UnsupportedRun` when the estimator declines the recording and
     :class:`~slacbench.core.resources.ResourceError` when it would exceed the memory limit
     (:meth:`Estimator.check_resources`); the estimator's own errors propagate.
@@ -117,9 +120,11 @@ def run_estimator(
     if progress is not None and online is not None:
         online.progress = progress
     timings: dict[str, float] = {}
+    memory = PeakMemory()
     t0 = time.perf_counter()
     try:
-        estimate = estimator.run(recording, estimator_rng(seed))
+        with memory:
+            estimate = estimator.run(recording, estimator_rng(seed))
     finally:
         if online is not None:
             online.progress = None
@@ -137,7 +142,8 @@ def run_estimator(
             bound_error = _error_line(exc)
         timings["bound"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    metrics = score(recording, estimate, bound, alignment=alignment)
+    metrics = score(recording, estimate, bound, alignment=alignment, peak_memory_mb=memory.peak_mb,
+                    uses=estimator.uses)
     timings["score"] = time.perf_counter() - t0
     return RunRecord(
         estimator=estimator.name, config=dataclasses.asdict(estimator.config), seed=seed,

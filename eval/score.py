@@ -17,7 +17,7 @@ looked up there, not derived from the error's name.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Collection, Iterable, Mapping
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 from slacbench.core.errors import InputError
 from slacbench.eval import cameras as cm
 from slacbench.eval import consistency as cs
+from slacbench.eval import divergence as dv
 from slacbench.eval import metric_catalogue as catalogue
 from slacbench.eval import trajectory as tr
 
@@ -92,6 +93,8 @@ def score(
     convergence_trans_m: float | None = None,
     convergence_yaw_deg: float | None = None,
     alignment: tr.Alignment = tr.SE2,
+    peak_memory_mb: float = NAN,
+    uses: Collection[str] = dv.JUDGED,
 ) -> dict[str, float]:
     """All metrics of one run; :mod:`slacbench.eval.metric_catalogue` declares every name.
 
@@ -100,6 +103,10 @@ def score(
     alignment: how the robot trajectory is aligned for ``robot_*_aligned_*`` (default SE(2),
     least squares; see :class:`slacbench.eval.trajectory.Alignment`). The aligned bound projects
     out the SE(2) gauge only, so ``robot_ate_aligned_over_bound`` is NaN under any other one.
+    peak_memory_mb: the run's measured peak memory (MB, :mod:`slacbench.eval.memory`), which
+    the estimate does not carry; NaN when not measured. uses: the measurement kinds the
+    estimator uses (``Estimator.uses``): only their residuals are judged for ``diverged``
+    (:mod:`slacbench.eval.divergence`); by default cameras and ranges.
     """
     if not (math.isfinite(convergence_factor) and convergence_factor > 0):
         raise ScoreError("convergence_factor must be positive")
@@ -112,7 +119,11 @@ def score(
     out.update(_beacon_metrics(recording, estimate, gt.beacons if gt is not None else None, bound))
     out.update(_calibration_metrics(recording, estimate,
                                     gt.range_calibration if gt is not None else None, bound))
+    residual = dv.residual_p75(recording, estimate, uses)
+    out["residual_p75"] = residual
+    out["diverged"] = float(dv.diverged(residual, estimate))
     out.update(_timing(recording, estimate))
+    out["peak_memory_mb"] = float(peak_memory_mb)
     return out
 
 
@@ -295,8 +306,16 @@ def aggregate(rows: list[Mapping[str, float]]) -> dict[str, float]:
     seeds because the detection pattern does). Runs where either value is NaN are left out
     of that pair. ``n_runs`` counts the rows. Values may be floats or numeric strings (as in
     a results CSV); non-numeric columns are ignored.
+
+    A diverged run (``diverged`` 1, :mod:`slacbench.eval.divergence`) is never averaged with
+    the others: every statistic is over the runs that did not diverge, and ``n_diverged``
+    counts those left out (``diverged_mean`` is over all runs: the share that diverged).
     """
-    out: dict[str, float] = {"n_runs": float(len(rows))}
+    diverged = [r for r in rows if _as_float(r.get("diverged")) > 0]
+    out: dict[str, float] = {"n_runs": float(len(rows)), "n_diverged": float(len(diverged))}
+    share = (float(np.mean([_as_float(r.get("diverged")) > 0 for r in rows]))
+             if any("diverged" in r for r in rows) else None)
+    rows = [r for r in rows if not _as_float(r.get("diverged")) > 0]
     keys: list[str] = []
     for r in rows:
         keys.extend(k for k in r if k not in keys)
@@ -321,6 +340,8 @@ def aggregate(rows: list[Mapping[str, float]]) -> dict[str, float]:
         rms_name, rms_ratio_name = names
         out[rms_name] = rms
         out[rms_ratio_name] = _ratio(rms, rms_bound)
+    if share is not None:
+        out["diverged_mean"] = share
     return out
 
 

@@ -45,7 +45,8 @@ def test_directions_needs_and_placeholders_are_declared() -> None:
         assert (spec.better == "ideal") == (spec.ideal is not None), spec.name
         assert (spec.better is None) == (spec.kind == "bound"), spec.name
         assert set(re.findall(r"\{(\w+)\}", spec.name)) <= set(mc.INDEX_PLACEHOLDERS), spec.name
-        if spec.kind != "timing":
+        # wall clock, memory and the divergence flag exist for every run
+        if spec.kind not in ("timing", "memory") and spec.name != "diverged":
             assert spec.needs, spec.name
 
 

@@ -361,7 +361,8 @@ def test_score_returns_exactly_the_catalogued_metrics() -> None:
         sc = load_scenario(name)
         rec = simulate(replace(sc, robot=replace(sc.robot, duration=min(sc.robot.duration, 40.0))),
                        seed=0)
-        s = score(rec, _estimate_near_truth(rec), compute_bound(rec))
+        s = score(rec, _estimate_near_truth(rec), compute_bound(rec), peak_memory_mb=12.0)
+        assert s["diverged"] == 0.0 and s["residual_p75"] < 5.0
         allowed = set(mc.names_for(rec.n_cameras, rec.n_beacons,
                                    rec.prior.range_calibration_mean.shape[0]))
         assert set(s) <= allowed, sorted(set(s) - allowed)
