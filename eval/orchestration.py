@@ -45,6 +45,7 @@ from typing import TYPE_CHECKING, Any
 from slacbench.core.errors import InputError
 from slacbench.core.recording import Recording, RecordingError, load_recording, save_recording
 from slacbench.datasets.sources import SourceSpec
+from slacbench.eval.divergence import divergence_reason
 from slacbench.eval.pipeline import UnsupportedRun, run_estimator, versions
 from slacbench.eval.run_record import RunRecord
 from slacbench.eval.store import ResultsStore, RowError, Tally, error_text, record_row
@@ -263,7 +264,9 @@ class SweepSummary:
     total: runs asked for; skipped: already done before; ok, failed, unsupported: finished
     this time; elsewhere: finished meanwhile by another sweep process on the same store; lost:
     to a crashed worker (no row); seconds: wall time; failures: one line per run that failed
-    this time; plan: the store's tally of the runs after the sweep.
+    this time; plan: the store's tally of the runs after the sweep; divergences: one line per
+    run finished this time whose estimate diverged (``diverged`` metric 1, counted in ``ok``:
+    a result, not a failure, but never to be averaged with the good runs).
     """
 
     total: int
@@ -276,6 +279,7 @@ class SweepSummary:
     failures: tuple[str, ...]
     plan: Tally
     elsewhere: int = 0
+    divergences: tuple[str, ...] = ()
 
     @property
     def complete(self) -> bool:
@@ -283,7 +287,8 @@ class SweepSummary:
         return self.plan.complete
 
     def line(self) -> str:
-        text = (f"{self.total} runs: {self.skipped} already done, {self.ok} ok, "
+        diverged = f" ({len(self.divergences)} diverged)" if self.divergences else ""
+        text = (f"{self.total} runs: {self.skipped} already done, {self.ok} ok{diverged}, "
                 f"{self.failed} failed, {self.unsupported} unsupported in {self.seconds:.1f} s")
         if self.elsewhere:
             text += f"; {self.elsewhere} finished by another sweep on the same store"
@@ -292,6 +297,9 @@ class SweepSummary:
         earlier = self.plan.failed - self.failed
         if earlier > 0:
             text += f"; {earlier} failed run(s) recorded earlier (--retry-failed reruns them)"
+        diverged_before = self.plan.diverged - len(self.divergences)
+        if diverged_before > 0:
+            text += f"; {diverged_before} diverged run(s) recorded earlier"
         return text
 
 
@@ -319,6 +327,7 @@ def run_sweep(
     t0 = time.perf_counter()
     counts = dict.fromkeys(("ok", "failed", "unsupported", "lost", "elsewhere"), 0)
     failures: list[str] = []
+    divergences: list[str] = []
     commit = git_commit()
     with ResultsStore(results, create=True) as store:
         todo = store.todo(runs, retry_failed)
@@ -338,7 +347,7 @@ def run_sweep(
                 futures = {executor.submit(execute_run, spec, cache): spec for spec in mine}
                 for fut in as_completed(futures):
                     spec = futures[fut]
-                    status = _record(store, spec, fut, commit, failures)
+                    status = _record(store, spec, fut, commit, failures, divergences)
                     counts[status] += 1
                     if status != "lost":
                         bar.update(1)
@@ -360,7 +369,8 @@ def run_sweep(
     return SweepSummary(total=len(runs), skipped=skipped, ok=counts["ok"],
                         failed=counts["failed"], unsupported=counts["unsupported"],
                         lost=counts["lost"], seconds=time.perf_counter() - t0,
-                        failures=tuple(failures), plan=tally, elsewhere=counts["elsewhere"])
+                        failures=tuple(failures), plan=tally, elsewhere=counts["elsewhere"],
+                        divergences=tuple(divergences))
 
 
 def _waiting(store: ResultsStore, held: Sequence[RunSpec], attempted: set[str],
@@ -381,8 +391,9 @@ def _waiting(store: ResultsStore, held: Sequence[RunSpec], attempted: set[str],
 
 
 def _record(store: ResultsStore, spec: RunSpec, fut: Future[RunOutcome], commit: str,
-            failures: list[str]) -> str:
-    """Store one finished future's run (its record first) and return its status, or 'lost'."""
+            failures: list[str], divergences: list[str]) -> str:
+    """Store one finished future's run (its record first) and return its status, or 'lost';
+    a line for a failed run goes to ``failures``, for a diverged one to ``divergences``."""
     try:
         outcome = fut.result()
     except BrokenProcessPool:
@@ -409,4 +420,13 @@ def _record(store: ResultsStore, spec: RunSpec, fut: Future[RunOutcome], commit:
         failures.append(f"{spec.estimator} on {spec.source.label} seed {spec.seed}: "
                         f"{row.get('error', '')}")
         return "failed"
+    if status == "ok" and _is_diverged(row):
+        divergences.append(f"{spec.estimator} on {spec.source.label} seed {spec.seed}: "
+                           f"{divergence_reason(row.get('residual_p75'))}")
     return status
+
+
+def _is_diverged(row: Mapping[str, Any]) -> bool:
+    value = row.get("diverged")
+    return isinstance(value, (int, float)) and value > 0
+

@@ -10,7 +10,12 @@ which registered estimators have no baseline yet, and which baselined estimators
 installed (a plugin the baseline was made with, such as the test-only example plugin: its
 entries are not compared, so the check passes on a plain ``pip install``).
 
-Timing metrics are never compared: they depend on the machine, not on the code's accuracy.
+Timing and memory metrics are never compared: they depend on the machine, not on the code's
+accuracy. A baseline entry that holds ``diverged`` (the share of its seeds whose estimate
+diverged, :mod:`slacbench.eval.divergence`) fails the check as soon as that share grows: a newly
+diverged run is a regression even when its errors happen to stay within their tolerances. A
+baseline made before that metric existed does not compare it (metrics absent from the baseline
+never are); the check then notes the runs that diverge now.
 """
 
 from __future__ import annotations
@@ -73,6 +78,9 @@ class MetricRule:
 #: come from the metric catalogue (rule_for); these patterns also serve metrics a plugin adds.
 _SKIP = math.inf
 DEFAULT_RULES: tuple[MetricRule, ...] = (
+    # a run that diverges where it did not is a regression whatever the other metrics say:
+    # the share of diverged seeds may not grow at all
+    MetricRule("diverged", "lower", 0.0, 0.0),
     MetricRule("*_over_bound", "lower", 0.15, 0.05),
     MetricRule("*_over_filter_bound", "lower", 0.15, 0.05),
     # the update index is the convergence measure; its time only restates it in seconds
@@ -98,7 +106,8 @@ def rule_for(name: str, rules: Sequence[MetricRule] = DEFAULT_RULES) -> MetricRu
     if name in _NOT_METRICS:
         return None
     spec = metric_catalogue.find(name)
-    if spec is not None and (spec.better is None or spec.kind == "timing" or spec.index in ("k", "j")):
+    if spec is not None and (spec.better is None or metric_catalogue.is_machine_dependent(name)
+                             or spec.index in ("k", "j")):
         return None
     for rule in rules:
         if fnmatch.fnmatchcase(name, rule.pattern):
@@ -419,8 +428,25 @@ def check_regression(baseline: Baseline, executor: Executor, *,
     rows = _run_rows(runs, executor, progress) if runs else {}
     current = summarize(runs, rows, _rules_of(baseline))
     report = compare(baseline, current, available)
+    report.notes.extend(_unflagged_divergences(entries, rows))
     report.seconds = time.perf_counter() - t0
     return report
+
+
+def _unflagged_divergences(entries: Sequence[BaselineEntry],
+                           rows: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """Notes for runs that diverge now in entries whose baseline has no ``diverged`` to
+    compare (made before the metric existed)."""
+    notes = []
+    for e in entries:
+        if "diverged" in e.metrics:
+            continue
+        seeds = [r.seed for r in e.runs() if _cell(rows.get(r.key, {}).get("diverged")) > 0]
+        if seeds:
+            notes.append(f"{e.name}: seed(s) {', '.join(map(str, seeds))} diverged; the "
+                         "baseline predates the divergence flag, so it is not compared "
+                         "(`make baseline` records it)")
+    return notes
 
 
 def _rules_of(baseline: Baseline) -> tuple[MetricRule, ...]:

@@ -55,6 +55,7 @@ import numpy as np
 
 from slacbench.core.errors import InputError
 from slacbench.eval import metric_catalogue, plots
+from slacbench.eval.divergence import DIVERGED_RESIDUAL
 from slacbench.eval.plan import SweepError, SweepPlan
 from slacbench.eval.run_record import RunRecord, RunRecordError
 from slacbench.eval.store import load_record, read_results, select
@@ -194,23 +195,55 @@ def with_params(df: Any) -> Any:
     return out
 
 
+def diverged_runs(df: Any) -> np.ndarray:
+    """Boolean mask of the rows whose run diverged (``diverged`` metric 1,
+    :mod:`slacbench.eval.divergence`); all False for results without that metric."""
+    if "diverged" not in df.columns:
+        return np.zeros(len(df), dtype=bool)
+    flag = df["diverged"].to_numpy(float)
+    return np.isfinite(flag) & (flag > 0)
+
+
+def divergence_note(df: Any) -> list[str]:
+    """The line under a table that has diverged runs (none when it has none)."""
+    ok = df[df["status"] == "ok"] if "status" in df else df
+    n = int(diverged_runs(ok).sum())
+    if n == 0:
+        return []
+    return [f"*diverged* ({n} run{'s' if n > 1 else ''}): the estimate left the support of its "
+            f"data (`diverged`: the upper quartile of its normalized measurement residuals "
+            f"above {DIVERGED_RESIDUAL:g} sigmas, "
+            "or a NaN estimate). Each estimator's row is over the runs that did not diverge; "
+            "the diverged ones are in their own *(diverged)* row, never averaged with them.", ""]
+
+
 def comparison_table(df: Any, columns: Sequence[Column], rows: str = "variant") -> str:
     """Markdown: one row per ``rows`` value, mean +- std over seeds of each column.
 
-    Only finished runs count; ``runs`` gives ok / total.
+    Only finished runs count; ``runs`` gives ok / total. With the ``diverged`` metric in the
+    results, ``diverged`` gives diverged / ok, the row's cells are over the runs that did not
+    diverge, and the diverged runs get a row of their own below it.
     """
     present = [c for c in columns if c.metric in df.columns
                and np.isfinite(df.loc[df["status"] == "ok", c.metric].to_numpy(float)).any()]
-    head = ["estimator", "runs"] + [c.label for c in present]
+    flagged = "diverged" in df.columns
+    head = ["estimator", "runs"] + (["diverged"] if flagged else []) + [c.label for c in present]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name in sorted(df[rows].unique()):
         part = df[df[rows] == name]
         ok = part[part["status"] == "ok"]
         if ok.empty:
             continue
+        bad = diverged_runs(ok)
         cells = [f"`{name}`", f"{len(ok)}/{len(part)}"]
-        cells += [_cell(ok[c.metric].to_numpy(float), c) for c in present]
-        lines.append("| " + " | ".join(cells) + " |")
+        if flagged:
+            cells.append(f"{int(bad.sum())}/{len(ok)}")
+        lines.append("| " + " | ".join(
+            cells + [_cell(ok[~bad][c.metric].to_numpy(float), c) for c in present]) + " |")
+        if bad.any():
+            cells = [f"`{name}` (diverged)", f"{int(bad.sum())}/{len(part)}", "-"]
+            lines.append("| " + " | ".join(
+                cells + [_cell(ok[bad][c.metric].to_numpy(float), c) for c in present]) + " |")
     return "\n".join(lines)
 
 
@@ -271,13 +304,15 @@ def _comparison(doc: _Doc, sec: Section, rows: Any, settings: ReportSettings) ->
         if label is not None:
             seeds = sorted(part["seed"].unique())
             doc.add(f"**{label}** — seeds {', '.join(str(s) for s in seeds)}", "")
-        doc.add(comparison_table(part, columns), "")
+        doc.add(comparison_table(part, columns), "", *divergence_note(part))
         bullets = problems(part)
         if bullets:
             doc.add("Not in the table:", "", *bullets, "")
         box = [c for c in columns
                if not sec.box_metrics or c.metric in sec.box_metrics]
         ok = part[part["status"] == "ok"]
+        diverged = diverged_runs(ok)
+        ok = ok[~diverged]
         if ok["seed"].nunique() > 1:
             name = f"{_slug(sec.study)}-{_slug(str(label or 'all'))}-box.png"
             path = plots.box_plots(ok, [(c.metric, c.label) for c in box], doc.out / name,
@@ -285,12 +320,17 @@ def _comparison(doc: _Doc, sec: Section, rows: Any, settings: ReportSettings) ->
                                    by="variant",
                                    logy=[c.metric for c in box
                                          if metric_catalogue.is_timing(c.metric)])
-            doc.figure(path, f"{label or sec.study}: spread over {ok['seed'].nunique()} seeds")
+            left_out = (f" ({_count(int(diverged.sum()), 'diverged run')} left out)"
+                        if diverged.any() else "")
+            doc.figure(path, f"{label or sec.study}: spread over {ok['seed'].nunique()} seeds"
+                             + left_out)
 
 
 def _lines(doc: _Doc, sec: Section, rows: Any, settings: ReportSettings) -> None:
     ok = rows[rows["status"] == "ok"].copy()
-    if ok.empty:
+    diverged = diverged_runs(ok)
+    ok = ok[~diverged]  # a line through the mean of good and diverged runs would mislead
+    if ok.empty and not diverged.any():
         doc.add("No finished runs yet.", "")
         bullets = problems(rows)
         if bullets:
@@ -304,23 +344,31 @@ def _lines(doc: _Doc, sec: Section, rows: Any, settings: ReportSettings) -> None
                                                              "ms_per_update"))]
     logy = [metric_catalogue.is_timing(m) or m in sec.logy for m, _ in panels]
     name = f"{_slug(sec.study)}-lines.png"
-    path = plots.sweep_lines(ok, sec.x, sec.series, panels, doc.out / name,
-                             xlabel=sec.xlabel or sec.x.removeprefix("param:"),
-                             title=sec.title, logx=sec.logx, logy=logy)
-    doc.figure(path, sec.title or sec.study)
+    if not ok.empty:
+        path = plots.sweep_lines(ok, sec.x, sec.series, panels, doc.out / name,
+                                 xlabel=sec.xlabel or sec.x.removeprefix("param:"),
+                                 title=sec.title, logx=sec.logx, logy=logy)
+        left_out = (f" ({_count(int(diverged.sum()), 'diverged run')} left out)"
+                    if diverged.any() else "")
+        doc.figure(path, (sec.title or sec.study) + left_out)
     cols = [c for c in settings.columns if c.metric in dict(panels)] or list(settings.columns)
+    flagged = "diverged" in rows.columns
     head = [sec.series.removeprefix("param:"), sec.x.removeprefix("param:"), "runs"] + \
-        [c.label for c in cols]
+        (["diverged"] if flagged else []) + [c.label for c in cols]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for (series, x), part in sorted(rows.assign(**{sec.x: rows[sec.x].replace("", "nan")
                                                    .astype(float)})
                                     .groupby([sec.series, sec.x])):
-        good = part[part["status"] == "ok"]
-        cells = [f"`{series}`", f"{x:g}", f"{len(good)}/{len(part)}"]
+        finished = part[part["status"] == "ok"]
+        bad = diverged_runs(finished)
+        good = finished[~bad]
+        cells = [f"`{series}`", f"{x:g}", f"{len(finished)}/{len(part)}"]
+        if flagged:
+            cells.append(f"{int(bad.sum())}/{len(finished)}")
         cells += [_cell(good[c.metric].to_numpy(float), c) if c.metric in good.columns else "-"
                   for c in cols]
         lines.append("| " + " | ".join(cells) + " |")
-    doc.add(*lines, "")
+    doc.add(*lines, "", *divergence_note(rows))
     bullets = problems(rows)
     if bullets:
         doc.add("Not shown:", "", *bullets, "")
@@ -528,7 +576,8 @@ def _rel(path: Path, base: Path) -> str:
 def _metric_notes(columns: Sequence[Column]) -> list[str]:
     return [f"- **{c.label}**: `{c.metric}`" + (f" x {c.scale:g}" if c.scale != 1 else "")
             for c in columns] + [
-        "- Cells are mean ± sample std over the seeds that finished; `runs` is finished / "
-        "planned. Timing columns are wall-clock on the machine above and are never used by "
-        "`slac regress`."]
+        "- Cells are mean ± sample std over the seeds that finished and did not diverge; "
+        "`runs` is finished / planned, `diverged` diverged / finished (`diverged`, "
+        "`residual_p75`: see the metric table of the project's README). Timing columns are "
+        "wall-clock on the machine above and are never used by `slac regress`."]
 

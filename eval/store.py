@@ -57,12 +57,13 @@ FORMAT_VERSION = 1
 ID_COLUMNS = ("key", "study", "label", "source", "n_cameras", "scenario_set", "estimator",
               "params", "seed", "status", "error")
 #: Columns describing how a run was made (after the metrics in a DataFrame or CSV);
-#: ``ms_per_update`` and ``realtime_factor`` are metrics placed here.
+#: ``ms_per_update``, ``realtime_factor`` and ``peak_memory_mb`` are metrics placed here.
 INFO_COLUMNS = ("config", "n_frames", "duration_s", "wall_seconds", "ms_per_update",
-                "realtime_factor", "artifact", "bound_error", "versions", "git_commit",
+                "realtime_factor", "peak_memory_mb", "artifact", "bound_error", "versions", "git_commit",
                 "finished_at")
-#: Columns that measure time and so differ between otherwise identical runs.
-TIMING_COLUMNS = ("wall_seconds", "ms_per_update", "realtime_factor", "finished_at")
+#: Columns that measure time or memory and so differ between otherwise identical runs.
+TIMING_COLUMNS = ("wall_seconds", "ms_per_update", "realtime_factor", "peak_memory_mb",
+                  "finished_at")
 #: Run states: finished with metrics, raised an error, or the estimator declined the recording.
 STATUSES = ("ok", "failed", "unsupported")
 
@@ -128,16 +129,21 @@ def record_row(record: RunRecord) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class Tally:
-    """How the runs of a plan stand in a results store: counts by status, and those absent."""
+    """How the runs of a plan stand in a results store: counts by status, and those absent;
+    diverged: how many of the ``ok`` runs diverged (their ``diverged`` metric is 1,
+    :mod:`slacbench.eval.divergence`): finished, so not failures, but not good results."""
 
     ok: int = 0
     failed: int = 0
     unsupported: int = 0
     missing: int = 0
+    diverged: int = 0
 
     def __post_init__(self) -> None:
-        if min(self.ok, self.failed, self.unsupported, self.missing) < 0:
+        if min(self.ok, self.failed, self.unsupported, self.missing, self.diverged) < 0:
             raise ValueError("tally counts must be non-negative")
+        if self.diverged > self.ok:
+            raise ValueError("diverged runs are ok runs: diverged <= ok")
 
     @property
     def total(self) -> int:
@@ -149,7 +155,8 @@ class Tally:
         return self.failed == 0 and self.missing == 0
 
     def line(self) -> str:
-        return (f"plan: {self.total} runs, {self.ok} ok, {self.failed} failed, "
+        diverged = f" ({self.diverged} diverged)" if self.diverged else ""
+        return (f"plan: {self.total} runs, {self.ok} ok{diverged}, {self.failed} failed, "
                 f"{self.unsupported} unsupported, {self.missing} without a result")
 
 
@@ -407,9 +414,14 @@ class ResultsStore:
     def tally(self, runs: Iterable[RunSpec]) -> Tally:
         """Counts of the runs' statuses in this store (a run without a row is missing)."""
         states = self._states()
-        counts = dict.fromkeys(("ok", "failed", "unsupported", "missing"), 0)
+        with self._errors("read it"):
+            diverged = {k for (k,) in self._db.execute(
+                "SELECT key FROM metrics WHERE name = 'diverged' AND value > 0")}
+        counts = dict.fromkeys(("ok", "failed", "unsupported", "missing", "diverged"), 0)
         for spec in runs:
-            counts[states[spec.key][0] if spec.key in states else "missing"] += 1
+            status = states[spec.key][0] if spec.key in states else "missing"
+            counts[status] += 1
+            counts["diverged"] += status == "ok" and spec.key in diverged
         return Tally(**counts)
 
     def rows(self) -> dict[str, dict[str, Any]]:

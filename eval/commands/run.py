@@ -83,7 +83,9 @@ SUMMARY: tuple[tuple[str, tuple[str, ...]], ...] = (
                            "calibration{g}_scale_err_over_bound",
                            "calibration{g}_offset_err_over_bound")),
     ("consistency", ("nees_robot", "nees_cameras", "nees_beacons")),
+    ("divergence", ("residual_p75", "diverged")),
     ("timing", ("ms_per_update", "realtime_factor")),
+    ("memory", ("peak_memory_mb",)),
 )
 
 
@@ -108,6 +110,17 @@ def _named(metrics: Mapping[str, float], pattern: str) -> list[str]:
         return [pattern] if pattern in metrics else []
     return [n for n in metrics
             if (spec := metric_catalogue.find(n)) is not None and spec.name == pattern]
+
+
+def divergence_warning(metrics: Mapping[str, float]) -> str:
+    """The one-line warning of a run whose estimate diverged (``diverged`` 1), else ''."""
+    from slacbench.eval.divergence import divergence_reason
+
+    if not metrics.get("diverged", 0.0) > 0:
+        return ""
+    return (f"warning: the estimate diverged ({divergence_reason(metrics.get('residual_p75'))}): "
+            "it no longer explains its own measurements; its errors are not the estimator's "
+            "accuracy")
 
 
 class ProgressLines:
@@ -195,6 +208,9 @@ def run(args: argparse.Namespace) -> int:
           f"{record.wall_seconds:.2f} s; wrote {out}")
     if record.bound_error:
         print(f"note: no Cramér-Rao bound ({record.bound_error})", file=sys.stderr)
+    warning = divergence_warning(record.metrics)
+    if warning:
+        print(warning, file=sys.stderr)
     skipped = Path(out) / EXPORTS_SKIPPED
     if skipped.exists():
         print(f"note: no calibration exports ({skipped.read_text().strip()})", file=sys.stderr)
