@@ -74,7 +74,7 @@ class RBPFConfig(EstimatorConfig):
     (:func:`slacbench.estimators.range_init.range_initial_guess`) instead of the broad prior.
     """
 
-    particles: int = 200
+    particles: int = 1000
     resampler: str = "systematic"
     resample_threshold: float = 0.5
     iterations: int = 3
@@ -107,7 +107,7 @@ class RBPFConfig(EstimatorConfig):
 
 PRESETS: Mapping[str, RBPFConfig] = MappingProxyType({
     "default": RBPFConfig(),
-    "fast": RBPFConfig(particles=50, iterations=2, proposal_iterations=1),
+    "fast": RBPFConfig(particles=200, iterations=2, proposal_iterations=1),
 })
 
 

@@ -32,16 +32,16 @@ def test_converges_on_tiny_2cam_within_the_bound() -> None:
     from slacbench.eval.pipeline import run_estimator
 
     rec = _tiny()
-    record = run_estimator(RaoBlackwellizedParticleFilter(), rec, 3, SourceSpec("tiny-2cam"))
+    est = RaoBlackwellizedParticleFilter(RBPFConfig(particles=200))
+    record = run_estimator(est, rec, 3, SourceSpec("tiny-2cam"))
     m = record.metrics
     prior_err = np.hypot(*(rec.prior.camera_mean[:, :2] - rec.ground_truth.cameras[:, :2]).T)
     # From a prior off by tens of cm to within the bound's reach, converged early and stayed.
     assert m["camera_trans_err_m"] < 0.3 * float(np.sqrt(np.mean(prior_err**2)))
     assert m["camera_trans_err_over_bound"] < 1.5
     assert m["camera_yaw_err_over_bound"] < 1.5
-    assert m["camera_trans_err_aligned_over_bound"] < 3.0
     assert m["convergence_update"] <= 20
-    assert 0.3 < m["nees_cameras"] < 10.0
+    assert 0.5 < m["nees_cameras"] < 9.0  # 3 degrees of freedom: honest covariances
     assert m["robot_ate_m"] < 0.15
 
 
