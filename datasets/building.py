@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from slacbench.core.models import CameraIntrinsics, project
 from slacbench.datasets.scenario import (
     Box,
     CameraMount,
@@ -40,7 +41,7 @@ from slacbench.datasets.scenario import (
     ScenarioError,
     numbers_of,
 )
-from slacbench.datasets.simulator import simulate_trajectory
+from slacbench.datasets.simulator import camera_intrinsics_of, sight_blocked, simulate_trajectory
 
 #: Distance (m) of a camera's optical centre from the wall face it is mounted on (its bracket).
 _BRACKET = 0.02
@@ -51,6 +52,9 @@ _MIN_LAP_SIDE = 1.0
 #: Gap (m) kept between the lap and the furniture in the middle of a room, beyond the robot's
 #: radius: the path follower cuts the lap's corners.
 _FURNITURE_GAP = 0.5
+#: Shortest side (m) of a furniture box, and the least space (m) between two boxes.
+_MIN_FURNITURE_SIDE = 0.5
+_FURNITURE_SPACING = 0.3
 #: Angle (deg) between a corridor side-wall camera's axis and the corridor.
 _CORRIDOR_CAMERA_ANGLE = 25.0
 
@@ -118,30 +122,59 @@ class BuildingConfig:
         if self.corridor_width < 2 * _CAMERA_CLEARANCE:
             raise ScenarioError(f"[building] corridor_width {self.corridor_width:g} m is too "
                                 "narrow to drive")
-        side = self.min_room_side
+        self.check_fit(self.route_margin * 2 + _MIN_LAP_SIDE)
+
+    def check_fit(self, side: float) -> None:
+        """Refuse a floor too small for its rooms when each needs ``side`` m or more a side."""
         for row in (self.north_rooms, self.rooms - self.north_rooms):
             if row and self.width - (row - 1) * self.wall_thickness < row * side:
                 raise ScenarioError(
                     f"[building] rooms: {row} rooms in a row need a floor at least "
                     f"{row * side + (row - 1) * self.wall_thickness:g} m wide (width = "
-                    f"{self.width:g} m, rooms at least {side:g} m with route_margin "
-                    f"{self.route_margin:g} m)")
+                    f"{self.width:g} m, rooms at least {side:g} m a side for {self._sizing})")
         rows = 2 if self.rooms > 1 else 1
         need = rows * side + self.corridor_width + rows * self.wall_thickness
         if self.depth < need:
             raise ScenarioError(f"[building] depth {self.depth:g} m is below the {need:g} m that "
-                                f"{rows} row(s) of rooms at least {side:g} m deep and a "
-                                f"{self.corridor_width:g} m corridor need")
+                                f"{rows} row(s) of rooms at least {side:g} m deep (for "
+                                f"{self._sizing}) and a {self.corridor_width:g} m corridor need")
+
+    @property
+    def _sizing(self) -> str:
+        """The keys that set the least size of a room, for messages."""
+        return f"route_margin {self.route_margin:g} m, furniture_per_room {self.furniture_per_room}"
 
     @property
     def north_rooms(self) -> int:
         """Rooms north of the corridor (the rest are south of it)."""
         return (self.rooms + 1) // 2
 
-    @property
-    def min_room_side(self) -> float:
-        """Shortest side (m) a room may have: its lap, inset by route_margin, at least 1 m."""
-        return 2 * self.route_margin + _MIN_LAP_SIDE
+    def min_room_side(self, robot_radius: float) -> float:
+        """Shortest side (m) a room may have: its lap, inset by route_margin, at least 1 m,
+        and wide enough inside to hold furniture clear of a robot of ``robot_radius`` m."""
+        lap = _MIN_LAP_SIDE
+        if self.furniture_per_room:
+            # room for a grid of the smallest boxes, with the spacing _furniture keeps
+            grid = math.ceil(math.sqrt(self.furniture_per_room))
+            inside = grid * _MIN_FURNITURE_SIDE + (grid - 1) * _FURNITURE_SPACING
+            lap = max(lap, 2 * (robot_radius + _FURNITURE_GAP) + inside)
+        return 2 * self.route_margin + lap
+
+
+@dataclass(frozen=True)
+class CameraView:
+    """What a wall camera sees: its intrinsics, its mount height (m) and the height (m) of the
+    robot's detected point above the floor."""
+
+    intrinsics: CameraIntrinsics
+    mount_height: float
+    point_height: float
+
+    def __post_init__(self) -> None:
+        if not self.mount_height > self.point_height:
+            raise ScenarioError(f"[building] camera_mount_height {self.mount_height:g} m must be "
+                                f"above the robot's detected point ([robot] "
+                                f"detected_point_height {self.point_height:g} m)")
 
 
 @dataclass(frozen=True)
@@ -171,11 +204,12 @@ class Layout:
     mounts: tuple[tuple[CameraMount, ...], ...]
 
 
-def _row_spans(rng: np.random.Generator, n: int, config: BuildingConfig) -> list[tuple[float, float]]:
+def _row_spans(rng: np.random.Generator, n: int, config: BuildingConfig,
+               robot_radius: float) -> list[tuple[float, float]]:
     """x ranges (m) of ``n`` rooms side by side across the floor, separated by partitions."""
-    t, side = config.wall_thickness, config.min_room_side
+    t, side = config.wall_thickness, config.min_room_side(robot_radius)
     free = config.width - (n - 1) * t
-    widths = side + (free - n * side) * rng.dirichlet(np.full(n, 4.0))
+    widths = side + (free - n * side) * rng.dirichlet(np.full(n, 6.0))
     spans, x = [], 0.0
     for w in widths:
         spans.append((x, x + float(w)))
@@ -198,37 +232,66 @@ def _wall_with_doors(x_from: float, x_to: float, y0: float, y1: float, height: f
     return boxes
 
 
+def _lap_points(room: Space, margin: float) -> NDArray[np.float64]:
+    """Points ``(N, 2)`` (m) every 0.2 m along the lap driven in ``room``, ``margin`` m off
+    its walls."""
+    x0, x1, y0, y1 = room.x0 + margin, room.x1 - margin, room.y0 + margin, room.y1 - margin
+    corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]])
+    legs = [np.linspace(a, b, max(2, int(math.hypot(*(b - a)) / 0.2)), endpoint=False)
+            for a, b in zip(corners[:-1], corners[1:], strict=True)]
+    return np.concatenate(legs)
+
+
 def _room_cameras(rng: np.random.Generator, room: Space, config: BuildingConfig,
-                  door_side_y: float) -> list[CameraMount]:
-    """``cameras_per_room`` mounts spread around the room's walls, off its corners and its
-    door, each aimed at a random point of the room's middle."""
+                  door_side_y: float, view: CameraView,
+                  furniture: tuple[Box, ...]) -> list[CameraMount]:
+    """``cameras_per_room`` mounts spread around the room's walls (evenly from a random start),
+    off its corners and its door; each is moved a little along its wall and turned to the
+    place and yaw, among candidates jittered by ``rng``, that sees the most of the room's lap
+    past its ``furniture``."""
     w, d = room.x1 - room.x0, room.y1 - room.y0
     perimeter = 2 * (w + d)
     k = config.cameras_per_room
     phase = rng.random()
-    mounts = []
+    lap = _lap_points(room, config.route_margin)
     # The walls walked counter-clockwise from the south-west corner: start, direction, length.
     walls = (((room.x0, room.y0), (1, 0), w), ((room.x1, room.y0), (0, 1), d),
              ((room.x1, room.y1), (-1, 0), w), ((room.x0, room.y1), (0, -1), d))
     ends = np.cumsum([length for _, _, length in walls])
-    for j in range(k):
-        at = (phase + j) / k * perimeter
-        wall = min(int(np.searchsorted(ends, at)), 3)
+    half_gap = config.door_width / 2 + _CAMERA_CLEARANCE
+
+    def on_wall(at: float) -> tuple[float, float, float]:
+        """The mount (x, y in m, inward normal in rad) ``at`` m along the walk."""
+        wall = min(int(np.searchsorted(ends, at % perimeter)), 3)
         (sx, sy), (ux, uy), length = walls[wall]
-        s = at - (ends[wall] - length)
-        s = min(max(s, _CAMERA_CLEARANCE), length - _CAMERA_CLEARANCE)
+        s = min(max(at % perimeter - (ends[wall] - length), _CAMERA_CLEARANCE),
+                length - _CAMERA_CLEARANCE)
         x, y = sx + ux * s, sy + uy * s
-        on_door_wall = uy == 0 and abs(sy - door_side_y) < 1e-9
-        half_gap = config.door_width / 2 + _CAMERA_CLEARANCE
-        if on_door_wall and abs(x - room.door_x) < half_gap:
+        if uy == 0 and abs(sy - door_side_y) < 1e-9 and abs(x - room.door_x) < half_gap:
             # Off the door, to the side with more wall left.
             x = room.door_x + (half_gap if room.door_x < (room.x0 + room.x1) / 2 else -half_gap)
         nx, ny = -uy, ux  # inward normal of a counter-clockwise walk
-        x, y = x + nx * _BRACKET, y + ny * _BRACKET
-        aim_x = (room.x0 + room.x1) / 2 + rng.uniform(-w / 4, w / 4)
-        aim_y = (room.y0 + room.y1) / 2 + rng.uniform(-d / 4, d / 4)
-        yaw = math.degrees(math.atan2(aim_y - y, aim_x - x))
-        mounts.append(CameraMount(x, y, yaw, config.camera_mount_height))
+        return x + nx * _BRACKET, y + ny * _BRACKET, math.atan2(ny, nx)
+
+    turns = np.radians(np.linspace(-70.0, 70.0, 21))
+    mounts = []
+    for j in range(k):
+        best = (-1, 0.0, 0.0, 0.0)
+        for shift in np.linspace(-0.25, 0.25, 5):
+            x, y, inward = on_wall((phase + j + shift) / k * perimeter)
+            yaws = inward + turns + math.radians(rng.uniform(-3.5, 3.5))
+            poses = np.column_stack([np.full(yaws.size, x), np.full(yaws.size, y), yaws])
+            in_view = project(np.tile(lap, (yaws.size, 1)), np.repeat(poses, len(lap), axis=0),
+                              view.intrinsics, view.mount_height - view.point_height)[2]
+            clear = ~sight_blocked(lap, poses[0], view.mount_height, view.point_height,
+                                   furniture)
+            seen = (in_view.reshape(yaws.size, len(lap)) & clear).sum(axis=1)
+            i = int(np.argmax(seen))
+            if seen[i] > best[0]:
+                best = (int(seen[i]), x, y, float(yaws[i]))
+        _, x, y, yaw = best
+        yaw_deg = math.degrees(math.atan2(math.sin(yaw), math.cos(yaw)))
+        mounts.append(CameraMount(x, y, yaw_deg, config.camera_mount_height))
     return mounts
 
 
@@ -269,34 +332,61 @@ def _furniture(rng: np.random.Generator, room: Space, config: BuildingConfig,
     other."""
     inset = config.route_margin + robot_radius + _FURNITURE_GAP
     x0, x1, y0, y1 = room.x0 + inset, room.x1 - inset, room.y0 + inset, room.y1 - inset
-    boxes: list[Box] = []
     if config.furniture_per_room == 0:
-        return boxes
-    if x1 - x0 < 0.5 or y1 - y0 < 0.5:
-        raise ScenarioError(f"[building] furniture_per_room: a room of {room.x1 - room.x0:.2f} x "
-                            f"{room.y1 - room.y0:.2f} m has no space for furniture inside its "
-                            f"lap (route_margin {config.route_margin:g} m)")
-    for _ in range(config.furniture_per_room):
-        for _attempt in range(200):
-            w = rng.uniform(0.5, min(1.6, x1 - x0))
-            d = rng.uniform(0.5, min(1.6, y1 - y0))
+        return []
+    # Whole arrangements are redrawn until one fits: a large first box can leave no space.
+    for _arrangement in range(50):
+        boxes: list[Box] = []
+        for _attempt in range(50 * config.furniture_per_room):
+            w = rng.uniform(_MIN_FURNITURE_SIDE, min(1.6, x1 - x0))
+            d = rng.uniform(_MIN_FURNITURE_SIDE, min(1.6, y1 - y0))
             bx, by = rng.uniform(x0, x1 - w), rng.uniform(y0, y1 - d)
             box = Box(bx, by, bx + w, by + d, float(rng.uniform(0.45, 1.0)))
-            if all(box.x0 > o.x1 + 0.3 or box.x1 < o.x0 - 0.3 or box.y0 > o.y1 + 0.3
-                   or box.y1 < o.y0 - 0.3 for o in boxes):
+            gap = _FURNITURE_SPACING
+            if all(box.x0 > o.x1 + gap or box.x1 < o.x0 - gap or box.y0 > o.y1 + gap
+                   or box.y1 < o.y0 - gap for o in boxes):
                 boxes.append(box)
-                break
-        else:
-            raise ScenarioError(f"[building] furniture_per_room: {config.furniture_per_room} "
-                                f"boxes do not fit a room of {room.x1 - room.x0:.2f} x "
-                                f"{room.y1 - room.y0:.2f} m")
-    return boxes
+                if len(boxes) == config.furniture_per_room:
+                    return boxes
+    raise ScenarioError(f"[building] furniture_per_room: {config.furniture_per_room} boxes do "
+                        f"not fit inside the lap of a room of {room.x1 - room.x0:.2f} x "
+                        f"{room.y1 - room.y0:.2f} m (fewer boxes, or a smaller route_margin)")
 
 
-def draw_layout(config: BuildingConfig, robot_radius: float) -> Layout:
-    """The building ``config`` describes, drawn from its ``layout_seed`` (a pure function)."""
+def _door_range(x0: float, x1: float, config: BuildingConfig) -> tuple[float, float]:
+    """Where (m) the centre of the door of a room spanning ``x0..x1`` may lie: facing the near
+    side of its lap, off the lap's corners."""
+    return x0 + config.route_margin + _CAMERA_CLEARANCE, x1 - config.route_margin - \
+        _CAMERA_CLEARANCE
+
+
+def _align_end_doors(rng: np.random.Generator, rooms: list[Space],
+                     config: BuildingConfig) -> list[Space]:
+    """``rooms`` with the doors of the westmost and of the eastmost north and south rooms
+    facing each other across the corridor: the route crosses the corridor there, and doors a
+    little apart would ask the robot for an S-bend sharper than it can steer."""
+    north = [r for r in rooms if r.north]
+    south = [r for r in rooms if not r.north]
+    if not south:
+        return rooms
+    aligned = {}
+    for a, b in ((north[0], south[0]), (north[-1], south[-1])):
+        lo = max(_door_range(a.x0, a.x1, config)[0], _door_range(b.x0, b.x1, config)[0])
+        hi = min(_door_range(a.x0, a.x1, config)[1], _door_range(b.x0, b.x1, config)[1])
+        if hi >= lo:
+            x = float(rng.uniform(lo, hi))
+            aligned[id(a)] = dataclasses.replace(a, door_x=x)
+            aligned[id(b)] = dataclasses.replace(b, door_x=x)
+    return [aligned.get(id(r), r) for r in rooms]
+
+
+def draw_layout(config: BuildingConfig, robot_radius: float, view: CameraView) -> Layout:
+    """The building ``config`` describes for a robot of ``robot_radius`` m and wall cameras
+    seeing as ``view``, drawn from its ``layout_seed`` (a pure function)."""
     rng = np.random.default_rng(config.layout_seed)
-    t, cw, side = config.wall_thickness, config.corridor_width, config.min_room_side
+    t, cw = config.wall_thickness, config.corridor_width
+    side = config.min_room_side(robot_radius)
+    config.check_fit(side)
     n_north = config.north_rooms
     n_south = config.rooms - n_north
     if n_south:
@@ -309,11 +399,10 @@ def draw_layout(config: BuildingConfig, robot_radius: float) -> Layout:
     rooms = []
     for north, n in ((True, n_north), (False, n_south)):
         y0, y1 = (corridor.y1 + t, config.depth) if north else (0.0, corridor.y0 - t)
-        for a, b in _row_spans(rng, n, config):
-            lo, hi = a + config.route_margin + _CAMERA_CLEARANCE, b - config.route_margin - \
-                _CAMERA_CLEARANCE
-            door_x = float(rng.uniform(lo, hi)) if hi > lo else (a + b) / 2
-            rooms.append(Space(a, y0, b, y1, door_x, north))
+        for a, b in _row_spans(rng, n, config, robot_radius):
+            lo, hi = _door_range(a, b, config)
+            rooms.append(Space(a, y0, b, y1, float(rng.uniform(lo, hi)), north))
+    rooms = _align_end_doors(rng, rooms, config)
     h = config.wall_height
     half = config.door_width / 2
     walls: list[Box] = []
@@ -328,26 +417,34 @@ def draw_layout(config: BuildingConfig, robot_radius: float) -> Layout:
                   for west, east in zip(row[:-1], row[1:], strict=True)]
     door_gaps = [(r.door_x - half, r.door_x + half, r.north) for r in rooms]
     mounts = [tuple(_corridor_cameras(rng, corridor, config, door_gaps))]
-    mounts += [tuple(_room_cameras(rng, r, config, r.y0 if r.north else r.y1)) for r in rooms]
-    furniture = [b for r in rooms for b in _furniture(rng, r, config, robot_radius)]
-    return Layout(corridor, tuple(rooms), tuple(walls), tuple(furniture), tuple(mounts))
+    furniture = [tuple(_furniture(rng, r, config, robot_radius)) for r in rooms]
+    mounts += [tuple(_room_cameras(rng, r, config, r.y0 if r.north else r.y1, view, boxes))
+               for r, boxes in zip(rooms, furniture, strict=True)]
+    return Layout(corridor, tuple(rooms), tuple(walls), tuple(b for f in furniture for b in f),
+                  tuple(mounts))
 
 
 def route_waypoints(layout: Layout, config: BuildingConfig) -> NDArray[np.float64]:
     """The closed route ``(W, 2)`` (m): north rooms west to east, then south rooms east to west;
-    for each room the corridor point opposite its door, the lap's near side behind the door,
-    the lap's four corners, and back out. The route's end joins its start (no U-turn)."""
+    for each room the corridor point opposite its door, the door, the lap's near side behind
+    it, the lap's four corners (the nearer near corner first), and back out. The route's end joins
+    its start with no U-turn: the robot turns around inside the rooms only."""
     mid_y = (layout.corridor.y0 + layout.corridor.y1) / 2
-    m = config.route_margin
+    m, t = config.route_margin, config.wall_thickness
     north = sorted((r for r in layout.rooms if r.north), key=lambda r: r.door_x)
     south = sorted((r for r in layout.rooms if not r.north), key=lambda r: -r.door_x)
     points: list[tuple[float, float]] = []
     for r in north + south:
         near_y, far_y = (r.y0 + m, r.y1 - m) if r.north else (r.y1 - m, r.y0 + m)
-        # Turn toward the side the robot goes on to (east in the north row, west in the south).
-        ahead, behind = (r.x1 - m, r.x0 + m) if r.north else (r.x0 + m, r.x1 - m)
-        points += [(r.door_x, mid_y), (r.door_x, near_y), (ahead, near_y), (ahead, far_y),
-                   (behind, far_y), (behind, near_y), (r.door_x, near_y), (r.door_x, mid_y)]
+        # Lap toward the nearer corner first, so that the robot comes back to the door along
+        # the longer stretch and is straight before it turns through it.
+        ahead, behind = sorted((r.x0 + m, r.x1 - m), key=lambda x: abs(x - r.door_x))
+        # The door's own centre is a waypoint: aimed at, the robot passes through it however
+        # it came out of its last turn.
+        door_y = r.y0 - t / 2 if r.north else r.y1 + t / 2
+        points += [(r.door_x, mid_y), (r.door_x, door_y), (r.door_x, near_y), (ahead, near_y),
+                   (ahead, far_y), (behind, far_y), (behind, near_y), (r.door_x, near_y),
+                   (r.door_x, door_y), (r.door_x, mid_y)]
     out = [points[0]]
     for p in points[1:]:
         if math.hypot(p[0] - out[-1][0], p[1] - out[-1][1]) > 1e-9:
@@ -388,7 +485,9 @@ def building_scenario(config: BuildingConfig, base: Scenario) -> Scenario:
     if config.door_width < 2 * robot.radius:
         raise ScenarioError(f"[building] door_width {config.door_width:g} m is narrower than "
                             f"the robot ({2 * robot.radius:g} m)")
-    layout = draw_layout(config, robot.radius)
+    view = CameraView(camera_intrinsics_of(base), config.camera_mount_height,
+                      robot.detected_point_height)
+    layout = draw_layout(config, robot.radius, view)
     room = RoomConfig(width=config.width, depth=config.depth, wall_height=config.wall_height,
                       furniture=layout.walls + layout.furniture)
     waypoints = route_waypoints(layout, config)
@@ -426,5 +525,5 @@ def _check_drive(drive: RobotConfig, room: RoomConfig, config: BuildingConfig) -
             "max_turn_rate")
 
 
-__all__ = ["BuildingConfig", "Layout", "Space", "building_scenario", "clearance", "draw_layout",
+__all__ = ["BuildingConfig", "CameraView", "Layout", "Space", "building_scenario", "clearance", "draw_layout",
            "route_length", "route_waypoints"]

@@ -24,7 +24,7 @@ from slacbench.core.models import (
 )
 from slacbench.core.recording import CameraRig, GroundTruth, Prior, RangeMeasurements, Recording
 from slacbench.datasets.laser import simulate_laser
-from slacbench.datasets.scenario import RobotConfig, RoomConfig, Scenario, ScenarioError
+from slacbench.datasets.scenario import Box, RobotConfig, RoomConfig, Scenario, ScenarioError
 
 #: Integration sub-steps per frame for the path follower (finer than the 5 Hz frames).
 _SUBSTEPS = 10
@@ -58,27 +58,29 @@ def simulate_trajectory(robot: RobotConfig, room: RoomConfig,
     """True robot poses ``(T, 3)`` at the frame rate: a unicycle at constant speed steering
     toward the next waypoint with a bounded turn rate (rad/s)."""
     wps = scenario_waypoints(robot, room, rng)
+    goals = [(float(x), float(y)) for x, y in wps]
     dt = 1.0 / robot.rate / _SUBSTEPS
-    first = wps[0]
-    heading = math.atan2(wps[1, 1] - first[1], wps[1, 0] - first[0])
-    pose = np.array([first[0], first[1], heading])
+    step = robot.speed * dt
+    x, y = goals[0]
+    # Python floats, not numpy scalars, in this loop of T x _SUBSTEPS steps: same arithmetic
+    # (the wrap is models.wrap_angle's formula), many times faster.
+    heading = math.atan2(goals[1][1] - y, goals[1][0] - x)
     target = 1
     out = np.empty((robot.n_frames, 3))
-    out[0] = pose
+    out[0] = (x, y, heading)
     reach = max(0.3, robot.speed / robot.max_turn_rate * 0.6)
     for k in range(1, robot.n_frames):
         for _ in range(_SUBSTEPS):
-            goal = wps[target % len(wps)]
-            if math.hypot(goal[0] - pose[0], goal[1] - pose[1]) < reach:
+            gx, gy = goals[target % len(goals)]
+            if math.hypot(gx - x, gy - y) < reach:
                 target += 1
-                goal = wps[target % len(wps)]
-            want = math.atan2(goal[1] - pose[1], goal[0] - pose[0])
-            err = float(wrap_angle(want - pose[2]))
-            omega = float(np.clip(2.0 * err, -robot.max_turn_rate, robot.max_turn_rate))
-            pose = np.array([pose[0] + robot.speed * dt * math.cos(pose[2]),
-                             pose[1] + robot.speed * dt * math.sin(pose[2]),
-                             float(wrap_angle(pose[2] + omega * dt))])
-        out[k] = pose
+                gx, gy = goals[target % len(goals)]
+            want = math.atan2(gy - y, gx - x)
+            err = (want - heading + math.pi) % (2.0 * math.pi) - math.pi
+            omega = min(max(2.0 * err, -robot.max_turn_rate), robot.max_turn_rate)
+            x, y, heading = (x + step * math.cos(heading), y + step * math.sin(heading),
+                             (heading + omega * dt + math.pi) % (2.0 * math.pi) - math.pi)
+        out[k] = (x, y, heading)
     return out
 
 
@@ -183,25 +185,25 @@ def simulate_detections(
     return det, seen
 
 
-def _occluded(truth: NDArray[np.float64], camera: NDArray[np.float64],
-              scenario: Scenario) -> NDArray[np.bool_]:
-    """Frames ``(T,)`` where a box (furniture, or a full-height interior wall) rises above the
-    sight line from the camera down to the robot's detected point and hides the robot.
+def sight_blocked(points: NDArray[np.float64], camera: NDArray[np.float64], mount_height: float,
+                  point_height: float, boxes: tuple[Box, ...]) -> NDArray[np.bool_]:
+    """Which of the points ``(T, 2)`` (m) at ``point_height`` m above the floor a camera at
+    ``camera`` ``(3,)`` (m, rad), ``mount_height`` m up, cannot see because a box (furniture,
+    or a full-height interior wall) rises above the sight line: ``(T,)``.
 
-    Exact for the segment: a box hides the robot when the stretch of the sight line over its
+    Exact for the segment: a box hides the point when the stretch of the sight line over its
     footprint (the slab interval) overlaps the stretch that runs below its top, before the
-    robot is reached. Sampling the line instead would let it pass through a thin wall.
+    point is reached. Sampling the line instead would let it pass through a thin wall.
     """
-    boxes = scenario.room.furniture
     if not boxes:
-        return np.zeros(truth.shape[0], dtype=bool)
+        return np.zeros(points.shape[0], dtype=bool)
     lo = np.array([[b.x0, b.y0] for b in boxes])  # (B, 2)
     hi = np.array([[b.x1, b.y1] for b in boxes])
     tops = np.array([b.height for b in boxes])  # (B,)
     start = np.asarray(camera[:2], dtype=float)
-    d = truth[:, :2] - start  # (T, 2): the sight line is start + s d, s in [0, 1]
-    enter = np.zeros((truth.shape[0], len(boxes)))
-    leave = np.ones((truth.shape[0], len(boxes)))
+    d = points[:, :2] - start  # (T, 2): the sight line is start + s d, s in [0, 1]
+    enter = np.zeros((points.shape[0], len(boxes)))
+    leave = np.ones((points.shape[0], len(boxes)))
     for axis in (0, 1):
         da = d[:, axis:axis + 1]  # (T, 1)
         flat = np.abs(da) < 1e-12
@@ -214,12 +216,18 @@ def _occluded(truth: NDArray[np.float64], camera: NDArray[np.float64],
         far = np.where(flat, np.where(between, np.inf, -np.inf), np.maximum(ta, tb))
         enter = np.maximum(enter, near)
         leave = np.minimum(leave, far)
-    # Height of the sight line falls linearly from the mount to the detected point.
+    # The sight line falls linearly from the mount to the point.
+    below = (mount_height - tops) / (mount_height - point_height)  # (B,): past it, under the top
+    return np.asarray((np.maximum(enter, below[None, :]) < leave).any(axis=1))
+
+
+def _occluded(truth: NDArray[np.float64], camera: NDArray[np.float64],
+              scenario: Scenario) -> NDArray[np.bool_]:
+    """Frames ``(T,)`` where a box of the room hides the robot's detected point from a camera."""
     mounts = {(m.x, m.y): m.mount_height for m in scenario.cameras.mounts}
     top = mounts.get((float(camera[0]), float(camera[1])), scenario.room.wall_height)
-    drop = top - scenario.robot.detected_point_height
-    below = (top - tops) / drop  # (B,): past this fraction of the line it is below the top
-    return np.asarray((np.maximum(enter, below[None, :]) < leave).any(axis=1))
+    return sight_blocked(truth[:, :2], camera, top, scenario.robot.detected_point_height,
+                         scenario.room.furniture)
 
 
 def simulate_ranges(truth: NDArray[np.float64], scenario: Scenario,

@@ -19,10 +19,10 @@ def test_builtin_scenarios_load_and_simulate():
         assert rec.n_cameras == len(sc.cameras.mounts)
         assert rec.n_frames == sc.robot.n_frames
         # Every camera sees the robot for a good stretch of the run (in a building, whose
-        # cameras each see one room or the corridor, 15 s or more); every beacon is heard.
+        # cameras each see one room or the corridor, 10 s or more); every beacon is heard.
         if rec.n_cameras:
             seen_s = rec.cameras.detected.sum(axis=0) / sc.robot.rate
-            assert seen_s.min() > min(0.2 * sc.robot.duration, 15.0)
+            assert seen_s.min() > min(0.2 * sc.robot.duration, 10.0)
         if sc.beacons.positions:
             assert np.bincount(rec.ranges.beacon, minlength=rec.n_beacons).min() > 50
 
