@@ -705,11 +705,12 @@ def mixture_moments(means: FloatArray, covs: FloatArray, table: IntArray, weight
     and covariances ``(L, d, d)``: the weighted covariances plus the weighted spread of the
     means. Slots shared by several particles are gathered once with their summed weight.
     """
-    n_sensors = table.shape[1]
-    d = means.shape[1]
-    out_mean = np.empty((n_sensors, d))
-    out_cov = np.empty((n_sensors, d, d))
-    for c in range(n_sensors):
+    # A sensor every particle shares one Gaussian of (the usual case for the sensors not
+    # seen lately: resampling spreads one ancestor's slot) is that Gaussian: no weighting.
+    shared = np.all(table == table[:1], axis=0)
+    out_mean = np.array(means[table[0]])
+    out_cov = np.array(covs[table[0]])
+    for c in np.flatnonzero(~shared):
         slots, inverse = np.unique(table[:, c], return_inverse=True)
         w = np.bincount(inverse, weights=weights, minlength=slots.size)
         m = means[slots]

@@ -19,6 +19,7 @@ from slacbench.estimators.rbpf import (
     RBPFConfig,
     camera_measurement,
     iterated_update,
+    mixture_moments,
 )
 from slacbench.estimators.testing import camera_recording, range_recording
 
@@ -140,3 +141,22 @@ def test_config_is_validated_and_has_presets() -> None:
         RBPFConfig(resampler="bogus")
     fast = apply_overrides(RBPFConfig(), {"preset": "fast", "particles": "70"})
     assert fast.particles == 70 and fast.iterations == RBPFConfig.presets()["fast"].iterations
+
+
+def test_mixture_moments_are_the_weighted_mean_and_spread() -> None:
+    rng = np.random.default_rng(4)
+    means = rng.normal(size=(6, 3))
+    means[:, 2] = models.wrap_angle(3.0 + 0.1 * means[:, 2])  # yaws straddling +-pi
+    a = rng.normal(size=(6, 3, 3))
+    covs = a @ np.swapaxes(a, 1, 2) + np.eye(3)
+    table = np.array([[0, 5], [1, 5], [1, 5], [2, 5]])  # camera 1: one shared slot
+    w = np.array([0.1, 0.2, 0.3, 0.4])
+    mean, cov = mixture_moments(means, covs, table, w, (2,))
+    m = means[table[:, 0]]
+    yaw = np.arctan2(w @ np.sin(m[:, 2]), w @ np.cos(m[:, 2]))
+    assert np.allclose(mean[0, :2], w @ m[:, :2]) and np.isclose(mean[0, 2], yaw)
+    dev = m - mean[0]
+    dev[:, 2] = models.wrap_angle(dev[:, 2])
+    want = np.einsum("n,nij->ij", w, covs[table[:, 0]]) + np.einsum("n,ni,nj->ij", w, dev, dev)
+    assert np.allclose(cov[0], want)
+    assert np.array_equal(mean[1], means[5]) and np.array_equal(cov[1], covs[5])
