@@ -678,9 +678,10 @@ def _smooth(model: _LinearModel, truth_robot: FloatArray) -> _Smoothing:
     chain = _factor_chain(diag, sub)
     coupling = info[:3 * t, 3 * t:].toarray().reshape(t, 3, s)
     w = chain.solve(coupling)  # (T, 3, s)
-    schur = info[3 * t:, 3 * t:].toarray() - np.einsum("tis,tiu->su", coupling, w)
+    # Products over all robot rows as single (3T, s) matrix products.
+    schur = info[3 * t:, 3 * t:].toarray() - coupling.reshape(3 * t, s).T @ w.reshape(3 * t, s)
     static_cov = _spd_inverse(schur)
-    ws = w @ static_cov  # (T, 3, s)
+    ws = (w.reshape(3 * t, s) @ static_cov).reshape(t, 3, s)
     robot_cov = chain.inverse_diagonal() + np.einsum("tis,tjs->tij", ws, w)
     robot_cov = 0.5 * (robot_cov + np.swapaxes(robot_cov, -1, -2))
     return _Smoothing(robot_cov, static_cov,
@@ -709,7 +710,7 @@ def _aligned_ate_bound(chain: _ChainCholesky, w: FloatArray, static_cov: FloatAr
         return float("nan")
     g = np.zeros((t, 3, 3))  # per pose: rows x, y (yaw row zero), columns tx, ty, theta
     g[:, :2] = _gauge_rows(truth_robot[:, :2])
-    wr = np.einsum("tis,tij->sj", w, g)  # (s, 3)
+    wr = w.reshape(3 * t, -1).T @ g.reshape(3 * t, 3)  # (s, 3)
     gsg = np.einsum("tij,tik->jk", g, chain.solve(g)) + wr.T @ static_cov @ wr
     gtg = np.einsum("tij,tik->jk", g, g)
     explained = float(np.trace(np.linalg.solve(gtg, gsg)))
