@@ -84,15 +84,21 @@ _POLY_RANGE = 0.75
 
 
 @numba.njit(cache=True, inline="always")
+def _sincos_poly(d: float) -> tuple[float, float]:
+    """(sin d, cos d) by the polynomials, for |d| <= _POLY_RANGE."""
+    d2 = d * d
+    s = d * (1.0 + d2 * (_S3 + d2 * (_S5 + d2 * (_S7 + d2 * (_S9 + d2 * (_S11 + d2 * (
+        _S13 + d2 * _S15)))))))
+    c = 1.0 + d2 * (_C2 + d2 * (_C4 + d2 * (_C6 + d2 * (_C8 + d2 * (_C10 + d2 * (
+        _C12 + d2 * (_C14 + d2 * _C16)))))))
+    return s, c
+
+
+@numba.njit(cache=True, inline="always")
 def _sincos_offset(d: float) -> tuple[float, float]:
     """(sin d, cos d) for any d; a polynomial where |d| <= _POLY_RANGE."""
     if -_POLY_RANGE <= d <= _POLY_RANGE:
-        d2 = d * d
-        s = d * (1.0 + d2 * (_S3 + d2 * (_S5 + d2 * (_S7 + d2 * (_S9 + d2 * (_S11 + d2 * (
-            _S13 + d2 * _S15)))))))
-        c = 1.0 + d2 * (_C2 + d2 * (_C4 + d2 * (_C6 + d2 * (_C8 + d2 * (_C10 + d2 * (
-            _C12 + d2 * (_C14 + d2 * _C16)))))))
-        return s, c
+        return _sincos_poly(d)
     return math.sin(d), math.cos(d)
 
 
@@ -101,6 +107,15 @@ def _sincos_near(a: float, ref: float, sin_ref: float, cos_ref: float) -> tuple[
     """(sin a, cos a) through the angle-sum identities about ``ref`` (sin/cos given)."""
     s, c = _sincos_offset(a - ref)
     return sin_ref * c + cos_ref * s, cos_ref * c - sin_ref * s
+
+
+#: Rows per sub-block inside a chunk: the loops over a block's rows run column by column
+#: (vectorized) on data that stays in the L1 cache.
+_BLOCK = 256
+# Fast-math flags of the sum loops only: reassociation lets the compiler vectorize a sum, which
+# changes its rounding (not its determinism: the same code on the same rows gives the same
+# bits). No flag that assumes away NaN or infinity.
+_SUMS = {"reassoc", "contract", "nsz", "arcp"}
 
 
 @numba.njit(cache=True, inline="always")
@@ -152,9 +167,10 @@ def _standard_normals(rng: np.random.Generator, n: int, d: int, walk: bool) -> F
 @numba.njit(cache=True, inline="always")
 def _move_row(particles: FloatArray, out: FloatArray, i: int, increment: FloatArray,
               increment_std: FloatArray, walk_std: FloatArray, walk: bool,
-              angle_mask: NDArray[np.bool_], ref: float, sin_ref: float, cos_ref: float) -> None:
+              walk_angles: IntArray, ref: float, sin_ref: float, cos_ref: float) -> None:
     """Row i of the prediction: ``out[i]`` holds the row's standard normals on entry and the
-    moved state on return (the robot by the noisy increment, static columns walked or copied)."""
+    moved state on return (the robot by the noisy increment, static columns walked or copied;
+    walk_angles: the static angle columns, wrapped after the walk)."""
     d = particles.shape[1]
     ux = increment[0] + out[i, 0] * increment_std[0]
     uy = increment[1] + out[i, 1] * increment_std[1]
@@ -165,39 +181,86 @@ def _move_row(particles: FloatArray, out: FloatArray, i: int, increment: FloatAr
     out[i, 1] = y + s * ux + c * uy
     out[i, 2] = _wrap(t + ut)
     if walk:
+        # the walk over the contiguous row (vectorized), then the wrap at its angles
         for j in range(3, d):
-            v = particles[i, j] + out[i, j] * walk_std[j - 3]
-            out[i, j] = _wrap(v) if angle_mask[j] else v
+            out[i, j] = particles[i, j] + out[i, j] * walk_std[j - 3]
+        for j in walk_angles:
+            out[i, j] = _wrap(out[i, j])
     else:
         for j in range(3, d):
             out[i, j] = particles[i, j]
 
 
 @numba.njit(cache=True, inline="always")
-def _row_log_likelihood(particles: FloatArray, i: int, offsets: IntArray, table: FloatArray,
-                        ref: FloatArray, sin_ref: FloatArray, cos_ref: FloatArray) -> float:
-    """Log-likelihood of row i: the sum over the table's cameras of eq. 16."""
-    rx, ry = particles[i, 0], particles[i, 1]
-    total = 0.0
+def _camera_term(dx: float, dy: float, sp: float, cp: float, cam: tuple[float, ...]) -> float:
+    """Eq. 16 of one camera (``cam``: its table row as a tuple) for a robot at (dx, dy) from
+    it, its yaw's sine sp and cosine cp: models.project, then the pixel log-likelihood."""
+    f, skew, cx, cy, width, height, y_cam, i_uu, i_uv, i_vv, log_norm, det_u, det_v = cam
+    x_cam = sp * dx - cp * dy
+    z_cam = cp * dx + sp * dy
+    inv = 1.0 / (1e-9 if abs(z_cam) < 1e-9 else z_cam)
+    u = (f * x_cam + skew * y_cam) * inv + cx
+    v = f * y_cam * inv + cy
+    if z_cam <= MIN_DEPTH:
+        r0, r1 = width, height
+    else:
+        r0, r1 = u - det_u, v - det_v
+    maha = r0 * r0 * i_uu + 2.0 * r0 * r1 * i_uv + r1 * r1 * i_vv
+    return -0.5 * maha + log_norm
+
+
+@numba.njit(cache=True, inline="always")
+def _camera_row(table: FloatArray, k: int) -> tuple[float, ...]:
+    return (table[k, _F], table[k, _SKEW], table[k, _CX], table[k, _CY], table[k, _WIDTH],
+            table[k, _HEIGHT], table[k, _Y_CAM], table[k, _INFO_UU], table[k, _INFO_UV],
+            table[k, _INFO_VV], table[k, _LOG_NORM], table[k, _DET_U], table[k, _DET_V])
+
+
+@numba.njit(cache=True, fastmath=_SUMS)
+def _within(angles: FloatArray, m: int, ref: float) -> bool:
+    """Whether ``angles[:m]`` are all within _POLY_RANGE of ref (a maximum: exact)."""
+    widest = 0.0
+    for r in range(m):
+        widest = max(widest, abs(angles[r] - ref))
+    return widest <= _POLY_RANGE
+
+
+@numba.njit(cache=True)
+def _block_log_likelihood(particles: FloatArray, start: int, stop: int, offsets: IntArray,
+                          table: FloatArray, ref: FloatArray, sin_ref: FloatArray,
+                          cos_ref: FloatArray, out: FloatArray, scratch: FloatArray) -> None:
+    """``out[start:stop]``: the log-likelihood of those rows, the cameras summed in order.
+
+    The block's columns are copied into contiguous rows of ``scratch`` ``(6, _BLOCK)`` so that
+    the loops over the rows vectorize; a camera whose yaws in the block are all near the
+    reference takes the polynomial sine and cosine with no branch, which is what the
+    per-angle choice of :func:`_sincos_offset` gives each of them."""
+    m = stop - start
+    rx, ry, cam_x, cam_y, yaw, total = (scratch[0], scratch[1], scratch[2], scratch[3],
+                                        scratch[4], scratch[5])
+    for r in range(m):
+        rx[r] = particles[start + r, 0]
+        ry[r] = particles[start + r, 1]
+        total[r] = 0.0
     for k in range(offsets.shape[0]):
         o = offsets[k]
-        dx = rx - particles[i, o]
-        dy = ry - particles[i, o + 1]
-        sp, cp = _sincos_near(particles[i, o + 2], ref[k], sin_ref[k], cos_ref[k])
-        x_cam = sp * dx - cp * dy
-        z_cam = cp * dx + sp * dy
-        y_cam = table[k, _Y_CAM]
-        inv = 1.0 / (1e-9 if abs(z_cam) < 1e-9 else z_cam)
-        u = (table[k, _F] * x_cam + table[k, _SKEW] * y_cam) * inv + table[k, _CX]
-        v = table[k, _F] * y_cam * inv + table[k, _CY]
-        if z_cam <= MIN_DEPTH:
-            r0, r1 = table[k, _WIDTH], table[k, _HEIGHT]
+        for r in range(m):
+            cam_x[r] = particles[start + r, o]
+            cam_y[r] = particles[start + r, o + 1]
+            yaw[r] = particles[start + r, o + 2]
+        cam = _camera_row(table, k)  # scalars, so the loops keep them in registers
+        a_ref, s_ref, c_ref = ref[k], sin_ref[k], cos_ref[k]
+        if _within(yaw, m, a_ref):
+            for r in range(m):
+                s, c = _sincos_poly(yaw[r] - a_ref)
+                sp, cp = s_ref * c + c_ref * s, c_ref * c - s_ref * s
+                total[r] += _camera_term(rx[r] - cam_x[r], ry[r] - cam_y[r], sp, cp, cam)
         else:
-            r0, r1 = u - table[k, _DET_U], v - table[k, _DET_V]
-        maha = (r0 * r0 * table[k, _INFO_UU] + 2.0 * r0 * r1 * table[k, _INFO_UV]
-                + r1 * r1 * table[k, _INFO_VV])
-        total += -0.5 * maha + table[k, _LOG_NORM]
-    return total
+            for r in range(m):
+                sp, cp = _sincos_near(yaw[r], a_ref, s_ref, c_ref)
+                total[r] += _camera_term(rx[r] - cam_x[r], ry[r] - cam_y[r], sp, cp, cam)
+    for r in range(m):
+        out[start + r] = total[r]
 
 
 @numba.njit(cache=True)
@@ -217,7 +280,7 @@ def _yaw_references(particles: FloatArray, offsets: IntArray
 @numba.njit(cache=True, parallel=True)
 def _predict_weigh(particles: FloatArray, normals: FloatArray, increment: FloatArray,
                    increment_std: FloatArray, walk_std: FloatArray, walk: bool,
-                   angle_mask: NDArray[np.bool_], offsets: IntArray, table: FloatArray
+                   walk_angles: IntArray, offsets: IntArray, table: FloatArray
                    ) -> tuple[FloatArray, FloatArray]:
     # One pass: each row is moved and, while it is in cache, weighed. ``normals`` (from
     # _standard_normals, owned by the caller's kernel) becomes the moved array.
@@ -229,16 +292,20 @@ def _predict_weigh(particles: FloatArray, normals: FloatArray, increment: FloatA
     ref = particles[0, 2]
     sin_ref, cos_ref = math.sin(ref), math.cos(ref)
     # Row 0 first: its moved camera yaws are the likelihood's references.
-    _move_row(particles, out, 0, increment, increment_std, walk_std, walk, angle_mask, ref,
+    _move_row(particles, out, 0, increment, increment_std, walk_std, walk, walk_angles, ref,
               sin_ref, cos_ref)
     cam_ref, cam_sin, cam_cos = _yaw_references(out, offsets)
-    ll[0] = _row_log_likelihood(out, 0, offsets, table, cam_ref, cam_sin, cam_cos)
     for chunk in numba.prange(CHUNKS):
         start, stop = _chunk_rows(n, chunk)
-        for i in range(max(start, 1), stop):
-            _move_row(particles, out, i, increment, increment_std, walk_std, walk, angle_mask,
-                      ref, sin_ref, cos_ref)
-            ll[i] = _row_log_likelihood(out, i, offsets, table, cam_ref, cam_sin, cam_cos)
+        scratch = np.empty((6, _BLOCK))
+        for block in range(start, stop, _BLOCK):
+            end = min(block + _BLOCK, stop)
+            for i in range(max(block, 1), end):
+                _move_row(particles, out, i, increment, increment_std, walk_std, walk,
+                          walk_angles, ref, sin_ref, cos_ref)
+            # weighed while the block's rows are in cache
+            _block_log_likelihood(out, block, end, offsets, table, cam_ref, cam_sin, cam_cos,
+                                  ll, scratch)
     return out, ll
 
 
@@ -251,8 +318,10 @@ def _log_likelihood(particles: FloatArray, offsets: IntArray, table: FloatArray)
     ref, sin_ref, cos_ref = _yaw_references(particles, offsets)
     for chunk in numba.prange(CHUNKS):
         start, stop = _chunk_rows(n, chunk)
-        for i in range(start, stop):
-            ll[i] = _row_log_likelihood(particles, i, offsets, table, ref, sin_ref, cos_ref)
+        scratch = np.empty((6, _BLOCK))
+        for block in range(start, stop, _BLOCK):
+            _block_log_likelihood(particles, block, min(block + _BLOCK, stop), offsets, table,
+                                  ref, sin_ref, cos_ref, ll, scratch)
     return ll
 
 
@@ -281,9 +350,10 @@ def predict_log_likelihood(particles: FloatArray, increment: FloatArray,
     the moved particles ``(N, D)`` and their log-likelihood ``(N,)`` (0 with no cameras)."""
     n, d = particles.shape
     normals = _standard_normals(rng, n, d, walk)
+    walk_angles = np.flatnonzero(angle_mask[3:]).astype(np.int64) + 3
     return _sized(n * d, _predict_weigh, np.ascontiguousarray(particles), normals,
                   np.asarray(increment, dtype=np.float64), increment_std, walk_std, walk,
-                  angle_mask, offsets, table)
+                  walk_angles, offsets, table)
 
 
 def cameras_log_likelihood(particles: FloatArray, offsets: IntArray, table: FloatArray
@@ -346,20 +416,66 @@ def gather(particles: FloatArray, indices: IntArray) -> FloatArray:
     return _sized(idx.shape[0] * p.shape[1], _gather, p, idx)
 
 
-@numba.njit(cache=True, inline="always")
-def _deviation_row(particles: FloatArray, i: int, centre: FloatArray,
-                   angle_mask: NDArray[np.bool_], e: FloatArray) -> None:
+@numba.njit(cache=True, fastmath=_SUMS)
+def _deviation_block(particles: FloatArray, start: int, stop: int, centre: FloatArray,
+                     angle_mask: NDArray[np.bool_], e: FloatArray) -> None:
+    """``e[j, r]``: row start + r minus the centre, wrapped at angle columns (as _wrap)."""
     for j in range(particles.shape[1]):
-        v = particles[i, j] - centre[j]
-        e[j] = _wrap(v) if angle_mask[j] else v
+        cj = centre[j]
+        for r in range(stop - start):
+            e[j, r] = particles[start + r, j] - cj
+        if angle_mask[j]:
+            far = False
+            for r in range(stop - start):
+                v = e[j, r]
+                far |= (v >= 3.0 * math.pi) | (v < -3.0 * math.pi)
+                e[j, r] = v - _TWO_PI if v >= math.pi else (v + _TWO_PI if v < -math.pi else v)
+            if far:  # more than a turn away somewhere: the modulo, row by row
+                for r in range(stop - start):
+                    e[j, r] = _wrap(particles[start + r, j] - cj)
 
 
-@numba.njit(cache=True, inline="always")
-def _accumulate_second(w: float, e: FloatArray, block_end: IntArray, second: FloatArray) -> None:
+@numba.njit(cache=True, fastmath=_SUMS)
+def _first_sums(e: FloatArray, w: FloatArray, start: int, m: int, j: int, angle: bool,
+                mu: FloatArray, sin_sum: FloatArray, cos_sum: FloatArray) -> float:
+    """Adds column j's sum w e (and, at an angle, sum w sin e, sum w cos e) over a block's m
+    rows (weights from ``w[start]``); returns the block's largest |e| at an angle, else 0."""
+    total = 0.0
+    for r in range(m):
+        total += w[start + r] * e[j, r]
+    mu[j] += total
+    if not angle:
+        return 0.0
+    widest = 0.0
+    for r in range(m):
+        widest = max(widest, abs(e[j, r]))
+    sin_total = 0.0
+    cos_total = 0.0
+    if widest <= _POLY_RANGE:
+        for r in range(m):
+            sn, cs = _sincos_poly(e[j, r])
+            sin_total += w[start + r] * sn
+            cos_total += w[start + r] * cs
+    else:
+        for r in range(m):
+            sn, cs = _sincos_offset(e[j, r])
+            sin_total += w[start + r] * sn
+            cos_total += w[start + r] * cs
+    sin_sum[j] += sin_total
+    cos_sum[j] += cos_total
+    return widest
+
+
+@numba.njit(cache=True, fastmath=_SUMS)
+def _second_sums(e: FloatArray, w: FloatArray, start: int, m: int, block_end: IntArray,
+                 second: FloatArray) -> None:
+    """Adds sum w e_a e_b over a block's m rows for every in-block pair a <= b."""
     for a in range(e.shape[0]):
-        wa = w * e[a]
         for b in range(a, block_end[a]):
-            second[a, b] += wa * e[b]
+            total = 0.0
+            for r in range(m):
+                total += w[start + r] * e[a, r] * e[b, r]
+            second[a, b] += total
 
 
 @numba.njit(cache=True, parallel=True)
@@ -375,24 +491,19 @@ def _moments_about_reference(particles: FloatArray, weights: FloatArray,
     widest = np.zeros(CHUNKS)
     for chunk in numba.prange(CHUNKS):
         start, stop = _chunk_rows(n, chunk)
-        e = np.empty(d)
+        e = np.empty((d, _BLOCK))
         c_mu = np.zeros(d)
         c_sin = np.zeros(d)
         c_cos = np.zeros(d)
         c_second = np.zeros((d, d))
         c_widest = 0.0
-        for i in range(start, stop):
-            w = weights[i]
-            _deviation_row(particles, i, ref, angle_mask, e)
+        for block in range(start, stop, _BLOCK):
+            end = min(block + _BLOCK, stop)
+            _deviation_block(particles, block, end, ref, angle_mask, e)
             for j in range(d):
-                v = e[j]
-                if angle_mask[j]:
-                    c_widest = max(c_widest, abs(v))
-                    s, c = _sincos_offset(v)
-                    c_sin[j] += w * s
-                    c_cos[j] += w * c
-                c_mu[j] += w * v
-            _accumulate_second(w, e, block_end, c_second)
+                c_widest = max(c_widest, _first_sums(e, weights, block, end - block, j,
+                                                     angle_mask[j], c_mu, c_sin, c_cos))
+            _second_sums(e, weights, block, end - block, block_end, c_second)
         mu[chunk] = c_mu
         sin_sum[chunk] = c_sin
         cos_sum[chunk] = c_cos
@@ -419,11 +530,12 @@ def _second_moment_about(particles: FloatArray, weights: FloatArray,
     second = np.zeros((CHUNKS, d, d))
     for chunk in numba.prange(CHUNKS):
         start, stop = _chunk_rows(n, chunk)
-        e = np.empty(d)
+        e = np.empty((d, _BLOCK))
         c_second = np.zeros((d, d))
-        for i in range(start, stop):
-            _deviation_row(particles, i, centre, angle_mask, e)
-            _accumulate_second(weights[i], e, block_end, c_second)
+        for block in range(start, stop, _BLOCK):
+            end = min(block + _BLOCK, stop)
+            _deviation_block(particles, block, end, centre, angle_mask, e)
+            _second_sums(e, weights, block, end - block, block_end, c_second)
         second[chunk] = c_second
     total = np.zeros((d, d))
     for chunk in range(CHUNKS):
