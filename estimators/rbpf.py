@@ -302,6 +302,29 @@ def _sym(a: NDArray[np.floating]) -> FloatArray:
     return np.asarray(0.5 * (a + np.swapaxes(a, -1, -2)), dtype=np.float64)
 
 
+def inverse_and_logdet(a: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Inverses ``(n, d, d)`` and log-determinants ``(n,)`` of positive-definite ``(n, d, d)``.
+
+    For d = 2 and 3 in closed form (the adjugate): numpy's batched LAPACK calls cost far more
+    than the arithmetic on such small matrices; larger d through numpy.
+    """
+    d = a.shape[-1]
+    if d == 2:
+        det = a[:, 0, 0] * a[:, 1, 1] - a[:, 0, 1] * a[:, 1, 0]
+        inv = np.empty_like(a)
+        inv[:, 0, 0] = a[:, 1, 1]
+        inv[:, 1, 1] = a[:, 0, 0]
+        inv[:, 0, 1] = -a[:, 0, 1]
+        inv[:, 1, 0] = -a[:, 1, 0]
+        return inv / det[:, None, None], np.log(det)
+    if d == 3:
+        r0, r1, r2 = a[:, 0], a[:, 1], a[:, 2]
+        cols = np.stack([np.cross(r1, r2), np.cross(r2, r0), np.cross(r0, r1)], axis=-1)
+        det = np.einsum("ni,ni->n", r0, cols[:, :, 0])
+        return cols / det[:, None, None], np.log(det)
+    return np.asarray(np.linalg.inv(a), dtype=np.float64), np.linalg.slogdet(a)[1]
+
+
 def _wrapped(diff: FloatArray, angle_cols: tuple[int, ...]) -> FloatArray:
     out = diff.copy()
     for j in angle_cols:
@@ -315,17 +338,23 @@ def sensor_angle_columns(pool: str) -> tuple[int, ...]:
 
 
 def iterated_update(poses: FloatArray, means: FloatArray, covs: FloatArray,
-                    meas: SensorMeasurement, iterations: int) -> tuple[FloatArray, FloatArray]:
+                    meas: SensorMeasurement, iterations: int
+                    ) -> tuple[FloatArray, FloatArray, BoolArray]:
     """Iterated-EKF update of n sensor Gaussians ``(n, d)``, ``(n, d, d)`` with the robot at
     ``poses (n, 3)``: Gauss-Newton on the measurement, relinearized at each iterate; the
-    covariance from the last linearization (Joseph form). Returns new means and covariances."""
+    covariance from the last linearization (Joseph form). Returns new means and covariances
+    and the rows ``(n,)`` the measurement model applies to at the prior means (the robot in
+    front of the camera); the other rows' results are meaningless and must be dropped."""
     angles = sensor_angle_columns(meas.pool)
     x = means.copy()
     gain = jac = np.zeros((means.shape[0], means.shape[1], meas.z.size))
-    for _ in range(iterations):
-        h, _, jac, _ = meas.predict(poses, x)
+    applies = np.ones(means.shape[0], dtype=bool)
+    for it in range(iterations):
+        h, _, jac, ok = meas.predict(poses, x)
+        if it == 0:
+            applies = ok
         s = _sym(jac @ covs @ np.swapaxes(jac, 1, 2) + meas.R)
-        gain = np.swapaxes(np.linalg.solve(s, jac @ covs), 1, 2)
+        gain = np.swapaxes(inverse_and_logdet(s)[0] @ (jac @ covs), 1, 2)
         lin = meas.z - h - np.einsum("nkd,nd->nk", jac, _wrapped(means - x, angles))
         x = means + np.einsum("ndk,nk->nd", gain, lin)
         for j in angles:
@@ -333,7 +362,7 @@ def iterated_update(poses: FloatArray, means: FloatArray, covs: FloatArray,
     eye = np.eye(means.shape[1])
     i_kh = eye - gain @ jac
     cov = i_kh @ covs @ np.swapaxes(i_kh, 1, 2) + gain @ meas.R @ np.swapaxes(gain, 1, 2)
-    return x, _sym(cov)
+    return x, _sym(cov), applies
 
 
 # ----------------------------------------------------------------------------------------------
@@ -499,13 +528,17 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
         poses, log_lik, valid = propose(prior_mean, prior_cov, sensors, cfg.proposal_iterations,
                                         rng)
         for (meas, means, covs), ok in zip(sensors, valid, strict=True):
-            # The sampled pose decides which particles the sensor's model applies to.
-            _, _, _, front = meas.predict(poses[ok], means[ok])
-            rows = np.flatnonzero(ok)[front]
+            rows = np.flatnonzero(ok)
             if rows.size == 0:
                 continue
-            new_means, new_covs = iterated_update(poses[rows], means[rows], covs[rows], meas,
-                                                  cfg.iterations)
+            # Rows whose sampled pose is behind the camera (rare: the robot at its edge of
+            # view) give no update; their arithmetic may overflow before they are dropped.
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                new_means, new_covs, front = iterated_update(poses[rows], means[rows],
+                                                             covs[rows], meas, cfg.iterations)
+            rows, new_means, new_covs = rows[front], new_means[front], new_covs[front]
+            if rows.size == 0:
+                continue
             pool = pools[meas.pool]
             table = tables[meas.pool].copy() if tables[meas.pool] is state.tables[meas.pool] \
                 else tables[meas.pool]
@@ -641,7 +674,7 @@ def propose(prior_mean: FloatArray, prior_cov: FloatArray,
     particles ``(N,)`` whose sensor mean has the robot in front of it at the linearization pose.
     """
     n = prior_mean.shape[0]
-    prior_info = np.linalg.inv(prior_cov)
+    prior_info, prior_logdet = inverse_and_logdet(prior_cov)
     lin = prior_mean
     info = prior_info
     b = np.zeros((n, 3))
@@ -668,22 +701,23 @@ def propose(prior_mean: FloatArray, prior_cov: FloatArray,
                 continue
             a_r, j_r, p_r = a[rows], jac[rows], covs[rows]
             z_cov = _sym(j_r @ p_r @ np.swapaxes(j_r, 1, 2) + meas.R)
-            z_info = np.linalg.inv(z_cov)
+            z_info, z_logdet = inverse_and_logdet(z_cov)
             r = meas.z - h[rows] - np.einsum("nkj,nj->nk", a_r, offset[rows])
             at_zi = np.swapaxes(a_r, 1, 2) @ z_info
             info[rows] += at_zi @ a_r
             b[rows] += np.einsum("njk,nk->nj", at_zi, r)
             quad[rows] += np.einsum("nk,nkl,nl->n", r, z_info, r)
-            logdet_z[rows] += np.linalg.slogdet(z_cov)[1] + meas.z.size * models.LOG_2PI
+            logdet_z[rows] += z_logdet + meas.z.size * models.LOG_2PI
         info = _sym(info)
-        cov = _sym(np.linalg.inv(info))
+        cov_raw, info_logdet = inverse_and_logdet(info)
+        cov = _sym(cov_raw)
         mean = prior_mean + np.einsum("nij,nj->ni", cov, b)
         mean[:, 2] = models.wrap_angle(mean[:, 2])
         if it + 1 < iterations:
             lin = mean
     poses = _draw(mean, cov, rng)
     log_lik = (-0.5 * (quad - np.einsum("ni,nij,nj->n", b, cov, b) + logdet_z
-                       + np.linalg.slogdet(info)[1] + np.linalg.slogdet(prior_cov)[1])
+                       + info_logdet + prior_logdet)
                + outside)
     return poses, log_lik, valid
 

@@ -18,6 +18,7 @@ from slacbench.estimators.rbpf import (
     RaoBlackwellizedParticleFilter,
     RBPFConfig,
     camera_measurement,
+    inverse_and_logdet,
     iterated_update,
     mixture_moments,
 )
@@ -90,8 +91,9 @@ def test_one_particles_update_leaves_anothers_camera_alone() -> None:
     shared = int(table[1, cam])
     before_mean, before_cov = pool.means[shared].copy(), pool.covs[shared].copy()
     meas = camera_measurement(rec, k, cam)
-    new_mean, new_cov = iterated_update(state.poses[:1], pool.means[table[:1, cam]],
-                                        pool.covs[table[:1, cam]], meas, 3)
+    new_mean, new_cov, applies = iterated_update(state.poses[:1], pool.means[table[:1, cam]],
+                                                 pool.covs[table[:1, cam]], meas, 3)
+    assert applies.all()
     pool.release(table[:1, cam])
     table[0, cam] = pool.add(new_mean, new_cov)[0]
     assert table[0, cam] != shared and table[1, cam] == shared
@@ -160,3 +162,12 @@ def test_mixture_moments_are_the_weighted_mean_and_spread() -> None:
     want = np.einsum("n,nij->ij", w, covs[table[:, 0]]) + np.einsum("n,ni,nj->ij", w, dev, dev)
     assert np.allclose(cov[0], want)
     assert np.array_equal(mean[1], means[5]) and np.array_equal(cov[1], covs[5])
+
+
+@pytest.mark.parametrize("d", [2, 3, 5])
+def test_small_inverses_match_numpy(d: int) -> None:
+    a = np.random.default_rng(d).normal(size=(7, d, d))
+    spd = a @ np.swapaxes(a, 1, 2) + 0.1 * np.eye(d)
+    inv, logdet = inverse_and_logdet(spd)
+    assert np.allclose(inv, np.linalg.inv(spd), rtol=1e-9, atol=1e-9)
+    assert np.allclose(logdet, np.linalg.slogdet(spd)[1], rtol=1e-12, atol=1e-12)
