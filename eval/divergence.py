@@ -16,7 +16,7 @@ predicts many of them tens to hundreds of sigmas off. So:
   estimated pose at each frame, over every frame: a smoother's own fit, and for a filter its
   final map against the path it reported. A filter whose map drifted or warped while each
   update still fitted the frame at hand (the plain EKF on a 30 x 20 m hall: per-frame residuals
-  of 2.5 sigmas, cameras 2-30 m off) fails here, because its final cameras no longer explain
+  of 2.5 sigmas, cameras 1.8-63 m off on seed 0) fails here, because its final cameras no longer explain
   where it put the robot at the start;
 - the **residual statistic** (:func:`residual_p75`) is the upper quartile (75th percentile)
   of those over every detection and range. A quantile ignores a few outlier detections and the
@@ -34,9 +34,21 @@ them, ranges when it uses ranges and reports beacons (with its range calibration
 prior's). Dead reckoning and laser localization leave the cameras at their hand-measured priors
 without using them: they have no statistic (NaN) and diverge only by a non-finite estimate.
 
-The threshold is measured (README, "Divergence"): good runs of every estimator on the built-in
-scenarios stay below a few sigmas, while the EKF and the batch smoother that diverge on a
-30 x 20 m hall with 24 cameras reach tens to hundreds.
+The threshold is measured (``residual_p75`` in sigmas; seeds 0-2 unless said):
+
+- good runs stay at 0.5-2.8: gtsam-batch and gtsam-isam2 1.5-1.8 on paper-3cam, hall-5cam,
+  tiny-2cam and sparse-overlap, 1.1-1.2 on beacons-4, 0.5-0.7 with MOG2 detections from
+  rendered images (their centroids are less noisy than the 2 px assumed); rbpf 1.1-2.2; sir
+  (default) 1.9-2.3; beacon-localization 1.1; the plain EKF's good runs 1.1-2.8;
+- diverged runs reach 9-37: the plain EKF on a 30 x 20 m hall with 24 wall cameras and a 300 s
+  lawnmower drive, seeds 0-3, cameras 5-24 m off: 37, 9.2, 9.3, 24; sir at 2,000 particles on
+  tiny-2cam (seed 0 of the regression subset, a camera 23 deg off): 24;
+- between them, runs that failed by ground truth without losing their data entirely: the
+  plain EKF on paper-3cam seed 0 (cameras 3.8 m off, flagged at 8.0), on sparse-overlap
+  seed 2 (1.1 m, 4.0) and on paper-3cam with MOG2 detections seed 0 (2.6 m, 6.0).
+
+:data:`DIVERGED_RESIDUAL` = 6 leaves a factor 2 above the good runs and 1.5 below the
+diverged ones.
 """
 
 from __future__ import annotations

@@ -5,6 +5,7 @@ summaries, ``slac run`` and ``slac regress`` keep diverged runs apart from good 
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import replace
 from functools import cache
 
@@ -184,3 +185,45 @@ def test_a_newly_diverged_run_is_a_regression() -> None:
     rows = {r.key: {"diverged": float(r.seed == 1)} for r in old.runs()}
     notes = _unflagged_divergences([old], rows)
     assert len(notes) == 1 and "seed(s) 1 diverged" in notes[0]
+
+
+def test_a_sweep_records_a_diverged_run_as_ok_and_counts_it(tmp_path) -> None:
+    from concurrent.futures import Future
+
+    from slacbench.eval.orchestration import RunOutcome, _record
+    from slacbench.eval.plan import RunSpec
+    from slacbench.eval.store import ResultsStore
+
+    spec = RunSpec(SourceSpec("tiny-2cam"), "ekf", (), 0, study="unit")
+    done: Future[RunOutcome] = Future()
+    done.set_result(RunOutcome({"status": "ok", "robot_ate_m": 4.0, "diverged": 1.0,
+                                "residual_p75": 12.5}))
+    failures: list[str] = []
+    divergences: list[str] = []
+    with ResultsStore(tmp_path / "r.sqlite", create=True) as store:
+        assert _record(store, spec, done, "abc", failures, divergences) == "ok"
+        assert store.tally([spec]) == Tally(ok=1, diverged=1)
+    assert failures == []
+    assert divergences == ["ekf on tiny-2cam seed 0: normalized residuals' upper quartile 12.5 "
+                           "sigmas > 6 (residual_p75)"]
+
+
+def test_slac_run_warns_in_one_line_when_the_estimate_diverged(tmp_path, monkeypatch,
+                                                               capsys) -> None:
+    from slacbench.estimators import registry
+    from slacbench.estimators.dead_reckoning import DeadReckoningEstimator
+    from slacbench.eval.cli import main
+
+    class ClaimsCameras(DeadReckoningEstimator):
+        """Dead reckoning that claims its (hand-measured) cameras fit the detections."""
+
+        uses = ("odometry", "cameras")
+
+    monkeypatch.setattr(registry, "create", lambda name, settings: ClaimsCameras())
+    code = main(["run", "tiny-2cam", "-e", "claims-cameras", "--out", str(tmp_path / "out"),
+                 "--no-bound", "--no-plot", "-q"])
+    out, err = capsys.readouterr()
+    assert code == 0
+    warnings = [line for line in err.splitlines() if line.startswith("warning:")]
+    assert len(warnings) == 1 and "diverged" in warnings[0] and "residual_p75" in warnings[0]
+    assert re.search(r"^  diverged\s+1$", out, re.M)
