@@ -214,7 +214,8 @@ def _row_spans(rng: np.random.Generator, n: int, config: BuildingConfig,
     for w in widths:
         spans.append((x, x + float(w)))
         x += float(w) + t
-    spans[-1] = (spans[-1][0], config.width)  # the last room ends on the outer wall exactly
+    if spans:
+        spans[-1] = (spans[-1][0], config.width)  # the last room ends on the outer wall exactly
     return spans
 
 

@@ -383,8 +383,8 @@ def _refuse_building_keys(data: dict[str, Any]) -> None:
         if isinstance(table, dict):
             taken = sorted(k for k in table if k in keys)
             if taken:
-                raise ScenarioError(f"[{section}] {', '.join(taken)}: set by [building] "
-                                    f"(a file with [building] may not give them)")
+                raise ScenarioError(f"[{section}] {', '.join(taken)}: set by [building], "
+                                    "which lays out the room, the drive and the camera mounts")
 
 
 def scenario_from_dict(data: dict[str, Any], default_name: str = "") -> Scenario:

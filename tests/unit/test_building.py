@@ -196,3 +196,16 @@ def test_the_built_in_buildings():
     b100 = load_scenario("building-100cam")
     assert len(b100.cameras.mounts) == 100
     assert b100.robot.n_frames == 3001 and math.isclose(b100.robot.speed, 0.5)
+
+
+@pytest.mark.parametrize("rooms", [1, 3])
+def test_a_building_of_one_or_an_odd_number_of_rooms(rooms):
+    config = BuildingConfig(width=16.0, depth=12.0, rooms=rooms, cameras_per_room=1,
+                            cameras_per_corridor=2, furniture_per_room=0)
+    scenario = building_scenario(config, Scenario("few"))
+    assert len(scenario.cameras.mounts) == rooms + 2
+    path = simulate_trajectory(scenario.robot, scenario.room, np.random.default_rng(0))
+    assert clearance(path[:, :2], scenario.room).min() >= scenario.robot.radius
+    rooms_seen = [((path[:, 0] > x0) & (path[:, 0] < x1) & (path[:, 1] > y0)
+                   & (path[:, 1] < y1)).any() for x0, y0, x1, y1 in _spaces(scenario, config)[1:]]
+    assert len(rooms_seen) == rooms and all(rooms_seen)
