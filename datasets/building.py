@@ -15,7 +15,8 @@ every estimator work on it unchanged:
 - the drive is a ``custom`` closed route: along the corridor, through each room's door, one
   lap of the room inset by ``route_margin`` and out again (north rooms going east, south rooms
   coming back west). It is driven by the simulator's path follower and checked to keep the
-  robot's radius clear of every wall and box.
+  robot's radius clear of every wall and box. The route turns around inside rooms only, so
+  with one or two rooms it only crosses the corridor.
 
 Room widths, the corridor's position, doors, camera mounts and furniture are drawn from
 ``numpy.random.default_rng(layout_seed)`` only: the same config gives the same building.
@@ -317,7 +318,11 @@ def _corridor_cameras(rng: np.random.Generator, corridor: Space, config: Buildin
         x = min(max(x, corridor.x0 + _CAMERA_CLEARANCE), corridor.x1 - _CAMERA_CLEARANCE)
         for a, b, door_north in door_gaps:
             if door_north == north and a - _CAMERA_CLEARANCE < x < b + _CAMERA_CLEARANCE:
-                x = a - _CAMERA_CLEARANCE if x - a < b - x else b + _CAMERA_CLEARANCE
+                # off the door, on the nearer jamb's side unless the corridor ends there
+                before, after = a - _CAMERA_CLEARANCE, b + _CAMERA_CLEARANCE
+                fits_before = before >= corridor.x0 + _CAMERA_CLEARANCE
+                x = before if fits_before and (x - a < b - x or after > corridor.x1
+                                               - _CAMERA_CLEARANCE) else after
         y = corridor.y1 - _BRACKET if north else corridor.y0 + _BRACKET
         east = x < (corridor.x0 + corridor.x1) / 2
         inward = -_CORRIDOR_CAMERA_ANGLE if north else _CORRIDOR_CAMERA_ANGLE
