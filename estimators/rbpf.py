@@ -120,8 +120,9 @@ class GaussianPool:
     """Gaussians of dimension d in slots: means ``(M, d)``, covariances ``(M, d, d)`` and the
     number of table entries referencing each slot ``refs (M,)``.
 
-    The one mutable object of a filter run: a state hands its pool on to the state ``step``
-    makes from it, so the earlier state must not be used afterwards. A written slot is never
+    Mutable, like the index tables that reference it: a state hands its pools and tables on
+    to the state ``step`` makes from it (so a frame costs no copy of every sensor's entry),
+    and the earlier state must not be used afterwards. A written slot is never
     changed while referenced; :meth:`add` fills free slots (growing the arrays when none are
     left) and :meth:`release` frees the slots whose last reference went.
     """
@@ -384,15 +385,19 @@ class RBPFState:
     #: each particle's pose at frame 0 ``(N, 3)``, resampled with it: the gauge it carries
     starts: FloatArray
     gauge: GaugePrior
+    #: per pool ``(L,)``: True where every particle references the same slot of that sensor
+    shared: dict[str, BoolArray]
     resampled: bool = False
     used: int = 0
 
     def moved(self, poses: FloatArray, log_weights: FloatArray, tables: dict[str, IntArray],
-              ess: float, starts: FloatArray | None = None, resampled: bool = False,
+              ess: float, starts: FloatArray | None = None,
+              shared: dict[str, BoolArray] | None = None, resampled: bool = False,
               used: int = 0) -> RBPFState:
-        """The state after an update, sharing the pools (see :class:`GaussianPool`)."""
+        """The state after an update, handed this state's pools (see :class:`GaussianPool`)."""
         return RBPFState(poses, log_weights, self.pools, tables, self.layout, ess,
-                         self.starts if starts is None else starts, self.gauge, resampled, used)
+                         self.starts if starts is None else starts, self.gauge,
+                         self.shared if shared is None else shared, resampled, used)
 
 
 class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
@@ -451,8 +456,9 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
         # Frame 0: the proposal's prior is the robot prior itself, the same for every particle.
         mean0 = np.broadcast_to(np.asarray(prior.robot_mean, dtype=float), (n, 3)).copy()
         cov0 = np.broadcast_to(np.asarray(prior.robot_cov, dtype=float), (n, 3, 3)).copy()
+        shared = {name: np.all(t == t[:1], axis=0) for name, t in tables.items()}
         state = RBPFState(mean0, np.full(n, -math.log(n)), pools, tables, layout, float(n),
-                          mean0, GaugePrior.of(recording))
+                          mean0, GaugePrior.of(recording), shared)
         first = self._update(state, mean0, cov0, 0, recording, rng)
         return first.moved(first.poses, first.log_weights, first.tables, first.ess,
                            starts=first.poses, resampled=first.resampled, used=first.used)
@@ -477,10 +483,12 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
         cameras = cameras_cov = beacons = beacons_cov = calibration = None
         if layout.n_cameras:
             pool, table = state.pools["cameras"], state.tables["cameras"]
-            cameras, cameras_cov = mixture_moments(pool.means, pool.covs, table, w, (2,))
+            cameras, cameras_cov = mixture_moments(pool.means, pool.covs, table, w, (2,),
+                                                   state.shared["cameras"])
         if layout.n_beacons:
             pool, table = state.pools["beacons"], state.tables["beacons"]
-            mean, cov = mixture_moments(pool.means, pool.covs, table, w, ())
+            mean, cov = mixture_moments(pool.means, pool.covs, table, w, (),
+                                        state.shared["beacons"])
             m, g = layout.n_beacons, layout.range_calibration_groups
             beacons = mean[0, :2 * m].reshape(m, 2)
             beacons_cov = np.stack([cov[0, 2 * j:2 * j + 2, 2 * j:2 * j + 2] for j in range(m)])
@@ -513,7 +521,7 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
         per-particle Gaussian ``prior_mean (N, 3)``, ``prior_cov (N, 3, 3)`` of the pose."""
         cfg = self.config
         measurements = frame_measurements(recording, k)
-        pools, tables = state.pools, dict(state.tables)
+        pools, tables, shared = state.pools, state.tables, dict(state.shared)
         log_w = state.log_weights
         if not measurements:
             if previous is None:  # frame 0 without measurements: a draw from the prior
@@ -539,12 +547,13 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
             rows, new_means, new_covs = rows[front], new_means[front], new_covs[front]
             if rows.size == 0:
                 continue
-            pool = pools[meas.pool]
-            table = tables[meas.pool].copy() if tables[meas.pool] is state.tables[meas.pool] \
-                else tables[meas.pool]
+            # In place: the tables, like the pools, pass from this state to the next.
+            pool, table = pools[meas.pool], tables[meas.pool]
             pool.release(table[rows, meas.column])
             table[rows, meas.column] = pool.add(new_means, new_covs)
-            tables[meas.pool] = table
+            if shared[meas.pool][meas.column]:
+                shared[meas.pool] = shared[meas.pool].copy()
+                shared[meas.pool][meas.column] = False
         log_w, ess = normalize_log_weights(log_w + log_lik)
         resampled = ess < cfg.resample_threshold * poses.shape[0] or cfg.resample_threshold >= 1.0
         starts = state.starts
@@ -556,8 +565,10 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
             tables = {name: t[idx] for name, t in tables.items()}
             for name, pool in pools.items():
                 pool.recount([tables[name]])
+            shared = {name: np.all(t == t[:1], axis=0) for name, t in tables.items()}
             log_w = np.full(n, -math.log(n))
-        return state.moved(poses, log_w, tables, ess, starts, resampled, len(measurements))
+        return state.moved(poses, log_w, tables, ess, starts, shared, resampled,
+                           len(measurements))
 
 
 @dataclass(frozen=True)
@@ -731,17 +742,21 @@ def _draw(mean: FloatArray, cov: FloatArray, rng: np.random.Generator) -> FloatA
 
 
 def mixture_moments(means: FloatArray, covs: FloatArray, table: IntArray, weights: FloatArray,
-                    angle_cols: tuple[int, ...]) -> tuple[FloatArray, FloatArray]:
+                    angle_cols: tuple[int, ...], shared: BoolArray | None = None
+                    ) -> tuple[FloatArray, FloatArray]:
     """Moments of each sensor's Gaussian mixture over the particles.
 
     means ``(M, d)``, covs ``(M, d, d)``: the pool; table ``(N, L)`` slots per particle and
     sensor; weights ``(N,)`` normalized. Returns means ``(L, d)`` (circular at angle columns)
     and covariances ``(L, d, d)``: the weighted covariances plus the weighted spread of the
     means. Slots shared by several particles are gathered once with their summed weight.
+    shared ``(L,)``: True for sensors every particle references one slot of (computed from
+    the table when not given).
     """
     # A sensor every particle shares one Gaussian of (the usual case for the sensors not
     # seen lately: resampling spreads one ancestor's slot) is that Gaussian: no weighting.
-    shared = np.all(table == table[:1], axis=0)
+    if shared is None:
+        shared = np.all(table == table[:1], axis=0)
     out_mean = np.array(means[table[0]])
     out_cov = np.array(covs[table[0]])
     for c in np.flatnonzero(~shared):
