@@ -7,13 +7,14 @@ floating-point rounding; ``tests/unit/test_sir.py`` checks every kernel against 
 1e-12. Rows are particles: ``(N, D)`` joint states ``[robot(3), camera_1(3) ..., ...]``.
 Nothing is modified in place; every kernel returns new arrays.
 
-Passes over the particle array run on numba's threads (``prange``), split into ``CHUNKS``
-fixed row ranges whatever the thread count: a row's numbers never depend on which thread
-computed it, and every sum is taken chunk by chunk and the chunks' sums added in chunk order,
-so the same inputs give the same bits on 1 thread or 16. Random numbers are drawn on the
-calling thread, in the order of the reference, before the threaded pass that uses them.
-Arrays smaller than ``PARALLEL_MIN_ENTRIES`` run on the calling thread alone (the same chunks,
-so the same numbers): waking threads costs more than such a pass.
+Passes over the particle array can run on numba's threads (``prange``; ``threads``: 1 the
+calling thread only, 0 all of numba's threads, k up to k), split into ``CHUNKS`` fixed row
+ranges whatever the thread count: a row's numbers never depend on which thread computed it,
+and every sum is taken chunk by chunk and the chunks' sums added in chunk order, so the same
+inputs give the same bits on 1 thread or 16. Random numbers are drawn on the calling thread,
+in the order of the reference, before the threaded pass that uses them. Arrays smaller than
+``PARALLEL_MIN_ENTRIES`` run on the calling thread alone (the same chunks, so the same
+numbers): waking threads costs more than such a pass.
 """
 
 from __future__ import annotations
@@ -125,21 +126,23 @@ def _chunk_rows(n: int, chunk: int) -> tuple[int, int]:
 
 
 @contextmanager
-def _threads_for(entries: int) -> Iterator[None]:
-    """Run the enclosed kernels on numba's threads only when the array is large enough."""
-    if entries >= PARALLEL_MIN_ENTRIES:
+def _threads_for(entries: int, threads: int) -> Iterator[None]:
+    """Run the enclosed kernels on up to ``threads`` of numba's current thread count (0: all
+    of them), and on the calling thread alone when the array is small."""
+    previous = numba.get_num_threads()
+    wanted = 1 if entries < PARALLEL_MIN_ENTRIES else min(threads or previous, previous)
+    if wanted == previous:
         yield
         return
-    previous = numba.get_num_threads()
-    numba.set_num_threads(1)
+    numba.set_num_threads(wanted)
     try:
         yield
     finally:
         numba.set_num_threads(previous)
 
 
-def _sized(entries: int, kernel: Callable[..., Any], *args: Any) -> Any:
-    with _threads_for(entries):
+def _sized(entries: int, threads: int, kernel: Callable[..., Any], *args: Any) -> Any:
+    with _threads_for(entries, threads):
         return kernel(*args)
 
 
@@ -327,7 +330,7 @@ def _log_likelihood(particles: FloatArray, offsets: IntArray, table: FloatArray)
 
 def predict(particles: FloatArray, increment: FloatArray, increment_std: FloatArray,
             walk_std: FloatArray, walk: bool, angle_mask: NDArray[np.bool_],
-            rng: np.random.Generator) -> FloatArray:
+            rng: np.random.Generator, threads: int = 1) -> FloatArray:
     """Sampling step (eq. 12-13) for ``increment``-kind odometry noise: ``(N, D)`` -> ``(N, D)``.
 
     The robot part moves by ``increment + std * e`` (e standard normal, ``(N, 3)`` drawn first,
@@ -338,26 +341,27 @@ def predict(particles: FloatArray, increment: FloatArray, increment_std: FloatAr
     """
     moved, _ = predict_log_likelihood(particles, increment, increment_std, walk_std, walk,
                                       angle_mask, rng, np.zeros(0, dtype=np.int64),
-                                      np.zeros((0, 13)))
+                                      np.zeros((0, 13)), threads)
     return moved
 
 
 def predict_log_likelihood(particles: FloatArray, increment: FloatArray,
                            increment_std: FloatArray, walk_std: FloatArray, walk: bool,
                            angle_mask: NDArray[np.bool_], rng: np.random.Generator,
-                           offsets: IntArray, table: FloatArray) -> tuple[FloatArray, FloatArray]:
+                           offsets: IntArray, table: FloatArray, threads: int = 1
+                           ) -> tuple[FloatArray, FloatArray]:
     """:func:`predict`, then :func:`cameras_log_likelihood` of the moved rows, in one pass:
     the moved particles ``(N, D)`` and their log-likelihood ``(N,)`` (0 with no cameras)."""
     n, d = particles.shape
     normals = _standard_normals(rng, n, d, walk)
     walk_angles = np.flatnonzero(angle_mask[3:]).astype(np.int64) + 3
-    return _sized(n * d, _predict_weigh, np.ascontiguousarray(particles), normals,
+    return _sized(n * d, threads, _predict_weigh, np.ascontiguousarray(particles), normals,
                   np.asarray(increment, dtype=np.float64), increment_std, walk_std, walk,
                   walk_angles, offsets, table)
 
 
-def cameras_log_likelihood(particles: FloatArray, offsets: IntArray, table: FloatArray
-                           ) -> FloatArray:
+def cameras_log_likelihood(particles: FloatArray, offsets: IntArray, table: FloatArray,
+                           threads: int = 1) -> FloatArray:
     """Eq. 15-16 for the cameras that saw the robot: log-likelihood ``(N,)``.
 
     offsets ``(c,)``: the state column of each seen camera's x; table ``(c, 13)``: its
@@ -367,7 +371,7 @@ def cameras_log_likelihood(particles: FloatArray, offsets: IntArray, table: Floa
     residual).
     """
     p = np.ascontiguousarray(particles)
-    return _sized(p.size, _log_likelihood, p, offsets, table)
+    return _sized(p.size, threads, _log_likelihood, p, offsets, table)
 
 
 def camera_table(detections: FloatArray, f: FloatArray, skew: FloatArray, cx: FloatArray,
@@ -407,13 +411,13 @@ def _gather(particles: FloatArray, indices: IntArray) -> FloatArray:
     return out
 
 
-def gather(particles: FloatArray, indices: IntArray) -> FloatArray:
+def gather(particles: FloatArray, indices: IntArray, threads: int = 1) -> FloatArray:
     """``particles[indices]``: rows ``(M, D)`` of particles ``(N, D)`` at indices ``(M,)``."""
     p = np.ascontiguousarray(particles)
     idx = np.asarray(indices, dtype=np.int64)
     if idx.size and (idx.min() < 0 or idx.max() >= p.shape[0]):
         raise IndexError("particle index out of range")
-    return _sized(idx.shape[0] * p.shape[1], _gather, p, idx)
+    return _sized(idx.shape[0] * p.shape[1], threads, _gather, p, idx)
 
 
 @numba.njit(cache=True, fastmath=_SUMS)
@@ -544,7 +548,7 @@ def _second_moment_about(particles: FloatArray, weights: FloatArray,
 
 
 def weighted_moments(particles: FloatArray, weights: FloatArray, angle_mask: NDArray[np.bool_],
-                     block_end: IntArray) -> tuple[FloatArray, FloatArray]:
+                     block_end: IntArray, threads: int = 1) -> tuple[FloatArray, FloatArray]:
     """Eq. 17 and the spread: weighted mean ``(D,)`` (circular at angle columns) and the
     weighted covariance ``(D, D)`` of the deviations (wrapped at angle columns).
     weights ``(N,)`` normalized. Only entries (a, b) with ``a <= b < block_end[a]`` (and their
@@ -562,8 +566,8 @@ def weighted_moments(particles: FloatArray, weights: FloatArray, angle_mask: NDA
     w = np.ascontiguousarray(weights, dtype=np.float64)
     ends = np.asarray(block_end, dtype=np.int64)
     ref = p[0].copy()
-    mu, sin_sum, cos_sum, second, widest = _sized(p.size, _moments_about_reference, p, w,
-                                                  angle_mask, ends, ref)
+    mu, sin_sum, cos_sum, second, widest = _sized(p.size, threads, _moments_about_reference, p,
+                                                  w, angle_mask, ends, ref)
     delta = mu.copy()
     angles = np.flatnonzero(angle_mask)
     delta[angles] = np.arctan2(sin_sum[angles], cos_sum[angles])
@@ -575,7 +579,7 @@ def weighted_moments(particles: FloatArray, weights: FloatArray, angle_mask: NDA
     if widest + offset < math.pi:
         upper = second - np.outer(delta, mu) - np.outer(mu, delta) + np.outer(delta, delta)
     else:
-        upper = _sized(p.size, _second_moment_about, p, w, angle_mask, ends, mean)
+        upper = _sized(p.size, threads, _second_moment_about, p, w, angle_mask, ends, mean)
     upper = np.where(in_block, upper, 0.0)
     cov = upper + np.triu(upper, 1).T
     return mean, cov

@@ -84,7 +84,7 @@ SHRINKAGE_SCOPES = ("static", "joint")
 #: ``numba``: compiled loops of :mod:`slacbench.estimators._sir_kernels`; ``numpy``: models.py directly.
 KERNELS = ("numba", "numpy")
 
-_INT_FIELDS = ("particles_min", "particles_max", "max_tempering_stages", "cloud_size")
+_INT_FIELDS = ("particles_min", "particles_max", "max_tempering_stages", "cloud_size", "threads")
 _FLOAT_FIELDS = ("resample_threshold", "walk_xy", "walk_yaw_deg", "walk_scale", "walk_offset",
                  "shrinkage_discount", "tempering_ess", "robot_roughening", "kld_epsilon",
                  "kld_delta", "kld_bin_xy", "kld_bin_yaw_deg")
@@ -114,6 +114,9 @@ class SIRConfig(EstimatorConfig):
     kld_bin_xy (m), kld_bin_yaw_deg (deg): histogram bin sizes over the joint state.
     cloud_updates: update indices at which to keep a particle cloud; cloud_size: its size.
     kernel: ``numba`` (compiled loops, the same numbers up to rounding) or ``numpy``.
+    threads: threads of the compiled passes over large clouds (1: the calling thread, one core
+    per run; 0: numba's thread count, ``NUMBA_NUM_THREADS`` unless changed); the numbers are
+    the same for any count.
     use_range_initializer: with range data, draw the beacons from the range-only initializer
     (:func:`slacbench.estimators.range_init.initialize_beacons`) instead of the recording's broad prior.
     """
@@ -143,6 +146,9 @@ class SIRConfig(EstimatorConfig):
     cloud_updates: tuple[int, ...] = ()
     cloud_size: int = 2000
     kernel: str = "numba"
+    # One core per run by default: runs side by side (sweeps) or beside other work lose more to
+    # threads waiting on each other than a second thread gains (measured on 2 shared cores).
+    threads: int = 1
     use_range_initializer: bool = True
 
     @classmethod
@@ -172,6 +178,8 @@ class SIRConfig(EstimatorConfig):
             raise ConfigError("cloud_updates must be non-negative update indices")
         if self.cloud_size < 1:
             raise ConfigError("cloud_size must be positive")
+        if self.threads < 0:
+            raise ConfigError("threads must be 0 (all of numba's threads) or a positive count")
         if self.particles_min < 2 or self.particles_max < self.particles_min:
             raise ConfigError("sir needs 2 <= particles_min <= particles_max")
         if self.resampler not in RESAMPLERS:
@@ -314,11 +322,11 @@ def sample_prior(recording: Recording, n: int, rng: np.random.Generator,
 
 
 def frame_log_likelihood(particles: FloatArray, k: int, recording: Recording,
-                         kernel: str = "numpy") -> FloatArray | None:
+                         kernel: str = "numpy", threads: int = 1) -> FloatArray | None:
     """Log-likelihood ``(N,)`` of frame k's measurements at each joint state, or None if the
     frame has none. Cameras through :func:`models.cameras_log_likelihood` (eq. 15-16) or its
-    compiled loop, ranges through :func:`models.predict_range` and
-    :func:`models.range_log_likelihood`."""
+    compiled loop (on up to ``threads`` threads, see :class:`SIRConfig`), ranges through
+    :func:`models.predict_range` and :func:`models.range_log_likelihood`."""
     layout = recording.layout
     total: FloatArray | None = None
     rig = recording.cameras
@@ -326,7 +334,8 @@ def frame_log_likelihood(particles: FloatArray, k: int, recording: Recording,
         if kernel == "numba":
             from slacbench.estimators import _sir_kernels as kernels
 
-            total = kernels.cameras_log_likelihood(particles, *_camera_table(k, recording))
+            total = kernels.cameras_log_likelihood(particles, *_camera_table(k, recording),
+                                                   threads)
         else:
             cams = particles[:, layout.cameras].reshape(particles.shape[0], layout.n_cameras, 3)
             total = models.cameras_log_likelihood(
@@ -375,7 +384,8 @@ def _camera_table(k: int, recording: Recording) -> tuple[NDArray[np.int64], Floa
 
 def predict_and_weigh(particles: FloatArray, k: int, recording: Recording,
                       walk: FloatArray | None, rng: np.random.Generator,
-                      kernel: str = "numpy") -> tuple[FloatArray, FloatArray | None]:
+                      kernel: str = "numpy", threads: int = 1
+                      ) -> tuple[FloatArray, FloatArray | None]:
     """:func:`predict_particles` by frame k's odometry, then :func:`frame_log_likelihood` of
     the moved particles ``(N, D)``: the moved particles and their log-likelihood ``(N,)`` (None
     when the frame has no measurement). The compiled kernel moves and weighs each row in one
@@ -390,11 +400,11 @@ def predict_and_weigh(particles: FloatArray, k: int, recording: Recording,
         moved, cam_ll = kernels.predict_log_likelihood(
             particles, np.asarray(increment, dtype=float), _increment_std(increment, noise),
             walk if walk is not None else np.zeros(layout.dim - 3), walk is not None,
-            angle_mask(layout), rng, offsets, table)
+            angle_mask(layout), rng, offsets, table, threads)
         return moved, _plus_ranges_log_likelihood(cam_ll if offsets.size else None, moved, k,
                                                   recording)
-    moved = predict_particles(particles, increment, noise, layout, walk, rng, kernel)
-    return moved, frame_log_likelihood(moved, k, recording, kernel)
+    moved = predict_particles(particles, increment, noise, layout, walk, rng, kernel, threads)
+    return moved, frame_log_likelihood(moved, k, recording, kernel, threads)
 
 
 def _increment_std(increment: FloatArray, noise: models.OdometryNoise) -> FloatArray:
@@ -404,7 +414,8 @@ def _increment_std(increment: FloatArray, noise: models.OdometryNoise) -> FloatA
 
 def predict_particles(particles: FloatArray, increment: FloatArray, noise: models.OdometryNoise,
                       layout: models.StateLayout, walk: FloatArray | None,
-                      rng: np.random.Generator, kernel: str = "numpy") -> FloatArray:
+                      rng: np.random.Generator, kernel: str = "numpy",
+                      threads: int = 1) -> FloatArray:
     """Sampling step (eq. 12-13): ``(N, D)`` -> ``(N, D)``. The robot moves by the odometry
     model; if ``walk`` ``(D - 3,)`` is given, static columns get a random walk of that std."""
     if kernel == "numba" and noise.kind == "increment":
@@ -413,7 +424,7 @@ def predict_particles(particles: FloatArray, increment: FloatArray, noise: model
         return kernels.predict(np.ascontiguousarray(particles),
                                np.asarray(increment, dtype=float), _increment_std(increment, noise),
                                walk if walk is not None else np.zeros(layout.dim - 3),
-                               walk is not None, angle_mask(layout), rng)
+                               walk is not None, angle_mask(layout), rng, threads)
     out = particles.copy()
     out[:, :3] = models.sample_motion(particles[:, :3], increment, noise, rng)
     if walk is None:
@@ -476,7 +487,8 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         particles = sample_prior(recording, n, rng, guess)
         state = SIRState(particles, np.full(n, -math.log(n)), recording.layout, ess=float(n))
         return self._update(state, 0, recording, rng,
-                            frame_log_likelihood(particles, 0, recording, self.config.kernel))
+                            frame_log_likelihood(particles, 0, recording, self.config.kernel,
+                                                 self.config.threads))
 
     def step(self, state: SIRState, k: int, recording: Recording,
              rng: np.random.Generator) -> SIRState:
@@ -484,7 +496,8 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         layout = state.layout
         walk = (walk_std(layout, cfg) if cfg.static_noise == "random-walk" and layout.dim > 3
                 else None)
-        particles, ll = predict_and_weigh(state.particles, k, recording, walk, rng, cfg.kernel)
+        particles, ll = predict_and_weigh(state.particles, k, recording, walk, rng, cfg.kernel,
+                                          cfg.threads)
         moved = SIRState(particles, state.log_weights, layout, ess=state.ess,
                          clouds=state.clouds)
         return self._update(moved, k, recording, rng, ll)
@@ -497,7 +510,8 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
             from slacbench.estimators import _sir_kernels as kernels
 
             mean, full_cov = kernels.weighted_moments(np.ascontiguousarray(state.particles), w,
-                                                      angle_mask(layout), block_ends(layout))
+                                                      angle_mask(layout), block_ends(layout),
+                                                      self.config.threads)
 
             def block_cov(sl: slice) -> FloatArray:
                 return np.array(full_cov[sl, sl])
@@ -550,7 +564,7 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         n = particles.shape[0]
 
         def loglik(p: FloatArray) -> FloatArray | None:
-            return frame_log_likelihood(p, k, recording, cfg.kernel)
+            return frame_log_likelihood(p, k, recording, cfg.kernel, cfg.threads)
 
         stages = 0
         resampled = False
@@ -611,7 +625,7 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         if cfg.kernel == "numba":
             from slacbench.estimators import _sir_kernels as kernels
 
-            new = kernels.gather(particles, idx)
+            new = kernels.gather(particles, idx, cfg.threads)
         else:
             new = particles[idx]
         if cfg.static_noise == "shrinkage" and layout.dim > 3:

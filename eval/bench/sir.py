@@ -92,9 +92,9 @@ def normals_floor_ms(n: int, dim: int, repeats: int = REPEATS) -> float:
     return 1e3 * float(np.median(times))
 
 
-def _paper_cycle_config(n: int) -> SIRConfig:
+def _paper_cycle_config(n: int, threads: int = 1) -> SIRConfig:
     return dataclasses.replace(SIRConfig.from_preset("paper"), particles_min=n, particles_max=n,
-                               resampler="systematic")
+                               resampler="systematic", threads=threads)
 
 
 def _default_stage_config(n: int) -> SIRConfig:
@@ -185,19 +185,22 @@ def peer_table() -> None:
     for line in missing_peers():
         print(line)
     names = installed_peer_names()
+    threads = numba.get_num_threads()
     print(f"One cycle = predict + weight + resample + estimate; median of {REPEATS} cycles (ms), "
-          "every implementation alternated call by call; x: the peer's time / sir's.")
+          "every implementation alternated call by call; x: the peer's time / sir's on one "
+          f"thread (its default); sir x{threads}: with threads=0 ({threads} threads).")
     print()
-    print("| particles | cameras | sir ms | sir range ms | "
+    print(f"| particles | cameras | sir ms | sir range ms | sir x{threads} ms | "
           + " | ".join(f"{name} ms (x)" for name in names) + " | normal draws alone ms |")
-    print("|---|---|---|---|" + "---|" * len(names) + "---|")
+    print("|---|---|---|---|---|" + "---|" * len(names) + "---|")
     for n_cameras in CAMERAS:
         rec = bench_recording(n_cameras)
         model = CycleModel(rec, walk_std(rec.layout, _paper_cycle_config(1000)))
         for n in PARTICLES:
             particles = sample_prior(rec, n, np.random.default_rng(1))
             calls: dict[str, Callable[[], object]] = {
-                "sir": _cycle_timer(rec, n, _paper_cycle_config(n))}
+                "sir": _cycle_timer(rec, n, _paper_cycle_config(n)),
+                "sir threaded": _cycle_timer(rec, n, _paper_cycle_config(n, threads=0))}
             calls.update(installed_peers(model, particles, np.random.default_rng(3),
                                          REPEATS + 1))
             timed = time_alternating(calls, REPEATS)
@@ -205,8 +208,8 @@ def peer_table() -> None:
             cells = " | ".join(f"{timed[name].median:.1f} ({timed[name].median / sir.median:.1f}x)"
                                for name in names)
             floor = normals_floor_ms(n, rec.layout.dim)
-            print(f"| {n:,} | {n_cameras} | {sir.median:.1f} | {sir.spread()} | {cells} | "
-                  f"{floor:.1f} |", flush=True)
+            print(f"| {n:,} | {n_cameras} | {sir.median:.1f} | {sir.spread()} | "
+                  f"{timed['sir threaded'].median:.1f} | {cells} | {floor:.1f} |", flush=True)
             del calls, timed
     extra, array_mb, before = peak_rss_mb(200_000, 3)
     print()

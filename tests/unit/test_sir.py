@@ -87,6 +87,7 @@ def test_numeric_fields_are_stored_as_their_types():
     ({"walk_xy": -1.0}, "walk_xy"),
     ({"particles_max": 2.5}, "integers"),
     ({"cloud_updates": (-1,)}, "cloud_updates"),
+    ({"threads": -1}, "threads"),
 ])
 def test_bad_config_raises_one_line_config_error(kwargs, match):
     with pytest.raises(ConfigError, match=match) as info:
@@ -375,9 +376,8 @@ def test_fused_prediction_and_weighting_equal_the_separate_kernels():
 
 
 def test_threaded_kernels_give_the_same_bits_on_any_thread_count(monkeypatch):
-    """Fixed chunks and chunk-ordered sums: 1 thread and all of them agree bit for bit."""
-    import numba
-
+    """Fixed chunks and chunk-ordered sums: 1 thread and all of them agree bit for bit, in
+    the kernels and in a whole filter run."""
     from slacbench.estimators import _sir_kernels as kernels
     from slacbench.estimators.sir import angle_mask, block_ends, predict_and_weigh, walk_std
 
@@ -390,16 +390,16 @@ def test_threaded_kernels_give_the_same_bits_on_any_thread_count(monkeypatch):
     w /= w.sum()
     idx = np.sort(np.random.default_rng(16).integers(0, 5000, 5000))
     outputs = []
-    full = numba.get_num_threads()
-    for threads in (1, full):
-        numba.set_num_threads(threads)
-        try:
-            moved, ll = predict_and_weigh(p, k, rec, walk_std(layout, PRESETS["paper"]),
-                                          np.random.default_rng(17), "numba")
-            mean, cov = kernels.weighted_moments(moved, w, angle_mask(layout), block_ends(layout))
-            outputs.append((moved, ll, mean, cov, kernels.gather(moved, idx)))
-        finally:
-            numba.set_num_threads(full)
+    for threads in (1, 0):
+        moved, ll = predict_and_weigh(p, k, rec, walk_std(layout, PRESETS["paper"]),
+                                      np.random.default_rng(17), "numba", threads)
+        mean, cov = kernels.weighted_moments(moved, w, angle_mask(layout), block_ends(layout),
+                                             threads)
+        run = SIRParticleFilter(SIRConfig(particles_min=500, particles_max=1000,
+                                          threads=threads)).run(rec.window(0, 8),
+                                                                np.random.default_rng(18))
+        outputs.append((moved, ll, mean, cov, kernels.gather(moved, idx, threads), run.cameras,
+                        run.cameras_cov))
     for one, many in zip(*outputs, strict=True):
         np.testing.assert_array_equal(one, many)
     np.testing.assert_array_equal(outputs[0][4], outputs[0][0][idx])
