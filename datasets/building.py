@@ -386,6 +386,7 @@ def _align_end_doors(rng: np.random.Generator, rooms: list[Space],
     return [aligned.get(id(r), r) for r in rooms]
 
 
+@functools.lru_cache(maxsize=16)  # a sweep builds the same building for each of its runs
 def draw_layout(config: BuildingConfig, robot_radius: float, view: CameraView) -> Layout:
     """The building ``config`` describes for a robot of ``robot_radius`` m and wall cameras
     seeing as ``view``, drawn from its ``layout_seed`` (a pure function)."""

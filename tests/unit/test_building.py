@@ -11,7 +11,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from slacbench.datasets.building import BuildingConfig, building_scenario, clearance
+from slacbench.datasets.building import (
+    BuildingConfig,
+    CameraView,
+    building_scenario,
+    clearance,
+    draw_layout,
+)
 from slacbench.datasets.scenario import (
     Box,
     CameraMount,
@@ -21,7 +27,12 @@ from slacbench.datasets.scenario import (
     ScenarioError,
     load_scenario,
 )
-from slacbench.datasets.simulator import simulate, simulate_detections, simulate_trajectory
+from slacbench.datasets.simulator import (
+    camera_intrinsics_of,
+    simulate,
+    simulate_detections,
+    simulate_trajectory,
+)
 from slacbench.datasets.sources import SourceSpec
 
 #: A small building (four rooms, twelve cameras, about 150 s of drive) the tests simulate fast.
@@ -48,9 +59,6 @@ def small() -> Scenario:
 def _spaces(scenario: Scenario, config: BuildingConfig) -> list[tuple[float, float, float, float]]:
     """The free rectangles (x0, y0, x1, y1) (m) of the corridor, then the rooms, of the layout
     ``scenario`` was built from."""
-    from slacbench.datasets.building import CameraView, draw_layout
-    from slacbench.datasets.simulator import camera_intrinsics_of
-
     view = CameraView(camera_intrinsics_of(scenario), config.camera_mount_height,
                       scenario.robot.detected_point_height)
     layout = draw_layout(config, scenario.robot.radius, view)
@@ -59,13 +67,11 @@ def _spaces(scenario: Scenario, config: BuildingConfig) -> list[tuple[float, flo
 
 def test_the_layout_is_a_function_of_its_seed(small):
     config = BuildingConfig(**SMALL)
-    again = building_scenario(config, Scenario("small"))
-    assert again == small
+    draw_layout.cache_clear()  # drawn afresh, not the cached layout
+    assert building_scenario(config, Scenario("small")) == small
     other = building_scenario(dataclasses.replace(config, layout_seed=4), Scenario("small"))
     assert other.room.furniture != small.room.furniture
     assert other.cameras.mounts != small.cameras.mounts
-    # only the seed changes the layout: no global random state is read
-    assert building_scenario(config, Scenario("small")) == small
 
 
 def test_the_drive_stays_clear_of_walls_and_visits_every_room_and_the_corridor(small):
