@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from slacbench.datasets.building import (
     BuildingConfig,
@@ -25,6 +27,7 @@ from slacbench.datasets.scenario import (
     RoomConfig,
     Scenario,
     ScenarioError,
+    check_placement,
     load_scenario,
 )
 from slacbench.datasets.simulator import (
@@ -215,3 +218,21 @@ def test_a_building_of_one_or_an_odd_number_of_rooms(rooms):
     rooms_seen = [((path[:, 0] > x0) & (path[:, 0] < x1) & (path[:, 1] > y0)
                    & (path[:, 1] < y1)).any() for x0, y0, x1, y1 in _spaces(scenario, config)[1:]]
     assert len(rooms_seen) == rooms and all(rooms_seen)
+
+
+@settings(max_examples=12, deadline=None, derandomize=True, database=None)
+@given(width=st.floats(8.0, 40.0), depth=st.floats(8.0, 24.0), rooms=st.integers(1, 8),
+       corridor_width=st.floats(1.2, 3.5), door_width=st.floats(0.6, 2.0),
+       cameras_per_room=st.integers(0, 4), cameras_per_corridor=st.integers(0, 5),
+       furniture_per_room=st.integers(0, 3), route_margin=st.floats(0.8, 2.2),
+       speed=st.floats(0.2, 0.6), layout_seed=st.integers(0, 1000))
+def test_any_building_lays_out_or_is_one_line_error(**building):
+    try:
+        scenario = building_scenario(BuildingConfig(**building), Scenario("fuzz"))
+    except ScenarioError as exc:
+        assert str(exc).startswith("[building]") and "\n" not in str(exc)
+        return
+    check_placement(scenario)
+    assert len(scenario.cameras.mounts) == (building["rooms"] * building["cameras_per_room"]
+                                            + building["cameras_per_corridor"])
+    assert scenario.robot.n_frames >= 2
