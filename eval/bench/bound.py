@@ -388,7 +388,7 @@ def _timed(fn: Any, recording: Recording) -> _Timed:
 
 def main() -> None:
     cases: list[tuple[str, Scenario]] = [("paper-3cam", load_scenario("paper-3cam"))]
-    cases += [(f"hall, {n} cameras", hall_scenario(n, duration))
+    cases += [(f"hall, {duration:g} s", hall_scenario(n, duration))
               for n, duration in ((1, 300.0), (3, 300.0), (10, 300.0), (24, 300.0),
                                   (50, 600.0), (100, 300.0), (100, 600.0))]
     cases += [(name, load_scenario(name)) for name in ("building-24cam", "building-100cam")
