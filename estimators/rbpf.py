@@ -39,6 +39,7 @@ Gaussians).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -46,6 +47,7 @@ from types import MappingProxyType
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import stats
 
 from slacbench.core import models
 from slacbench.core.recording import Recording
@@ -70,6 +72,8 @@ class RBPFConfig(EstimatorConfig):
     iterations: Gauss-Newton iterations of each sensor's iterated-EKF update (1: plain EKF).
     proposal_iterations: linearizations of the robot proposal (1: FastSLAM 2.0's one, at the
     motion prior's mean; more relinearize at the proposal's mean).
+    gate_probability: a particle ignores a measurement outside this probability of its
+    predictive Gaussian (1.0: no gate), taking the density at the gate as its likelihood.
     use_range_initializer: with range data, start the beacons from the range-only initializer
     (:func:`slacbench.estimators.range_init.range_initial_guess`) instead of the broad prior.
     """
@@ -80,6 +84,7 @@ class RBPFConfig(EstimatorConfig):
     iterations: int = 3
     proposal_iterations: int = 2
     use_range_initializer: bool = True
+    gate_probability: float = 0.9997
 
     @classmethod
     def presets(cls) -> Mapping[str, RBPFConfig]:
@@ -100,6 +105,9 @@ class RBPFConfig(EstimatorConfig):
         if self.resampler not in RESAMPLERS:
             raise ConfigError(f"rbpf resampler must be one of {', '.join(sorted(RESAMPLERS))}, "
                               f"not {self.resampler!r}")
+        if not (isinstance(self.gate_probability, (int, float))
+                and 0.5 <= self.gate_probability <= 1.0):
+            raise ConfigError("rbpf gate_probability must be in [0.5, 1]")
         if not (isinstance(self.resample_threshold, (int, float))
                 and 0.0 < self.resample_threshold <= 1.0):
             raise ConfigError("rbpf resample_threshold must be in (0, 1]")
@@ -534,7 +542,7 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
         sensors = [(m, pools[m.pool].means[tables[m.pool][:, m.column]],
                     pools[m.pool].covs[tables[m.pool][:, m.column]]) for m in measurements]
         poses, log_lik, valid = propose(prior_mean, prior_cov, sensors, cfg.proposal_iterations,
-                                        rng)
+                                        rng, cfg.gate_probability)
         for (meas, means, covs), ok in zip(sensors, valid, strict=True):
             rows = np.flatnonzero(ok)
             if rows.size == 0:
@@ -665,9 +673,15 @@ class GaugePrior:
         return out, _sym(cov)
 
 
+@functools.cache
+def _chi2_limit(probability: float, dof: int) -> float:
+    return float(stats.chi2.ppf(probability, dof))
+
+
 def propose(prior_mean: FloatArray, prior_cov: FloatArray,
             sensors: list[tuple[SensorMeasurement, FloatArray, FloatArray]], iterations: int,
-            rng: np.random.Generator) -> tuple[FloatArray, FloatArray, list[BoolArray]]:
+            rng: np.random.Generator, gate_probability: float = 1.0
+            ) -> tuple[FloatArray, FloatArray, list[BoolArray]]:
     """FastSLAM 2.0 proposal and weight for N particles.
 
     prior_mean ``(N, 3)``, prior_cov ``(N, 3, 3)``: each particle's Gaussian over its pose
@@ -680,6 +694,9 @@ def propose(prior_mean: FloatArray, prior_cov: FloatArray,
     Lambda^-1 b, Lambda^-1)``. The log-weight is the log-density of the measurements under
     the linearized model, ``log N(r; 0, Z + A prior_cov A^T)``, evaluated through the matrix
     determinant lemma and Woodbury so it needs 3 x 3 and k x k solves only.
+
+    gate_probability < 1: a measurement whose innovation lies outside this probability of its
+    predictive Gaussian is not used for that particle, which gets the density at the gate.
 
     Returns the sampled poses ``(N, 3)``, log-likelihoods ``(N,)`` and, per measurement, the
     particles ``(N,)`` whose sensor mean has the robot in front of it at the linearization pose.
@@ -703,11 +720,29 @@ def propose(prior_mean: FloatArray, prior_cov: FloatArray,
         offset = _wrapped(prior_mean - lin, (2,))
         for meas, means, covs in sensors:
             h, a, jac, ok = meas.predict(lin, means)
-            valid.append(ok)
+            ok = ok.copy()
             rows = np.flatnonzero(ok)
             if rows.size < n and meas.outside_log_likelihood is not None:
                 away = np.flatnonzero(~ok)
                 outside[away] += meas.outside_log_likelihood(lin[away], means[away])
+            k = meas.z.size
+            if rows.size and gate_probability < 1.0:
+                # The innovation under the whole predictive covariance (pose, sensor, noise):
+                # beyond the gate the linearization is not to be trusted, and the particle
+                # gets the likelihood at the gate instead (continuous, the same for all).
+                a_r, j_r = a[rows], jac[rows]
+                s_cov = _sym(j_r @ covs[rows] @ np.swapaxes(j_r, 1, 2) + meas.R
+                             + a_r @ prior_cov[rows] @ np.swapaxes(a_r, 1, 2))
+                s_info, s_logdet = inverse_and_logdet(s_cov)
+                innov = meas.z - h[rows] - np.einsum("nkj,nj->nk", a_r, offset[rows])
+                nis = np.einsum("nk,nkl,nl->n", innov, s_info, innov)
+                limit = _chi2_limit(gate_probability, k)
+                far = nis > limit
+                if far.any():
+                    outside[rows[far]] += -0.5 * (limit + s_logdet[far] + k * models.LOG_2PI)
+                    ok[rows[far]] = False
+                    rows = rows[~far]
+            valid.append(ok)
             if rows.size == 0:
                 continue
             a_r, j_r, p_r = a[rows], jac[rows], covs[rows]
@@ -718,7 +753,7 @@ def propose(prior_mean: FloatArray, prior_cov: FloatArray,
             info[rows] += at_zi @ a_r
             b[rows] += np.einsum("njk,nk->nj", at_zi, r)
             quad[rows] += np.einsum("nk,nkl,nl->n", r, z_info, r)
-            logdet_z[rows] += z_logdet + meas.z.size * models.LOG_2PI
+            logdet_z[rows] += z_logdet + k * models.LOG_2PI
         info = _sym(info)
         cov_raw, info_logdet = inverse_and_logdet(info)
         cov = _sym(cov_raw)
