@@ -171,3 +171,23 @@ def test_small_inverses_match_numpy(d: int) -> None:
     inv, logdet = inverse_and_logdet(spd)
     assert np.allclose(inv, np.linalg.inv(spd), rtol=1e-9, atol=1e-9)
     assert np.allclose(logdet, np.linalg.slogdet(spd)[1], rtol=1e-12, atol=1e-12)
+
+
+def test_gate_keeps_a_wild_detection_out_of_the_cameras() -> None:
+    rec = camera_recording()
+    rig = rec.cameras
+    k = next(k for k in range(15, rec.n_frames) if rig.detected[k, 0])
+    det = np.array(rig.detections)
+    det[k, 0] = (5.0, 5.0)  # a corner of the image, far from where the robot is
+    wild = dataclasses.replace(rec, cameras=dataclasses.replace(rig, detections=det))
+
+    def final_camera(recording: Recording, gate: float) -> np.ndarray:
+        est = RaoBlackwellizedParticleFilter(RBPFConfig(particles=60, gate_probability=gate))
+        return est.run(recording.window(0, k + 1), np.random.default_rng(3)).cameras[-1, 0]
+
+    clean = final_camera(rec, 0.9997)
+    gated = final_camera(wild, 0.9997)
+    ungated = final_camera(wild, 1.0)
+    moved_gated = np.hypot(*(gated - clean)[:2])
+    moved_ungated = np.hypot(*(ungated - clean)[:2])
+    assert moved_gated < 0.01 < moved_ungated
