@@ -15,7 +15,9 @@ calibration together (the calibration groups couple the beacons). One update at 
    (motion, sensor and measurement noise together), computed through the same information
    form so its cost is linear in the observed sensors. A particle whose camera mean puts the
    robot behind that camera gets the camera's pixel likelihood of a residual as large as the
-   image (:func:`models.pixel_log_likelihood`) and leaves the camera unchanged.
+   image (:func:`models.pixel_log_likelihood`) and leaves the camera unchanged; one whose
+   innovation lies outside ``gate_probability`` of its predictive Gaussian takes the density
+   at the gate and leaves that sensor unchanged too.
 3. Sensor update: an iterated EKF per observed sensor with the sampled robot pose held fixed.
 4. Resampling (:mod:`slacbench.estimators.resampling`) when the effective sample size drops
    below ``resample_threshold * N``.
@@ -30,7 +32,10 @@ and resampling, which copies ``N x L`` indices.
 The estimate after each update: the robot's weighted mean (circular yaw) and covariance, and
 for every sensor the moments of the particles' Gaussian mixture (weighted mean, and the
 weighted covariances plus the spread of the means), so a covariance covers both the
-per-particle uncertainty and the disagreement between particles.
+per-particle uncertainty and the disagreement between particles. Every particle descends
+from few ancestors after a while, so the cloud forgets the gauge (the rigid motion of the
+whole scene that only the priors fix); the reported poses take it from the priors instead
+(:class:`GaugePrior`).
 
 Per-update diagnostics: ``ess`` (after weighting, before resampling), ``resampled`` (0/1),
 ``measurements_used`` (camera detections and ranges of the frame), ``pool_slots`` (live
