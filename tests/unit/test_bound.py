@@ -280,3 +280,13 @@ def test_fingerprint_and_save_load(tmp_path) -> None:
     assert back.linearized_at_prior == b.linearized_at_prior
     with pytest.raises(bd.BoundError, match="cannot read"):
         bd.load_bound(str(tmp_path / "missing.npz"))
+
+
+def test_benchmark_reference_is_the_same_bound() -> None:
+    """The benchmark's speed ratio compares like with like: its reference, the previous GTSAM
+    and dense implementation, gives the same bound (its aligned ATE loses a few more digits)."""
+    from slacbench.eval.bench.bound import previous_compute_bound, relative_differences
+
+    diff = relative_differences(previous_compute_bound(_tiny()), _tiny_bound())
+    assert diff.pop("robot_ate_aligned_m") < 1e-7
+    assert max(diff.values()) < 1e-9
