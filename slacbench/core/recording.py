@@ -9,6 +9,13 @@ Arrays are stored read-only; constructing a recording validates shapes, finitene
 order and physical sense (camera heights above the detected point positive, detections inside
 their image, covariances positive definite, ranges and laser readings within what a sensor can
 report) and raises :class:`RecordingError` with a one-line message naming the field.
+
+Cameras are planar (the paper's model: ``[x, y, yaw]`` at a known height above the detected
+point, pinhole intrinsics) or 6-DOF (``[x, y, z, roll, pitch, yaw]`` with z above the floor,
+OpenCV lenses with distortion, the detected point at a known height above the floor; see
+:mod:`slacbench.core.models`). :attr:`CameraRig.camera_dim` says which; the priors, the truth and
+:attr:`Recording.layout` follow it. Planar recordings are stored as format version 1, 6-DOF ones
+as version 2 (an older reader then refuses them by their version, not by a missing key).
 """
 
 from __future__ import annotations
@@ -17,6 +24,7 @@ import json
 import math
 import zipfile
 import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -25,10 +33,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from slacbench.core.errors import InputError
-from slacbench.core.models import CameraIntrinsics, OdometryNoise, StateLayout
+from slacbench.core.models import CameraIntrinsics, LensIntrinsics, OdometryNoise, StateLayout
 from slacbench.core.occupancy import OccupancyGrid
 
+#: On-disk format of a recording without 6-DOF cameras (every planar recording).
 FORMAT_VERSION = 1
+#: On-disk format of a recording with 6-DOF cameras: version 1 plus ``camera_dof`` and lenses.
+FORMAT_VERSION_6DOF = 2
+#: Camera block sizes: the planar camera ``[x, y, yaw]``, the 6-DOF one ``[x, y, z, roll,
+#: pitch, yaw]``.
+CAMERA_DIMS = (3, 6)
+#: Round-off (rad) allowed past +-90 deg of pitch, for a straight-down camera whose Euler
+#: angles come out of a rotation matrix.
+PITCH_TOLERANCE_RAD = 1e-9
 
 
 class RecordingError(InputError):
@@ -87,39 +104,43 @@ IMAGE_MARGIN_PX = 0.5
 NEGATIVE_RANGE_SIGMAS = 5.0
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class CameraRig:
     """Fixed environmental cameras and their per-frame detections of the robot.
 
-    intrinsics: one per camera; heights: ``(n,)`` camera height above the robot's detected point
-    (m); pixel_cov: ``(n, 2, 2)`` px^2, the Σ of eq. 16 assumed by estimators;
-    detections: ``(T, n, 2)`` px (NaN where not detected); detected: ``(T, n)`` bool.
+    camera_dim: 3 for planar cameras (the paper's), 6 for 6-DOF ones. Planar cameras:
+    intrinsics, one per camera; heights ``(n,)`` camera height above the robot's detected point
+    (m). 6-DOF cameras: lenses, one per camera (pinhole and OpenCV distortion); point_height, the
+    robot's detected point's height above the floor (m); intrinsics and heights stay empty (a
+    6-DOF camera's height is part of its pose). Both: pixel_cov ``(n, 2, 2)`` px^2, the Σ of
+    eq. 16 assumed by estimators; detections ``(T, n, 2)`` px (NaN where not detected);
+    detected ``(T, n)`` bool.
     """
 
-    intrinsics: tuple[CameraIntrinsics, ...]
-    heights: NDArray[np.float64]
+    intrinsics: tuple[CameraIntrinsics, ...] = ()
+    heights: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
     pixel_cov: NDArray[np.float64]
     detections: NDArray[np.float64]
     detected: NDArray[np.bool_]
+    camera_dim: int = 3
+    lenses: tuple[LensIntrinsics, ...] = ()
+    point_height: float | None = None
 
     def __post_init__(self) -> None:
-        n = len(self.intrinsics)
         object.__setattr__(self, "intrinsics", tuple(self.intrinsics))
+        object.__setattr__(self, "lenses", tuple(self.lenses))
         object.__setattr__(self, "heights", _frozen(self.heights))
         object.__setattr__(self, "pixel_cov", _frozen(self.pixel_cov))
         object.__setattr__(self, "detected", _frozen(self.detected, bool))
         det = np.array(self.detections, dtype=float, copy=True)
-        for k, intr in enumerate(self.intrinsics):
-            if not isinstance(intr, CameraIntrinsics):
-                raise RecordingError(f"camera {k} intrinsics must be CameraIntrinsics, got "
-                                     f"{type(intr).__name__}")
-        _check_shape("camera heights", self.heights, (n,))
-        _check_finite("camera heights", self.heights)
-        low = np.flatnonzero(self.heights <= 0)
-        if low.size:
-            k = int(low[0])
-            raise RecordingError(f"camera heights (m above the robot's detected point) must be "
-                                 f"positive: camera {k} has {self.heights[k]:g}")
+        if isinstance(self.camera_dim, bool) or self.camera_dim not in CAMERA_DIMS:
+            raise RecordingError(f"camera_dim must be 3 (planar cameras) or 6 (6-DOF cameras), "
+                                 f"got {self.camera_dim!r}")
+        if self.camera_dim == 3:
+            self._check_planar()
+        else:
+            self._check_6dof()
+        n = self.n
         _check_shape("pixel covariance", self.pixel_cov, (n, 2, 2))
         _check_cov("pixel covariance", self.pixel_cov)
         _check_shape("detections", det, (None, n, 2))
@@ -127,17 +148,52 @@ class CameraRig:
         if not np.all(np.isfinite(det[self.detected])):
             raise RecordingError("detections contain NaN or infinite values where marked detected")
         det[~self.detected] = np.nan
-        _check_in_image(det, self.detected, self.intrinsics)
+        _check_in_image(det, self.detected, self.lenses if self.camera_dim == 6 else self.intrinsics)
         det.setflags(write=False)
         object.__setattr__(self, "detections", det)
 
+    def _check_planar(self) -> None:
+        if self.lenses or self.point_height is not None:
+            raise RecordingError("lenses and point_height describe 6-DOF cameras; a planar rig "
+                                 "(camera_dim 3) takes intrinsics and heights")
+        for k, intr in enumerate(self.intrinsics):
+            if not isinstance(intr, CameraIntrinsics):
+                raise RecordingError(f"camera {k} intrinsics must be CameraIntrinsics, got "
+                                     f"{type(intr).__name__}")
+        _check_shape("camera heights", self.heights, (len(self.intrinsics),))
+        _check_finite("camera heights", self.heights)
+        low = np.flatnonzero(self.heights <= 0)
+        if low.size:
+            k = int(low[0])
+            raise RecordingError(f"camera heights (m above the robot's detected point) must be "
+                                 f"positive: camera {k} has {self.heights[k]:g}")
+
+    def _check_6dof(self) -> None:
+        if self.intrinsics or self.heights.size:
+            raise RecordingError("a 6-DOF rig (camera_dim 6) takes its cameras' intrinsics from "
+                                 "lenses and their heights from their poses: intrinsics and "
+                                 "heights must be empty")
+        for k, lens in enumerate(self.lenses):
+            if not isinstance(lens, LensIntrinsics):
+                raise RecordingError(f"camera {k} lens must be LensIntrinsics, got "
+                                     f"{type(lens).__name__}")
+        if self.point_height is None:
+            raise RecordingError("a 6-DOF rig (camera_dim 6) needs point_height, the robot's "
+                                 "detected point's height above the floor (m)")
+        height = _check_number("point_height", self.point_height)
+        if not (math.isfinite(height) and height >= 0):
+            raise RecordingError(f"point_height (m above the floor of the robot's detected "
+                                 f"point) must be finite and not negative, got "
+                                 f"{self.point_height!r}")
+        object.__setattr__(self, "point_height", height)
+
     @property
     def n(self) -> int:
-        return len(self.intrinsics)
+        return len(self.lenses) if self.camera_dim == 6 else len(self.intrinsics)
 
 
 def _check_in_image(det: NDArray[np.float64], detected: NDArray[np.bool_],
-                    intrinsics: tuple[CameraIntrinsics, ...]) -> None:
+                    intrinsics: Sequence[CameraIntrinsics | LensIntrinsics]) -> None:
     """Refuse a pixel ``(T, n, 2)`` marked detected that lies outside its camera's image (a
     camera cannot see past its sensor; see :data:`IMAGE_MARGIN_PX`)."""
     if not intrinsics:
@@ -151,6 +207,22 @@ def _check_in_image(det: NDArray[np.float64], detected: NDArray[np.bool_],
         w, h = intrinsics[k].width, intrinsics[k].height
         raise RecordingError(f"detections: camera {k} frame {frame} at ({u:g}, {v:g}) px is marked "
                              f"detected but lies outside its {w}x{h} image")
+
+
+def _check_camera6_poses(name: str, poses: NDArray[np.float64]) -> None:
+    """Refuse 6-DOF camera poses ``(n, 6)`` ``[x, y, z, roll, pitch, yaw]`` (m, rad; finite)
+    that no mounted camera has: a centre not above the floor, a pitch past +-90 deg."""
+    low = np.flatnonzero(poses[:, 2] <= 0)
+    if low.size:
+        k = int(low[0])
+        raise RecordingError(f"{name}: camera {k} has z = {poses[k, 2]:g} m; a camera's height "
+                             f"above the floor must be positive")
+    steep = np.flatnonzero(np.abs(poses[:, 4]) > 0.5 * math.pi + PITCH_TOLERANCE_RAD)
+    if steep.size:
+        k = int(steep[0])
+        raise RecordingError(f"{name}: camera {k} has pitch {math.degrees(poses[k, 4]):g} deg; "
+                             f"pitch must lie within [-90, 90] deg (a camera pitched further is "
+                             f"the one rolled and yawed by 180 deg)")
 
 
 @dataclass(frozen=True)
@@ -247,7 +319,9 @@ class LaserScans:
 class Prior:
     """Prior knowledge at the start: robot pose and hand-measured sensor positions.
 
-    robot_mean ``(3,)``, robot_cov ``(3, 3)``; camera_mean ``(n, 3)``, camera_cov ``(n, 3, 3)``;
+    robot_mean ``(3,)``, robot_cov ``(3, 3)``; camera_mean ``(n, d)``, camera_cov ``(n, d, d)``
+    with d = 3 for planar cameras ``[x, y, yaw]`` and d = 6 for 6-DOF ones ``[x, y, z, roll,
+    pitch, yaw]`` (m, rad; the covariance over those same parameters, one block per camera);
     beacon_mean ``(m, 2)``, beacon_cov ``(m, 2, 2)``; range_calibration_mean ``(g, 2)`` and
     range_calibration_cov ``(g, 2, 2)`` for g calibration groups (scale, offset m).
     """
@@ -269,8 +343,13 @@ class Prior:
         _check_shape("prior robot covariance", self.robot_cov, (3, 3))
         _check_finite("prior robot mean", self.robot_mean)
         _check_cov("prior robot covariance", self.robot_cov)
+        cam = self.camera_mean
+        if cam.ndim == 2 and cam.shape[1] not in CAMERA_DIMS:
+            raise RecordingError(f"prior camera mean must have shape ?x3 (planar cameras) or ?x6 "
+                                 f"(6-DOF cameras), got {'x'.join(map(str, cam.shape))}")
+        cam_dim = cam.shape[1] if cam.ndim == 2 else 3
         for mean, cov, d, label in (
-            (self.camera_mean, self.camera_cov, 3, "camera"),
+            (self.camera_mean, self.camera_cov, cam_dim, "camera"),
             (self.beacon_mean, self.beacon_cov, 2, "beacon"),
             (self.range_calibration_mean, self.range_calibration_cov, 2, "range calibration"),
         ):
@@ -279,12 +358,15 @@ class Prior:
             _check_finite(f"prior {label} mean", mean)
             if mean.shape[0]:
                 _check_cov(f"prior {label} covariance", cov)
+        if cam_dim == 6:
+            _check_camera6_poses("prior camera mean", cam)
 
 
 @dataclass(frozen=True)
 class GroundTruth:
-    """True values where known: robot ``(T, 3)``, cameras ``(n, 3)``, beacons ``(m, 2)``,
-    range calibration ``(g, 2)``. Any may be absent (None)."""
+    """True values where known: robot ``(T, 3)``, cameras ``(n, 3)`` (planar) or ``(n, 6)``
+    (6-DOF, as in :class:`Prior`), beacons ``(m, 2)``, range calibration ``(g, 2)``. Any may be
+    absent (None)."""
 
     robot: NDArray[np.float64] | None = None
     cameras: NDArray[np.float64] | None = None
@@ -298,6 +380,8 @@ class GroundTruth:
                 arr = _frozen(v)
                 _check_finite(f"ground-truth {f.name}", arr)
                 object.__setattr__(self, f.name, arr)
+        if self.cameras is not None and self.cameras.ndim == 2 and self.cameras.shape[1] == 6:
+            _check_camera6_poses("ground-truth cameras", self.cameras)
 
 
 @dataclass(frozen=True)
@@ -341,10 +425,15 @@ class Recording:
         _check_shape("odometry", self.odometry, (n_frames, 3))
         _check_finite("odometry", self.odometry)
         n_cam = self.cameras.n if self.cameras is not None else 0
+        cam_dim = self.camera_dim
         if self.cameras is not None and self.cameras.detections.shape[0] != n_frames:
             raise RecordingError("detections must have one row per frame")
         if self.prior.camera_mean.shape[0] != n_cam:
             raise RecordingError(f"prior has {self.prior.camera_mean.shape[0]} cameras, rig {n_cam}")
+        if self.prior.camera_mean.shape[1] != cam_dim:
+            raise RecordingError(f"prior camera mean has {self.prior.camera_mean.shape[1]} "
+                                 f"parameters per camera, the rig's cameras {cam_dim} (planar: "
+                                 f"x, y, yaw; 6-DOF: x, y, z, roll, pitch, yaw)")
         n_b = self.ranges.n_beacons if self.ranges is not None else 0
         if self.prior.beacon_mean.shape[0] != n_b:
             raise RecordingError(f"prior has {self.prior.beacon_mean.shape[0]} beacons, data {n_b}")
@@ -362,7 +451,7 @@ class Recording:
             if gt.robot is not None:
                 _check_shape("ground-truth robot", gt.robot, (n_frames, 3))
             if gt.cameras is not None:
-                _check_shape("ground-truth cameras", gt.cameras, (n_cam, 3))
+                _check_shape("ground-truth cameras", gt.cameras, (n_cam, cam_dim))
             if gt.beacons is not None:
                 _check_shape("ground-truth beacons", gt.beacons, (n_b, 2))
             if gt.range_calibration is not None:
@@ -379,6 +468,12 @@ class Recording:
         return self.cameras.n if self.cameras is not None else 0
 
     @property
+    def camera_dim(self) -> int:
+        """Parameters per camera: 3 (planar ``[x, y, yaw]``, also without cameras) or 6
+        (``[x, y, z, roll, pitch, yaw]``)."""
+        return self.cameras.camera_dim if self.cameras is not None else 3
+
+    @property
     def n_beacons(self) -> int:
         return self.ranges.n_beacons if self.ranges is not None else 0
 
@@ -386,7 +481,7 @@ class Recording:
     def layout(self) -> StateLayout:
         """The joint SLAC state this recording calls for."""
         groups = self.ranges.calibration_groups if self.ranges is not None else 0
-        return StateLayout(self.n_cameras, self.n_beacons, groups)
+        return StateLayout(self.n_cameras, self.n_beacons, groups, camera_dim=self.camera_dim)
 
     def window(self, start: int, stop: int) -> Recording:
         """Frames ``start..stop-1`` as a new recording.
@@ -425,26 +520,41 @@ class Recording:
 # ----------------------------------------------------------------------------------------------
 
 
+def _json_fields(obj: Any) -> dict[str, Any]:
+    """A frozen dataclass's fields as JSON values (numpy scalars as Python ones)."""
+    return {f.name: v.item() if isinstance(v := getattr(obj, f.name), np.generic) else v
+            for f in fields(obj)}
+
+
 def save_recording(rec: Recording, directory: str | Path) -> Path:
-    """Write ``recording.json`` (scalars, names, intrinsics) and ``arrays.npz`` into directory."""
+    """Write ``recording.json`` (scalars, names, intrinsics) and ``arrays.npz`` into directory.
+
+    Format version 1 for planar recordings; version 2 (:data:`FORMAT_VERSION_6DOF`) for 6-DOF
+    cameras, which adds ``camera_dof`` (6), ``point_height`` (m) and lenses in ``cameras``
+    (the fields of :class:`~slacbench.core.models.LensIntrinsics`) and has no camera heights.
+    """
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     arrays: dict[str, NDArray[Any]] = {
         "timestamps": rec.timestamps, "odometry": rec.odometry,
     }
+    six_dof = rec.camera_dim == 6
     meta: dict[str, Any] = {
-        "format_version": FORMAT_VERSION,
+        "format_version": FORMAT_VERSION_6DOF if six_dof else FORMAT_VERSION,
         "name": rec.name,
-        "odometry_noise": {f.name: getattr(rec.odometry_noise, f.name)
-                           for f in fields(rec.odometry_noise)},
+        "odometry_noise": _json_fields(rec.odometry_noise),
         "metadata": dict(rec.metadata),
     }
     for f in fields(rec.prior):
         arrays[f"prior.{f.name}"] = getattr(rec.prior, f.name)
-    if rec.cameras is not None:
-        meta["cameras"] = [{f.name: getattr(i, f.name) for f in fields(i)}
-                           for i in rec.cameras.intrinsics]
+    if rec.cameras is not None and six_dof:
+        meta["camera_dof"] = 6
+        meta["point_height"] = rec.cameras.point_height
+        meta["cameras"] = [_json_fields(lens) for lens in rec.cameras.lenses]
+    elif rec.cameras is not None:
+        meta["cameras"] = [_json_fields(intr) for intr in rec.cameras.intrinsics]
         arrays["cameras.heights"] = rec.cameras.heights
+    if rec.cameras is not None:
         arrays["cameras.pixel_cov"] = rec.cameras.pixel_cov
         arrays["cameras.detections"] = rec.cameras.detections
         arrays["cameras.detected"] = rec.cameras.detected
@@ -582,8 +692,9 @@ def load_recording(directory: str | Path) -> Recording:
     d = Path(directory)
     s = _read_stored(d)
     meta = s.meta
-    if meta.get("format_version") != FORMAT_VERSION or isinstance(meta.get("format_version"), bool):
-        raise RecordingError(f"unsupported recording format {meta.get('format_version')!r}")
+    version = meta.get("format_version")
+    if version not in (FORMAT_VERSION, FORMAT_VERSION_6DOF) or isinstance(version, bool):
+        raise RecordingError(f"unsupported recording format {version!r}")
     try:
         noise_kw = s.dataclass_fields(OdometryNoise, s.table(meta, "odometry_noise"),
                                       "odometry_noise")
@@ -599,11 +710,8 @@ def load_recording(directory: str | Path) -> Recording:
             if not isinstance(meta["cameras"], list):
                 raise RecordingError(f"{d}/recording.json: 'cameras' must be a list, got "
                                      f"{type(meta['cameras']).__name__}")
-            cams = CameraRig(
-                intrinsics=tuple(CameraIntrinsics(**s.dataclass_fields(
-                    CameraIntrinsics, c, f"cameras[{k}]")) for k, c in enumerate(meta["cameras"])),
-                heights=s.array("cameras.heights"), pixel_cov=s.array("cameras.pixel_cov"),
-                detections=s.array("cameras.detections"), detected=s.array("cameras.detected"))
+            cams = _load_rig(s, camera_dof=3 if version == FORMAT_VERSION
+                             else s.integer(meta, "camera_dof"))
         ranges = None
         if "ranges" in meta:
             rm = s.table(meta, "ranges")
@@ -648,6 +756,28 @@ def load_recording(directory: str | Path) -> Recording:
     except (TypeError, ValueError, OverflowError) as exc:
         # The model's own InputErrors (intrinsics, odometry noise, map) are ValueErrors.
         raise RecordingError(f"malformed recording {d}: {exc}") from None
+
+
+def _load_rig(s: _Stored, camera_dof: int) -> CameraRig:
+    """The camera rig of a stored recording whose ``cameras`` is a list: planar cameras'
+    intrinsics and heights, or (``camera_dof`` 6) lenses and the detected point's height."""
+    tables = s.meta["cameras"]
+    pixel_cov, detections = s.array("cameras.pixel_cov"), s.array("cameras.detections")
+    detected = s.array("cameras.detected")
+    if camera_dof == 3:
+        return CameraRig(
+            intrinsics=tuple(CameraIntrinsics(**s.dataclass_fields(
+                CameraIntrinsics, c, f"cameras[{k}]")) for k, c in enumerate(tables)),
+            heights=s.array("cameras.heights"), pixel_cov=pixel_cov, detections=detections,
+            detected=detected)
+    if camera_dof == 6:
+        return CameraRig(
+            camera_dim=6, point_height=s.number(s.meta, "point_height"),
+            lenses=tuple(LensIntrinsics(**s.dataclass_fields(LensIntrinsics, c, f"cameras[{k}]"))
+                         for k, c in enumerate(tables)),
+            pixel_cov=pixel_cov, detections=detections, detected=detected)
+    raise RecordingError(f"{s.where}/recording.json: 'camera_dof' must be 3 or 6, got "
+                         f"{camera_dof!r}")
 
 
 # ----------------------------------------------------------------------------------------------
