@@ -167,6 +167,9 @@ class Estimate:
 
 ConfigT = TypeVar("ConfigT", bound=EstimatorConfig)
 
+#: How :meth:`Estimator.supports` names a camera model by its dimension.
+_CAMERA_MODELS = {3: "planar (x, y, yaw)", 6: "6-DOF (x, y, z, roll, pitch, yaw)"}
+
 
 class Estimator(ABC, Generic[ConfigT]):
     """Abstract estimator. Subclasses set ``name`` and ``config_type`` and implement ``run``."""
@@ -175,6 +178,10 @@ class Estimator(ABC, Generic[ConfigT]):
     config_type: ClassVar[type[EstimatorConfig]]
     #: Sensor kinds the estimator can use; it must cope with recordings lacking any of them.
     uses: ClassVar[tuple[str, ...]] = ("odometry",)
+    #: Camera models the estimator handles (``CameraRig.camera_dim``): 3 for the planar camera
+    #: ``[x, y, yaw]``, 6 for the 6-DOF one ``[x, y, z, roll, pitch, yaw]``. An estimator that
+    #: handles 6-DOF cameras says so here.
+    camera_dof: ClassVar[tuple[int, ...]] = (3,)
 
     def __init__(self, config: ConfigT | None = None) -> None:
         self.config: ConfigT = config if config is not None else self.config_type()  # type: ignore[assignment]
@@ -187,7 +194,15 @@ class Estimator(ABC, Generic[ConfigT]):
         """Estimate robot trajectory and sensor calibration from the recording."""
 
     def supports(self, recording: Recording) -> str | None:
-        """None if the estimator can run on this recording, else the reason it cannot."""
+        """None if the estimator can run on this recording, else the reason it cannot.
+
+        By default the recording's cameras must be of a model in :attr:`camera_dof`; an
+        estimator with conditions of its own adds them to ``super().supports(recording)``.
+        """
+        if recording.n_cameras and recording.camera_dim not in self.camera_dof:
+            handled = " or ".join(_CAMERA_MODELS[d] for d in self.camera_dof)
+            return (f"{self.name} handles {handled} cameras only; this recording's "
+                    f"{recording.n_cameras} cameras are {_CAMERA_MODELS[recording.camera_dim]}")
         return None
 
     def memory_needs(self, recording: Recording) -> dict[str, float]:
