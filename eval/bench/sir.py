@@ -120,12 +120,16 @@ class Timing:
         return f"{self.low:.1f}-{self.high:.1f}"
 
 
-def time_alternating(callables: dict[str, Callable[[], object]],
-                     repeats: int) -> dict[str, Timing]:
+def time_alternating(callables: dict[str, Callable[[], object]], repeats: int,
+                     slow_s: float = math.inf) -> dict[str, Timing]:
     """Wall times of ``repeats`` calls of each callable, alternated call by call after one
-    warm-up each so that all see the same machine load."""
+    warm-up each so that all see the same machine load; one call each when a warm-up took
+    more than ``slow_s`` seconds."""
     for call in callables.values():
+        t0 = time.perf_counter()
         call()
+        if time.perf_counter() - t0 > slow_s:
+            repeats = 1
     times: dict[str, list[float]] = {name: [] for name in callables}
     for _ in range(repeats):
         for name, call in callables.items():
@@ -148,9 +152,10 @@ def _cycle_timer(rec: Recording, n: int, config: SIRConfig) -> Callable[[], obje
     return cycle
 
 
-def peak_rss_mb(n: int, n_cameras: int, config: str = "paper") -> tuple[float, float, float]:
-    """Peak RSS of a child process over 3 sir updates at n particles (``CONFIGS[config]``),
-    above its RSS before them.
+def peak_rss_mb(n: int, n_cameras: int, config: str = "paper",
+                updates: int = 3) -> tuple[float, float, float]:
+    """Peak RSS of a child process over ``updates`` sir updates at n particles
+    (``CONFIGS[config]``), above its RSS before them.
 
     Returns (peak increase MB, particle array MB, baseline RSS MB). The child resets the
     kernel's high-water mark (``/proc/self/clear_refs``) after building the state, so imports
@@ -170,7 +175,7 @@ def peak_rss_mb(n: int, n_cameras: int, config: str = "paper") -> tuple[float, f
         "            return int(line.split()[1])\n"
         "open('/proc/self/clear_refs', 'w').write('5')\n"
         "before = status('VmRSS:')\n"
-        "for _ in range(3): cycle()\n"
+        f"for _ in range({updates}): cycle()\n"
         "print(before, status('VmHWM:'))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
@@ -222,14 +227,17 @@ def peer_table() -> None:
 SCALING_CAMERAS = (1, 3, 10, 24, 50, 100)
 REALTIME_MS = 200.0
 SCALING_REPEATS = 3
+#: An update slower than this (s) is timed once (the 100-camera default stage takes ~10 s).
+SCALING_SLOW_S = 2.0
 
 
 def scaling_table() -> None:
     """Table 2: time per update and peak memory against the number of cameras."""
     n = SIRConfig().particles_max
     print(f"sir at {n:,} particles (the default preset's particles_max), median of "
-          f"{SCALING_REPEATS} updates after a warm-up; memory: peak RSS above the start during "
-          f"3 updates (child process); real time at 5 Hz: {REALTIME_MS:.0f} ms per update.")
+          f"{SCALING_REPEATS} updates after a warm-up (one when an update takes over "
+          f"{SCALING_SLOW_S:.0f} s); memory: peak RSS above the start during one update (child "
+          f"process); real time at 5 Hz: {REALTIME_MS:.0f} ms per update.")
     print()
     print("| cameras | state size | paper cycle ms (range) | default stage ms (range) | "
           "paper peak MB | default stage peak MB | particle array MB | within 5 Hz |")
@@ -237,10 +245,11 @@ def scaling_table() -> None:
     for n_cameras in SCALING_CAMERAS:
         rec = bench_recording(n_cameras)
         timed = time_alternating({name: _cycle_timer(rec, n, make(n))
-                                  for name, make in CONFIGS.items()}, SCALING_REPEATS)
+                                  for name, make in CONFIGS.items()}, SCALING_REPEATS,
+                                 SCALING_SLOW_S)
         paper, stage = timed["paper"], timed["default-stage"]
-        paper_mb, array_mb, _ = peak_rss_mb(n, n_cameras, "paper")
-        stage_mb, _, _ = peak_rss_mb(n, n_cameras, "default-stage")
+        paper_mb, array_mb, _ = peak_rss_mb(n, n_cameras, "paper", updates=1)
+        stage_mb, _, _ = peak_rss_mb(n, n_cameras, "default-stage", updates=1)
         verdict = ("yes" if stage.median <= REALTIME_MS else
                    "paper cycle only" if paper.median <= REALTIME_MS else "no")
         print(f"| {n_cameras} | {rec.layout.dim} | {paper.median:.1f} ({paper.spread()}) | "
