@@ -94,6 +94,9 @@ class BeaconLocalizationEstimator(OnlineEstimator[BeaconLocalizationConfig, _Sta
     uses = ("odometry", "ranges", "surveyed_beacons")
 
     def supports(self, recording: Recording) -> str | None:
+        reason = super().supports(recording)
+        if reason is not None:
+            return reason
         if recording.ranges is None or recording.ranges.value.size == 0:
             return "beacon-localization needs range measurements"
         gt = recording.ground_truth

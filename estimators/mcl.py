@@ -389,6 +389,9 @@ class MonteCarloLocalizer(OnlineEstimator[MCLConfig, _MCLState]):
     uses = ("odometry", "laser")
 
     def supports(self, recording: Recording) -> str | None:
+        reason = super().supports(recording)
+        if reason is not None:
+            return reason
         if recording.laser is None:
             return "mcl needs laser scans; the recording has none"
         if recording.occupancy is None and not self.config.map_file:

@@ -298,7 +298,7 @@ def with_every_sensor(rec: Recording, rng: np.random.Generator) -> Recording:
 
 #: Estimators whose own ``supports`` does not start from ``super().supports(recording)``, so
 #: they do not yet see the camera model (they fail on a 6-DOF recording with a traceback).
-_OWN_SUPPORTS = {"rbpf", "mcl", "beacon-localization"}
+_OWN_SUPPORTS = {"rbpf"}
 
 
 @pytest.mark.parametrize("name", [
