@@ -14,6 +14,8 @@ Bearing is measured counter-clockwise from the camera's optical axis (rad), rang
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import gtsam
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -81,26 +83,67 @@ def bearing_range_factor(
             f"pixel row {z[0, 1]:.1f} is not below the principal row {intrinsics.cy}: no depth")
     br, jac = pixel_to_bearing_range(z, intrinsics, height)
     c = jac[0] @ np.asarray(cov, dtype=float) @ jac[0].T
-    return gtsam.BearingRangeFactorPose2(int(camera), int(robot), gtsam.Rot2(float(br[0, 0])),
-                                         float(br[0, 1]), noise_model(c, robust, robust_k))
+    return _factor(robot, camera, br[0], c, robust, robust_k)
 
 
-def builtin_measurement_factors(recording: Recording, k: int, robust: str | None = None,
-                                robust_k: float | None = None) -> list[gtsam.NonlinearFactor]:
-    """Frame k's measurements as in :func:`slacbench.estimators.gtsam_factors.measurement_factors`, with
-    every detection as a built-in bearing-range factor (ranges stay the shared range factor:
-    GTSAM has no built-in range factor with an unknown scale and offset).
+def _factor(robot: int, camera: int, bearing_range: FloatArray, cov: FloatArray,
+            robust: str | None, robust_k: float | None) -> gtsam.BearingRangeFactorPose2:
+    return gtsam.BearingRangeFactorPose2(int(camera), int(robot),
+                                         gtsam.Rot2(float(bearing_range[0])),
+                                         float(bearing_range[1]), noise_model(cov, robust, robust_k))
 
-    Detections at or above the principal row carry no depth and are skipped.
+
+@dataclass(frozen=True)
+class BuiltinCameraFactors:
+    """Every detection of one recording as a bearing and a range, converted once.
+
+    bearing_range: ``(T, n, 2)`` [rad, m]; covariance: ``(T, n, 2, 2)`` [rad, m]^2, the pixel
+    covariance propagated; usable: ``(T, n)`` detected and below the principal row (elsewhere
+    the two arrays hold NaN). Converting a camera's detections in one vectorized call instead of
+    one call per factor keeps building a frame's factors cheap (incremental smoothers build
+    them inside every update).
     """
-    out: list[gtsam.NonlinearFactor] = []
-    rig = recording.cameras
-    if rig is not None:
-        for j in (int(i) for i in np.flatnonzero(rig.detected[k])):
-            if rig.detections[k, j, 1] <= rig.intrinsics[j].cy:
+
+    bearing_range: FloatArray
+    covariance: FloatArray
+    usable: NDArray[np.bool_]
+
+    @classmethod
+    def of(cls, recording: Recording) -> BuiltinCameraFactors:
+        """The conversion of ``recording``'s detections (empty arrays without cameras)."""
+        rig = recording.cameras
+        n_frames = recording.n_frames
+        if rig is None:
+            return cls(np.zeros((n_frames, 0, 2)), np.zeros((n_frames, 0, 2, 2)),
+                       np.zeros((n_frames, 0), dtype=bool))
+        n = rig.detections.shape[1]
+        br = np.full((n_frames, n, 2), np.nan)
+        cov = np.full((n_frames, n, 2, 2), np.nan)
+        usable = np.zeros((n_frames, n), dtype=bool)
+        for j in range(n):
+            # Pixels at or above the principal row carry no depth: skipped, as no factor
+            # can be built from them.
+            rows = np.flatnonzero(np.asarray(rig.detected[:, j])
+                                  & (np.asarray(rig.detections[:, j, 1]) > rig.intrinsics[j].cy))
+            if rows.size == 0:
                 continue
-            out.append(bearing_range_factor(robot_key(k), camera_key(j), rig.detections[k, j],
-                                            rig.pixel_cov[j], rig.intrinsics[j],
-                                            float(rig.heights[j]), robust, robust_k))
-    out.extend(range_factors(recording, k, robust, robust_k))
-    return out
+            values, jac = pixel_to_bearing_range(rig.detections[rows, j], rig.intrinsics[j],
+                                                 float(rig.heights[j]))
+            br[rows, j] = values
+            cov[rows, j] = jac @ np.asarray(rig.pixel_cov[j], dtype=float) @ jac.transpose(0, 2, 1)
+            usable[rows, j] = True
+        return cls(br, cov, usable)
+
+    def measurement_factors(self, recording: Recording, k: int, robust: str | None = None,
+                            robust_k: float | None = None) -> list[gtsam.NonlinearFactor]:
+        """Frame k's measurements as in
+        :func:`slacbench.estimators.gtsam_factors.measurement_factors`, with every usable
+        detection as a built-in bearing-range factor (ranges stay the shared range factor:
+        GTSAM has no built-in range factor with an unknown scale and offset). ``recording``
+        must be the one this conversion was made of."""
+        out: list[gtsam.NonlinearFactor] = [
+            _factor(robot_key(k), camera_key(j), self.bearing_range[k, j], self.covariance[k, j],
+                    robust, robust_k)
+            for j in np.flatnonzero(self.usable[k]).tolist()]
+        out.extend(range_factors(recording, k, robust, robust_k))
+        return out

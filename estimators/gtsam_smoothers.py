@@ -8,9 +8,14 @@ factor per measurement -- for a camera detection either the shared model's pixel
 for a range the shared range factor. ``robust`` wraps the measurement factors in a Huber, Cauchy
 or Tukey kernel for outlier detections.
 
-Initial values: the robot by dead reckoning from the prior start pose, cameras at their prior
-means, beacons (range data) from :func:`slacbench.estimators.range_init.initialize_beacons`; the
-priors in the graph stay the recording's, so nothing is counted twice. Covariances are GTSAM
+Initial values: cameras at their prior means, beacons (range data) from
+:func:`slacbench.estimators.range_init.initialize_beacons`, the robot by dead reckoning from the
+prior start pose (iSAM2 predicts each new pose from its current estimate of the previous one);
+the priors in the graph stay the recording's, so nothing is counted twice. ``gtsam-batch``
+starts Levenberg-Marquardt by default from one iSAM2 pass over the frames
+(``initialization="isam2"``, :func:`incremental_start`) rather than from dead reckoning: on a
+long drive dead reckoning drifts metres away and the batch solve from there can settle in a
+wrong minimum, while the incremental pass corrects every pose as it is added. Covariances are GTSAM
 marginals converted from its body-frame tangent to additive world ``[x, y, yaw]``
 (:func:`slacbench.core.models.tangent_cov_to_world`).
 
@@ -26,7 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import gtsam
@@ -43,7 +48,7 @@ from slacbench.estimators.base import (
     OnlineEstimator,
     Snapshot,
 )
-from slacbench.estimators.gtsam_builtin import builtin_measurement_factors
+from slacbench.estimators.gtsam_builtin import BuiltinCameraFactors
 from slacbench.estimators.gtsam_factors import (
     ROBUST_DEFAULT_K,
     MeasurementFactors,
@@ -64,6 +69,7 @@ from slacbench.estimators.range_init import range_initial_guess
 FloatArray = NDArray[np.float64]
 
 FORMULATIONS = ("custom", "builtin")
+INITIALIZATIONS = ("isam2", "dead-reckoning")
 ROBUST_KERNELS = ("none", *ROBUST_DEFAULT_K)
 
 
@@ -103,14 +109,24 @@ class SmootherConfig(EstimatorConfig):
 
 @dataclass(frozen=True)
 class BatchSmootherConfig(SmootherConfig):
-    """:class:`SmootherConfig` plus Levenberg-Marquardt's iteration limit and tolerances."""
+    """:class:`SmootherConfig` plus where Levenberg-Marquardt starts, its iteration limit and
+    tolerances.
 
+    initialization: "isam2" (the estimate of one iSAM2 pass over the frames,
+    :func:`incremental_start`) or "dead-reckoning" (the robot by dead reckoning, sensors at
+    their priors: cheaper, but a long drive's drift can lead the solve to a wrong minimum).
+    """
+
+    initialization: str = "isam2"
     max_iterations: int = 100
     relative_tolerance: float = 1e-6
     absolute_tolerance: float = 1e-6
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.initialization not in INITIALIZATIONS:
+            raise ConfigError(f"initialization must be one of {', '.join(INITIALIZATIONS)}, "
+                              f"not {self.initialization!r}")
         if self.max_iterations < 1:
             raise ConfigError("max_iterations must be at least 1")
         for name in ("relative_tolerance", "absolute_tolerance"):
@@ -149,19 +165,17 @@ class Isam2SmootherConfig(SmootherConfig):
 # ----------------------------------------------------------------------------------------------
 
 
-def _measurements(config: SmootherConfig) -> MeasurementFactors:
-    return builtin_measurement_factors if config.formulation == "builtin" else measurement_factors
-
-
-def frame_factor_list(recording: Recording, k: int, config: SmootherConfig
-                      ) -> list[gtsam.NonlinearFactor]:
-    """Factors frame k adds (odometry into k for k >= 1, then its measurements)."""
-    return frame_factors(recording, k, config.kernel, config.kernel_k, _measurements(config))
+def _measurements(recording: Recording, config: SmootherConfig) -> MeasurementFactors:
+    """The measurement-factor builder of ``config``'s formulation for ``recording``."""
+    if config.formulation == "builtin":
+        return BuiltinCameraFactors.of(recording).measurement_factors
+    return measurement_factors
 
 
 def smoother_graph(recording: Recording, config: SmootherConfig) -> gtsam.NonlinearFactorGraph:
     """The whole recording's graph in the configured formulation."""
-    return build_graph(recording, config.kernel, None, config.kernel_k, _measurements(config))
+    return build_graph(recording, config.kernel, None, config.kernel_k,
+                       _measurements(recording, config))
 
 
 def smoother_initial_values(recording: Recording) -> gtsam.Values:
@@ -178,28 +192,33 @@ def _calibration_keys(recording: Recording) -> list[int]:
     return [calibration_key(g) for g in range(recording.prior.range_calibration_mean.shape[0])]
 
 
-def _sensor_arrays(recording: Recording, values: gtsam.Values
+def _sensor_arrays(recording: Recording, pose_of: Callable[[int], gtsam.Pose2],
+                   point_of: Callable[[int], FloatArray]
                    ) -> tuple[FloatArray | None, FloatArray | None, FloatArray | None]:
-    cams = (np.array([pose_array(values.atPose2(camera_key(j)))
-                      for j in range(recording.n_cameras)]) if recording.n_cameras else None)
-    beacons = (np.array([values.atPoint2(beacon_key(j)) for j in range(recording.n_beacons)],
+    """Cameras ``(n, 3)``, beacons ``(m, 2)`` and range calibration ``(g, 2)`` (None where the
+    recording has none) read through ``pose_of(key)`` / ``point_of(key)``."""
+    cams = (np.array([pose_array(pose_of(camera_key(j))) for j in range(recording.n_cameras)])
+            if recording.n_cameras else None)
+    beacons = (np.array([point_of(beacon_key(j)) for j in range(recording.n_beacons)],
                         dtype=float) if recording.n_beacons else None)
     cal_keys = _calibration_keys(recording)
-    cal = (np.array([values.atPoint2(k) for k in cal_keys], dtype=float) if cal_keys else None)
+    cal = np.array([point_of(k) for k in cal_keys], dtype=float) if cal_keys else None
     return cams, beacons, cal
 
 
-def _sensor_covariances(recording: Recording, marginals: gtsam.Marginals | gtsam.ISAM2,
-                        cams: FloatArray | None) -> tuple[FloatArray | None, FloatArray | None]:
-    cams_cov = beacons_cov = None
-    if cams is not None:
-        cams_cov = np.stack([tangent_cov_to_world(cams[j],
-                                                  marginals.marginalCovariance(camera_key(j)))
-                             for j in range(recording.n_cameras)])
-    if recording.n_beacons:
-        beacons_cov = np.stack([_symmetric(marginals.marginalCovariance(beacon_key(j)))
-                                for j in range(recording.n_beacons)])
-    return cams_cov, beacons_cov
+def _camera_covariances(marginals: gtsam.Marginals | gtsam.ISAM2, cams: FloatArray,
+                        which: Sequence[int]) -> FloatArray:
+    """World-frame ``(len(which), 3, 3)`` marginal covariances of cameras ``which``
+    (``cams``: ``(n, 3)`` their estimates)."""
+    return np.array([tangent_cov_to_world(cams[j], marginals.marginalCovariance(camera_key(j)))
+                     for j in which]).reshape(-1, 3, 3)
+
+
+def _beacon_covariances(marginals: gtsam.Marginals | gtsam.ISAM2,
+                        which: Sequence[int]) -> FloatArray:
+    """``(len(which), 2, 2)`` marginal covariances (m^2) of beacons ``which``."""
+    return np.array([_symmetric(marginals.marginalCovariance(beacon_key(j)))
+                     for j in which]).reshape(-1, 2, 2)
 
 
 def _symmetric(c: FloatArray) -> FloatArray:
@@ -283,21 +302,26 @@ class GtsamBatchSmoother(Estimator[BatchSmootherConfig]):
         cfg = self.config
         t0 = time.perf_counter()
         graph = smoother_graph(recording, cfg)
-        values = smoother_initial_values(recording)
+        values = (incremental_start(recording, cfg) if cfg.initialization == "isam2"
+                  else smoother_initial_values(recording))
+        t_init = time.perf_counter() - t0
         result, iterations = levenberg_marquardt(graph, values, variable_dims(recording),
                                                  cfg.max_iterations,
                                                  cfg.relative_tolerance, cfg.absolute_tolerance)
         t_opt = time.perf_counter() - t0
         n_frames = recording.n_frames
         robot = np.array([pose_array(result.atPose2(robot_key(k))) for k in range(n_frames)])
-        cams, beacons, cal = _sensor_arrays(recording, result)
+        cams, beacons, cal = _sensor_arrays(recording, result.atPose2, result.atPoint2)
         robot_cov = cams_cov = beacons_cov = None
         if cfg.covariances:
             marginals = gtsam.Marginals(graph, result)
             robot_cov = np.stack([tangent_cov_to_world(robot[k],
                                                        marginals.marginalCovariance(robot_key(k)))
                                   for k in range(n_frames)])
-            cams_cov, beacons_cov = _sensor_covariances(recording, marginals, cams)
+            if cams is not None:
+                cams_cov = _camera_covariances(marginals, cams, range(recording.n_cameras))
+            if beacons is not None:
+                beacons_cov = _beacon_covariances(marginals, range(recording.n_beacons))
         seconds = np.zeros(n_frames)
         seconds[-1] = time.perf_counter() - t0
 
@@ -308,7 +332,8 @@ class GtsamBatchSmoother(Estimator[BatchSmootherConfig]):
             "lm_iterations": np.full(n_frames, float(iterations)),
             "final_error": np.full(n_frames, float(graph.error(result))),
             "initial_error": np.full(n_frames, float(graph.error(values))),
-            "optimize_seconds": np.full(n_frames, t_opt),
+            "initialize_seconds": np.full(n_frames, t_init),
+            "optimize_seconds": np.full(n_frames, t_opt - t_init),
         }
         return Estimate(timestamps=np.array(recording.timestamps), robot=robot,
                         update_seconds=seconds, robot_cov=robot_cov, cameras=tile(cams),
@@ -327,9 +352,10 @@ class Isam2Session:
 
     Each update adds only frame k's factors (and, at k = 0, the priors) and frame k's new
     values, runs one iSAM2 update (plus ``extra_iterations``) and returns the online
-    :class:`~slacbench.estimators.base.Snapshot` (also kept as :attr:`latest`). The session
-    is the state of :class:`GtsamIsam2Smoother`; it advances in place, as GTSAM's ISAM2 does
-    (copying the solver every frame would defeat incremental smoothing).
+    :class:`~slacbench.estimators.base.Snapshot` (also kept as :attr:`latest`);
+    :meth:`add_frame` does the same without the snapshot. The session is the state of
+    :class:`GtsamIsam2Smoother`; it advances in place, as GTSAM's ISAM2 does (copying the
+    solver every frame would defeat incremental smoothing).
     """
 
     def __init__(self, recording: Recording, config: Isam2SmootherConfig) -> None:
@@ -340,12 +366,15 @@ class Isam2Session:
         params.relinearizeSkip = config.relinearize_skip
         self.isam = gtsam.ISAM2(params)
         self._initial = smoother_initial_values(recording)
+        self._measurements = _measurements(recording, config)
         self._last_robot: FloatArray | None = None
+        self._cameras_cov: FloatArray | None = None
+        self._beacons_cov: FloatArray | None = None
         self.next_frame = 0
         self.latest: Snapshot | None = None
 
-    def update(self, k: int) -> Snapshot:
-        """Add frame k (must be :attr:`next_frame`) and return the estimate after it."""
+    def add_frame(self, k: int) -> int:
+        """Add frame k (must be :attr:`next_frame`) and update; returns the factors added."""
         if k != self.next_frame:
             raise ValueError(f"iSAM2 frames must be added in order: expected {self.next_frame}, "
                              f"got {k}")
@@ -364,30 +393,99 @@ class Isam2Session:
             assert self._last_robot is not None
             guess = motion_predict(self._last_robot[None], rec.odometry[k])[0]
             values.insert(robot_key(k), pose2(guess))
-        for f in frame_factor_list(rec, k, self.config):
+        for f in frame_factors(rec, k, self.config.kernel, self.config.kernel_k,
+                               self._measurements):
             graph.add(f)
         self.isam.update(graph, values)
         for _ in range(self.config.extra_iterations):
             self.isam.update()
         self.next_frame = k + 1
-        estimate = self.isam.calculateEstimate()
-        robot = pose_array(estimate.atPose2(robot_key(k)))
-        self._last_robot = robot
-        cams, beacons, cal = _sensor_arrays(rec, estimate)
-        robot_cov = cams_cov = beacons_cov = None
+        self._last_robot = pose_array(self.isam.calculateEstimatePose2(robot_key(k)))
+        return int(graph.size())
+
+    def update(self, k: int) -> Snapshot:
+        """Add frame k (must be :attr:`next_frame`) and return the estimate after it."""
+        factors = self.add_frame(k)
+        rec = self.recording
+        assert self._last_robot is not None
+        robot = self._last_robot
+        cams, beacons, cal = _sensor_arrays(rec, self.isam.calculateEstimatePose2,
+                                            self.isam.calculateEstimatePoint2)
+        robot_cov = None
         if self.config.covariances:
             robot_cov = tangent_cov_to_world(robot, self.isam.marginalCovariance(robot_key(k)))
-            cams_cov, beacons_cov = _sensor_covariances(rec, self.isam, cams)
+            self._refresh_covariances(k, cams)
         self.latest = Snapshot(robot=robot, robot_cov=robot_cov, cameras=cams,
-                               cameras_cov=cams_cov, beacons=beacons, beacons_cov=beacons_cov,
-                               range_calibration=cal, diagnostics={"factors": float(graph.size())})
+                               cameras_cov=_copy(self._cameras_cov), beacons=beacons,
+                               beacons_cov=_copy(self._beacons_cov), range_calibration=cal,
+                               diagnostics={"factors": float(factors)})
         return self.latest
+
+    def _refresh_covariances(self, k: int, cams: FloatArray | None) -> None:
+        """Recompute the marginals of the sensors frame k measured; all of them at the first
+        and the last frame.
+
+        A sensor that frame k did not measure keeps its last marginal: at 100 cameras one
+        marginal each per frame costs 10 times the update itself, and new information only
+        shrinks a marginal, so the carried one is an upper bound at the same linearization
+        (relinearizing moves it by about 1 %); the last frame replaces it with the exact one.
+        """
+        rec = self.recording
+        every = k in (0, rec.n_frames - 1)
+        if cams is not None:
+            which = (range(rec.n_cameras) if every or self._cameras_cov is None
+                     else measured_cameras(rec, k))
+            fresh = _camera_covariances(self.isam, cams, which)
+            if self._cameras_cov is None:
+                self._cameras_cov = fresh
+            else:
+                self._cameras_cov[list(which)] = fresh
+        if rec.n_beacons:
+            which = (range(rec.n_beacons) if every or self._beacons_cov is None
+                     else measured_beacons(rec, k))
+            fresh = _beacon_covariances(self.isam, which)
+            if self._beacons_cov is None:
+                self._beacons_cov = fresh
+            else:
+                self._beacons_cov[list(which)] = fresh
 
     def smoothed_trajectory(self) -> FloatArray:
         """``(K, 3)`` smoothed robot poses of the frames added so far."""
         estimate = self.isam.calculateEstimate()
         return np.array([pose_array(estimate.atPose2(robot_key(k)))
                          for k in range(self.next_frame)])
+
+
+def measured_cameras(recording: Recording, k: int) -> list[int]:
+    """Indices of the cameras that detected the robot at frame k."""
+    rig = recording.cameras
+    return [] if rig is None else np.flatnonzero(rig.detected[k]).tolist()
+
+
+def measured_beacons(recording: Recording, k: int) -> list[int]:
+    """Indices of the beacons ranged at frame k, each once."""
+    r = recording.ranges
+    return [] if r is None else np.unique(r.beacon[r.at_frame(k)]).tolist()
+
+
+def _copy(a: FloatArray | None) -> FloatArray | None:
+    return None if a is None else a.copy()
+
+
+def incremental_start(recording: Recording, config: SmootherConfig) -> gtsam.Values:
+    """Start values for the batch solve: the estimate after one iSAM2 pass over every frame.
+
+    The pass uses the built-in camera formulation (its factors are linearized in C++, and the
+    batch solve that follows refines the estimate in ``config``'s own formulation), ``config``'s
+    robust kernel and no covariances. Unlike dead reckoning, whose error grows with the drive,
+    each new pose starts from the current estimate of the one before.
+    """
+    session = Isam2Session(recording, Isam2SmootherConfig(
+        formulation="builtin", robust=config.robust, robust_k=config.robust_k,
+        covariances=False))
+    for k in range(recording.n_frames):
+        session.add_frame(k)
+    return session.isam.calculateEstimate()
 
 
 class GtsamIsam2Smoother(OnlineEstimator[Isam2SmootherConfig, Isam2Session]):

@@ -8,7 +8,13 @@ import gtsam
 import numpy as np
 import pytest
 
-from slacbench.core.models import CameraIntrinsics, project, wrap_angle
+from slacbench.core.models import (
+    CameraIntrinsics,
+    integrate_odometry,
+    project,
+    tangent_cov_to_world,
+    wrap_angle,
+)
 from slacbench.core.recording import Recording
 from slacbench.datasets.scenario import load_scenario
 from slacbench.datasets.simulator import simulate
@@ -19,8 +25,10 @@ from slacbench.estimators.gtsam_smoothers import (
     BatchSmootherConfig,
     GtsamBatchSmoother,
     GtsamIsam2Smoother,
+    Isam2Session,
     Isam2SmootherConfig,
     levenberg_marquardt,
+    measured_cameras,
     smoother_graph,
     smoother_initial_values,
     variable_dims,
@@ -261,3 +269,68 @@ def test_isam2_runs_on_the_online_driver(tiny: Recording) -> None:
     assert est.update_seconds.shape == (rec.n_frames,) and np.all(est.update_seconds > 0)
     assert est.diagnostics["smoothed_x"].shape == (rec.n_frames,)
     np.testing.assert_allclose(est.diagnostics["smoothed_x"][-1], est.robot[-1, 0], atol=1e-9)
+
+
+def test_batch_reaches_the_truth_from_a_badly_drifted_dead_reckoning_start() -> None:
+    """hall-5cam with ten times the odometry noise: dead reckoning ends 5 m (RMS) from the true
+    path. Levenberg-Marquardt started there settles in a wrong minimum (camera error 23 m,
+    ATE 12 m, 39 s: ``initialization="dead-reckoning"``, measured); started from the iSAM2
+    pass it lands near the truth."""
+    scenario = load_scenario("hall-5cam")
+    scenario = replace(scenario, odometry=replace(scenario.odometry, trans_per_m=0.25,
+                                                  rot_per_rad=0.5, rot_per_m=0.5))
+    rec = simulate(scenario, 0)
+    assert rec.ground_truth is not None and rec.ground_truth.robot is not None
+    truth = rec.ground_truth.robot
+    drift = integrate_odometry(rec.prior.robot_mean, rec.odometry)[:, :2] - truth[:, :2]
+    assert np.sqrt(np.mean(np.sum(drift**2, axis=1))) > 4.0
+    est = GtsamBatchSmoother(BatchSmootherConfig(covariances=False)).run(
+        rec, np.random.default_rng(0))
+    pos, yaw = _camera_errors(rec, est.cameras[-1])
+    prior_pos, _ = _camera_errors(rec, rec.prior.camera_mean)
+    assert pos.max() < 0.6 and pos.max() < 0.5 * prior_pos.max()
+    assert np.degrees(yaw).max() < 10.0
+    err = est.robot[:, :2] - truth[:, :2]
+    assert np.sqrt(np.mean(np.sum(err**2, axis=1))) < 0.35
+    assert est.diagnostics["final_error"][0] < est.diagnostics["initial_error"][0]
+
+
+def test_batch_initializations_reach_the_same_minimum_on_the_paper_room(tiny: Recording,
+                                                                         batch_custom) -> None:  # type: ignore[no-untyped-def]
+    old = GtsamBatchSmoother(BatchSmootherConfig(initialization="dead-reckoning")).run(
+        tiny, np.random.default_rng(0))
+    np.testing.assert_allclose(batch_custom.cameras[-1], old.cameras[-1], atol=1e-4)
+    np.testing.assert_allclose(batch_custom.robot, old.robot, atol=1e-4)
+    assert batch_custom.diagnostics["final_error"][0] == pytest.approx(
+        old.diagnostics["final_error"][0], rel=1e-6)
+
+
+def test_isam2_carries_unmeasured_covariances_and_refreshes_all_at_the_last_frame(
+        tiny: Recording) -> None:
+    """Only the cameras a frame measured get new marginals; a carried one is not smaller than
+    the exact one (new information only shrinks a marginal; relinearization moves it by
+    about 1 %), and the last frame's are exact."""
+    session = Isam2Session(tiny, Isam2SmootherConfig())
+    assert tiny.cameras is not None
+    carried = 0
+    for k in range(tiny.n_frames):
+        snap = session.update(k)
+        assert snap.cameras is not None and snap.cameras_cov is not None
+        exact = np.stack([tangent_cov_to_world(snap.cameras[j],
+                                               session.isam.marginalCovariance(camera_key(j)))
+                          for j in range(tiny.n_cameras)])
+        fresh = (set(range(tiny.n_cameras)) if k in (0, tiny.n_frames - 1)
+                 else set(measured_cameras(tiny, k)))
+        for j in range(tiny.n_cameras):
+            if j in fresh:
+                np.testing.assert_allclose(snap.cameras_cov[j], exact[j], rtol=1e-9, atol=1e-12)
+            else:
+                carried += 1
+                scale = np.linalg.eigvalsh(exact[j]).max()
+                assert np.linalg.eigvalsh(snap.cameras_cov[j] - exact[j]).min() > -0.02 * scale
+    assert carried > 0
+
+
+def test_unknown_initialization_is_rejected() -> None:
+    with pytest.raises(ConfigError, match="initialization"):
+        BatchSmootherConfig(initialization="truth")
