@@ -261,7 +261,7 @@ def range_measurement(recording: Recording, k: int) -> SensorMeasurement | None:
     layout = recording.layout
     values = np.array(rm.value[sl], dtype=float)
     antenna = np.asarray(rm.antenna, dtype=float)
-    offset = 3 + 3 * layout.n_cameras  # the block's columns in the joint layout
+    offset = layout.beacons.start  # the block's columns in the joint layout
     dim = beacon_block_dim(layout)
 
     def predict(poses: FloatArray, block: FloatArray) -> Prediction:
@@ -421,6 +421,9 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
     uses = ("odometry", "cameras", "ranges")
 
     def supports(self, recording: Recording) -> str | None:
+        reason = super().supports(recording)  # the planar camera model only
+        if reason is not None:
+            return reason
         if recording.n_cameras == 0 and recording.n_beacons == 0:
             return "rbpf calibrates cameras or range beacons; the recording has neither"
         return None
