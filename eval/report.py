@@ -23,6 +23,7 @@ and a list of sections, each drawing one study::
     series = "param:preset"               # a parameter, estimator or label
     panels = ["camera_pos_rmse_m", "ms_per_update"]
     logy = ["camera_pos_rmse_m"]          # panels on a log axis (timing always is)
+    also = ["particles-large"]            # further studies drawn in the same section
 
     [[report.section]]
     study = "comparison"
@@ -52,6 +53,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from slacbench.core.errors import InputError
 from slacbench.eval import metric_catalogue, plots
@@ -102,6 +104,9 @@ class Section:
     logy: tuple[str, ...] = ()
     #: a comparison section's own table columns (default: the report's)
     columns: tuple[Column, ...] = ()
+    #: further studies whose runs the section draws with its own (e.g. an estimator swept
+    #: over a smaller grid than the others)
+    also: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -145,11 +150,15 @@ def report_settings(plan: SweepPlan, quick: bool = False) -> ReportSettings:
         if unknown:
             raise ReportError(f"report section {i}: unknown key(s) {', '.join(sorted(unknown))}")
         kw: dict[str, Any] = {**s, "kind": kind}  # kind defaults to a comparison
-        for key in ("panels", "references", "box_metrics", "logy"):
+        for key in ("panels", "references", "box_metrics", "logy", "also"):
             if key in kw:
                 kw[key] = tuple(str(v) for v in kw[key])
         if "columns" in kw:
             kw["columns"] = _columns(kw["columns"], f"report section {i}")
+        for name in (str(kw["study"]), *kw.get("also", ())):
+            if plan.study(name) is None and name not in plan.skipped:
+                raise ReportError(f"report section {i} names study {name!r}, which the sweep "
+                                  f"lacks")
         sections.append(Section(**kw))
     out = str(r.get("output", "."))
     if quick:
@@ -482,6 +491,10 @@ def _render(plan: SweepPlan, results: Path, df: Any, settings: ReportSettings, o
             doc.add(f"## {sec.title or sec.study}", "", "Skipped in the quick variant.", "")
             continue
         rows = _study_rows(plan, df, sec.study, available)
+        extra = [_study_rows(plan, df, name, available) for name in sec.also
+                 if name not in plan.skipped]
+        if extra:
+            rows = pd.concat([rows, *extra], ignore_index=True)
         facts = section_facts(plan, sec, rows)
         doc.add(f"## {fill_facts(sec.title or sec.study, facts)}", "")
         if sec.text:

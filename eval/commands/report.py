@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     from slacbench.estimators import registry
     from slacbench.eval.orchestration import make_executor, run_sweep
     from slacbench.eval.plan import load_sweep
-    from slacbench.eval.report import render_report
+    from slacbench.eval.report import render_report, report_settings
     from slacbench.eval.store import ResultsStore
 
     started = time.perf_counter()
@@ -51,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
         plan = plan.quick_plan()
     results = Path(args.results) if args.results else plan.results
     timing: dict[str, float] = {}
+    report_settings(plan, quick=args.quick)  # a bad [report] table fails before any run
     if not args.render_only:
         runs = plan.validate()  # every run checked before the first starts
         with make_executor(args.workers, args.scheduler) as executor:

@@ -16,7 +16,14 @@ from slacbench.eval import plots
 from slacbench.eval.commands import EXIT_FAILED, EXIT_OK
 from slacbench.eval.orchestration import make_executor, run_sweep
 from slacbench.eval.plan import load_sweep
-from slacbench.eval.report import Column, ReportError, comparison_table, render_report, with_params
+from slacbench.eval.report import (
+    Column,
+    ReportError,
+    comparison_table,
+    render_report,
+    report_settings,
+    with_params,
+)
 from slacbench.eval.store import ResultsStore, read_results
 
 SWEEP = """
@@ -40,6 +47,13 @@ bound = false
 
 [study.params.example-constant-velocity]
 blend = [0.1, 0.4]
+
+[[study]]
+name = "cameras-dr"
+sources = [{ source = "tiny-2cam", n_cameras = [1, 2], set = { "robot.duration" = 6.0 } }]
+estimators = ["dead-reckoning"]
+seeds = [0]
+bound = false
 
 [report]
 title = "Unit report"
@@ -203,3 +217,17 @@ def test_a_report_that_fails_leaves_the_previous_one_whole(swept, tmp_path: Path
     with pytest.raises(RuntimeError, match="drawing failed"):
         render_report(plan, plan.results)
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_a_lines_section_also_draws_further_studies(swept) -> None:
+    lines = {"study": "cameras", "also": ["cameras-dr"], "kind": "lines", "x": "n_cameras",
+             "series": "estimator", "panels": ["robot_ate_m"], "title": "Joined"}
+    joined = dataclasses.replace(swept, report={**swept.report, "section": [lines]})
+    text = render_report(joined, swept.results).read_text()
+    rows = [line for line in text.splitlines() if line.startswith("| `")]
+    assert any("`example-constant-velocity`" in r for r in rows)
+    assert any("`dead-reckoning`" in r for r in rows)  # from the study named in `also`
+    bad = dataclasses.replace(swept, report={**swept.report, "section": [
+        {**lines, "also": ["nope"]}]})
+    with pytest.raises(ReportError, match="'nope'"):
+        report_settings(bad)
