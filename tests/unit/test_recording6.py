@@ -296,16 +296,7 @@ def with_every_sensor(rec: Recording, rng: np.random.Generator) -> Recording:
         ground_truth=dataclasses.replace(rec.ground_truth, beacons=beacons))
 
 
-#: Estimators whose own ``supports`` does not start from ``super().supports(recording)``, so
-#: they do not yet see the camera model (they fail on a 6-DOF recording with a traceback).
-_OWN_SUPPORTS = {"rbpf"}
-
-
-@pytest.mark.parametrize("name", [
-    pytest.param(name, marks=pytest.mark.xfail(
-        strict=True, reason=f"{name}.supports does not call super().supports(recording)"))
-    if name in _OWN_SUPPORTS else name
-    for name in registry.available()])
+@pytest.mark.parametrize("name", registry.available())
 def test_every_estimator_refuses_6dof_cameras_in_one_line(recording, name):
     everything = with_every_sensor(recording, np.random.default_rng(5))
     reason = registry.create(name).supports(everything)
