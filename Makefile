@@ -25,7 +25,10 @@ lint: $(STAMP)
 	for d in estimators datasets eval; do ln -s ../../$$d .typecheck/slacbench/$$d; done
 	$(VENV)/bin/mypy
 
+# The peers of the SIR benchmark (Stone Soup, particles) come with the optional bench extra,
+# pinned to versions that leave the project's own dependencies as they are.
 bench: $(STAMP)
+	$(PY) -m pip install --quiet -e '.[bench]'
 	$(PY) -m slacbench.eval.bench
 
 report: $(STAMP)
