@@ -242,6 +242,8 @@ CATALOGUE: tuple[MetricSpec, ...] = (
                "sweep summaries count diverged runs apart from the others)"),
     # timing
     MetricSpec("ms_per_update", "ms", "timing", "timing", "median wall time of one update"),
+    MetricSpec("slowest_update_ms", "ms", "timing", "timing",
+               "wall time of the slowest update (an online estimator's worst latency)"),
     MetricSpec("realtime_factor", "1", "timing", "timing",
                "recording duration (last minus first timestamp) / total update wall time",
                better="higher"),

@@ -286,6 +286,7 @@ def _timing(recording: Recording, estimate: Estimate) -> dict[str, float]:
     total = float(sec.sum())
     duration = float(recording.timestamps[-1] - recording.timestamps[0])
     return {"ms_per_update": float(1000.0 * np.median(sec)) if sec.size else NAN,
+            "slowest_update_ms": float(1000.0 * sec.max()) if sec.size else NAN,
             "realtime_factor": duration / total if total > 0 else NAN}
 
 

@@ -57,12 +57,13 @@ FORMAT_VERSION = 1
 ID_COLUMNS = ("key", "study", "label", "source", "n_cameras", "scenario_set", "estimator",
               "params", "seed", "status", "error")
 #: Columns describing how a run was made (after the metrics in a DataFrame or CSV);
-#: ``ms_per_update``, ``realtime_factor`` and ``peak_memory_mb`` are metrics placed here.
+#: ``ms_per_update``, ``slowest_update_ms``, ``realtime_factor`` and ``peak_memory_mb`` are
+#: metrics placed here.
 INFO_COLUMNS = ("config", "n_frames", "duration_s", "wall_seconds", "ms_per_update",
-                "realtime_factor", "peak_memory_mb", "artifact", "bound_error", "versions", "git_commit",
-                "finished_at")
+                "slowest_update_ms", "realtime_factor", "peak_memory_mb", "artifact",
+                "bound_error", "versions", "git_commit", "finished_at")
 #: Columns that measure time or memory and so differ between otherwise identical runs.
-TIMING_COLUMNS = ("wall_seconds", "ms_per_update", "realtime_factor", "peak_memory_mb",
+TIMING_COLUMNS = ("wall_seconds", "ms_per_update", "slowest_update_ms", "realtime_factor", "peak_memory_mb",
                   "finished_at")
 #: Run states: finished with metrics, raised an error, or the estimator declined the recording.
 STATUSES = ("ok", "failed", "unsupported")
