@@ -42,6 +42,7 @@ left out of the table; runs that failed or could not run are listed under each t
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import platform
 import shutil
@@ -496,6 +497,8 @@ def _render(plan: SweepPlan, results: Path, df: Any, settings: ReportSettings, o
         if extra:
             rows = pd.concat([rows, *extra], ignore_index=True)
         facts = section_facts(plan, sec, rows)
+        # figures and captions carry the title too: its placeholders are filled once, here
+        sec = dataclasses.replace(sec, title=fill_facts(sec.title, facts))
         doc.add(f"## {fill_facts(sec.title or sec.study, facts)}", "")
         if sec.text:
             doc.add(fill_facts(sec.text.strip(), facts), "")

@@ -221,12 +221,13 @@ def test_a_report_that_fails_leaves_the_previous_one_whole(swept, tmp_path: Path
 
 def test_a_lines_section_also_draws_further_studies(swept) -> None:
     lines = {"study": "cameras", "also": ["cameras-dr"], "kind": "lines", "x": "n_cameras",
-             "series": "estimator", "panels": ["robot_ate_m"], "title": "Joined"}
+             "series": "estimator", "panels": ["robot_ate_m"], "title": "Joined ({duration})"}
     joined = dataclasses.replace(swept, report={**swept.report, "section": [lines]})
     text = render_report(joined, swept.results).read_text()
     rows = [line for line in text.splitlines() if line.startswith("| `")]
     assert any("`example-constant-velocity`" in r for r in rows)
     assert any("`dead-reckoning`" in r for r in rows)  # from the study named in `also`
+    assert "{duration}" not in text and "*Joined (6 s)*" in text  # the caption is filled too
     bad = dataclasses.replace(swept, report={**swept.report, "section": [
         {**lines, "also": ["nope"]}]})
     with pytest.raises(ReportError, match="'nope'"):
