@@ -6,7 +6,9 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
+from slacbench.core.errors import InputError
 from slacbench.eval.commands import EXIT_FAILED, EXIT_OK
 from slacbench.eval.commands.sweep import (
     add_allow_failures_argument,
@@ -59,6 +61,8 @@ def run(args: argparse.Namespace) -> int:
                                 progress=not args.no_progress)
         timing["sweep"] = summary.seconds
         code = report_outcome(summary, args.allow_failures)
+    else:
+        _check_store_matches(plan, results)
     readme = render_report(plan, results, quick=args.quick, timing=timing, started=started)
     print(f"report: {readme} ({time.perf_counter() - started:.0f} s)")
     if args.render_only:
@@ -70,3 +74,21 @@ def run(args: argparse.Namespace) -> int:
             print(tally.line(), file=sys.stderr)
         code = EXIT_OK if tally.complete or args.allow_failures else EXIT_FAILED
     return code
+
+
+def _check_store_matches(plan: Any, results: Path) -> None:
+    """A store whose runs are all of another code version renders as an empty report: refuse
+    it, saying which version its runs are of (runs are keyed by the code version)."""
+    from slacbench.eval.orchestration import CODE_VERSION_ENV, code_version
+    from slacbench.eval.store import read_results
+
+    if not results.exists():
+        return
+    df = read_results(results)
+    if df.empty or df["key"].isin([r.key for r in plan.runs()]).any():
+        return
+    theirs = sorted({str(c) for c in df.get("git_commit", []) if isinstance(c, str) and c})
+    raise InputError(f"{results}: none of its {len(df)} runs are of this code version "
+                     f"({code_version()}); they are of {', '.join(theirs) or 'another version'} "
+                     f"(render them with {CODE_VERSION_ENV}=<that version>)")
+

@@ -232,3 +232,18 @@ def test_a_lines_section_also_draws_further_studies(swept) -> None:
         {**lines, "also": ["nope"]}]})
     with pytest.raises(ReportError, match="'nope'"):
         report_settings(bad)
+
+
+def test_render_only_refuses_a_store_of_another_code_version(swept, capsys, monkeypatch) -> None:
+    from slacbench.eval import plan as plan_module
+    from slacbench.eval.cli import main
+
+    readme = swept.base_dir / "out" / "README.md"
+    main(["report", str(swept.base_dir / "sweep.toml"), "--render-only"])
+    before = readme.read_text()
+    monkeypatch.setattr(plan_module, "code_version", lambda: "another-version")
+    capsys.readouterr()
+    assert main(["report", str(swept.base_dir / "sweep.toml"), "--render-only"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "none of its" in err and "SLACBENCH_CODE_VERSION" in err
+    assert readme.read_text() == before  # the report already rendered stays as it was
