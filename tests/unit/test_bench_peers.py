@@ -43,6 +43,7 @@ def test_a_missing_peer_package_is_one_skip_line(monkeypatch):
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec",
                         lambda name, *a: None if name == "stonesoup" else real(name, *a))
-    lines = peers.missing_peers()
+    # (the other peer may be missing too, on an install without the bench extra)
+    lines = [line for line in peers.missing_peers() if line.startswith("Stone Soup")]
     assert lines == ["Stone Soup: skipped, stonesoup is not installed (pip install -e '.[bench]')"]
     assert "Stone Soup" not in peers.installed_peer_names()
