@@ -1,4 +1,4 @@
-"""The shared system model: SE(2) algebra, odometry motion, planar camera and range sensors.
+"""The shared system model: SE(2) algebra, odometry motion, planar and 6-DOF cameras, ranges.
 
 Every estimator, the simulator and the Cramér-Rao bound call these functions; none of them
 re-derives the math. Conventions, fixed once for the whole project:
@@ -8,7 +8,9 @@ re-derives the math. Conventions, fixed once for the whole project:
 - Odometry increments ``u = [dx, dy, dphi]`` are expressed in the robot frame at the start of
   the step (the paper's eq. 13): ``x_k = x_{k-1} (+) u``.
 - Camera extrinsics are planar ``[x_c, y_c, phi_c]`` in the world frame with a known height of
-  the camera above the robot's detected point (eq. 4-6).
+  the camera above the robot's detected point (eq. 4-6), or, in the 6-DOF section at the end,
+  ``[x, y, z, roll, pitch, yaw]`` (m, rad; R = Rz(yaw) Ry(pitch) Rx(roll), optical axis along
+  the body x axis) with OpenCV lens distortion; zero roll and pitch is the planar camera.
 - Functions never modify their arguments; they return new arrays.
 """
 
