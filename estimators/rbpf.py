@@ -57,7 +57,14 @@ from scipy import stats
 from slacbench.core import models
 from slacbench.core.recording import Recording
 from slacbench.estimators.base import ConfigError, EstimatorConfig, OnlineEstimator, Snapshot
-from slacbench.estimators.particles import normalize_log_weights, normalized_weights, weighted_moments
+from slacbench.estimators.particles import (
+    deviations,
+    normalize_log_weights,
+    normalized_weights,
+    weighted_covariance,
+    weighted_mean,
+    weighted_moments,
+)
 from slacbench.estimators.range_init import range_initial_guess
 from slacbench.estimators.resampling import RESAMPLERS, get_resampler
 
@@ -806,11 +813,9 @@ def mixture_moments(means: FloatArray, covs: FloatArray, table: IntArray, weight
         slots, inverse = np.unique(table[:, c], return_inverse=True)
         w = np.bincount(inverse, weights=weights, minlength=slots.size)
         m = means[slots]
-        mean = w @ m
-        for j in angle_cols:
-            mean[j] = math.atan2(float(w @ np.sin(m[:, j])), float(w @ np.cos(m[:, j])))
-        dev = _wrapped(m - mean, angle_cols)
-        cov = np.einsum("s,sij->ij", w, covs[slots]) + np.einsum("si,sj->ij", dev * w[:, None], dev)
+        mean = weighted_mean(m, w, angle_cols)
+        cov = (np.einsum("s,sij->ij", w, covs[slots])
+               + weighted_covariance(deviations(m, mean, angle_cols), w))
         out_mean[c] = mean
         out_cov[c] = _sym(cov)
     return out_mean, out_cov
