@@ -196,10 +196,12 @@ class Estimator(ABC, Generic[ConfigT]):
     def supports(self, recording: Recording) -> str | None:
         """None if the estimator can run on this recording, else the reason it cannot.
 
-        By default the recording's cameras must be of a model in :attr:`camera_dof`; an
+        By default an estimator that uses cameras needs them to be of a model in
+        :attr:`camera_dof` (one that does not use them runs beside any camera model); an
         estimator with conditions of its own adds them to ``super().supports(recording)``.
         """
-        if recording.n_cameras and recording.camera_dim not in self.camera_dof:
+        if ("cameras" in self.uses and recording.n_cameras
+                and recording.camera_dim not in self.camera_dof):
             handled = " or ".join(_CAMERA_MODELS[d] for d in self.camera_dof)
             return (f"{self.name} handles {handled} cameras only; this recording's "
                     f"{recording.n_cameras} cameras are {_CAMERA_MODELS[recording.camera_dim]}")

@@ -30,6 +30,8 @@ class DeadReckoningEstimator(OnlineEstimator[DeadReckoningConfig, _State]):
 
     name = "dead-reckoning"
     config_type = DeadReckoningConfig
+    #: It reports the cameras' priors, whatever their model.
+    camera_dof = (3, 6)
 
     def initialize(self, recording: Recording, rng: np.random.Generator) -> _State:
         return _State(np.array(recording.prior.robot_mean), np.array(recording.prior.robot_cov),

@@ -297,15 +297,22 @@ def with_every_sensor(rec: Recording, rng: np.random.Generator) -> Recording:
 
 
 @pytest.mark.parametrize("name", registry.available())
-def test_every_estimator_refuses_6dof_cameras_in_one_line(recording, name):
+def test_an_estimator_refuses_a_camera_model_it_does_not_handle_in_one_line(recording, name):
     everything = with_every_sensor(recording, np.random.default_rng(5))
-    reason = registry.create(name).supports(everything)
+    estimator = registry.create(name)
+    reason = estimator.supports(everything)
+    if "cameras" not in estimator.uses or 6 in estimator.camera_dof:
+        # It runs beside 6-DOF cameras (or ignores cameras): any refusal is for another reason.
+        assert reason is None or "6-DOF" not in reason, reason
+        return
     assert reason is not None, f"{name} would run on 6-DOF cameras"
     assert "\n" not in reason and "6-DOF (x, y, z, roll, pitch, yaw)" in reason, reason
     assert reason.startswith(f"{name} handles planar (x, y, yaw) cameras only"), reason
 
 
-def test_slac_run_refuses_a_6dof_recording_with_exit_2(recording, tmp_path, capsys):
+def test_slac_run_refuses_a_6dof_recording_with_exit_2(recording, tmp_path, capsys, monkeypatch):
+    # An estimator that handles planar cameras only, as a plugin may.
+    monkeypatch.setattr(type(registry.create("ekf")), "camera_dof", (3,))
     save_recording(recording, tmp_path / "rec")
     code = main(["run", str(tmp_path / "rec"), "-e", "ekf", "--out", str(tmp_path / "out"),
                  "--no-plot", "-q"])
