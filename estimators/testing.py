@@ -180,12 +180,12 @@ def check_init_stores_only_config(cls: type[Estimator], rec: Recording) -> None:
 def check_output_shapes(cls: type[Estimator], rec: Recording) -> None:  # type: ignore[type-arg]
     """Timestamps equal the recording's; every array has the documented shape and is finite."""
     est = _run(cls, rec)
-    n_frames, n, m = rec.n_frames, rec.n_cameras, rec.n_beacons
+    n_frames, n, m, d = rec.n_frames, rec.n_cameras, rec.n_beacons, rec.camera_dim
     if not np.array_equal(est.timestamps, rec.timestamps):
         _fail(cls, "estimate timestamps differ from the recording's")
     want = {"robot": (n_frames, 3), "update_seconds": (n_frames,),
-            "robot_cov": (n_frames, 3, 3), "cameras": (n_frames, n, 3),
-            "cameras_cov": (n_frames, n, 3, 3), "beacons": (n_frames, m, 2),
+            "robot_cov": (n_frames, 3, 3), "cameras": (n_frames, n, d),
+            "cameras_cov": (n_frames, n, d, d), "beacons": (n_frames, m, 2),
             "beacons_cov": (n_frames, m, 2, 2)}
     for name, shape in want.items():
         value = getattr(est, name)
@@ -205,10 +205,16 @@ def check_output_shapes(cls: type[Estimator], rec: Recording) -> None:  # type: 
             _fail(cls, f"range_calibration has shape {est.range_calibration.shape}")
     if np.any(est.update_seconds < 0):
         _fail(cls, "update_seconds must be non-negative")
+    # The yaw is the last number of a pose: [x, y, yaw] or [x, y, z, roll, pitch, yaw].
     for name in ("robot", "cameras"):
         value = getattr(est, name)
-        if value is not None and np.any(np.abs(value[..., 2]) > np.pi + 1e-9):
+        if value is not None and np.any(np.abs(value[..., -1]) > np.pi + 1e-9):
             _fail(cls, f"{name} yaw must be wrapped to [-pi, pi]")
+    if d == 6 and est.cameras is not None:
+        if np.any(np.abs(est.cameras[..., 3]) > np.pi + 1e-9):
+            _fail(cls, "cameras roll must be wrapped to [-pi, pi]")
+        if np.any(np.abs(est.cameras[..., 4]) > 0.5 * np.pi + 1e-9):
+            _fail(cls, "cameras pitch must lie within [-pi/2, pi/2]")
 
 
 def check_covariances_psd(cls: type[Estimator], rec: Recording) -> None:  # type: ignore[type-arg]
