@@ -104,6 +104,59 @@ IMAGE_MARGIN_PX = 0.5
 NEGATIVE_RANGE_SIGMAS = 5.0
 
 
+@dataclass(frozen=True)
+class BlobDetections:
+    """Every foreground blob the cameras' detectors found, not only the one taken as the robot.
+
+    People walking through a room make blobs of their own, some larger than the robot's; an
+    estimator that associates data chooses among them. frame: ``(M,)`` int frame index
+    (non-decreasing); camera: ``(M,)`` int camera index; pixel: ``(M, 2)`` px blob centroid;
+    area: ``(M,)`` px^2, positive. :attr:`CameraRig.detections` keeps one detection per camera
+    and frame (the largest blob), so an estimator that does not associate reads that.
+    """
+
+    frame: NDArray[np.int64]
+    camera: NDArray[np.int64]
+    pixel: NDArray[np.float64]
+    area: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        for name, dt in (("frame", np.int64), ("camera", np.int64), ("pixel", float),
+                         ("area", float)):
+            object.__setattr__(self, name, _frozen(getattr(self, name), dt))
+        m = self.frame.shape[0]
+        for name in ("frame", "camera", "area"):
+            _check_shape(f"blob {name}", getattr(self, name), (m,))
+        _check_shape("blob pixel", self.pixel, (m, 2))
+        _check_finite("blob pixel", self.pixel)
+        _check_finite("blob area", self.area)
+        if m and np.any(np.diff(self.frame) < 0):
+            raise RecordingError("blobs must be sorted by frame")
+        if m and self.frame.min() < 0:
+            raise RecordingError(f"blob frame index must not be negative, got {self.frame.min()}")
+        if m and self.camera.min() < 0:
+            raise RecordingError(f"blob camera index must not be negative, got {self.camera.min()}")
+        small = np.flatnonzero(self.area <= 0)
+        if small.size:
+            i = int(small[0])
+            raise RecordingError(f"blob area (px^2) must be positive: blob {i} has {self.area[i]:g}")
+
+    @property
+    def size(self) -> int:
+        return int(self.frame.shape[0])
+
+    def at_frame(self, k: int) -> slice:
+        """Slice of the blobs of frame k (every camera)."""
+        lo, hi = np.searchsorted(self.frame, [k, k + 1])
+        return slice(int(lo), int(hi))
+
+    def window(self, start: int, stop: int) -> BlobDetections:
+        """The blobs of frames ``start..stop-1``, renumbered from 0."""
+        lo, hi = np.searchsorted(self.frame, [start, stop])
+        return BlobDetections(frame=self.frame[lo:hi] - start, camera=self.camera[lo:hi],
+                              pixel=self.pixel[lo:hi], area=self.area[lo:hi])
+
+
 @dataclass(frozen=True, kw_only=True)
 class CameraRig:
     """Fixed environmental cameras and their per-frame detections of the robot.
@@ -125,6 +178,7 @@ class CameraRig:
     camera_dim: int = 3
     lenses: tuple[LensIntrinsics, ...] = ()
     point_height: float | None = None
+    blobs: BlobDetections | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "intrinsics", tuple(self.intrinsics))
@@ -148,9 +202,35 @@ class CameraRig:
         if not np.all(np.isfinite(det[self.detected])):
             raise RecordingError("detections contain NaN or infinite values where marked detected")
         det[~self.detected] = np.nan
-        _check_in_image(det, self.detected, self.lenses if self.camera_dim == 6 else self.intrinsics)
+        images = self.lenses if self.camera_dim == 6 else self.intrinsics
+        _check_in_image(det, self.detected, images)
         det.setflags(write=False)
         object.__setattr__(self, "detections", det)
+        if self.blobs is not None:
+            self._check_blobs(det.shape[0], images)
+
+    def _check_blobs(self, n_frames: int, images: Sequence[CameraIntrinsics | LensIntrinsics]
+                     ) -> None:
+        b = self.blobs
+        if not isinstance(b, BlobDetections):
+            raise RecordingError(f"blobs must be BlobDetections, got {type(b).__name__}")
+        if not b.size:
+            return
+        if b.frame.max() >= n_frames:
+            raise RecordingError(f"blob frame index {b.frame.max()} is past the last of "
+                                 f"{n_frames} frames")
+        if b.camera.max() >= self.n:
+            raise RecordingError(f"blob camera index {b.camera.max()} is past the last of "
+                                 f"{self.n} cameras")
+        if images:
+            size = np.array([[i.width, i.height] for i in images], dtype=float)[b.camera]
+            m = IMAGE_MARGIN_PX
+            outside = np.flatnonzero(np.any((b.pixel < -m) | (b.pixel > size + m), axis=1))
+            if outside.size:
+                i = int(outside[0])
+                raise RecordingError(f"blob {i} (camera {b.camera[i]}, frame {b.frame[i]}) at "
+                                     f"({b.pixel[i, 0]:g}, {b.pixel[i, 1]:g}) px lies outside "
+                                     f"its camera's image")
 
     def _check_planar(self) -> None:
         if self.lenses or self.point_height is not None:
@@ -366,12 +446,23 @@ class Prior:
 class GroundTruth:
     """True values where known: robot ``(T, 3)``, cameras ``(n, 3)`` (planar) or ``(n, 6)``
     (6-DOF, as in :class:`Prior`), beacons ``(m, 2)``, range calibration ``(g, 2)``. Any may be
-    absent (None)."""
+    absent (None).
+
+    Where the world was not still: camera_track ``(T, n, d)``, every camera's pose at every
+    frame (a bumped camera jumps; ``cameras`` is then its last row, where the final estimate
+    should be); camera_time_offset ``(n,)`` s, each camera's clock minus the odometry's (a
+    detection filed under frame k by its camera's stamp shows the robot as it was at odometry
+    time ``timestamps[k] - offset``); odometry_scale ``(2,)``, measured over true odometry
+    translation and rotation (1, 1 for exact wheels).
+    """
 
     robot: NDArray[np.float64] | None = None
     cameras: NDArray[np.float64] | None = None
     beacons: NDArray[np.float64] | None = None
     range_calibration: NDArray[np.float64] | None = None
+    camera_track: NDArray[np.float64] | None = None
+    camera_time_offset: NDArray[np.float64] | None = None
+    odometry_scale: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -456,6 +547,20 @@ class Recording:
                 _check_shape("ground-truth beacons", gt.beacons, (n_b, 2))
             if gt.range_calibration is not None:
                 _check_shape("ground-truth range_calibration", gt.range_calibration, (groups, 2))
+            if gt.camera_track is not None:
+                _check_shape("ground-truth camera_track", gt.camera_track,
+                             (n_frames, n_cam, cam_dim))
+                if gt.cameras is None or not np.array_equal(gt.cameras, gt.camera_track[-1]):
+                    raise RecordingError("ground-truth cameras must equal the last row of "
+                                         "camera_track (the poses the final estimate should "
+                                         "reach)")
+            if gt.camera_time_offset is not None:
+                _check_shape("ground-truth camera_time_offset", gt.camera_time_offset, (n_cam,))
+            if gt.odometry_scale is not None:
+                _check_shape("ground-truth odometry_scale", gt.odometry_scale, (2,))
+                if np.any(gt.odometry_scale <= 0):
+                    raise RecordingError(f"ground-truth odometry_scale must be positive, got "
+                                         f"{gt.odometry_scale.tolist()}")
 
     # -- convenience -------------------------------------------------------------------------
 
@@ -496,8 +601,10 @@ class Recording:
         odo[0] = 0.0
         cams = None
         if self.cameras is not None:
+            blobs = self.cameras.blobs
             cams = replace(self.cameras, detections=self.cameras.detections[sl],
-                           detected=self.cameras.detected[sl])
+                           detected=self.cameras.detected[sl],
+                           blobs=None if blobs is None else blobs.window(start, stop))
         ranges = None
         if self.ranges is not None:
             lo, hi = np.searchsorted(self.ranges.frame, [start, stop])
@@ -506,6 +613,9 @@ class Recording:
         laser = None if self.laser is None else replace(self.laser, ranges=self.laser.ranges[sl])
         gt = self.ground_truth
         prior = self.prior
+        if gt is not None and gt.camera_track is not None:
+            # The window ends where its cameras are.
+            gt = replace(gt, camera_track=gt.camera_track[sl], cameras=gt.camera_track[stop - 1])
         if gt is not None and gt.robot is not None:
             robot_truth = gt.robot[sl]
             gt = replace(gt, robot=robot_truth)
@@ -558,6 +668,10 @@ def save_recording(rec: Recording, directory: str | Path) -> Path:
         arrays["cameras.pixel_cov"] = rec.cameras.pixel_cov
         arrays["cameras.detections"] = rec.cameras.detections
         arrays["cameras.detected"] = rec.cameras.detected
+        if rec.cameras.blobs is not None:
+            b = rec.cameras.blobs
+            arrays.update({"cameras.blobs.frame": b.frame, "cameras.blobs.camera": b.camera,
+                           "cameras.blobs.pixel": b.pixel, "cameras.blobs.area": b.area})
     if rec.ranges is not None:
         r = rec.ranges
         meta["ranges"] = {"sigma": r.sigma, "beacon_ids": list(r.beacon_ids),
@@ -586,7 +700,8 @@ def save_recording(rec: Recording, directory: str | Path) -> Path:
 
 #: dtype kinds each stored array may have (numpy's ``dtype.kind``); any other array is real.
 _ARRAY_KINDS = {"cameras.detected": "b", "ranges.frame": "iu", "ranges.beacon": "iu",
-                "occupancy.cells": "iu"}
+                "occupancy.cells": "iu", "cameras.blobs.frame": "iu",
+                "cameras.blobs.camera": "iu"}
 _REAL_KINDS = "fiu"
 
 
@@ -764,18 +879,22 @@ def _load_rig(s: _Stored, camera_dof: int) -> CameraRig:
     tables = s.meta["cameras"]
     pixel_cov, detections = s.array("cameras.pixel_cov"), s.array("cameras.detections")
     detected = s.array("cameras.detected")
+    blobs = None
+    if "cameras.blobs.frame" in s.arrays:
+        blobs = BlobDetections(**{k: s.array(f"cameras.blobs.{k}")
+                                  for k in ("frame", "camera", "pixel", "area")})
     if camera_dof == 3:
         return CameraRig(
             intrinsics=tuple(CameraIntrinsics(**s.dataclass_fields(
                 CameraIntrinsics, c, f"cameras[{k}]")) for k, c in enumerate(tables)),
             heights=s.array("cameras.heights"), pixel_cov=pixel_cov, detections=detections,
-            detected=detected)
+            detected=detected, blobs=blobs)
     if camera_dof == 6:
         return CameraRig(
             camera_dim=6, point_height=s.number(s.meta, "point_height"),
             lenses=tuple(LensIntrinsics(**s.dataclass_fields(LensIntrinsics, c, f"cameras[{k}]"))
                          for k, c in enumerate(tables)),
-            pixel_cov=pixel_cov, detections=detections, detected=detected)
+            pixel_cov=pixel_cov, detections=detections, detected=detected, blobs=blobs)
     raise RecordingError(f"{s.where}/recording.json: 'camera_dof' must be 3 or 6, got "
                          f"{camera_dof!r}")
 
