@@ -3,10 +3,18 @@
 Each environmental camera sees a textured floor and walls, the room's furniture and the robot,
 a shaded cylinder of the scenario's radius and body height. Every 3-D point goes through the
 shared camera model (:func:`slacbench.core.models.world_points_to_camera` and
-:func:`slacbench.core.models.project_camera_points`), so the rendered robot sits exactly where the
-estimators' projection puts it. Polygons are clipped at the camera's near plane and filled with
-OpenCV; the robot casts a soft shadow; the frames carry sensor noise, a slow lighting change
-and occasional flicker shared by all cameras (one room light).
+:func:`slacbench.core.models.project_camera_points` for the paper's planar cameras,
+:func:`slacbench.core.models.camera6_frame` and :func:`slacbench.core.models.project_lens_points`
+for 6-DOF ones), so the rendered robot sits exactly where the estimators' projection puts it.
+Polygons are clipped at the camera's near plane and filled with OpenCV; the robot casts a soft
+shadow; the frames carry sensor noise, a slow lighting change and occasional flicker shared by
+all cameras (one room light).
+
+A 6-DOF camera's lens distorts: straight edges bend. Polygons stay straight only in a pinhole
+image, so such a camera draws its scene on a pinhole canvas wide enough to hold every direction
+its lens images (:func:`lens_canvas`) and each frame is resampled through the lens
+(``cv2.remap`` with the table of :func:`slacbench.core.models.undistort_pixels` of every pixel),
+as the lens would show it. A lens without distortion draws straight into its image.
 
 Frames are produced by generators: a whole run is never held in memory. :func:`write_video`
 and :func:`write_png_sequence` save a stream for inspection.
@@ -19,7 +27,7 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +41,11 @@ from slacbench.core.errors import InputError
 from slacbench.core.models import (
     MIN_DEPTH,
     CameraIntrinsics,
+    LensIntrinsics,
+    camera6_frame,
     project_camera_points,
+    project_lens_points,
+    undistort_pixels,
     world_points_to_camera,
 )
 from slacbench.datasets.scenario import Box, RoomConfig, Scenario
@@ -142,30 +154,56 @@ class RenderConfig:
 class RenderScene:
     """The static geometry a camera sees and the robot's body.
 
-    cameras: ``(n, 3)`` true planar extrinsics (m, rad); mount_heights: ``(n,)`` camera heights
-    above the floor (m); robot_radius and robot_height: the cylinder (m).
+    Planar cameras (the paper's): cameras ``(n, 3)`` true extrinsics ``[x, y, yaw]`` (m, rad),
+    mount_heights ``(n,)`` camera heights above the floor (m), intrinsics shared by all.
+    6-DOF cameras: cameras ``(n, 6)`` ``[x, y, z, roll, pitch, yaw]`` (m, rad; z above the
+    floor), lenses one per camera; mount_heights empty and intrinsics None (the height is the
+    pose's z, the intrinsics the lens's). robot_radius and robot_height: the cylinder (m).
     """
 
     room: RoomConfig
     cameras: NDArray[np.float64]
-    mount_heights: NDArray[np.float64]
-    intrinsics: CameraIntrinsics
     robot_radius: float
     robot_height: float
+    mount_heights: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    intrinsics: CameraIntrinsics | None = None
+    lenses: tuple[LensIntrinsics, ...] = ()
 
     def __post_init__(self) -> None:
-        cams = np.array(self.cameras, dtype=float).reshape(-1, 3)
+        lenses = tuple(self.lenses)
         heights = np.array(self.mount_heights, dtype=float).reshape(-1)
-        if cams.shape[0] != heights.shape[0]:
-            raise RenderError("one mount height per camera is needed")
+        if lenses:
+            if self.intrinsics is not None or heights.size:
+                raise RenderError("6-DOF cameras take their intrinsics from their lenses and their "
+                                  "height from their pose: give no intrinsics or mount heights")
+            if not all(isinstance(lens, LensIntrinsics) for lens in lenses):
+                raise RenderError("6-DOF camera lenses must be LensIntrinsics")
+            cams = np.array(self.cameras, dtype=float).reshape(-1, 6)
+            if cams.shape[0] != len(lenses):
+                raise RenderError(f"one lens per camera is needed: {len(lenses)} lenses for "
+                                  f"{cams.shape[0]} cameras")
+        else:
+            if not isinstance(self.intrinsics, CameraIntrinsics):
+                raise RenderError("planar cameras need their intrinsics (CameraIntrinsics)")
+            cams = np.array(self.cameras, dtype=float).reshape(-1, 3)
+            if cams.shape[0] != heights.shape[0]:
+                raise RenderError("one mount height per camera is needed")
+        if not np.all(np.isfinite(cams)):
+            raise RenderError("camera poses must be finite")
         cams.setflags(write=False)
         heights.setflags(write=False)
         object.__setattr__(self, "cameras", cams)
         object.__setattr__(self, "mount_heights", heights)
+        object.__setattr__(self, "lenses", lenses)
 
     @property
     def n_cameras(self) -> int:
         return int(self.cameras.shape[0])
+
+    @property
+    def camera_dim(self) -> int:
+        """3 for planar cameras, 6 for 6-DOF ones."""
+        return 6 if self.lenses else 3
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> RenderScene:
@@ -243,6 +281,87 @@ def _ray_enters_box(start: NDArray[np.float64], end: NDArray[np.float64], box: B
 
 
 # ----------------------------------------------------------------------------------------------
+# Distorting lenses: a pinhole canvas and the lens's resampling table
+# ----------------------------------------------------------------------------------------------
+
+#: Largest canvas, in image areas: a lens imaging nearly 180 deg would need an unbounded
+#: pinhole canvas at the lens's own focal length; beyond this the canvas's focal length shrinks
+#: (the periphery, which the lens compresses anyway, is drawn coarser).
+MAX_CANVAS_AREA = 9.0
+
+#: Canvas pixels kept past the outermost imaged direction, for the bilinear resampling.
+_CANVAS_MARGIN = 3.0
+
+
+def has_distortion(lens: LensIntrinsics) -> bool:
+    """Whether any of the lens's distortion coefficients is non-zero."""
+    return bool(np.any(lens.distortion() != 0.0))
+
+
+@dataclass(frozen=True)
+class LensCanvas:
+    """The pinhole canvas a distorting lens's frames are drawn on, and how it is resampled.
+
+    pinhole: a distortion-free lens (px) whose image holds every direction ``lens`` images;
+    table: for each pixel of the lens's image ``(height, width)``, the canvas pixel it shows,
+    in OpenCV's fixed-point ``cv2.remap`` form (``cv2.convertMaps`` of the float table).
+    """
+
+    pinhole: LensIntrinsics
+    table: tuple[NDArray[np.int16], NDArray[np.uint16]]
+
+
+@functools.lru_cache(maxsize=16)
+def lens_canvas(lens: LensIntrinsics) -> LensCanvas:
+    """The canvas of a distorting lens (cached per lens; the tables are read-only).
+
+    Its focal lengths and skew are the lens's (the image centre keeps its resolution) unless
+    the imaged directions span more than :data:`MAX_CANVAS_AREA` image areas; its extent is the
+    bounding box of the undistorted directions of the image border (pixel edges included), which
+    holds every imaged direction since the lens does not fold. Pixel centres are at integer
+    coordinates, as in ``cv2.fillPoly`` and image moments.
+    """
+    w, h = lens.width, lens.height
+    edge_u = np.arange(-0.5, w, 1.0)
+    edge_v = np.arange(-0.5, h, 1.0)
+    border = np.concatenate([
+        np.column_stack([edge_u, np.full(edge_u.size, -0.5)]),
+        np.column_stack([edge_u, np.full(edge_u.size, h - 0.5)]),
+        np.column_stack([np.full(edge_v.size, -0.5), edge_v]),
+        np.column_stack([np.full(edge_v.size, w - 0.5), edge_v])])
+    directions = undistort_pixels(border, lens)
+    if not np.all(np.isfinite(directions)):
+        raise RenderError("the lens images no direction at some pixel of its border")
+    # Canvas pixels of those directions with the lens's K but no principal point.
+    u = lens.fx * directions[:, 0] + lens.skew * directions[:, 1]
+    v = lens.fy * directions[:, 1]
+    span_u, span_v = float(u.max() - u.min()), float(v.max() - v.min())
+    scale = min(1.0, math.sqrt(MAX_CANVAS_AREA * w * h / (span_u * span_v)))
+    pinhole = LensIntrinsics(
+        fx=lens.fx * scale, fy=lens.fy * scale, skew=lens.skew * scale,
+        cx=_CANVAS_MARGIN - scale * float(u.min()), cy=_CANVAS_MARGIN - scale * float(v.min()),
+        width=int(math.ceil(scale * span_u + 2.0 * _CANVAS_MARGIN)),
+        height=int(math.ceil(scale * span_v + 2.0 * _CANVAS_MARGIN)))
+    grid = np.stack(np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float)), axis=-1)
+    normalized = undistort_pixels(grid, lens)
+    rays = np.concatenate([normalized, np.ones((h, w, 1))], axis=-1)
+    on_canvas = project_lens_points(rays, pinhole).astype(np.float32)
+    fixed, fraction = cv2.convertMaps(np.ascontiguousarray(on_canvas[..., 0]),
+                                      np.ascontiguousarray(on_canvas[..., 1]), cv2.CV_16SC2)
+    table = (np.asarray(fixed, dtype=np.int16), np.asarray(fraction, dtype=np.uint16))
+    for a in table:
+        a.setflags(write=False)
+    return LensCanvas(pinhole=pinhole, table=table)
+
+
+def through_lens(canvas_image: NDArray[np.uint8], canvas: LensCanvas,
+                 interpolation: int = cv2.INTER_LINEAR) -> NDArray[np.uint8]:
+    """A canvas image ``(H_c, W_c[, 3])`` as the lens shows it: ``(height, width[, 3])``."""
+    return np.asarray(cv2.remap(canvas_image, canvas.table[0], canvas.table[1], interpolation,
+                                borderMode=cv2.BORDER_REPLICATE), dtype=np.uint8)
+
+
+# ----------------------------------------------------------------------------------------------
 # One camera
 # ----------------------------------------------------------------------------------------------
 
@@ -261,11 +380,32 @@ class CameraRenderer:
         self.scene = scene
         self.config = config
         self.camera = scene.cameras[camera_index]
-        self.mount_height = float(scene.mount_heights[camera_index])
-        self.intrinsics = scene.intrinsics
-        self.shape = (scene.intrinsics.height, scene.intrinsics.width, 3)
+        # The canvas polygons are drawn on: the image itself, but for a distorting lens.
+        self._canvas: LensCanvas | None = None
+        self._pinhole: LensIntrinsics | None = None
+        if scene.camera_dim == 6:
+            lens = scene.lenses[camera_index]
+            self.position = np.array(self.camera[:3])
+            self.shape = (lens.height, lens.width, 3)
+            if has_distortion(lens):
+                self._canvas = lens_canvas(lens)
+                self._pinhole = self._canvas.pinhole
+            else:
+                self._pinhole = lens
+            canvas_shape = (self._pinhole.height, self._pinhole.width, 3)
+        else:
+            assert scene.intrinsics is not None
+            self.intrinsics = scene.intrinsics
+            self.mount_height = float(scene.mount_heights[camera_index])
+            self.position = np.array([self.camera[0], self.camera[1], self.mount_height])
+            self.shape = (scene.intrinsics.height, scene.intrinsics.width, 3)
+            canvas_shape = self.shape
+        self._canvas_shape = canvas_shape
         self._furniture = [(box, self._box_polygons(box)) for box in scene.room.furniture]
-        self._background = self._render_background(rng)
+        self._canvas_background = self._render_background(rng)
+        self._canvas_background.setflags(write=False)
+        self._background = (self._canvas_background if self._canvas is None
+                            else through_lens(self._canvas_background, self._canvas))
         self._background.setflags(write=False)
         angles = np.linspace(0.0, 2.0 * np.pi, config.robot_sides, endpoint=False)
         self._ring = np.column_stack([np.cos(angles), np.sin(angles)])
@@ -277,13 +417,20 @@ class CameraRenderer:
     # -- projection ----------------------------------------------------------------------------
 
     def project_polygon(self, corners: NDArray[np.float64]) -> NDArray[np.int32] | None:
-        """World polygon ``(K, 3)`` (m) -> fixed-point pixel polygon for cv2.fillPoly, or None
-        when it lies wholly behind the near plane."""
-        cam = world_points_to_camera(corners, self.camera, self.mount_height)
+        """World polygon ``(K, 3)`` (m) -> fixed-point canvas polygon for cv2.fillPoly, or None
+        when it lies wholly behind the near plane. The canvas is the image, but for a distorting
+        lens (then the pinhole canvas of :func:`lens_canvas`)."""
+        if self._pinhole is not None:
+            cam = camera6_frame(corners, self.camera)
+        else:
+            cam = world_points_to_camera(corners, self.camera, self.mount_height)
         cam = _clip_near(cam, MIN_DEPTH)
         if cam.shape[0] < 3:
             return None
-        px = project_camera_points(cam, self.intrinsics)
+        if self._pinhole is not None:
+            px = project_lens_points(cam, self._pinhole)
+        else:
+            px = project_camera_points(cam, self.intrinsics)
         # Far outside the image the polygon is still exact; the clamp only keeps int32 safe.
         px = np.clip(px, -1e6, 1e6)
         return np.round(px * _SCALE).astype(np.int32)
@@ -296,8 +443,8 @@ class CameraRenderer:
     def _faces_toward_camera(self, normal_xy: NDArray[np.float64] | None,
                              point_xyz: NDArray[np.float64]) -> bool:
         if normal_xy is None:
-            return self.mount_height > point_xyz[2]
-        return float(normal_xy @ (self.camera[:2] - point_xyz[:2])) > 0.0
+            return bool(self.position[2] > point_xyz[2])
+        return float(normal_xy @ (self.position[:2] - point_xyz[:2])) > 0.0
 
     def _box_polygons(self, box: Box) -> list[tuple[NDArray[np.int32], Color]]:
         out = []
@@ -314,7 +461,7 @@ class CameraRenderer:
 
     def _render_background(self, rng: np.random.Generator) -> Image:
         cfg, room = self.config, self.scene.room
-        img = np.empty(self.shape, dtype=np.uint8)
+        img = np.empty(self._canvas_shape, dtype=np.uint8)
         img[:] = cfg.ceiling_color
         w, d, h = room.width, room.depth, room.wall_height
         walls = [((0.0, 0.0), (w, 0.0)), ((w, 0.0), (w, d)), ((w, d), (0.0, d)), ((0.0, d), (0.0, 0.0))]
@@ -339,13 +486,14 @@ class CameraRenderer:
                 self._fill(img, np.array([[x0, y0, 0.0], [x1, y0, 0.0], [x1, y1, 0.0],
                                           [x0, y1, 0.0]]), cfg.floor_colors[(i + j) % 2])
         if cfg.texture_grain > 0:
-            grain = rng.standard_normal(self.shape[:2]).astype(np.float32)
+            grain = rng.standard_normal(self._canvas_shape[:2]).astype(np.float32)
             grain = np.asarray(cv2.GaussianBlur(grain, (0, 0), 1.5), dtype=np.float32)
             grain *= cfg.texture_grain / max(float(grain.std()), 1e-6)
             img = np.clip(img.astype(np.float32) + grain[..., None], 0, 255).astype(np.uint8)
         # Far boxes first so nearer ones cover them (boxes do not interpenetrate).
         order = sorted(self._furniture, key=lambda bp: -math.hypot(
-            0.5 * (bp[0].x0 + bp[0].x1) - self.camera[0], 0.5 * (bp[0].y0 + bp[0].y1) - self.camera[1]))
+            0.5 * (bp[0].x0 + bp[0].x1) - self.position[0],
+            0.5 * (bp[0].y0 + bp[0].y1) - self.position[1]))
         for _, polys in order:
             for poly, color in polys:
                 cv2.fillPoly(img, [poly], color, lineType=cv2.LINE_8, shift=_SHIFT)
@@ -359,8 +507,8 @@ class CameraRenderer:
     # -- the robot -----------------------------------------------------------------------------
 
     def draw_robot(self, image: Image, pose: NDArray[np.float64]) -> None:
-        """Draw the robot at planar pose ``(3,)`` (m, rad) into ``image`` in place, with its
-        shadow and the furniture that stands between it and the camera."""
+        """Draw the robot at planar pose ``(3,)`` (m, rad) into the canvas ``image`` in place,
+        with its shadow and the furniture that stands between it and the camera."""
         cfg = self.config
         r, h = self.scene.robot_radius, self.scene.robot_height
         center = np.asarray(pose[:2], dtype=float)
@@ -373,15 +521,15 @@ class CameraRenderer:
         for i in range(n):
             normal = self._facet_normals[i]
             mid = 0.5 * (ring[i] + ring[(i + 1) % n])
-            if float(normal @ (self.camera[:2] - mid)) <= 0.0:
+            if float(normal @ (self.position[:2] - mid)) <= 0.0:
                 continue
             a, b = ring[i], ring[(i + 1) % n]
             quad = np.array([[a[0], a[1], 0.0], [b[0], b[1], 0.0], [b[0], b[1], h], [a[0], a[1], h]])
             self._fill(image, quad, self._facet_colors[i])
-        if self.mount_height > h:
+        if self.position[2] > h:
             self._fill(image, np.column_stack([ring, np.full(n, h)]), cfg.robot_top_color)
         for box, polys in self._furniture:
-            if _ray_enters_box(self.camera[:2], center, box):
+            if _ray_enters_box(self.position[:2], center, box):
                 for poly, color in polys:
                     cv2.fillPoly(image, [poly], color, lineType=cv2.LINE_8, shift=_SHIFT)
 
@@ -404,7 +552,7 @@ class CameraRenderer:
     def robot_mask(self, pose: NDArray[np.float64]) -> NDArray[np.bool_]:
         """Pixels ``(height, width)`` where the robot at pose ``(3,)`` is visible: its whole
         silhouette (no shadow), minus what occluding furniture hides."""
-        marked = np.zeros(self.shape[:2], dtype=np.uint8)
+        marked = np.zeros(self._canvas_shape[:2], dtype=np.uint8)
         r, h = self.scene.robot_radius, self.scene.robot_height
         center = np.asarray(pose[:2], dtype=float)
         ring = center + r * self._ring
@@ -415,8 +563,10 @@ class CameraRenderer:
                                               [b[0], b[1], h], [a[0], a[1], h]]))
         self._fill_mask(marked, np.column_stack([ring, np.full(n, h)]))
         for box, polys in self._furniture:
-            if _ray_enters_box(self.camera[:2], center, box):
+            if _ray_enters_box(self.position[:2], center, box):
                 cv2.fillPoly(marked, [p for p, _ in polys], 0, lineType=cv2.LINE_8, shift=_SHIFT)
+        if self._canvas is not None:
+            marked = through_lens(marked, self._canvas, cv2.INTER_NEAREST)
         return marked > 0
 
     def _fill_mask(self, mask: Image, corners: NDArray[np.float64]) -> None:
@@ -426,10 +576,11 @@ class CameraRenderer:
 
     def clean_frame(self, pose: NDArray[np.float64] | None) -> Image:
         """Background plus the robot at ``pose`` ``(3,)`` (None or NaN: empty room), noise-free."""
-        img = self._background.copy()
-        if pose is not None and np.all(np.isfinite(pose)):
-            self.draw_robot(img, np.asarray(pose, dtype=float))
-        return img
+        if pose is None or not np.all(np.isfinite(pose)):
+            return self._background.copy()
+        img = self._canvas_background.copy()
+        self.draw_robot(img, np.asarray(pose, dtype=float))
+        return img if self._canvas is None else through_lens(img, self._canvas)
 
     def frame(self, pose: NDArray[np.float64] | None, gain: float,
               rng: np.random.Generator) -> Image:
