@@ -486,7 +486,7 @@ def pixel_log_likelihood(
     depth: ArrayLike,
     measured: ArrayLike,
     covariance: ArrayLike,
-    intrinsics: CameraIntrinsics,
+    intrinsics: CameraIntrinsics | LensIntrinsics,
 ) -> FloatArray:
     """Log of the 2-D Gaussian pixel likelihood of eq. 16 for N predictions, ``(N,)``.
 
@@ -1187,6 +1187,38 @@ def camera6_local(cameras6: ArrayLike, others: ArrayLike) -> FloatArray:
     return np.concatenate(np.broadcast_arrays(w, v), axis=-1)
 
 
+def camera6_retract_jacobian(tangent: ArrayLike) -> FloatArray:
+    """The right Jacobian ``(..., 6, 6)`` of SE(3) at tangents ``xi = [w, v]`` ``(..., 6)``
+    (rad, m): ``T Exp(xi + d) = T Exp(xi) Exp(J d)`` to first order in ``d``, so
+    ``camera6_local(camera6_retract(c, xi), camera6_retract(c, xi + d)) = J @ d``
+    (GTSAM's ``Pose3.ExpmapDerivative``).
+
+    In the ``[w, v]`` order it is ``[[Jr(w), 0], [Q(-v, -w), Jr(w)]]``, Jr the right Jacobian of
+    SO(3) and Q Barfoot's coupling term (State Estimation for Robotics, eq. 7.86); near
+    ``|w| = 0`` its coefficients come from their series.
+    """
+    xi = np.asarray(tangent, dtype=float)
+    w, v = -xi[..., :3], -xi[..., 3:]
+    theta = np.linalg.norm(w, axis=-1)
+    _, b, c = _so3_coefficients(theta)
+    ww, vv = _hat(w), _hat(v)
+    rot = np.eye(3) + b[..., None, None] * ww + c[..., None, None] * (ww @ ww)
+    small = theta < 1e-2
+    t = np.where(small, 1.0, theta)
+    t2 = theta * theta
+    q2 = np.where(small, 1.0 / 24.0 - t2 / 720.0, (t2 + 2.0 * np.cos(t) - 2.0) / (2.0 * t**4))
+    q3 = np.where(small, 1.0 / 120.0 - t2 / 2520.0,
+                  (2.0 * t - 3.0 * np.sin(t) + t * np.cos(t)) / (2.0 * t**5))
+    wv, vw, wvw = ww @ vv, vv @ ww, ww @ vv @ ww
+    coupling = (0.5 * vv + c[..., None, None] * (wv + vw + wvw)
+                + q2[..., None, None] * (ww @ wv + vw @ ww - 3.0 * wvw)
+                + q3[..., None, None] * (wvw @ ww + ww @ wvw))
+    out = np.zeros(xi.shape[:-1] + (6, 6))
+    out[..., :3, :3] = out[..., 3:, 3:] = rot
+    out[..., 3:, :3] = coupling
+    return out
+
+
 def _euler_rate_matrix(cameras6: FloatArray) -> FloatArray:
     """``W (..., 3, 3)`` with body angular rate ``w = W d[roll, pitch, yaw]``."""
     roll, pitch = cameras6[..., 3], cameras6[..., 4]
@@ -1292,6 +1324,18 @@ def _project6_setup(robot_poses: ArrayLike, cameras6: ArrayLike, point_height: A
     return points, c
 
 
+def _project6_pixels(robot_poses: ArrayLike, cameras6: ArrayLike, intrinsics: Lenses,
+                     point_height: ArrayLike
+                     ) -> tuple[FloatArray, FloatArray, FloatArray, _LensArrays]:
+    """:func:`project6`'s pixels ``(N, C, 2)``, depth ``(N, C)`` and undistorted normalized
+    radius ``(N, C)`` (same arguments), with the lens arrays."""
+    points, c = _project6_setup(robot_poses, cameras6, point_height)
+    lens = _lens_arrays(intrinsics, c.shape[1])
+    optical = camera6_frame(points, c)
+    pixels, radius = _lens_pixels(optical, lens)
+    return pixels, optical[..., 2], radius, lens
+
+
 def project6(
     robot_poses: ArrayLike,
     cameras6: ArrayLike,
@@ -1307,11 +1351,7 @@ def project6(
     Returns ``pixels (N, C, 2)`` px, ``depth (N, C)`` m along the optical axis and
     ``in_view (N, C)``: in front of the camera, inside the lens's fold radius and the image.
     """
-    points, c = _project6_setup(robot_poses, cameras6, point_height)
-    lens = _lens_arrays(intrinsics, c.shape[1])
-    optical = camera6_frame(points, c)
-    pixels, radius = _lens_pixels(optical, lens)
-    depth = optical[..., 2]
+    pixels, depth, radius, lens = _project6_pixels(robot_poses, cameras6, intrinsics, point_height)
     u, v = pixels[..., 0], pixels[..., 1]
     in_view = ((depth > MIN_DEPTH) & (radius <= lens.fold)
                & (u >= 0) & (u < lens.width) & (v >= 0) & (v < lens.height))
@@ -1346,6 +1386,44 @@ def project6_jacobians(
     j_camera[..., :3] = np.cross(d_body, body[..., None, :])
     j_camera[..., 3:] = -d_body
     return j_robot, j_camera
+
+
+def cameras6_log_likelihood(
+    robot_xy: ArrayLike,
+    cameras6: ArrayLike,
+    detections: ArrayLike,
+    detected: ArrayLike,
+    intrinsics: tuple[LensIntrinsics, ...],
+    point_height: float,
+    covariances: ArrayLike,
+) -> FloatArray:
+    """Joint log-likelihood of one frame's detections over 6-DOF cameras (eq. 15), ``(N,)``.
+
+    robot_xy: ``(N, 2|3)`` m; cameras6: ``(N, n, 6)`` (one set per particle) or ``(n, 6)``;
+    detections: ``(n, 2)`` px; detected: ``(n,)`` bool (cameras that saw nothing contribute 0);
+    intrinsics: one lens per camera; point_height: m above the floor; covariances
+    ``(n, 2, 2)`` px^2. Each seen camera adds :func:`pixel_log_likelihood` of its
+    :func:`project6` pixel. A point behind a camera or beyond its lens's fold radius has no
+    meaningful pixel (beyond the fold the polynomial maps it onto a ghost of a nearer direction)
+    and scores as a point behind the camera does; a point in front but outside the image keeps
+    its pixel's residual, so the likelihood stays smooth across the image's border.
+    """
+    r = np.atleast_2d(np.asarray(robot_xy, dtype=float))
+    cams = np.asarray(cameras6, dtype=float)
+    z = np.asarray(detections, dtype=float)
+    cov = np.asarray(covariances, dtype=float)
+    seen = np.flatnonzero(np.asarray(detected, dtype=bool))
+    total = np.zeros(r.shape[0])
+    if not seen.size:
+        return total
+    lenses = tuple(intrinsics[k] for k in seen)
+    pixels, depth, radius, lens = _project6_pixels(
+        r, cams[:, seen] if cams.ndim == 3 else cams[seen], lenses, point_height)
+    # Depth 0 (<= MIN_DEPTH) marks the directions the lens does not image.
+    imaged_depth = np.where(radius <= lens.fold, depth, 0.0)
+    for j, k in enumerate(seen):
+        total += pixel_log_likelihood(pixels[:, j], imaged_depth[:, j], z[k], cov[k], lenses[j])
+    return total
 
 
 def backproject6(
