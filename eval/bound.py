@@ -7,45 +7,58 @@ Jacobians depend on the true state and on which measurements exist, but not on t
 values, the bound is the same for every noise realization with the same detection pattern; it
 is a deterministic function of the recording.
 
-The problem is linearized directly in additive world coordinates ``[x m, y m, yaw rad]`` from
-the shared model's Jacobians (:mod:`slacbench.core.models`: the pose composition for odometry,
+The problem is linearized directly in additive world coordinates from the shared model's
+Jacobians (:mod:`slacbench.core.models`: the pose composition for odometry,
 :func:`~slacbench.core.models.project_jacobians`, :func:`~slacbench.core.models.range_jacobians`),
-which is the GTSAM graph's linearization up to the change of tangent coordinates. Nothing of
-the size of the whole problem is ever inverted: the information is sparse (robot poses form a
-block-tridiagonal chain, each measurement couples one pose to one or two sensors) and only the
-static state (cameras, beacons, calibration; ``s`` numbers) is dense.
+which is the GTSAM graph's linearization up to the change of tangent coordinates. Robot poses
+are ``[x m, y m, yaw rad]``; a camera is the recording's parameter vector (``camera_dim`` d):
+planar ``[x, y, yaw]`` or 6-DOF ``[x, y, z, roll, pitch, yaw]`` (m, rad), the vector the priors'
+covariances and the estimators' ``cameras_cov`` are over. A 6-DOF camera's pixel Jacobian is
+:func:`~slacbench.core.models.project6_jacobians`' tangent one chained to that vector,
+``J_tangent @ camera6_params_to_tangent(c_true)``. Nothing of the size of the whole problem is
+ever inverted: the information is sparse (robot poses form a block-tridiagonal chain, each
+measurement couples one pose to one or two sensors) and only the static state (cameras,
+beacons, calibration; ``s`` numbers) is dense.
 
 What is computed (all covariances in additive world coordinates):
 
 - Linearization point: the truth, with prior means and odometry centred on it (see
   :func:`centred_recording`), so the bound does not depend on the noise realization.
 - Smoothing bound: with all frames, the marginal covariance of every robot pose ``(T, 3, 3)``,
-  camera ``(n, 3, 3)``, beacon ``(m, 2, 2)`` and range calibration group ``(g, 2, 2)``: the
+  camera ``(n, d, d)``, beacon ``(m, 2, 2)`` and range calibration group ``(g, 2, 2)``: the
   sparse information is Schur-complemented onto the static state, eliminating the robot chain
   block-tridiagonally in O(T s^2); robot blocks follow from the same factorization. Robot ATE
   bound ``sqrt(mean_k trace(cov_k[:2, :2]))`` (m) and heading bound ``sqrt(mean_k cov_k[2, 2])``
   (rad).
 - Gauge-aligned bounds. Odometry and detections determine robot and sensors only relative to
-  each other; the world frame is pinned only by the priors. The aligned error of
-  :mod:`slacbench.eval.cameras` removes the best-fit SE(2) transform of the estimated sensor positions
-  onto the true ones. Linearized at the truth, that alignment is a linear map ``M`` of the
-  error: with ``G`` the ``(2k, 3)`` matrix of rows ``[I_2, J (p_j - mean p)]``, ``J`` the
-  90-degree rotation, the aligned position error is ``(I - G G^+) dp`` and each yaw error
-  drops the fitted rotation. The aligned bound is ``M Sigma M^T`` over the sensors' joint
-  covariance (NaN for fewer than two sensors); ``M - I`` has rank 3, so its per-sensor blocks
-  need only the diagonal blocks of Sigma and three combinations of its columns. For the robot
-  the same projection over all T positions gives the aligned ATE bound.
+  each other; the world frame is pinned only by the priors. With metric odometry and a robot
+  point on the floor plane that gauge is SE(2) for 6-DOF cameras too: height, roll and pitch
+  are fixed by the images and only x, y and the rotation about the vertical are left to the
+  priors. The aligned error of :mod:`slacbench.eval.cameras` removes the best-fit SE(2)
+  transform of the estimated sensor positions ``(x, y)`` onto the true ones. Linearized at the
+  truth, that alignment is a linear map ``M`` of the error: with ``G`` the ``(2k, 3)`` matrix
+  of rows ``[I_2, J (p_j - mean p)]``, ``J`` the 90-degree rotation, the aligned position error
+  is ``(I - G G^+) dp`` and each yaw error drops the fitted rotation (a rotation about the
+  vertical adds to the yaw only: ``Rz(a) Rz(yaw) Ry(pitch) Rx(roll) = Rz(yaw + a) ...``); a
+  6-DOF camera's z, roll and pitch are left as they are. The aligned bound is
+  ``M Sigma M^T`` over the sensors' joint covariance (NaN for fewer than two sensors);
+  ``M - I`` has rank 3, so its per-sensor blocks need only the diagonal blocks of Sigma and
+  three combinations of its columns. For the robot the same projection over all T positions
+  gives the aligned ATE bound.
 - Filtering bound after every update: the information of frames ``0..k`` only, marginalized
   onto ``[robot pose k, sensors]``, by the covariance form of the information recursion (a
   Kalman filter at the truth: odometry propagates the robot, frame k's measurements are a
   low-rank update touching the sensors seen at k), which is exact for the linearized problem
   and costs O(r s^2) per frame for r measurement rows; at the last frame it equals the
-  smoothing bound of the sensors. Gives camera ``(T, n, 3, 3)`` (absolute and aligned), beacon
+  smoothing bound of the sensors. Gives camera ``(T, n, d, d)`` (absolute and aligned), beacon
   ``(T, m, 2, 2)`` and the filtered robot pose ``(T, 3, 3)``.
 
-Scalar summaries use the root of summed variances: camera translation bound
-``sqrt(var_x + var_y)`` (m, the RMS translation error an efficient estimator would reach) and
-yaw bound ``sqrt(var_yaw)`` (reported in deg).
+Scalar summaries use the root of summed variances: camera position bound ``sqrt(var_x +
+var_y)`` (planar) or ``sqrt(var_x + var_y + var_z)`` (6-DOF; m, the RMS position error an
+efficient estimator would reach), the per-angle bounds ``sqrt(var_yaw)`` (and roll, pitch) and
+the rotation bound ``sqrt(trace cov(w))`` of the rotation tangent ``w = W d[roll, pitch, yaw]``
+(``W`` the Euler-rate matrix at the true pose: the RMS geodesic rotation angle; the yaw bound
+for planar cameras), reported in deg.
 """
 
 from __future__ import annotations
@@ -64,7 +77,7 @@ from slacbench.core.errors import InputError
 from slacbench.core.models import relative_increments
 
 if TYPE_CHECKING:
-    from slacbench.core.recording import Recording
+    from slacbench.core.recording import CameraRig, Recording
 
 FloatArray = NDArray[np.float64]
 
@@ -77,17 +90,22 @@ class BoundError(InputError):
 class CramerRaoBound:
     """Cramér-Rao bound of one recording; see the module docstring for definitions.
 
-    Covariances are in additive world coordinates (m, m, rad). Aligned arrays are NaN when
-    there are fewer than two sensors of that kind. ``linearized_at_prior`` names the parts
-    without ground truth that were linearized at their prior mean instead.
+    Covariances are in additive world coordinates: robot poses (m, m, rad), cameras over their
+    parameter vector of d = 3 (planar ``[x, y, yaw]``) or 6 (``[x, y, z, roll, pitch, yaw]``)
+    entries (m, rad), beacons (m, m). Aligned arrays are NaN when there are fewer than two
+    sensors of that kind. ``camera_euler_rate`` ``(n, 3, 3)`` is, for 6-DOF cameras, the
+    Euler-rate matrix ``W`` at each true camera pose (rotation tangent ``w = W d[roll, pitch,
+    yaw]``) that the rotation bounds need; ``(0, 3, 3)`` for planar cameras.
+    ``linearized_at_prior`` names the parts without ground truth that were linearized at their
+    prior mean instead.
     """
 
     robot_cov: FloatArray  # (T, 3, 3) smoothing
     robot_filter_cov: FloatArray  # (T, 3, 3) filtering (frames 0..k)
-    camera_cov: FloatArray  # (n, 3, 3)
-    camera_cov_aligned: FloatArray  # (n, 3, 3)
-    camera_cov_per_update: FloatArray  # (T, n, 3, 3)
-    camera_cov_aligned_per_update: FloatArray  # (T, n, 3, 3)
+    camera_cov: FloatArray  # (n, d, d)
+    camera_cov_aligned: FloatArray  # (n, d, d)
+    camera_cov_per_update: FloatArray  # (T, n, d, d)
+    camera_cov_aligned_per_update: FloatArray  # (T, n, d, d)
     beacon_cov: FloatArray  # (m, 2, 2)
     beacon_cov_aligned: FloatArray  # (m, 2, 2)
     beacon_cov_per_update: FloatArray  # (T, m, 2, 2)
@@ -96,44 +114,116 @@ class CramerRaoBound:
     robot_ate_aligned_m: float
     robot_heading_rad: float
     linearized_at_prior: tuple[str, ...] = field(default=())
+    camera_euler_rate: FloatArray = field(default_factory=lambda: np.zeros((0, 3, 3)))
+
+    def __post_init__(self) -> None:
+        shape = np.shape(self.camera_cov)
+        if len(shape) != 3 or shape[1] not in _CAMERA_AXES or shape[2] != shape[1]:
+            raise ValueError(f"camera_cov must be (n, 3, 3) or (n, 6, 6), got {shape}")
+        n, d = shape[0], shape[1]
+        t = np.shape(self.camera_cov_per_update)[:1]
+        for name, want in (("camera_cov_aligned", (n, d, d)),
+                           ("camera_cov_per_update", (*t, n, d, d)),
+                           ("camera_cov_aligned_per_update", (*t, n, d, d)),
+                           ("camera_euler_rate", (n if d == 6 else 0, 3, 3))):
+            if np.shape(getattr(self, name)) != want:
+                raise ValueError(f"{name} must have shape {want} for {n} cameras of "
+                                 f"dimension {d}, got {np.shape(getattr(self, name))}")
+
+    @property
+    def camera_dim(self) -> int:
+        """3 for planar cameras, 6 for 6-DOF ones (the size of a camera's block)."""
+        return int(self.camera_cov.shape[-1])
 
     # -- per-sensor scalar bounds ------------------------------------------------------------
 
     @property
     def camera_trans_m(self) -> FloatArray:
-        """``(n,)`` translation bound sqrt(var_x + var_y) (m)."""
-        return _trans(self.camera_cov)
+        """``(n,)`` position bound (m): sqrt(var_x + var_y), with + var_z for 6-DOF cameras."""
+        return _camera_position_m(self.camera_cov)
 
     @property
     def camera_yaw_deg(self) -> FloatArray:
         """``(n,)`` yaw bound (deg)."""
-        return _yaw_deg(self.camera_cov)
+        return _camera_angle_deg(self.camera_cov, "yaw")
+
+    @property
+    def camera_roll_deg(self) -> FloatArray:
+        """``(n,)`` roll bound (deg); NaN for planar cameras."""
+        return _camera_angle_deg(self.camera_cov, "roll")
+
+    @property
+    def camera_pitch_deg(self) -> FloatArray:
+        """``(n,)`` pitch bound (deg); NaN for planar cameras."""
+        return _camera_angle_deg(self.camera_cov, "pitch")
+
+    @property
+    def camera_rot_deg(self) -> FloatArray:
+        """``(n,)`` rotation bound (deg): the RMS geodesic angle, sqrt(trace cov(w)); the yaw
+        bound for planar cameras."""
+        return _camera_rot_deg(self.camera_cov, self.camera_euler_rate)
 
     @property
     def camera_trans_aligned_m(self) -> FloatArray:
-        return _trans(self.camera_cov_aligned)
+        return _camera_position_m(self.camera_cov_aligned)
 
     @property
     def camera_yaw_aligned_deg(self) -> FloatArray:
-        return _yaw_deg(self.camera_cov_aligned)
+        return _camera_angle_deg(self.camera_cov_aligned, "yaw")
+
+    @property
+    def camera_roll_aligned_deg(self) -> FloatArray:
+        return _camera_angle_deg(self.camera_cov_aligned, "roll")
+
+    @property
+    def camera_pitch_aligned_deg(self) -> FloatArray:
+        return _camera_angle_deg(self.camera_cov_aligned, "pitch")
+
+    @property
+    def camera_rot_aligned_deg(self) -> FloatArray:
+        return _camera_rot_deg(self.camera_cov_aligned, self.camera_euler_rate)
 
     @property
     def camera_trans_per_update_m(self) -> FloatArray:
-        """``(T, n)`` translation bound after every update (m)."""
-        return _trans(self.camera_cov_per_update)
+        """``(T, n)`` position bound after every update (m)."""
+        return _camera_position_m(self.camera_cov_per_update)
 
     @property
     def camera_yaw_per_update_deg(self) -> FloatArray:
         """``(T, n)`` yaw bound after every update (deg)."""
-        return _yaw_deg(self.camera_cov_per_update)
+        return _camera_angle_deg(self.camera_cov_per_update, "yaw")
+
+    @property
+    def camera_roll_per_update_deg(self) -> FloatArray:
+        return _camera_angle_deg(self.camera_cov_per_update, "roll")
+
+    @property
+    def camera_pitch_per_update_deg(self) -> FloatArray:
+        return _camera_angle_deg(self.camera_cov_per_update, "pitch")
+
+    @property
+    def camera_rot_per_update_deg(self) -> FloatArray:
+        return _camera_rot_deg(self.camera_cov_per_update, self.camera_euler_rate)
 
     @property
     def camera_trans_aligned_per_update_m(self) -> FloatArray:
-        return _trans(self.camera_cov_aligned_per_update)
+        return _camera_position_m(self.camera_cov_aligned_per_update)
 
     @property
     def camera_yaw_aligned_per_update_deg(self) -> FloatArray:
-        return _yaw_deg(self.camera_cov_aligned_per_update)
+        return _camera_angle_deg(self.camera_cov_aligned_per_update, "yaw")
+
+    @property
+    def camera_roll_aligned_per_update_deg(self) -> FloatArray:
+        return _camera_angle_deg(self.camera_cov_aligned_per_update, "roll")
+
+    @property
+    def camera_pitch_aligned_per_update_deg(self) -> FloatArray:
+        return _camera_angle_deg(self.camera_cov_aligned_per_update, "pitch")
+
+    @property
+    def camera_rot_aligned_per_update_deg(self) -> FloatArray:
+        return _camera_rot_deg(self.camera_cov_aligned_per_update, self.camera_euler_rate)
 
     @property
     def beacon_trans_m(self) -> FloatArray:
@@ -150,17 +240,17 @@ class CramerRaoBound:
 
     @property
     def camera_std(self) -> FloatArray:
-        """``(n, 3)`` std of camera x, y (m) and yaw (rad)."""
+        """``(n, d)`` std of each camera parameter (m, rad)."""
         return _std(self.camera_cov)
 
     @property
     def camera_std_aligned(self) -> FloatArray:
-        """``(n, 3)`` gauge-aligned std of camera x, y (m) and yaw (rad)."""
+        """``(n, d)`` gauge-aligned std of each camera parameter (m, rad)."""
         return _std(self.camera_cov_aligned)
 
     @property
     def camera_std_per_update(self) -> FloatArray:
-        """``(T, n, 3)`` std of camera x, y (m) and yaw (rad) after every update."""
+        """``(T, n, d)`` std of each camera parameter (m, rad) after every update."""
         return _std(self.camera_cov_per_update)
 
     @property
@@ -174,6 +264,10 @@ class CramerRaoBound:
         return _std(self.robot_cov)
 
 
+#: Index of each angle inside a camera's block, by camera dimension.
+_CAMERA_AXES: dict[int, dict[str, int]] = {3: {"yaw": 2}, 6: {"roll": 3, "pitch": 4, "yaw": 5}}
+
+
 def _std(cov: FloatArray) -> FloatArray:
     return np.sqrt(np.diagonal(cov, axis1=-2, axis2=-1))
 
@@ -182,8 +276,30 @@ def _trans(cov: FloatArray) -> FloatArray:
     return np.sqrt(cov[..., 0, 0] + cov[..., 1, 1])
 
 
-def _yaw_deg(cov: FloatArray) -> FloatArray:
-    return np.degrees(np.sqrt(cov[..., 2, 2]))
+def _camera_position_m(cov: FloatArray) -> FloatArray:
+    """``(...)`` sqrt of the trace of the position block of camera covariances ``(..., d, d)``:
+    x, y for planar cameras, x, y, z for 6-DOF ones (m)."""
+    if cov.shape[-1] == 3:
+        return _trans(cov)
+    return np.sqrt(cov[..., 0, 0] + cov[..., 1, 1] + cov[..., 2, 2])
+
+
+def _camera_angle_deg(cov: FloatArray, angle: str) -> FloatArray:
+    """``(...)`` standard deviation (deg) of one camera angle of covariances ``(..., d, d)``;
+    NaN for an angle the camera model does not have (a planar camera's roll and pitch)."""
+    i = _CAMERA_AXES[cov.shape[-1]].get(angle)
+    if i is None:
+        return np.full(cov.shape[:-2], np.nan)
+    return np.degrees(np.sqrt(cov[..., i, i]))
+
+
+def _camera_rot_deg(cov: FloatArray, euler_rate: FloatArray) -> FloatArray:
+    """``(...)`` rotation bound (deg) of camera covariances ``(..., n, d, d)``: sqrt(trace of
+    ``W S W^T``) over the angle block ``S`` with ``W`` ``(n, 3, 3)``; the yaw bound if d = 3."""
+    if cov.shape[-1] == 3:
+        return _camera_angle_deg(cov, "yaw")
+    trace = np.einsum("nab,...nbc,nac->...n", euler_rate, cov[..., 3:, 3:], euler_rate)
+    return np.degrees(np.sqrt(np.maximum(trace, 0.0)))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -204,15 +320,15 @@ def _gauge_rows(positions: FloatArray) -> FloatArray:
     return g
 
 
-def _gauge_alignment_factors(positions: FloatArray,
-                             with_yaw: bool) -> tuple[FloatArray, FloatArray]:
+def _gauge_alignment_factors(positions: FloatArray, d: int) -> tuple[FloatArray, FloatArray]:
     """Low-rank form ``M = I + L F`` of :func:`gauge_alignment_map` (k >= 2 sensors).
 
-    Returns ``L (d k, 3)``: how the fitted transform ``[tx m, ty m, theta rad]`` moves each
-    sensor's error, and ``F (3, d k)``: the fitted transform from the errors (zero on yaws).
+    d: the size of a sensor's error, 2 ``[dx, dy]``, 3 ``[dx, dy, dyaw]`` or 6 ``[dx, dy, dz,
+    droll, dpitch, dyaw]``. Returns ``L (d k, 3)``: how the fitted transform ``[tx m, ty m,
+    theta rad]`` moves each sensor's error, and ``F (3, d k)``: the fitted transform from the
+    errors (zero on everything but x and y).
     """
     k = positions.shape[0]
-    d = 3 if with_yaw else 2
     g = _gauge_rows(positions)
     g2 = g.reshape(2 * k, 3)
     # Fitted transform from the position errors: gauge = -pinv(G) dp.
@@ -221,23 +337,33 @@ def _gauge_alignment_factors(positions: FloatArray,
     lmap[:, :2] = g
     fmap = np.zeros((3, k, d))
     fmap[:, :, :2] = fit
-    if with_yaw:
-        lmap[:, 2, 2] = 1.0  # each yaw error drops the fitted rotation
+    if d > 2:
+        # Each yaw error drops the fitted rotation; z, roll and pitch are not moved by it.
+        lmap[:, _CAMERA_AXES[d]["yaw"], 2] = 1.0
     return lmap.reshape(d * k, 3), fmap.reshape(3, d * k)
 
 
-def gauge_alignment_map(positions: FloatArray, with_yaw: bool) -> FloatArray:
+def gauge_alignment_map(positions: FloatArray, with_yaw: bool,
+                        camera_dim: int = 3) -> FloatArray:
     """Linear map from sensor errors to gauge-aligned errors, linearized at the truth.
 
-    positions: ``(k, 2)`` true positions (m). The error vector stacks per sensor ``[dx, dy]``
-    (or ``[dx, dy, dyaw]`` with ``with_yaw``). Returns ``(d k, d k)``; all NaN for k < 2.
+    positions: ``(k, 2)`` true positions (m). The error vector stacks per sensor ``[dx, dy]``,
+    or with ``with_yaw`` a camera's parameter error of ``camera_dim`` entries: ``[dx, dy,
+    dyaw]`` (3) or ``[dx, dy, dz, droll, dpitch, dyaw]`` (6), on which the SE(2) alignment
+    moves x, y and yaw only. Returns ``(d k, d k)``; all NaN for k < 2.
     """
     k = np.asarray(positions).shape[0]
-    d = 3 if with_yaw else 2
+    d = _error_dim(with_yaw, camera_dim)
     if k < 2:
         return np.full((d * k, d * k), np.nan)
-    lmap, fmap = _gauge_alignment_factors(positions, with_yaw)
+    lmap, fmap = _gauge_alignment_factors(positions, d)
     return np.eye(d * k) + lmap @ fmap
+
+
+def _error_dim(with_yaw: bool, camera_dim: int) -> int:
+    if camera_dim not in _CAMERA_AXES:
+        raise ValueError(f"camera_dim must be 3 or 6, got {camera_dim!r}")
+    return camera_dim if with_yaw else 2
 
 
 @dataclass(frozen=True)
@@ -255,11 +381,12 @@ class _Alignment:
             raise ValueError("alignment factors exist exactly for two or more sensors")
 
     @classmethod
-    def of(cls, positions: FloatArray, with_yaw: bool) -> _Alignment:
-        k, d = positions.shape[0], 3 if with_yaw else 2
+    def of(cls, positions: FloatArray, d: int) -> _Alignment:
+        """positions ``(k, 2)`` (m); d the size of a sensor's error (2, 3 or 6)."""
+        k = positions.shape[0]
         if k < 2:
             return cls(k, d, None, None)
-        return cls(k, d, *_gauge_alignment_factors(positions, with_yaw))
+        return cls(k, d, *_gauge_alignment_factors(positions, d))
 
     def project(self, joint: FloatArray) -> FloatArray:
         """``F joint``: ``(d k, d k)`` -> ``(3, d k)`` (NaN for fewer than two sensors)."""
@@ -329,20 +456,24 @@ def centred_recording(recording: Recording) -> tuple[Recording, tuple[str, ...]]
 
 @dataclass(frozen=True)
 class _StaticLayout:
-    """Offsets inside the static state: cameras ``[x, y, yaw]``, then beacons ``[x, y]``, then
-    range calibration groups ``[scale, offset]``."""
+    """Offsets inside the static state: cameras (``camera_dim`` entries each: ``[x, y, yaw]``
+    or ``[x, y, z, roll, pitch, yaw]``), then beacons ``[x, y]``, then range calibration groups
+    ``[scale, offset]``."""
 
     n_cameras: int
     n_beacons: int
     n_groups: int
+    camera_dim: int = 3
 
     def __post_init__(self) -> None:
         if min(self.n_cameras, self.n_beacons, self.n_groups) < 0:
             raise ValueError("sensor counts must be non-negative")
+        if self.camera_dim not in _CAMERA_AXES:
+            raise ValueError(f"camera_dim must be 3 or 6, got {self.camera_dim!r}")
 
     @property
     def beacon0(self) -> int:
-        return 3 * self.n_cameras
+        return self.camera_dim * self.n_cameras
 
     @property
     def calibration0(self) -> int:
@@ -352,10 +483,16 @@ class _StaticLayout:
     def dim(self) -> int:
         return self.calibration0 + 2 * self.n_groups
 
+    @property
+    def row_width(self) -> int:
+        """Static entries a measurement row can touch: a camera's block, or a beacon and its
+        calibration group (4)."""
+        return max(self.camera_dim, 4)
+
     def split(self, static: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Diagonal blocks of ``(..., s, s)``: cameras ``(..., n, 3, 3)``, beacons
+        """Diagonal blocks of ``(..., s, s)``: cameras ``(..., n, d, d)``, beacons
         ``(..., m, 2, 2)``, calibration groups ``(..., g, 2, 2)``."""
-        return (_diagonal_blocks(static, 0, self.n_cameras, 3),
+        return (_diagonal_blocks(static, 0, self.n_cameras, self.camera_dim),
                 _diagonal_blocks(static, self.beacon0, self.n_beacons, 2),
                 _diagonal_blocks(static, self.calibration0, self.n_groups, 2))
 
@@ -377,7 +514,8 @@ class _LinearModel:
     covariance ``process_cov[k-1]`` (the increment noise pushed through the pose composition).
     Measurements (pixels and ranges): whitened Jacobian rows, sorted by frame; row i involves
     the robot at ``row_frame[i]`` through ``row_robot[i] (3,)`` and static entries
-    ``row_cols[i] (4,)`` with values ``row_vals[i] (4,)`` (unused slots hold value 0).
+    ``row_cols[i] (w,)`` with values ``row_vals[i] (w,)`` (unused slots hold value 0), ``w``
+    the layout's :attr:`~_StaticLayout.row_width`.
     """
 
     layout: _StaticLayout
@@ -387,15 +525,16 @@ class _LinearModel:
     process_cov: FloatArray  # (T-1, 3, 3)
     row_frame: NDArray[np.intp]  # (R,)
     row_robot: FloatArray  # (R, 3)
-    row_cols: NDArray[np.intp]  # (R, 4)
-    row_vals: FloatArray  # (R, 4)
+    row_cols: NDArray[np.intp]  # (R, w)
+    row_vals: FloatArray  # (R, w)
 
     def __post_init__(self) -> None:
         t1, r, s = self.transition.shape[0], self.row_frame.shape[0], self.layout.dim
+        w = self.layout.row_width
         if (self.robot_prior_cov.shape != (3, 3) or self.static_prior_cov.shape != (s, s)
                 or self.transition.shape != (t1, 3, 3) or self.process_cov.shape != (t1, 3, 3)
-                or self.row_robot.shape != (r, 3) or self.row_cols.shape != (r, 4)
-                or self.row_vals.shape != (r, 4)):
+                or self.row_robot.shape != (r, 3) or self.row_cols.shape != (r, w)
+                or self.row_vals.shape != (r, w)):
             raise ValueError("inconsistent shapes in the linearized model")
         if r and (np.any(np.diff(self.row_frame) < 0) or self.row_frame[-1] > t1):
             raise ValueError("measurement rows must be sorted by frame and inside the recording")
@@ -424,7 +563,8 @@ def _linearize(recording: Recording) -> _LinearModel:
     robot = np.asarray(gt.robot, dtype=float)
     p = recording.prior
     layout = _StaticLayout(recording.n_cameras, recording.n_beacons,
-                           p.range_calibration_mean.shape[0])
+                           p.range_calibration_mean.shape[0], recording.camera_dim)
+    width = layout.row_width
     # x_k = x_{k-1} (+) (u_k + w_k): the composition's Jacobians carry state and noise.
     u = np.asarray(recording.odometry, dtype=float)[1:]
     transition, noise_map = models.se2_compose_jacobians(robot[:-1], u)
@@ -442,19 +582,20 @@ def _linearize(recording: Recording) -> _LinearModel:
     rig = recording.cameras
     if rig is not None:
         cams = np.asarray(gt.cameras, dtype=float)
+        d = layout.camera_dim
         for j in range(recording.n_cameras):
             seen = np.flatnonzero(rig.detected[:, j])
             if not seen.size:
                 continue
-            j_r, j_c = models.project_jacobians(robot[seen], cams[j], rig.intrinsics[j],
-                                                float(rig.heights[j]))
+            j_r, j_c = _camera_jacobians(robot[seen], cams[j], rig, j)
             w = _whitener(np.asarray(rig.pixel_cov[j], dtype=float))
             frames.append(np.repeat(seen, 2))
             robot_rows.append((w @ j_r).reshape(-1, 3))
-            cols.append(np.broadcast_to(np.array([3 * j, 3 * j + 1, 3 * j + 2, 3 * j]),
-                                        (2 * seen.size, 4)))
-            val = np.zeros((2 * seen.size, 4))
-            val[:, :3] = (w @ j_c).reshape(-1, 3)
+            # A planar camera's rows pad their fourth slot with a repeat of its first column.
+            col = d * j + np.arange(width) % d
+            cols.append(np.broadcast_to(col, (2 * seen.size, width)))
+            val = np.zeros((2 * seen.size, width))
+            val[:, :d] = (w @ j_c).reshape(-1, d)
             vals.append(val)
     r = recording.ranges
     if r is not None and r.frame.size:
@@ -468,24 +609,37 @@ def _linearize(recording: Recording) -> _LinearModel:
         g0 = layout.calibration0 + 2 * group
         frames.append(np.asarray(r.frame, dtype=np.intp))
         robot_rows.append(j_r / r.sigma)
-        cols.append(np.stack([b0, b0 + 1, g0, g0 + 1], axis=1) if r.calibration_groups
-                    else np.stack([b0, b0 + 1, b0, b0], axis=1))
-        val = np.zeros((beacon.size, 4))
+        slots = [b0, b0 + 1, g0, g0 + 1] if r.calibration_groups else [b0, b0 + 1, b0, b0]
+        cols.append(np.stack(slots + [b0] * (width - 4), axis=1))
+        val = np.zeros((beacon.size, width))
         val[:, :2] = j_b / r.sigma
         if r.calibration_groups:
-            val[:, 2:] = j_cal / r.sigma
+            val[:, 2:4] = j_cal / r.sigma
         vals.append(val)
     frame = np.concatenate(frames) if frames else np.zeros(0, dtype=np.intp)
     order = np.argsort(frame, kind="stable")
 
-    def stacked(parts: list[FloatArray], width: int, dtype: type) -> NDArray[Any]:
+    def stacked(parts: list[NDArray[Any]], width: int, dtype: type) -> NDArray[Any]:
         return (np.concatenate(parts)[order] if parts else np.zeros((0, width))).astype(dtype)
 
     return _LinearModel(
         layout=layout, robot_prior_cov=np.asarray(p.robot_cov, dtype=float),
         static_prior_cov=static_prior, transition=transition, process_cov=process,
         row_frame=frame[order].astype(np.intp), row_robot=stacked(robot_rows, 3, float),
-        row_cols=stacked(cols, 4, np.intp), row_vals=stacked(vals, 4, float))
+        row_cols=stacked(cols, width, np.intp), row_vals=stacked(vals, width, float))
+
+
+def _camera_jacobians(robot: FloatArray, camera: FloatArray, rig: CameraRig, j: int
+                      ) -> tuple[FloatArray, FloatArray]:
+    """Pixel Jacobians of camera j at its true parameters ``camera (d,)`` for robot poses
+    ``(N, 3)``: w.r.t. the robot ``(N, 2, 3)`` and the camera's parameter vector ``(N, 2, d)``
+    (px/m, px/rad). A 6-DOF camera's tangent Jacobian is chained to ``[x, y, z, roll, pitch,
+    yaw]``, the vector its prior covariance is over."""
+    if rig.camera_dim == 3:
+        return models.project_jacobians(robot, camera, rig.intrinsics[j], float(rig.heights[j]))
+    assert rig.point_height is not None  # a validated 6-DOF rig has one
+    j_r, j_tangent = models.project6_jacobians(robot, camera, rig.lenses[j], rig.point_height)
+    return j_r[:, 0], j_tangent[:, 0] @ models.camera6_params_to_tangent(camera)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -566,16 +720,18 @@ def compute_bound(recording: Recording) -> CramerRaoBound:
     gt = recording.ground_truth
     assert gt is not None and gt.robot is not None
     truth_robot = np.asarray(gt.robot)
-    truth_cams = np.asarray(gt.cameras) if recording.n_cameras else np.zeros((0, 3))
-    truth_beacons = np.asarray(gt.beacons) if recording.n_beacons else np.zeros((0, 2))
     layout = model.layout
-    n = layout.n_cameras
-    cam_align = _Alignment.of(truth_cams[:, :2], with_yaw=True)
-    beacon_align = _Alignment.of(truth_beacons, with_yaw=False)
+    n, d = layout.n_cameras, layout.camera_dim
+    truth_cams = np.asarray(gt.cameras) if n else np.zeros((0, d))
+    truth_beacons = np.asarray(gt.beacons) if recording.n_beacons else np.zeros((0, 2))
+    cam_align = _Alignment.of(truth_cams[:, :2], d)
+    beacon_align = _Alignment.of(truth_beacons, 2)
+    euler_rate = (models.camera6_params_to_tangent(truth_cams)[:, :3, 3:] if d == 6
+                  else np.zeros((0, 3, 3)))
 
     smooth = _smooth(model, truth_robot)
     camera_cov, beacon_cov, cal_cov = layout.split(smooth.static_cov)
-    cams_joint = smooth.static_cov[:3 * n, :3 * n]
+    cams_joint = smooth.static_cov[:d * n, :d * n]
     beacons_joint = smooth.static_cov[layout.beacon0:layout.calibration0,
                                       layout.beacon0:layout.calibration0]
     trace_xy = smooth.robot_cov[:, 0, 0] + smooth.robot_cov[:, 1, 1]
@@ -596,6 +752,7 @@ def compute_bound(recording: Recording) -> CramerRaoBound:
         robot_ate_aligned_m=smooth.ate_aligned_m,
         robot_heading_rad=float(np.sqrt(np.mean(smooth.robot_cov[:, 2, 2]))),
         linearized_at_prior=at_prior,
+        camera_euler_rate=euler_rate,
     )
 
 
@@ -638,7 +795,7 @@ def _information(model: _LinearModel) -> sp.csr_matrix:
     # Measurements: one whitened row each.
     r = model.row_frame.shape[0]
     rr = row + np.arange(r)
-    rows += [np.repeat(rr, 3), np.repeat(rr, 4)]
+    rows += [np.repeat(rr, 3), np.repeat(rr, model.row_cols.shape[1])]
     cols += [(3 * model.row_frame[:, None] + np.arange(3)).ravel(),
              (3 * t + model.row_cols).ravel()]
     vals += [model.row_robot.ravel(), model.row_vals.ravel()]
@@ -727,16 +884,17 @@ def _filter(model: _LinearModel, cam_align: _Alignment
     rank-r update with ``r`` their rows, ``P -= B^T B`` with ``B = chol(H P H^T + I)^-1 H P``,
     where H touches only the robot and the sensors measured at k. No inverse of the state.
 
-    Returns the robot ``(T, 3, 3)``, camera ``(T, n, 3, 3)`` and beacon ``(T, m, 2, 2)``
-    covariances and the cameras' joint covariance projected for alignment ``(T, 3, 3n)``
+    Returns the robot ``(T, 3, 3)``, camera ``(T, n, d, d)`` and beacon ``(T, m, 2, 2)``
+    covariances and the cameras' joint covariance projected for alignment ``(T, 3, d n)``
     (:meth:`_Alignment.project`).
     """
     layout, t = model.layout, model.n_frames
     n, m, dim = layout.n_cameras, layout.n_beacons, 3 + layout.dim
+    d = layout.camera_dim
     robot_out = np.empty((t, 3, 3))
-    cam_out = np.empty((t, n, 3, 3))
+    cam_out = np.empty((t, n, d, d))
     beacon_out = np.empty((t, m, 2, 2))
-    f_cam_out = np.empty((t, 3, 3 * n))
+    f_cam_out = np.empty((t, 3, d * n))
     p = np.zeros((dim, dim))
     p[:3, :3] = model.robot_prior_cov
     p[3:, 3:] = model.static_prior_cov
@@ -753,8 +911,8 @@ def _filter(model: _LinearModel, cam_align: _Alignment
             p = _measurement_update(p, model.row_robot[lo:hi], model.row_cols[lo:hi],
                                     model.row_vals[lo:hi])
         robot_out[k] = p[:3, :3]
-        cams = p[3:3 + 3 * n, 3:3 + 3 * n]
-        cam_out[k] = _diagonal_blocks(cams, 0, n, 3)
+        cams = p[3:3 + d * n, 3:3 + d * n]
+        cam_out[k] = _diagonal_blocks(cams, 0, n, d)
         beacon_out[k] = _diagonal_blocks(p, 3 + layout.beacon0, m, 2)
         f_cam_out[k] = cam_align.project(cams)
     return robot_out, cam_out, beacon_out, f_cam_out
@@ -763,9 +921,9 @@ def _filter(model: _LinearModel, cam_align: _Alignment
 def _measurement_update(p: FloatArray, robot: FloatArray, cols: NDArray[np.intp],
                         vals: FloatArray) -> FloatArray:
     """Covariance ``(N, N)`` after one frame's whitened rows (:class:`_LinearModel`):
-    ``robot (r, 3)`` on the robot, ``vals (r, 4)`` at static columns ``cols (r, 4)``.
+    ``robot (r, 3)`` on the robot, ``vals (r, w)`` at static columns ``cols (r, w)``.
 
-    H has at most seven entries per row, so ``P H^T`` and ``H P H^T`` are gathered column
+    H has at most 3 + w entries per row, so ``P H^T`` and ``H P H^T`` are gathered column
     combinations; only ``B^T B`` is a dense product (the rank-r update itself).
     """
     state_cols = 3 + cols
@@ -790,8 +948,9 @@ def _measurement_update(p: FloatArray, robot: FloatArray, cols: NDArray[np.intp]
 def bound_fingerprint(recording: Recording) -> str:
     """Hex digest of everything the bound depends on, for keying a cache of bounds.
 
-    The truth, which detections and ranges exist (not their values), intrinsics, heights,
-    pixel covariances, odometry noise, range sigma and antenna, and the prior covariances.
+    The truth, which detections and ranges exist (not their values), intrinsics and heights
+    (6-DOF cameras: lenses and the detected point's height), pixel covariances, odometry noise,
+    range sigma and antenna, and the prior covariances.
     """
     import hashlib
     from dataclasses import astuple
@@ -820,6 +979,9 @@ def bound_fingerprint(recording: Recording) -> str:
         feed(rig.heights)
         feed(rig.pixel_cov)
         h.update(repr([astuple(i) for i in rig.intrinsics]).encode())
+        if rig.camera_dim == 6:  # planar rigs keep the digest they always had
+            h.update(repr((rig.camera_dim, rig.point_height,
+                           [astuple(lens) for lens in rig.lenses])).encode())
     r = recording.ranges
     if r is not None:
         feed(r.frame)
@@ -831,7 +993,8 @@ def bound_fingerprint(recording: Recording) -> str:
 
 _ARRAY_FIELDS = ("robot_cov", "robot_filter_cov", "camera_cov", "camera_cov_aligned",
                  "camera_cov_per_update", "camera_cov_aligned_per_update", "beacon_cov",
-                 "beacon_cov_aligned", "beacon_cov_per_update", "calibration_cov")
+                 "beacon_cov_aligned", "beacon_cov_per_update", "calibration_cov",
+                 "camera_euler_rate")
 _SCALAR_FIELDS = ("robot_ate_m", "robot_ate_aligned_m", "robot_heading_rad")
 
 
@@ -850,6 +1013,8 @@ def load_bound(path: str) -> CramerRaoBound:
             kw: dict[str, object] = {name: np.array(npz[name]) for name in _ARRAY_FIELDS}
             kw.update({name: float(npz[name]) for name in _SCALAR_FIELDS})
             kw["linearized_at_prior"] = tuple(str(s) for s in npz["linearized_at_prior"])
+        # Constructing validates the shapes: a camera dimension other than 3 or 6 or arrays of
+        # different camera counts are a malformed file too.
+        return CramerRaoBound(**kw)  # type: ignore[arg-type]
     except (OSError, KeyError, ValueError) as exc:
         raise BoundError(f"cannot read bound file {path}: {exc}") from None
-    return CramerRaoBound(**kw)  # type: ignore[arg-type]
