@@ -1,7 +1,9 @@
 """The paper's SIR particle filter over the joint SLAC state (robot + every sensor), ``sir``.
 
-Each particle is one joint state ``[robot(3), cameras(3n), beacons(2m), range calibration(2g)]``
-in the order of :class:`slacbench.core.models.StateLayout`. One update (Ji, Yamashita, Asama):
+Each particle is one joint state ``[robot(3), cameras(dn), beacons(2m), range calibration(2g)]``
+in the order of :class:`slacbench.core.models.StateLayout`: d = 3 per planar camera
+``[x, y, yaw]``, d = 6 per 6-DOF camera ``[x, y, z, roll, pitch, yaw]`` (m, rad; pitch folded into
+[-pi/2, pi/2] by :func:`fold_pitch`). One update (Ji, Yamashita, Asama):
 
 1. Sampling (eq. 12-13): the robot part moves by the odometry increment with noise drawn from
    the recording's odometry model (:func:`models.sample_motion`); static sensor parameters have
@@ -9,7 +11,8 @@ in the order of :class:`slacbench.core.models.StateLayout`. One update (Ji, Yama
    ``default`` preset leaves them alone during prediction and instead re-diversifies them with
    Liu-West kernel shrinkage right after each resampling (see below).
 2. Weighting (eq. 14-16): log-weights plus the log of the product of the cameras' 2-D Gaussian
-   pixel likelihoods (:func:`models.cameras_log_likelihood`) and the Gaussian range likelihoods
+   pixel likelihoods (:func:`models.cameras_log_likelihood`; 6-DOF cameras through their lenses,
+   :func:`models.cameras6_log_likelihood`, in numpy with either kernel) and the Gaussian range likelihoods
    (:func:`models.range_log_likelihood`). Frames without any measurement only predict.
 3. Resampling, then the estimate (eq. 17): the weighted mean, circular for angles, and the
    weighted covariance.
@@ -256,7 +259,7 @@ def state_bins(particles: FloatArray, layout: models.StateLayout, bin_xy: float,
     if layout.range_calibration_groups:
         # Scale is unitless: one bin per 1 % of scale; the offset bins like a position.
         for g in range(layout.range_calibration_groups):
-            sizes[3 + 3 * layout.n_cameras + 2 * layout.n_beacons + 2 * g] = 0.01
+            sizes[layout.beacons.stop + 2 * g] = 0.01
     q = np.floor(particles / sizes).astype(np.int64).view(np.uint64)
     h = np.zeros(particles.shape[0], dtype=np.uint64)
     for j in range(d):
@@ -271,12 +274,13 @@ def static_columns(layout: models.StateLayout) -> slice:
 
 
 def walk_std(layout: models.StateLayout, s: SIRConfig) -> FloatArray:
-    """Random-walk std per update of every static column ``(D - 3,)`` (m, rad, 1)."""
+    """Random-walk std per update of every static column ``(D - 3,)`` (m, rad, 1): ``walk_xy``
+    on camera and beacon positions (a 6-DOF camera's height too), ``walk_yaw_deg`` on camera
+    angles (a 6-DOF camera's roll, pitch and yaw)."""
     std = np.empty(layout.dim - 3)
-    for k in range(layout.n_cameras):
-        std[3 * k: 3 * k + 2] = s.walk_xy
-        std[3 * k + 2] = math.radians(s.walk_yaw_deg)
-    off = 3 * layout.n_cameras
+    std[layout.cameras.start - 3: layout.cameras.stop - 3] = s.walk_xy
+    std[[j - 3 for j in layout.angle_indices[1:]]] = math.radians(s.walk_yaw_deg)
+    off = layout.beacons.start - 3
     std[off: off + 2 * layout.n_beacons] = s.walk_xy
     off += 2 * layout.n_beacons
     for g in range(layout.range_calibration_groups):
@@ -286,10 +290,37 @@ def walk_std(layout: models.StateLayout, s: SIRConfig) -> FloatArray:
 
 
 def wrap_state(particles: FloatArray, layout: models.StateLayout) -> FloatArray:
-    """Copy of particles ``(N, D)`` with the angle columns wrapped."""
+    """Copy of particles ``(N, D)`` with the angle columns wrapped and 6-DOF cameras' pitches
+    reflected into [-pi/2, pi/2] (:func:`fold_pitch`)."""
     out = particles.copy()
     for j in layout.angle_indices:
         out[:, j] = models.wrap_angle(out[:, j])
+    return fold_pitch(out, layout, wrapped=True)
+
+
+def pitch_columns(layout: models.StateLayout) -> list[int]:
+    """State columns of the 6-DOF cameras' pitches (none for planar cameras)."""
+    if layout.camera_dim != 6:
+        return []
+    return [layout.camera(k).start + 4 for k in range(layout.n_cameras)]
+
+
+def fold_pitch(particles: FloatArray, layout: models.StateLayout,
+               wrapped: bool = False) -> FloatArray:
+    """Particles ``(N, D)`` whose 6-DOF camera pitches are reflected into [-pi/2, pi/2]
+    (``wrapped``: the angle columns are already wrapped; else they are wrapped here). The
+    parameter vector's pitch lives there, and a reflecting boundary keeps a jitter or walk
+    that crosses it on that side, with roll and yaw untouched so their circular means stay
+    those of one continuous cloud (the equivalent Euler triple across the boundary has roll
+    and yaw half a turn away). Planar cameras: the particles themselves."""
+    columns = pitch_columns(layout)
+    if not columns:
+        return particles
+    out = particles.copy()
+    pitch = out[:, columns] if wrapped else models.wrap_angle(out[:, columns])
+    half = 0.5 * math.pi
+    out[:, columns] = np.where(pitch > half, math.pi - pitch,
+                               np.where(pitch < -half, -math.pi - pitch, pitch))
     return out
 
 
@@ -310,7 +341,7 @@ def sample_prior(recording: Recording, n: int, rng: np.random.Generator,
     for j in range(layout.n_beacons):
         blocks.append((layout.beacon(j), beacon_mean[j], beacon_cov[j]))
     for g in range(layout.range_calibration_groups):
-        start = 3 + 3 * layout.n_cameras + 2 * layout.n_beacons + 2 * g
+        start = layout.beacons.stop + 2 * g
         blocks.append((slice(start, start + 2), p.range_calibration_mean[g],
                        p.range_calibration_cov[g]))
     z = rng.standard_normal((n, layout.dim))
@@ -330,7 +361,13 @@ def frame_log_likelihood(particles: FloatArray, k: int, recording: Recording,
     layout = recording.layout
     total: FloatArray | None = None
     rig = recording.cameras
-    if rig is not None and bool(rig.detected[k].any()):
+    if rig is not None and bool(rig.detected[k].any()) and rig.camera_dim == 6:
+        cams6 = particles[:, layout.cameras].reshape(particles.shape[0], layout.n_cameras, 6)
+        assert rig.point_height is not None  # a validated 6-DOF rig has it
+        total = models.cameras6_log_likelihood(particles[:, :3], cams6, rig.detections[k],
+                                               rig.detected[k], rig.lenses, rig.point_height,
+                                               rig.pixel_cov)
+    elif rig is not None and bool(rig.detected[k].any()):
         if kernel == "numba":
             from slacbench.estimators import _sir_kernels as kernels
 
@@ -393,7 +430,7 @@ def predict_and_weigh(particles: FloatArray, k: int, recording: Recording,
     increment = recording.odometry[k]
     noise = recording.odometry_noise
     layout = recording.layout
-    if kernel == "numba" and noise.kind == "increment":
+    if kernel == "numba" and noise.kind == "increment" and layout.camera_dim == 3:
         from slacbench.estimators import _sir_kernels as kernels
 
         offsets, table = _camera_table(k, recording)
@@ -421,10 +458,13 @@ def predict_particles(particles: FloatArray, increment: FloatArray, noise: model
     if kernel == "numba" and noise.kind == "increment":
         from slacbench.estimators import _sir_kernels as kernels
 
-        return kernels.predict(np.ascontiguousarray(particles),
-                               np.asarray(increment, dtype=float), _increment_std(increment, noise),
-                               walk if walk is not None else np.zeros(layout.dim - 3),
-                               walk is not None, angle_mask(layout), rng, threads)
+        moved = kernels.predict(np.ascontiguousarray(particles),
+                                np.asarray(increment, dtype=float),
+                                _increment_std(increment, noise),
+                                walk if walk is not None else np.zeros(layout.dim - 3),
+                                walk is not None, angle_mask(layout), rng, threads)
+        # the kernel wraps the walked angles; a walked 6-DOF pitch is folded here
+        return fold_pitch(moved, layout, wrapped=True) if walk is not None else moved
     out = particles.copy()
     out[:, :3] = models.sample_motion(particles[:, :3], increment, noise, rng)
     if walk is None:
@@ -449,7 +489,7 @@ def block_ends(layout: models.StateLayout) -> NDArray[np.int64]:
         ends[layout.camera(k)] = layout.camera(k).stop
     for j in range(layout.n_beacons):
         ends[layout.beacon(j)] = layout.beacon(j).stop
-    start = 3 + 3 * layout.n_cameras + 2 * layout.n_beacons
+    start = layout.beacons.stop
     for g in range(layout.range_calibration_groups):
         ends[start + 2 * g: start + 2 * g + 2] = start + 2 * g + 2
     return ends
@@ -466,6 +506,7 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
     name = "sir"
     config_type = SIRConfig
     uses = ("odometry", "cameras", "ranges")
+    camera_dof = (3, 6)
 
     def memory_needs(self, recording: Recording) -> dict[str, float]:
         """Adds the particle arrays: sampling from the prior and the shrinkage move hold
@@ -525,13 +566,13 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         n, m, g = layout.n_cameras, layout.n_beacons, layout.range_calibration_groups
         cameras = cameras_cov = beacons = beacons_cov = calibration = None
         if n:
-            cameras = mean[layout.cameras].reshape(n, 3)
+            cameras = mean[layout.cameras].reshape(n, layout.camera_dim)
             cameras_cov = np.stack([block_cov(layout.camera(j)) for j in range(n)])
         if m:
             beacons = mean[layout.beacons].reshape(m, 2)
             beacons_cov = np.stack([block_cov(layout.beacon(j)) for j in range(m)])
         if g:
-            start = 3 + 3 * n + 2 * m
+            start = layout.beacons.stop
             calibration = mean[start:start + 2 * g].reshape(g, 2)
         return Snapshot(
             robot=mean[:3], robot_cov=block_cov(layout.robot), cameras=cameras,
