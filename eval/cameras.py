@@ -1,16 +1,23 @@
-"""Sensor calibration errors: cameras (planar pose) and beacons (position), absolute and aligned.
+"""Sensor calibration errors: cameras (planar or 6-DOF pose) and beacons (position), absolute and
+aligned.
 
 Definitions (n cameras, m beacons, T updates):
 
-- Absolute error of camera j: translation ``|p_j - p*_j|`` (m) and yaw ``|wrap(phi_j - phi*_j)|``
-  (deg), in the world frame the priors define.
+- Absolute error of planar camera j ``[x, y, yaw]``: translation ``|p_j - p*_j|`` (m) and yaw
+  ``|wrap(phi_j - phi*_j)|`` (deg), in the world frame the priors define.
+- Absolute error of 6-DOF camera j ``[x, y, z, roll, pitch, yaw]``: the 3-D position error
+  ``|p_j - p*_j|`` (m), the rotation error as the geodesic angle ``|log(R_j^T R*_j)|`` (deg) and
+  the wrapped per-axis errors ``|wrap(roll_j - roll*_j)|`` etc. (deg) of the parameter vector
+  (the one estimators' covariances and the bound are over).
 - Gauge-aligned error: odometry and detections fix cameras and robot only relative to each
   other, so the world frame is known only as well as the priors pin it. The aligned error
   removes that: the best-fit SE(2) transform of the estimated camera positions onto the true
   ones (:func:`slacbench.eval.trajectory.align_se2`) is applied to the estimated poses (position and
-  yaw) before measuring. With a single camera (or a single beacon) there is no relative
-  geometry to compare -- one position can always be matched exactly and the rotation is not
-  determined -- so aligned errors are NaN.
+  yaw) before measuring. A 6-DOF camera's gauge is the same SE(2) (:func:`apply_gauge`): it
+  rotates (x, y) and adds to yaw (``Rz(a) Rz(yaw) Ry(pitch) Rx(roll) = Rz(yaw + a) ...``),
+  leaving z, roll and pitch, which the images fix, untouched. With a single camera (or a single
+  beacon) there is no relative geometry to compare -- one position can always be matched
+  exactly and the rotation is not determined -- so aligned errors are NaN.
 - Overall errors are RMS over the sensors: ``sqrt(mean_j err_j^2)``.
 - Convergence update: the first update k such that every error in the given set stays at or
   below its threshold at every update from k on (None when the last update is above).
@@ -23,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from slacbench.core.models import wrap_angle
+from slacbench.core.models import camera6_rotations, so3_log, wrap_angle
 from slacbench.eval.trajectory import TrajectoryError, align_se2, apply_se2
 
 FloatArray = NDArray[np.float64]
@@ -58,6 +65,24 @@ class CameraErrors:
     @property
     def yaw_aligned_rms_deg(self) -> float:
         return _rms(self.yaw_aligned_deg)
+
+
+@dataclass(frozen=True)
+class Camera6Errors:
+    """Final 6-DOF camera errors, arrays ``(n,)``: position (m, 3-D), rotation (deg, geodesic
+    angle) and the roll, pitch and yaw errors (deg, wrapped); aligned ones are NaN for n < 2."""
+
+    trans_m: FloatArray
+    rot_deg: FloatArray
+    roll_deg: FloatArray
+    pitch_deg: FloatArray
+    yaw_deg: FloatArray
+    trans_aligned_m: FloatArray
+    rot_aligned_deg: FloatArray
+    roll_aligned_deg: FloatArray
+    pitch_aligned_deg: FloatArray
+    yaw_aligned_deg: FloatArray
+    alignment: FloatArray  # (3,) [tx m, ty m, angle rad] estimated -> true; NaN for n < 2
 
 
 @dataclass(frozen=True)
@@ -100,6 +125,51 @@ def sensor_alignment(est_xy: ArrayLike, ref_xy: ArrayLike) -> FloatArray:
     return align_se2(e[:, :2], np.asarray(ref_xy, dtype=float)[:, :2])
 
 
+#: Columns of the 6-DOF parameter vector ``[x, y, z, roll, pitch, yaw]`` the SE(2) gauge moves.
+GAUGE_COLUMNS_6DOF = (0, 1, 5)
+
+
+def apply_gauge(transform: ArrayLike, cameras: ArrayLike) -> FloatArray:
+    """The SE(2) gauge transform ``[tx m, ty m, angle rad]`` applied to cameras: planar ``(k, 3)``
+    as poses (:func:`slacbench.eval.trajectory.apply_se2`), 6-DOF ``(k, 6)`` on their x, y and
+    yaw (the rotation ``R -> Rz(angle) R``), z, roll and pitch unchanged. Returns a new array."""
+    c = np.asarray(cameras, dtype=float)
+    if c.ndim != 2 or c.shape[1] not in (3, 6):
+        raise CalibrationErrorInputError(f"cameras must be (k, 3) or (k, 6), got {c.shape}")
+    if c.shape[1] == 3:
+        return apply_se2(transform, c)
+    out = c.copy()
+    cols = list(GAUGE_COLUMNS_6DOF)
+    out[:, cols] = apply_se2(transform, c[:, cols])
+    return out
+
+
+def pose6_errors(est: FloatArray, ref: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Errors of 6-DOF camera poses ``(..., 6)`` against the truth (broadcast): 3-D position
+    ``(...)`` (m), geodesic rotation angle ``(...)`` (deg) and per-axis roll, pitch, yaw errors
+    ``(..., 3)`` (deg, wrapped)."""
+    trans = np.linalg.norm(est[..., :3] - ref[..., :3], axis=-1)
+    relative = np.swapaxes(camera6_rotations(est), -1, -2) @ camera6_rotations(ref)
+    rot = np.degrees(np.linalg.norm(so3_log(relative), axis=-1))
+    axes = np.degrees(np.abs(wrap_angle(est[..., 3:6] - ref[..., 3:6])))
+    return trans, rot, axes
+
+
+def camera6_errors(est: ArrayLike, ref: ArrayLike) -> Camera6Errors:
+    """Errors of final 6-DOF camera poses ``(n, 6)`` against the truth ``(n, 6)``
+    ``[x, y, z, roll, pitch, yaw]`` (m, rad); aligned after the SE(2) fit of the positions."""
+    e, r = _check("camera", est, ref, 6)
+    trans, rot, axes = pose6_errors(e, r)
+    g = sensor_alignment(e, r)
+    if np.all(np.isfinite(g)):
+        trans_a, rot_a, axes_a = pose6_errors(apply_gauge(g, e), r)
+    else:
+        trans_a = rot_a = np.full(e.shape[0], np.nan)
+        axes_a = np.full((e.shape[0], 3), np.nan)
+    return Camera6Errors(trans, rot, axes[:, 0], axes[:, 1], axes[:, 2], trans_a, rot_a,
+                         axes_a[:, 0], axes_a[:, 1], axes_a[:, 2], g)
+
+
 def camera_errors(est: ArrayLike, ref: ArrayLike) -> CameraErrors:
     """Errors of final camera poses ``(n, 3)`` against the truth ``(n, 3)`` (m, rad)."""
     e, r = _check("camera", est, ref, 3)
@@ -133,24 +203,31 @@ def errors_over_time(est: ArrayLike, ref: ArrayLike,
                      aligned: bool = False) -> tuple[FloatArray, FloatArray | None]:
     """Sensor errors after every update.
 
-    est: ``(T, k, 3)`` camera poses or ``(T, k, 2)`` beacon positions; ref: ``(k, 3|2)``.
-    Returns translation errors ``(T, k)`` (m) and, for poses, yaw errors ``(T, k)`` (deg),
-    else None. With ``aligned`` each update is aligned on its own (NaN for k < 2).
+    est: ``(T, k, 3)`` planar camera poses, ``(T, k, 6)`` 6-DOF ones or ``(T, k, 2)`` beacon
+    positions; ref: ``(k, 3|6|2)``. Returns position errors ``(T, k)`` (m; 3-D for 6-DOF) and,
+    for cameras, rotation errors ``(T, k)`` (deg: the yaw error for planar cameras, the geodesic
+    angle for 6-DOF ones), else None. With ``aligned`` each update is aligned on its own (NaN
+    for k < 2).
     """
     e = np.asarray(est, dtype=float)
     r = np.asarray(ref, dtype=float)
-    if e.ndim != 3 or e.shape[1:] != r.shape or r.shape[1] not in (2, 3):
+    if e.ndim != 3 or e.shape[1:] != r.shape or r.shape[1] not in (2, 3, 6):
         raise CalibrationErrorInputError(
-            f"estimates over time {e.shape} must be (T, k, d) for a reference (k, d), d = 2|3")
+            f"estimates over time {e.shape} must be (T, k, d) for a reference (k, d), d = 2|3|6")
     if not np.all(np.isfinite(e)):
         raise CalibrationErrorInputError("sensor estimates over time contain NaN or inf")
+    is_camera = r.shape[1] != 2
     if aligned:
         if r.shape[0] < 2:
             nan = np.full(e.shape[:2], np.nan)
-            return nan, (nan.copy() if r.shape[1] == 3 else None)
-        e = np.stack([apply_se2(align_se2(ek[:, :2], r[:, :2]), ek) for ek in e])
+            return nan, (nan.copy() if is_camera else None)
+        move = apply_gauge if is_camera else apply_se2
+        e = np.stack([move(align_se2(ek[:, :2], r[:, :2]), ek) for ek in e])
+    if r.shape[1] == 6:
+        trans, rot, _ = pose6_errors(e, r)
+        return trans, rot
     trans = np.hypot(e[..., 0] - r[:, 0], e[..., 1] - r[:, 1])
-    yaw = np.degrees(np.abs(wrap_angle(e[..., 2] - r[:, 2]))) if r.shape[1] == 3 else None
+    yaw = np.degrees(np.abs(wrap_angle(e[..., 2] - r[:, 2]))) if is_camera else None
     return trans, yaw
 
 

@@ -2,8 +2,9 @@
 
 For an estimate ``x`` with claimed covariance ``P`` of a true state ``x*``, NEES is
 ``(x - x*)^T P^-1 (x - x*)`` (angles wrapped). A consistent estimator has mean NEES equal to
-the state dimension (3 for a planar pose, 2 for a beacon); much larger means the estimator is
-overconfident. Where the covariance is missing, singular or non-finite the NEES is NaN.
+the state dimension (3 for a planar pose, 6 for a 6-DOF camera ``[x, y, z, roll, pitch, yaw]``,
+2 for a beacon); much larger means the estimator is overconfident. Where the covariance is
+missing, singular or non-finite the NEES is NaN.
 """
 
 from __future__ import annotations
@@ -64,6 +65,16 @@ robot_nees = pose_nees
 
 #: Per-camera NEES ``(n,)`` of final camera poses ``(n, 3)`` with covariances ``(n, 3, 3)``.
 camera_nees = pose_nees
+
+
+def camera6_nees(est: ArrayLike, cov: ArrayLike | None, truth: ArrayLike) -> FloatArray:
+    """Per-camera NEES ``(n,)`` of final 6-DOF camera poses ``(n, 6)`` ``[x, y, z, roll, pitch,
+    yaw]`` (m, rad; the three angles wrapped) with covariances ``(n, 6, 6)`` over that parameter
+    vector; dimension 6. All NaN without covariances."""
+    t = np.asarray(truth, dtype=float)
+    if cov is None:
+        return np.full(t.shape[0], np.nan)
+    return nees(est, cov, t, angle_indices=(3, 4, 5))
 
 
 def beacon_nees(est: ArrayLike, cov: ArrayLike | None, truth: ArrayLike) -> FloatArray:

@@ -10,7 +10,10 @@ predicts many of them tens to hundreds of sigmas off. So:
   ``sqrt(r^T S^-1 r)`` of ``r = project(robot[k], camera_i) - detection`` (px) under the
   recording's pixel covariance S (px^2), through the shared model's pixel likelihood
   (:func:`slacbench.core.models.pixel_log_likelihood`: a prediction behind the camera counts
-  as a residual the size of the image); that of a range is ``|predict_range(robot[k],
+  as a residual the size of the image). ``project`` is the planar model's, or for 6-DOF
+  cameras :func:`slacbench.core.models.project6` through the camera's lens (distortion
+  included; :func:`slacbench.core.models.cameras6_log_likelihood`: a direction beyond the
+  lens's fold radius counts as behind the camera); that of a range is ``|predict_range(robot[k],
   beacon_j, calibration) - range| / sigma`` (:func:`slacbench.core.models.predict_range`);
 - the sensors are the estimate's **final** ones (after the last update) and the robot the
   estimated pose at each frame, over every frame: a smoother's own fit, and for a filter its
@@ -78,7 +81,10 @@ JUDGED = ("cameras", "ranges")
 
 def camera_residuals(recording: Recording, estimate: Estimate) -> FloatArray:
     """Normalized residuals (sigmas) ``(M,)`` of every detection under the final cameras and
-    the robot pose of its frame. Empty without cameras in the recording or in the estimate.
+    the robot pose of its frame, through the planar model (:func:`slacbench.core.models.project`)
+    or the 6-DOF one (:func:`slacbench.core.models.cameras6_log_likelihood` over ``project6``,
+    lens distortion included) as the recording's cameras are. Empty without cameras in the
+    recording or in the estimate.
     """
     rig = recording.cameras
     if rig is None or estimate.cameras is None or rig.n == 0:
@@ -91,14 +97,22 @@ def camera_residuals(recording: Recording, estimate: Estimate) -> FloatArray:
         if frames.size == 0:
             continue
         measured = rig.detections[frames, i]
-        pixels, depth, _ = models.project(robot[frames], final[i], rig.intrinsics[i],
-                                          rig.heights[i])
+        intrinsics: models.CameraIntrinsics | models.LensIntrinsics
+        # measured is (M, 2): the likelihoods broadcast its residual row by row
+        if rig.camera_dim == 6:
+            assert rig.point_height is not None  # a 6-DOF rig always has it
+            intrinsics = rig.lenses[i]
+            loglik = models.cameras6_log_likelihood(
+                robot[frames], final[i:i + 1], measured[None], np.ones(1, dtype=bool),
+                (intrinsics,), rig.point_height, rig.pixel_cov[i:i + 1])
+        else:
+            intrinsics = rig.intrinsics[i]
+            pixels, depth, _ = models.project(robot[frames], final[i], intrinsics, rig.heights[i])
+            loglik = models.pixel_log_likelihood(pixels, depth, measured, rig.pixel_cov[i],
+                                                 intrinsics)
         # the Mahalanobis distance is what the log-likelihood loses below its peak (residual 0)
         peak = models.pixel_log_likelihood(measured[:1], np.ones(1), measured[0],
-                                           rig.pixel_cov[i], rig.intrinsics[i])
-        # measured is (M, 2): the likelihood broadcasts its residual row by row
-        loglik = models.pixel_log_likelihood(pixels, depth, measured, rig.pixel_cov[i],
-                                             rig.intrinsics[i])
+                                           rig.pixel_cov[i], intrinsics)
         out.append(np.sqrt(np.maximum(2.0 * (peak - loglik), 0.0)))
     return np.concatenate(out) if out else np.zeros(0)
 
