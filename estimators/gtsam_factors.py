@@ -3,12 +3,14 @@
 Variables and their GTSAM types:
 
 - robot pose at frame k: ``gtsam.Pose2`` under :func:`robot_key` ``(k)`` (symbol ``x``);
-- camera j's planar extrinsics: ``gtsam.Pose2`` under :func:`camera_key` ``(j)`` (symbol ``c``);
+- camera j's planar extrinsics: ``gtsam.Pose2`` under :func:`camera_key` ``(j)`` (symbol ``c``),
+  or, for a 6-DOF camera, its world-from-body pose as a ``gtsam.Pose3`` under the same key;
 - beacon j's position: ``Point2`` (a ``(2,)`` array) under :func:`beacon_key` ``(j)`` (``b``);
 - range calibration group g, (scale, offset m): ``Point2`` under :func:`calibration_key` (``s``).
 
 Pixel and range factors are ``gtsam.CustomFactor`` objects whose error and Jacobians come from
-:func:`slacbench.core.models.project` / :func:`~slacbench.core.models.project_jacobians` and
+:func:`slacbench.core.models.project` / :func:`~slacbench.core.models.project_jacobians` (6-DOF:
+:func:`~slacbench.core.models.project6` / :func:`~slacbench.core.models.project6_jacobians`) and
 :func:`~slacbench.core.models.predict_range` / :func:`~slacbench.core.models.range_jacobians`.
 
 Tangent spaces. The model's Jacobians are taken with respect to additive perturbations of
@@ -17,6 +19,10 @@ Tangent spaces. The model's Jacobians are taken with respect to additive perturb
 order), so a world-frame Jacobian ``J`` becomes ``J @ blkdiag(R(yaw), 1)`` in GTSAM's tangent,
 and a world-frame covariance ``S`` becomes ``T S T^T`` with ``T = blkdiag(R(yaw)^T, 1)``.
 :func:`slacbench.core.models.pose_tangent_to_world` gives that matrix; a ``Point2`` needs no conversion.
+A 6-DOF camera's tangent in the shared model is already ``Pose3``'s right perturbation ``[w, v]``,
+so its Jacobians need none either; its prior, a covariance over ``[x, y, z, roll, pitch, yaw]``,
+becomes ``P S P^T`` in the tangent with ``P =``
+:func:`~slacbench.core.models.camera6_params_to_tangent` at the prior mean.
 
 Error sign: every factor's error is ``prediction - measurement``, whitened by its noise model.
 """
@@ -33,11 +39,17 @@ from numpy.typing import ArrayLike, NDArray
 from slacbench.core.errors import InputError
 from slacbench.core.models import (
     CameraIntrinsics,
+    LensIntrinsics,
+    camera6_params_to_tangent,
+    camera6_rotations,
+    euler_from_rotation,
     integrate_odometry,
     odometry_covariance,
     pose_tangent_to_world,
     predict_range,
     project,
+    project6,
+    project6_jacobians,
     project_jacobians,
     range_jacobians,
     world_cov_to_tangent,
@@ -68,7 +80,7 @@ def robot_key(k: int) -> int:
 
 
 def camera_key(j: int) -> int:
-    """GTSAM key of camera j's planar extrinsics (``Pose2``)."""
+    """GTSAM key of camera j's extrinsics (``Pose2`` planar, ``Pose3`` 6-DOF)."""
     return int(gtsam.symbol("c", int(j)))
 
 
@@ -91,6 +103,35 @@ def pose2(p: ArrayLike) -> gtsam.Pose2:
 def pose_array(p: gtsam.Pose2) -> FloatArray:
     """``[x, y, yaw]`` ``(3,)`` of a ``gtsam.Pose2``."""
     return np.array([p.x(), p.y(), p.theta()])
+
+
+def pose3(c: ArrayLike) -> gtsam.Pose3:
+    """World-from-body ``gtsam.Pose3`` of a 6-DOF camera ``[x, y, z, roll, pitch, yaw]`` (m, rad)."""
+    a = np.asarray(c, dtype=float)
+    return gtsam.Pose3(gtsam.Rot3(camera6_rotations(a)), a[:3].copy())
+
+
+def pose3_array(p: gtsam.Pose3) -> FloatArray:
+    """``[x, y, z, roll, pitch, yaw]`` ``(6,)`` of a camera's world-from-body ``gtsam.Pose3``."""
+    return np.concatenate([np.asarray(p.translation(), dtype=float),
+                           euler_from_rotation(p.rotation().matrix())])
+
+
+def camera_value(c: ArrayLike) -> gtsam.Pose2 | gtsam.Pose3:
+    """The GTSAM value of a camera: ``Pose2`` of ``[x, y, yaw]``, ``Pose3`` of a 6-vector."""
+    a = np.asarray(c, dtype=float)
+    return pose3(a) if a.shape[-1] == 6 else pose2(a)
+
+
+def camera_tangent_cov(c: ArrayLike, cov: ArrayLike) -> FloatArray:
+    """A camera's covariance ``(d, d)`` over its parameter vector ``c`` ``(d,)`` in GTSAM's
+    tangent at ``c`` (planar: body-frame ``Pose2``; 6-DOF: ``Pose3``'s ``[w, v]``)."""
+    a = np.asarray(c, dtype=float)
+    s = np.asarray(cov, dtype=float)
+    if a.shape[-1] == 6:
+        p = camera6_params_to_tangent(a)
+        return np.asarray(p @ s @ p.T)
+    return world_cov_to_tangent(a, s)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -171,6 +212,42 @@ def pixel_factor(
     return gtsam.CustomFactor(noise_model(cov, robust, robust_k), [int(robot), int(camera)], error)
 
 
+def pixel6_factor(
+    robot: int,
+    camera: int,
+    measured: ArrayLike,
+    cov: ArrayLike,
+    lens: LensIntrinsics,
+    point_height: float,
+    robust: str | None = None,
+    robust_k: float | None = None,
+) -> gtsam.CustomFactor:
+    """Factor on (robot ``Pose2``, camera ``Pose3``) for one detection by a 6-DOF camera.
+
+    measured: ``(2,)`` px; cov: ``(2, 2)`` px^2; lens: the camera's intrinsics and distortion;
+    point_height: the robot's detected point above the floor (m). Error ``(2,)`` px =
+    ``project6(robot, camera) - measured``; the camera Jacobian of
+    :func:`~slacbench.core.models.project6_jacobians` is taken in ``Pose3``'s own tangent.
+    """
+    z = np.asarray(measured, dtype=float).reshape(2)
+    if not np.all(np.isfinite(z)):
+        raise FactorGraphError("pixel measurement must be finite")
+    h = float(point_height)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values,
+              jacobians: list[FloatArray] | None) -> FloatArray:
+        rp = pose_array(values.atPose2(this.keys()[0]))
+        cp = pose3_array(values.atPose3(this.keys()[1]))
+        px, _, _ = project6(rp, cp, lens, h)
+        if jacobians is not None:
+            j_r, j_c = project6_jacobians(rp, cp, lens, h)
+            jacobians[0] = j_r[0, 0] @ pose_tangent_to_world(rp[2])
+            jacobians[1] = j_c[0, 0]
+        return np.asarray(px[0, 0] - z)
+
+    return gtsam.CustomFactor(noise_model(cov, robust, robust_k), [int(robot), int(camera)], error)
+
+
 def range_factor(
     robot: int,
     beacon: int,
@@ -236,9 +313,12 @@ def prior_factors(recording: Recording) -> list[gtsam.NonlinearFactor]:
         robot_key(0), pose2(p.robot_mean), noise_model(world_cov_to_tangent(p.robot_mean,
                                                                             p.robot_cov)))]
     for j in range(p.camera_mean.shape[0]):
-        out.append(gtsam.PriorFactorPose2(
-            camera_key(j), pose2(p.camera_mean[j]),
-            noise_model(world_cov_to_tangent(p.camera_mean[j], p.camera_cov[j]))))
+        mean = p.camera_mean[j]
+        noise = noise_model(camera_tangent_cov(mean, p.camera_cov[j]))
+        if mean.shape[-1] == 6:
+            out.append(gtsam.PriorFactorPose3(camera_key(j), pose3(mean), noise))
+        else:
+            out.append(gtsam.PriorFactorPose2(camera_key(j), pose2(mean), noise))
     for j in range(p.beacon_mean.shape[0]):
         out.append(gtsam.PriorFactorPoint2(beacon_key(j), np.array(p.beacon_mean[j]),
                                            noise_model(p.beacon_cov[j])))
@@ -261,7 +341,13 @@ def measurement_factors(recording: Recording, k: int, robust: str | None = None,
     """Pixel factors for every detection and range factors for every range taken at frame k."""
     out: list[gtsam.NonlinearFactor] = []
     rig = recording.cameras
-    if rig is not None:
+    if rig is not None and rig.camera_dim == 6:
+        assert rig.point_height is not None  # a validated 6-DOF rig has it
+        for cam in np.flatnonzero(rig.detected[k]).tolist():
+            out.append(pixel6_factor(robot_key(k), camera_key(cam), rig.detections[k, cam],
+                                     rig.pixel_cov[cam], rig.lenses[cam], rig.point_height,
+                                     robust, robust_k))
+    elif rig is not None:
         for j in np.flatnonzero(rig.detected[k]):
             out.append(pixel_factor(robot_key(k), camera_key(int(j)), rig.detections[k, j],
                                     rig.pixel_cov[j], rig.intrinsics[j], float(rig.heights[j]),
@@ -344,7 +430,7 @@ def initial_values(recording: Recording, source: str = "prior",
         if gt is None or gt.robot is None:
             raise FactorGraphError("initial values from truth need a ground-truth trajectory")
         robot = np.asarray(gt.robot)
-        cams = _truth_part(gt.cameras, recording.n_cameras, "cameras")
+        cams = _truth_part(gt.cameras, recording.n_cameras, "cameras", recording.camera_dim)
         beacons = _truth_part(gt.beacons, recording.n_beacons, "beacons")
         cal = _truth_part(gt.range_calibration, p.range_calibration_mean.shape[0],
                           "range calibration")
@@ -357,7 +443,7 @@ def initial_values(recording: Recording, source: str = "prior",
     for k in range(stop):
         values.insert(robot_key(k), pose2(robot[k]))
     for j in range(recording.n_cameras):
-        values.insert(camera_key(j), pose2(cams[j]))
+        values.insert(camera_key(j), camera_value(cams[j]))
     for j in range(recording.n_beacons):
         values.insert(beacon_key(j), np.array(beacons[j], dtype=float))
     for g in range(p.range_calibration_mean.shape[0]):
@@ -365,24 +451,33 @@ def initial_values(recording: Recording, source: str = "prior",
     return values
 
 
-def _truth_part(arr: FloatArray | None, count: int, label: str) -> FloatArray:
+def _truth_part(arr: FloatArray | None, count: int, label: str, dim: int = 3) -> FloatArray:
     if count == 0:
-        return np.zeros((0, 3))
+        return np.zeros((0, dim))
     if arr is None:
         raise FactorGraphError(f"initial values from truth need ground-truth {label}")
     return np.asarray(arr, dtype=float)
 
 
+def camera_arrays(recording: Recording, pose2_of: Callable[[int], gtsam.Pose2],
+                  pose3_of: Callable[[int], gtsam.Pose3]) -> FloatArray:
+    """Cameras ``(n, d)`` (d = ``recording.camera_dim``) read through ``pose2_of(key)`` (planar)
+    or ``pose3_of(key)`` (6-DOF), e.g. ``values.atPose2`` / ``values.atPose3``."""
+    keys = [camera_key(j) for j in range(recording.n_cameras)]
+    if recording.camera_dim == 6:
+        return np.array([pose3_array(pose3_of(key)) for key in keys]).reshape(-1, 6)
+    return np.array([pose_array(pose2_of(key)) for key in keys]).reshape(-1, 3)
+
+
 def values_to_arrays(recording: Recording, values: gtsam.Values,
                      frames: int | None = None) -> dict[str, FloatArray]:
-    """Read a solution back: robot ``(T', 3)``, cameras ``(n, 3)``, beacons ``(m, 2)``,
-    range_calibration ``(g, 2)`` (T' = frames or all)."""
+    """Read a solution back: robot ``(T', 3)``, cameras ``(n, d)`` (d = 3 planar, 6 6-DOF),
+    beacons ``(m, 2)``, range_calibration ``(g, 2)`` (T' = frames or all)."""
     stop = _frame_stop(recording, frames)
     g = recording.prior.range_calibration_mean.shape[0]
     return {
         "robot": np.array([pose_array(values.atPose2(robot_key(k))) for k in range(stop)]),
-        "cameras": np.array([pose_array(values.atPose2(camera_key(j)))
-                             for j in range(recording.n_cameras)]).reshape(-1, 3),
+        "cameras": camera_arrays(recording, values.atPose2, values.atPose3),
         "beacons": np.array([values.atPoint2(beacon_key(j))
                              for j in range(recording.n_beacons)], dtype=float).reshape(-1, 2),
         "range_calibration": np.array([values.atPoint2(calibration_key(i)) for i in range(g)],

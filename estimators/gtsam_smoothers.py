@@ -38,7 +38,7 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from slacbench.core.models import motion_predict, tangent_cov_to_world
+from slacbench.core.models import camera6_tangent_to_params, motion_predict, tangent_cov_to_world
 from slacbench.core.recording import Recording
 from slacbench.estimators.base import (
     ConfigError,
@@ -55,6 +55,7 @@ from slacbench.estimators.gtsam_factors import (
     beacon_key,
     build_graph,
     calibration_key,
+    camera_arrays,
     camera_key,
     frame_factors,
     initial_values,
@@ -135,29 +136,43 @@ class BatchSmootherConfig(SmootherConfig):
                 raise ConfigError(f"{name} must be positive")
 
 
+#: iSAM2's relinearization threshold by camera model (``CameraRig.camera_dim``), see
+#: :class:`Isam2SmootherConfig`.
+RELINEARIZE_THRESHOLD = {3: 0.1, 6: 0.01}
+
+
 @dataclass(frozen=True)
 class Isam2SmootherConfig(SmootherConfig):
     """:class:`SmootherConfig` plus iSAM2's relinearization settings.
 
-    relinearize_threshold: tangent-space change that triggers relinearizing a variable;
-    relinearize_skip: check for relinearization every this many updates (GTSAM's defaults,
-    0.1 and 10: on Plaza2 relinearizing every update at 0.05 diverged and was 10x slower,
-    while these stay within 3 cm of the batch solution); extra_iterations:
-    additional ``update()`` calls without new factors after each frame (0 = one per frame).
+    relinearize_threshold: tangent-space change that triggers relinearizing a variable (0: the
+    camera model's default, :data:`RELINEARIZE_THRESHOLD`); relinearize_skip: check for
+    relinearization every this many updates (GTSAM's defaults, 0.1 and 10, for planar cameras:
+    on Plaza2 relinearizing every update at 0.05 diverged and was 10x slower, while these stay
+    within 3 cm of the batch solution; 6-DOF cameras need 0.01: at 0.1 a camera's height, whose
+    tangent step stays below 0.1 m, is never relinearized, and the final estimate stayed
+    1.2 cm (0.6 sigma) from the batch minimum, against 0.4 mm at 0.01 for 15 % more time);
+    extra_iterations: additional ``update()`` calls without new factors after each frame
+    (0 = one per frame).
     """
 
-    relinearize_threshold: float = 0.1
+    relinearize_threshold: float = 0.0
     relinearize_skip: int = 10
     extra_iterations: int = 0
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if not (np.isfinite(self.relinearize_threshold) and self.relinearize_threshold > 0):
-            raise ConfigError("relinearize_threshold must be positive")
+        if not (np.isfinite(self.relinearize_threshold) and self.relinearize_threshold >= 0):
+            raise ConfigError("relinearize_threshold must be finite and non-negative "
+                              "(0 = the camera model's default)")
         if self.relinearize_skip < 1:
             raise ConfigError("relinearize_skip must be at least 1")
         if not 0 <= self.extra_iterations <= 20:
             raise ConfigError("extra_iterations must be between 0 and 20")
+
+    def threshold_for(self, recording: Recording) -> float:
+        """The relinearization threshold used on ``recording``."""
+        return self.relinearize_threshold or RELINEARIZE_THRESHOLD[recording.camera_dim]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -193,12 +208,12 @@ def _calibration_keys(recording: Recording) -> list[int]:
 
 
 def _sensor_arrays(recording: Recording, pose_of: Callable[[int], gtsam.Pose2],
-                   point_of: Callable[[int], FloatArray]
+                   pose3_of: Callable[[int], gtsam.Pose3], point_of: Callable[[int], FloatArray]
                    ) -> tuple[FloatArray | None, FloatArray | None, FloatArray | None]:
-    """Cameras ``(n, 3)``, beacons ``(m, 2)`` and range calibration ``(g, 2)`` (None where the
-    recording has none) read through ``pose_of(key)`` / ``point_of(key)``."""
-    cams = (np.array([pose_array(pose_of(camera_key(j))) for j in range(recording.n_cameras)])
-            if recording.n_cameras else None)
+    """Cameras ``(n, d)`` (d = ``recording.camera_dim``), beacons ``(m, 2)`` and range
+    calibration ``(g, 2)`` (None where the recording has none) read through ``pose_of(key)``
+    (planar cameras) / ``pose3_of(key)`` (6-DOF cameras) / ``point_of(key)``."""
+    cams = camera_arrays(recording, pose_of, pose3_of) if recording.n_cameras else None
     beacons = (np.array([point_of(beacon_key(j)) for j in range(recording.n_beacons)],
                         dtype=float) if recording.n_beacons else None)
     cal_keys = _calibration_keys(recording)
@@ -208,8 +223,17 @@ def _sensor_arrays(recording: Recording, pose_of: Callable[[int], gtsam.Pose2],
 
 def _camera_covariances(marginals: gtsam.Marginals | gtsam.ISAM2, cams: FloatArray,
                         which: Sequence[int]) -> FloatArray:
-    """World-frame ``(len(which), 3, 3)`` marginal covariances of cameras ``which``
-    (``cams``: ``(n, 3)`` their estimates)."""
+    """Marginal covariances ``(len(which), d, d)`` of cameras ``which`` over their parameter
+    vectors (``cams``: ``(n, d)`` their estimates): world-frame ``[x, y, yaw]`` for planar
+    cameras, ``[x, y, z, roll, pitch, yaw]`` for 6-DOF ones (``M S M^T`` of the ``Pose3``
+    tangent covariance ``S``, ``M =`` :func:`~slacbench.core.models.camera6_tangent_to_params`)."""
+    d = cams.shape[-1]
+    if d == 6:
+        out = []
+        for j in which:
+            m = camera6_tangent_to_params(cams[j])
+            out.append(_symmetric(m @ marginals.marginalCovariance(camera_key(j)) @ m.T))
+        return np.array(out).reshape(-1, 6, 6)
     return np.array([tangent_cov_to_world(cams[j], marginals.marginalCovariance(camera_key(j)))
                      for j in which]).reshape(-1, 3, 3)
 
@@ -240,7 +264,7 @@ def _damping_graph(dims: Mapping[int, int], lam: float) -> gtsam.GaussianFactorG
 def variable_dims(recording: Recording) -> dict[int, int]:
     """Tangent dimension of every variable of the recording's graph, by key."""
     dims = {robot_key(k): 3 for k in range(recording.n_frames)}
-    dims.update({camera_key(j): 3 for j in range(recording.n_cameras)})
+    dims.update({camera_key(j): recording.camera_dim for j in range(recording.n_cameras)})
     dims.update({beacon_key(j): 2 for j in range(recording.n_beacons)})
     dims.update({key: 2 for key in _calibration_keys(recording)})
     return dims
@@ -297,6 +321,7 @@ class GtsamBatchSmoother(Estimator[BatchSmootherConfig]):
     name = "gtsam-batch"
     config_type = BatchSmootherConfig
     uses = ("odometry", "cameras", "ranges")
+    camera_dof = (3, 6)
 
     def run(self, recording: Recording, rng: np.random.Generator) -> Estimate:
         cfg = self.config
@@ -311,7 +336,8 @@ class GtsamBatchSmoother(Estimator[BatchSmootherConfig]):
         t_opt = time.perf_counter() - t0
         n_frames = recording.n_frames
         robot = np.array([pose_array(result.atPose2(robot_key(k))) for k in range(n_frames)])
-        cams, beacons, cal = _sensor_arrays(recording, result.atPose2, result.atPoint2)
+        cams, beacons, cal = _sensor_arrays(recording, result.atPose2, result.atPose3,
+                                            result.atPoint2)
         robot_cov = cams_cov = beacons_cov = None
         if cfg.covariances:
             marginals = gtsam.Marginals(graph, result)
@@ -362,7 +388,7 @@ class Isam2Session:
         self.recording = recording
         self.config = config
         params = gtsam.ISAM2Params()
-        params.setRelinearizeThreshold(config.relinearize_threshold)
+        params.setRelinearizeThreshold(config.threshold_for(recording))
         params.relinearizeSkip = config.relinearize_skip
         self.isam = gtsam.ISAM2(params)
         self._initial = smoother_initial_values(recording)
@@ -385,8 +411,9 @@ class Isam2Session:
             for f in prior_factors(rec):
                 graph.add(f)
             values.insert(robot_key(0), pose2(rec.prior.robot_mean))
+            camera_at = self._initial.atPose3 if rec.camera_dim == 6 else self._initial.atPose2
             for j in range(rec.n_cameras):
-                values.insert(camera_key(j), self._initial.atPose2(camera_key(j)))
+                values.insert(camera_key(j), camera_at(camera_key(j)))
             for key in (*[beacon_key(j) for j in range(rec.n_beacons)], *_calibration_keys(rec)):
                 values.insert(key, self._initial.atPoint2(key))
         else:
@@ -410,6 +437,7 @@ class Isam2Session:
         assert self._last_robot is not None
         robot = self._last_robot
         cams, beacons, cal = _sensor_arrays(rec, self.isam.calculateEstimatePose2,
+                                            self.isam.calculateEstimatePose3,
                                             self.isam.calculateEstimatePoint2)
         robot_cov = None
         if self.config.covariances:
@@ -475,13 +503,15 @@ def _copy(a: FloatArray | None) -> FloatArray | None:
 def incremental_start(recording: Recording, config: SmootherConfig) -> gtsam.Values:
     """Start values for the batch solve: the estimate after one iSAM2 pass over every frame.
 
-    The pass uses the built-in camera formulation (its factors are linearized in C++, and the
-    batch solve that follows refines the estimate in ``config``'s own formulation), ``config``'s
+    The pass over planar cameras uses the built-in camera formulation (its factors are
+    linearized in C++, and the batch solve that follows refines the estimate in ``config``'s own
+    formulation); over 6-DOF cameras it uses ``config``'s formulation. Either way ``config``'s
     robust kernel and no covariances. Unlike dead reckoning, whose error grows with the drive,
     each new pose starts from the current estimate of the one before.
     """
+    formulation = "builtin" if recording.camera_dim == 3 else config.formulation
     session = Isam2Session(recording, Isam2SmootherConfig(
-        formulation="builtin", robust=config.robust, robust_k=config.robust_k,
+        formulation=formulation, robust=config.robust, robust_k=config.robust_k,
         covariances=False))
     for k in range(recording.n_frames):
         session.add_frame(k)
@@ -497,6 +527,7 @@ class GtsamIsam2Smoother(OnlineEstimator[Isam2SmootherConfig, Isam2Session]):
     name = "gtsam-isam2"
     config_type = Isam2SmootherConfig
     uses = ("odometry", "cameras", "ranges")
+    camera_dof = (3, 6)
 
     def initialize(self, recording: Recording, rng: np.random.Generator) -> Isam2Session:
         session = Isam2Session(recording, self.config)
