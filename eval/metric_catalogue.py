@@ -40,7 +40,7 @@ Kind = Literal["error", "bound", "ratio", "consistency", "convergence", "diverge
 Group = Literal["robot", "cameras", "convergence", "beacons", "calibration", "consistency",
                 "divergence", "timing", "memory"]
 Need = Literal["truth", "cameras", "beacons", "calibration", "covariance", "bound", "two sensors",
-               "measurements"]
+               "measurements", "planar cameras", "6-DOF cameras"]
 
 #: What each :data:`Need` means; without it the metric is NaN.
 NEEDS: Mapping[Need, str] = {
@@ -53,7 +53,15 @@ NEEDS: Mapping[Need, str] = {
              "not model)",
     "two sensors": "at least two cameras (beacons) to align",
     "measurements": "detections (ranges) of cameras (beacons) the estimator uses and estimates",
+    "planar cameras": "a recording of planar cameras ``[x, y, yaw]`` (camera_dim 3); a 6-DOF "
+                      "recording does not report the metric",
+    "6-DOF cameras": "a recording of 6-DOF cameras ``[x, y, z, roll, pitch, yaw]`` (camera_dim "
+                     "6); a planar recording does not report the metric",
 }
+
+#: The needs naming a camera model, by the ``camera_dim`` that model has: a metric needing one
+#: exists only for recordings of that model (it is absent, not NaN, for the other).
+CAMERA_MODEL_NEEDS: Mapping[Need, int] = {"planar cameras": 3, "6-DOF cameras": 6}
 
 #: Placeholders of per-sensor patterns and what they count.
 INDEX_PLACEHOLDERS: Mapping[str, str] = {"k": "camera", "j": "beacon", "g": "calibration group"}
@@ -99,6 +107,12 @@ class MetricSpec:
         """The concrete name, e.g. ``named(k=1)`` of ``camera{k}_trans_err_m``."""
         return self.name.format(**index) if self.index else self.name
 
+    def reported_for(self, camera_dim: int) -> bool:
+        """True when a recording of cameras of this ``camera_dim`` (3 planar, 6 for 6-DOF) has
+        the metric: it needs no camera model or that one (:data:`CAMERA_MODEL_NEEDS`)."""
+        models = {CAMERA_MODEL_NEEDS[n] for n in self.needs if n in CAMERA_MODEL_NEEDS}
+        return not models or camera_dim in models
+
 
 @dataclass(frozen=True)
 class ReportColumn:
@@ -114,16 +128,20 @@ _PLACEHOLDER = re.compile(r"\{([a-z])\}")
 
 def _with_bound(name: str, bound: str, ratio: str, unit: Unit, group: Group, needs: tuple[Need, ...],
                 definition: str, bound_definition: str) -> tuple[MetricSpec, MetricSpec, MetricSpec]:
-    """An error, its bound and its ratio: the three always come together."""
+    """An error, its bound and its ratio: the three always come together (for the same camera
+    models)."""
+    models = tuple(n for n in needs if n in CAMERA_MODEL_NEEDS)
     return (
         MetricSpec(name, unit, group, "error", definition, needs, bound=bound, ratio=ratio),
-        MetricSpec(bound, unit, group, "bound", bound_definition, ("bound",), better=None),
+        MetricSpec(bound, unit, group, "bound", bound_definition, ("bound", *models), better=None),
         MetricSpec(ratio, "1", group, "ratio", f"``{name}`` / ``{bound}``", (*needs, "bound")),
     )
 
 
 _CAMERA: tuple[Need, ...] = ("truth", "cameras")
 _CAMERA_ALIGNED: tuple[Need, ...] = ("truth", "cameras", "two sensors")
+_CAMERA6: tuple[Need, ...] = ("truth", "cameras", "6-DOF cameras")
+_CAMERA6_ALIGNED: tuple[Need, ...] = ("truth", "cameras", "two sensors", "6-DOF cameras")
 _BEACON: tuple[Need, ...] = ("truth", "beacons")
 _BEACON_ALIGNED: tuple[Need, ...] = ("truth", "beacons", "two sensors")
 _CALIBRATION: tuple[Need, ...] = ("truth", "calibration")
@@ -156,15 +174,19 @@ CATALOGUE: tuple[MetricSpec, ...] = (
                "``robot_ate_m`` / ``robot_ate_filter_bound_m``", ("truth", "bound")),
     # cameras
     *_with_bound("camera{k}_trans_err_m", "camera{k}_trans_bound_m", "camera{k}_trans_err_over_bound",
-                 "m", "cameras", _CAMERA, "position error of camera k",
-                 "sqrt(var_x + var_y) of camera k's bound"),
+                 "m", "cameras", _CAMERA, "position error of camera k (in x, y; in x, y, z for a "
+                 "6-DOF camera)",
+                 "sqrt(var_x + var_y) of camera k's bound (sqrt(var_x + var_y + var_z) for a 6-DOF "
+                 "camera)"),
     *_with_bound("camera{k}_yaw_err_deg", "camera{k}_yaw_bound_deg", "camera{k}_yaw_err_over_bound",
                  "deg", "cameras", _CAMERA, "yaw error of camera k",
                  "yaw standard deviation of camera k's bound"),
     *_with_bound("camera{k}_trans_err_aligned_m", "camera{k}_trans_bound_aligned_m",
                  "camera{k}_trans_err_aligned_over_bound", "m", "cameras", _CAMERA_ALIGNED,
-                 "position error of camera k after aligning all cameras",
-                 "sqrt(var_x + var_y) of camera k's gauge-aligned bound"),
+                 "position error of camera k after aligning all cameras (the SE(2) fit of their x, "
+                 "y applied to x, y and yaw; z, roll and pitch unchanged)",
+                 "sqrt(var_x + var_y) of camera k's gauge-aligned bound (sqrt(var_x + var_y + "
+                 "var_z) for a 6-DOF camera)"),
     *_with_bound("camera{k}_yaw_err_aligned_deg", "camera{k}_yaw_bound_aligned_deg",
                  "camera{k}_yaw_err_aligned_over_bound", "deg", "cameras", _CAMERA_ALIGNED,
                  "yaw error of camera k after aligning all cameras",
@@ -183,9 +205,57 @@ CATALOGUE: tuple[MetricSpec, ...] = (
                  "camera_yaw_err_aligned_over_bound", "deg", "cameras", _CAMERA_ALIGNED,
                  "RMS over the cameras of ``camera{k}_yaw_err_aligned_deg``",
                  "RMS over the cameras of ``camera{k}_yaw_bound_aligned_deg``"),
+    # cameras: rotation of 6-DOF cameras
+    *_with_bound("camera{k}_rot_err_deg", "camera{k}_rot_bound_deg", "camera{k}_rot_err_over_bound",
+                 "deg", "cameras", _CAMERA6,
+                 "rotation error of camera k: the geodesic angle of R_est^T R_true",
+                 "sqrt of the trace of the covariance of the rotation tangent w = W d[roll, pitch, "
+                 "yaw] (W the Euler-rate matrix) in camera k's bound"),
+    *_with_bound("camera{k}_roll_err_deg", "camera{k}_roll_bound_deg", "camera{k}_roll_err_over_bound",
+                 "deg", "cameras", _CAMERA6, "roll error of camera k (wrapped)",
+                 "roll standard deviation of camera k's bound"),
+    *_with_bound("camera{k}_pitch_err_deg", "camera{k}_pitch_bound_deg",
+                 "camera{k}_pitch_err_over_bound", "deg", "cameras", _CAMERA6,
+                 "pitch error of camera k (wrapped)", "pitch standard deviation of camera k's bound"),
+    *_with_bound("camera{k}_rot_err_aligned_deg", "camera{k}_rot_bound_aligned_deg",
+                 "camera{k}_rot_err_aligned_over_bound", "deg", "cameras", _CAMERA6_ALIGNED,
+                 "``camera{k}_rot_err_deg`` after aligning all cameras",
+                 "``camera{k}_rot_bound_deg`` of camera k's gauge-aligned bound"),
+    *_with_bound("camera{k}_roll_err_aligned_deg", "camera{k}_roll_bound_aligned_deg",
+                 "camera{k}_roll_err_aligned_over_bound", "deg", "cameras", _CAMERA6_ALIGNED,
+                 "roll error of camera k after aligning all cameras (the same as unaligned: the "
+                 "gauge leaves roll alone)",
+                 "roll standard deviation of camera k's gauge-aligned bound"),
+    *_with_bound("camera{k}_pitch_err_aligned_deg", "camera{k}_pitch_bound_aligned_deg",
+                 "camera{k}_pitch_err_aligned_over_bound", "deg", "cameras", _CAMERA6_ALIGNED,
+                 "pitch error of camera k after aligning all cameras (the same as unaligned: the "
+                 "gauge leaves pitch alone)",
+                 "pitch standard deviation of camera k's gauge-aligned bound"),
+    *_with_bound("camera_rot_err_deg", "camera_rot_bound_deg", "camera_rot_err_over_bound", "deg",
+                 "cameras", _CAMERA6, "RMS over the cameras of ``camera{k}_rot_err_deg``",
+                 "RMS over the cameras of ``camera{k}_rot_bound_deg``"),
+    *_with_bound("camera_roll_err_deg", "camera_roll_bound_deg", "camera_roll_err_over_bound", "deg",
+                 "cameras", _CAMERA6, "RMS over the cameras of ``camera{k}_roll_err_deg``",
+                 "RMS over the cameras of ``camera{k}_roll_bound_deg``"),
+    *_with_bound("camera_pitch_err_deg", "camera_pitch_bound_deg", "camera_pitch_err_over_bound",
+                 "deg", "cameras", _CAMERA6, "RMS over the cameras of ``camera{k}_pitch_err_deg``",
+                 "RMS over the cameras of ``camera{k}_pitch_bound_deg``"),
+    *_with_bound("camera_rot_err_aligned_deg", "camera_rot_bound_aligned_deg",
+                 "camera_rot_err_aligned_over_bound", "deg", "cameras", _CAMERA6_ALIGNED,
+                 "RMS over the cameras of ``camera{k}_rot_err_aligned_deg``",
+                 "RMS over the cameras of ``camera{k}_rot_bound_aligned_deg``"),
+    *_with_bound("camera_roll_err_aligned_deg", "camera_roll_bound_aligned_deg",
+                 "camera_roll_err_aligned_over_bound", "deg", "cameras", _CAMERA6_ALIGNED,
+                 "RMS over the cameras of ``camera{k}_roll_err_aligned_deg``",
+                 "RMS over the cameras of ``camera{k}_roll_bound_aligned_deg``"),
+    *_with_bound("camera_pitch_err_aligned_deg", "camera_pitch_bound_aligned_deg",
+                 "camera_pitch_err_aligned_over_bound", "deg", "cameras", _CAMERA6_ALIGNED,
+                 "RMS over the cameras of ``camera{k}_pitch_err_aligned_deg``",
+                 "RMS over the cameras of ``camera{k}_pitch_bound_aligned_deg``"),
     # convergence
     MetricSpec("convergence_update", "update", "convergence", "convergence",
-               "first update after which every camera's translation and yaw errors stay at or below "
+               "first update after which every camera's position and rotation errors (the yaw "
+               "error of a planar camera, the geodesic angle of a 6-DOF one) stay at or below "
                "twice that camera's final bound (or absolute thresholds passed to ``score``); NaN if never",
                ("truth", "cameras", "bound")),
     MetricSpec("convergence_time_s", "s", "convergence", "convergence",
@@ -222,8 +292,12 @@ CATALOGUE: tuple[MetricSpec, ...] = (
                "mean over frames of the robot pose NEES", ("truth", "covariance"),
                better="ideal", ideal=3.0),
     MetricSpec("nees_cameras", "1", "consistency", "consistency",
-               "mean over cameras of the final camera NEES", ("truth", "cameras", "covariance"),
-               better="ideal", ideal=3.0),
+               "mean over cameras of the final camera NEES over [x, y, yaw] (yaw wrapped)",
+               ("truth", "cameras", "covariance", "planar cameras"), better="ideal", ideal=3.0),
+    MetricSpec("nees_cameras6", "1", "consistency", "consistency",
+               "mean over cameras of the final 6-DOF camera NEES over [x, y, z, roll, pitch, yaw] "
+               "(angles wrapped), against the estimator's covariance over that vector",
+               ("truth", "cameras", "covariance", "6-DOF cameras"), better="ideal", ideal=6.0),
     MetricSpec("nees_beacons", "1", "consistency", "consistency",
                "mean over beacons of the final beacon NEES", ("truth", "beacons", "covariance"),
                better="ideal", ideal=2.0),
@@ -355,11 +429,14 @@ def seed_rms_of(name: str) -> tuple[str, str] | None:
     return f"{stem}_rms{UNIT_SUFFIX[metric(name).unit]}", f"{stem}_rms{RATIO_SUFFIX}"
 
 
-def names_for(n_cameras: int, n_beacons: int, n_groups: int) -> tuple[str, ...]:
-    """Every concrete metric name of a recording with these numbers of sensors and groups."""
+def names_for(n_cameras: int, n_beacons: int, n_groups: int, camera_dim: int = 3) -> tuple[str, ...]:
+    """Every concrete metric name of a recording with these numbers of sensors and groups and
+    cameras of this ``camera_dim`` (3 planar, 6 for 6-DOF)."""
     counts = {"k": n_cameras, "j": n_beacons, "g": n_groups}
     out: list[str] = []
     for spec in CATALOGUE:
+        if not spec.reported_for(camera_dim):
+            continue
         index = spec.index
         if index is None:
             out.append(spec.name)
@@ -436,7 +513,8 @@ def render_markdown() -> str:
         f"Per-sensor names carry an index: {placeholders}, from 0. Units: 1 is dimensionless, "
         "update an update index. *better*: which direction is an improvement; bounds "
         "have none (they depend on the recording, not on the estimator). Without what a metric "
-        f"*needs* it is NaN: {needs}.", "",
+        f"*needs* it is NaN, except a camera model it needs, without which it is not reported at "
+        f"all: {needs}.", "",
         f"The report's default columns: {shown}.",
     ])
 

@@ -6,6 +6,11 @@ at the final update unless said otherwise; "aligned" means after the best-fit SE
 (:mod:`slacbench.eval.trajectory` for the robot over all its positions, :mod:`slacbench.eval.cameras` over all
 cameras' or beacons' positions). Bounds come from :mod:`slacbench.eval.bound` (Cramér-Rao, at the truth).
 
+A recording of 6-DOF cameras (``camera_dim`` 6) gets the planar metric set with 3-D position
+errors, plus the rotation (geodesic angle), roll and pitch errors of every camera with their
+bounds and ratios, and ``nees_cameras6`` (dimension 6) in place of ``nees_cameras``; a planar
+recording gets exactly the planar set (the catalogue's camera-model needs say which is which).
+
 Every name :func:`score` returns, with its unit, what it needs, its bound and ratio, which
 direction is better and its definition, is declared in :mod:`slacbench.eval.metric_catalogue`
 (and rendered in the README's metric table); the names of an error's bound and ratio are
@@ -75,10 +80,11 @@ def _check_estimate(recording: Recording, estimate: Estimate) -> None:
     if np.asarray(estimate.robot).shape != (t, 3):
         raise ScoreError(f"estimate robot has shape {np.asarray(estimate.robot).shape}, "
                          f"the recording needs ({t}, 3)")
+    d = recording.camera_dim
     if estimate.cameras is not None and np.asarray(estimate.cameras).shape != (
-            t, recording.n_cameras, 3):
+            t, recording.n_cameras, d):
         raise ScoreError(f"estimate cameras have shape {np.asarray(estimate.cameras).shape}, "
-                         f"the recording needs ({t}, {recording.n_cameras}, 3)")
+                         f"the recording needs ({t}, {recording.n_cameras}, {d})")
     if estimate.beacons is not None and np.asarray(estimate.beacons).shape != (
             t, recording.n_beacons, 2):
         raise ScoreError(f"estimate beacons have shape {np.asarray(estimate.beacons).shape}, "
@@ -99,7 +105,8 @@ def score(
     """All metrics of one run; :mod:`slacbench.eval.metric_catalogue` declares every name.
 
     convergence_factor: threshold as a multiple of each camera's final bound;
-    convergence_trans_m / convergence_yaw_deg: absolute thresholds that replace it.
+    convergence_trans_m / convergence_yaw_deg: absolute thresholds that replace it (the latter
+    on the rotation error: a planar camera's yaw, a 6-DOF camera's geodesic angle).
     alignment: how the robot trajectory is aligned for ``robot_*_aligned_*`` (default SE(2),
     least squares; see :class:`slacbench.eval.trajectory.Alignment`). The aligned bound projects
     out the SE(2) gauge only, so ``robot_ate_aligned_over_bound`` is NaN under any other one.
@@ -162,30 +169,64 @@ def _robot_metrics(estimate: Estimate, truth: FloatArray | None,
     return out
 
 
+#: Camera error kinds (``camera{k}_<kind>``) of every recording with cameras.
+_CAMERA_KINDS = ("trans_err_m", "yaw_err_deg", "trans_err_aligned_m", "yaw_err_aligned_deg")
+#: Further kinds of a recording of 6-DOF cameras.
+_CAMERA6_KINDS = ("rot_err_deg", "roll_err_deg", "pitch_err_deg", "rot_err_aligned_deg",
+                  "roll_err_aligned_deg", "pitch_err_aligned_deg")
+
+
+def _camera_errors(cams: FloatArray, truth: FloatArray, camera_dim: int) -> dict[str, FloatArray]:
+    """Final errors ``(n,)`` of each kind of :data:`_CAMERA_KINDS` (and :data:`_CAMERA6_KINDS`)."""
+    if camera_dim == 3:
+        e = cm.camera_errors(cams, truth)
+        return {"trans_err_m": e.trans_m, "yaw_err_deg": e.yaw_deg,
+                "trans_err_aligned_m": e.trans_aligned_m, "yaw_err_aligned_deg": e.yaw_aligned_deg}
+    e6 = cm.camera6_errors(cams, truth)
+    return {"trans_err_m": e6.trans_m, "yaw_err_deg": e6.yaw_deg,
+            "trans_err_aligned_m": e6.trans_aligned_m, "yaw_err_aligned_deg": e6.yaw_aligned_deg,
+            "rot_err_deg": e6.rot_deg, "roll_err_deg": e6.roll_deg, "pitch_err_deg": e6.pitch_deg,
+            "rot_err_aligned_deg": e6.rot_aligned_deg, "roll_err_aligned_deg": e6.roll_aligned_deg,
+            "pitch_err_aligned_deg": e6.pitch_aligned_deg}
+
+
+def _camera_bounds(bound: CramerRaoBound, camera_dim: int) -> dict[str, FloatArray]:
+    """Each camera's bound ``(n,)`` of each error kind, in the error's unit."""
+    out = {"trans_err_m": bound.camera_trans_m, "yaw_err_deg": bound.camera_yaw_deg,
+           "trans_err_aligned_m": bound.camera_trans_aligned_m,
+           "yaw_err_aligned_deg": bound.camera_yaw_aligned_deg}
+    if camera_dim == 6:
+        out |= {"rot_err_deg": bound.camera_rot_deg, "roll_err_deg": bound.camera_roll_deg,
+                "pitch_err_deg": bound.camera_pitch_deg,
+                "rot_err_aligned_deg": bound.camera_rot_aligned_deg,
+                "roll_err_aligned_deg": bound.camera_roll_aligned_deg,
+                "pitch_err_aligned_deg": bound.camera_pitch_aligned_deg}
+    return out
+
+
 def _camera_metrics(
     recording: Recording, estimate: Estimate, truth: FloatArray | None,
     bound: CramerRaoBound | None, factor: float, abs_trans: float | None,
     abs_yaw: float | None,
 ) -> dict[str, float]:
     n = recording.n_cameras
-    kinds = ("trans_err_m", "yaw_err_deg", "trans_err_aligned_m", "yaw_err_aligned_deg")
+    dim = recording.camera_dim
+    kinds = _CAMERA_KINDS + (_CAMERA6_KINDS if dim == 6 else ())
+    nees_key = "nees_cameras" if dim == 3 else "nees_cameras6"
     err: dict[str, FloatArray] = {k: np.full(n, np.nan) for k in kinds}
-    out: dict[str, float] = {"nees_cameras": NAN, "convergence_update": NAN,
+    out: dict[str, float] = {nees_key: NAN, "convergence_update": NAN,
                              "convergence_time_s": NAN, "convergence_update_aligned": NAN}
     cams = None if estimate.cameras is None else np.asarray(estimate.cameras, dtype=float)
     usable = n > 0 and truth is not None and cams is not None and bool(np.all(np.isfinite(cams)))
     if usable:
         assert cams is not None and truth is not None
-        e = cm.camera_errors(cams[-1], truth)
-        err = {"trans_err_m": e.trans_m, "yaw_err_deg": e.yaw_deg,
-               "trans_err_aligned_m": e.trans_aligned_m, "yaw_err_aligned_deg": e.yaw_aligned_deg}
+        err = _camera_errors(cams[-1], truth, dim)
         cov = None if estimate.cameras_cov is None else np.asarray(estimate.cameras_cov)[-1]
-        out["nees_cameras"] = cs.mean_nees(cs.camera_nees(cams[-1], cov, truth))
+        nees = cs.camera_nees if dim == 3 else cs.camera6_nees
+        out[nees_key] = cs.mean_nees(nees(cams[-1], cov, truth))
     bnd: dict[str, FloatArray] = {k: np.full(n, np.nan) for k in kinds}
     if bound is not None and n:
-        bnd = {"trans_err_m": bound.camera_trans_m, "yaw_err_deg": bound.camera_yaw_deg,
-               "trans_err_aligned_m": bound.camera_trans_aligned_m,
-               "yaw_err_aligned_deg": bound.camera_yaw_aligned_deg}
+        bnd = _camera_bounds(bound, dim)
     for kind in kinds:
         for k in range(n):
             key = f"camera{k}_{kind}"
@@ -204,27 +245,31 @@ def _camera_metrics(
 
 def _convergence(recording: Recording, cams: FloatArray, truth: FloatArray,
                  bound: CramerRaoBound | None, factor: float, abs_trans: float | None,
-                 abs_yaw: float | None) -> dict[str, float]:
+                 abs_rot: float | None) -> dict[str, float]:
+    """Convergence on every camera's position and rotation errors (yaw for planar cameras,
+    the geodesic angle for 6-DOF ones: :func:`slacbench.eval.cameras.errors_over_time`)."""
     n = truth.shape[0]
     out = {"convergence_update": NAN, "convergence_time_s": NAN,
            "convergence_update_aligned": NAN}
-    trans, yaw = cm.errors_over_time(cams, truth)
-    assert yaw is not None
+    planar = recording.camera_dim == 3
+    trans, rot = cm.errors_over_time(cams, truth)
+    assert rot is not None
     thr_t = (np.full(n, abs_trans) if abs_trans is not None
              else factor * bound.camera_trans_m if bound is not None else None)
-    thr_y = (np.full(n, abs_yaw) if abs_yaw is not None
-             else factor * bound.camera_yaw_deg if bound is not None else None)
-    if thr_t is not None and thr_y is not None:
-        k = cm.convergence_update(np.concatenate([trans, yaw], axis=1), np.r_[thr_t, thr_y])
+    thr_r = (np.full(n, abs_rot) if abs_rot is not None
+             else None if bound is None
+             else factor * (bound.camera_yaw_deg if planar else bound.camera_rot_deg))
+    if thr_t is not None and thr_r is not None:
+        k = cm.convergence_update(np.concatenate([trans, rot], axis=1), np.r_[thr_t, thr_r])
         if k is not None:
             out["convergence_update"] = float(k)
             out["convergence_time_s"] = float(recording.timestamps[k] - recording.timestamps[0])
     if bound is not None and n >= 2:
-        trans_a, yaw_a = cm.errors_over_time(cams, truth, aligned=True)
-        assert yaw_a is not None
-        k = cm.convergence_update(np.concatenate([trans_a, yaw_a], axis=1),
-                                  np.r_[factor * bound.camera_trans_aligned_m,
-                                        factor * bound.camera_yaw_aligned_deg])
+        trans_a, rot_a = cm.errors_over_time(cams, truth, aligned=True)
+        assert rot_a is not None
+        rot_bound = bound.camera_yaw_aligned_deg if planar else bound.camera_rot_aligned_deg
+        k = cm.convergence_update(np.concatenate([trans_a, rot_a], axis=1),
+                                  np.r_[factor * bound.camera_trans_aligned_m, factor * rot_bound])
         if k is not None:
             out["convergence_update_aligned"] = float(k)
     return out
