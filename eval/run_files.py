@@ -2,9 +2,10 @@
 
 ``metrics.json`` (every metric, estimator and config, seed, source, package versions, wall time
 and timings; non-finite values are null), ``estimate_tum.txt`` and ``groundtruth_tum.txt``
-(TUM trajectories), ``cameras.json`` (per camera prior, estimate, covariance, truth and height;
-per beacon prior, estimate, truth; range calibration), ``run.png`` (the room from above) and
-the run record itself (``run.json`` + ``run.npz``, :mod:`slacbench.eval.run_record`).
+(TUM trajectories), ``cameras.json`` (per camera prior, estimate, covariance, truth and height,
+for 6-DOF cameras the lens too; per beacon prior, estimate, truth; range calibration),
+``run.png`` (the room from above) and the run record itself (``run.json`` + ``run.npz``,
+:mod:`slacbench.eval.run_record`).
 
 An output folder holds one run's files: :func:`write_run_files` writes them all into a fresh
 hidden folder beside ``out_dir`` and swaps it in whole (the earlier folder renamed away, the
@@ -19,6 +20,7 @@ files.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import math
 import os
@@ -129,9 +131,28 @@ def metrics_document(record: RunRecord) -> dict[str, Any]:
     })
 
 
+#: ``units`` of a 6-DOF ``cameras.json``.
+UNITS_6DOF = ("camera poses [x, y, z, roll, pitch, yaw]: x, y, z in m (z above the floor), "
+              "roll, pitch, yaw in rad (R = Rz(yaw) Ry(pitch) Rx(roll), positive pitch looks "
+              "down); estimate_cov over that vector (m^2, m rad, rad^2); mount: the same pose "
+              "in m and deg; lens in px (distortion k1 k2 p1 p2 k3 dimensionless); beacons x, y "
+              "in m")
+#: Keys of a camera's ``mount``, the scenario's camera mount keys (m, deg).
+MOUNT_KEYS = ("x", "y", "z", "roll_deg", "pitch_deg", "yaw_deg")
+
+
+def mount_of(camera6: np.ndarray) -> dict[str, float]:
+    """A 6-DOF camera ``(6,)`` (m, rad) as the scenario's mount keys (m, deg)."""
+    values = [*camera6[:3], *np.degrees(camera6[3:6])]
+    return {key: float(v) for key, v in zip(MOUNT_KEYS, values, strict=True)}
+
+
 def sensors_document(record: RunRecord) -> dict[str, Any]:
-    """The content of ``cameras.json``: x, y in m, yaw in rad."""
+    """The content of ``cameras.json``: planar cameras x, y in m, yaw in rad; 6-DOF cameras
+    x, y, z in m, roll, pitch, yaw in rad, with their mounts in m and deg and their lenses
+    (:data:`UNITS_6DOF`)."""
     scene, est = record.scene, record.estimate
+    six_dof = scene.camera_dim == 6
     cams: list[dict[str, Any]] = []
     for k in range(scene.prior_cameras.shape[0]):
         entry: dict[str, Any] = {"index": k, "prior": scene.prior_cameras[k]}
@@ -141,7 +162,13 @@ def sensors_document(record: RunRecord) -> dict[str, Any]:
             entry["estimate_cov"] = est.cameras_cov[-1, k]
         if scene.truth_cameras is not None:
             entry["truth"] = scene.truth_cameras[k]
-        entry["height_m"] = scene.camera_heights[k]
+        if six_dof:
+            for name in ("prior", "estimate", "truth"):
+                if name in entry:
+                    entry[f"{name}_mount"] = mount_of(np.asarray(entry[name], dtype=float))
+            entry["lens"] = dataclasses.asdict(scene.lenses[k])
+        else:
+            entry["height_m"] = scene.camera_heights[k]
         cams.append(entry)
     beacons: list[dict[str, Any]] = []
     for j in range(scene.prior_beacons.shape[0]):
@@ -153,7 +180,10 @@ def sensors_document(record: RunRecord) -> dict[str, Any]:
         if scene.truth_beacons is not None:
             b["truth"] = scene.truth_beacons[j]
         beacons.append(b)
-    doc: dict[str, Any] = {"units": "x, y in m; yaw in rad", "cameras": cams, "beacons": beacons}
+    doc: dict[str, Any] = {"units": UNITS_6DOF if six_dof else "x, y in m; yaw in rad"}
+    if six_dof:
+        doc |= {"camera_model": "6dof", "point_height_m": scene.point_height}
+    doc |= {"cameras": cams, "beacons": beacons}
     if est.range_calibration is not None:
         doc["range_calibration"] = est.range_calibration[-1]
     return _jsonable(doc)

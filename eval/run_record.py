@@ -8,7 +8,8 @@ a saved record is read without the recording. :func:`slacbench.eval.pipeline.run
 makes one; ``slac run`` saves it beside its user-facing files, a sweep saves one per run it
 keeps an estimate of, and the report draws its figures from loaded records.
 
-On-disk format, version 1 (:data:`FORMAT_VERSION`): a directory with two files.
+On-disk format, version 1 (:data:`FORMAT_VERSION`) for planar cameras and version 2
+(:data:`FORMAT_VERSION_6DOF`) for 6-DOF ones: a directory with two files.
 
 ``run.json``::
 
@@ -31,17 +32,31 @@ computed (the metrics then have no bound ratios); ``alignment`` is the robot tra
 alignment of the ``robot_*_aligned_*`` metrics (:class:`slacbench.eval.trajectory.Alignment`
 text; ``se2`` when absent).
 
+A record of 6-DOF cameras is version 2 and adds to ``run.json``::
+
+     "camera_dof": 6, "point_height_m": 0.25,
+     "lenses": [{"fx": 300.0, "fy": 302.0, "cx": 322.0, "cy": 238.0, "skew": 0.0,
+                 "width": 640, "height": 480, "k1": -0.25, "k2": 0.06, "p1": 0.001,
+                 "p2": -0.0005, "k3": 0.0}, ...]
+
+(the lens of each camera, :class:`slacbench.core.models.LensIntrinsics`, and the height of the
+robot's detected point above the floor, m); a planar record has none of the three keys. The
+version tells a reader before it looks at the arrays whether it can read them: a reader of
+planar records only refuses a 6-DOF one in one line naming both versions.
+
 ``run.npz`` (arrays; absent optional ones are simply missing): ``estimate.<field>`` for the
 :class:`~slacbench.estimators.base.Estimate` fields (``timestamps`` (T,) s, ``robot`` (T, 3),
-``update_seconds`` (T,) s, ``robot_cov``, ``cameras`` (T, n, 3), ``cameras_cov``, ``beacons``
+``update_seconds`` (T,) s, ``robot_cov``, ``cameras`` (T, n, d), ``cameras_cov``, ``beacons``
 (T, m, 2), ``beacons_cov``, ``range_calibration`` (T, g, 2)); ``diagnostics.<name>`` for each
 name in ``diagnostics``; ``scene.<field>`` for the :class:`Scene` arrays; ``bound.<field>``
-for the :class:`BoundStd` arrays. Poses are (x m, y m, yaw rad).
+for the :class:`BoundStd` arrays. Robot poses and planar cameras (d = 3) are (x m, y m, yaw
+rad); 6-DOF cameras (d = 6) are (x, y, z m, roll, pitch, yaw rad), z above the floor.
 
 :meth:`RunRecord.save` writes ``run.npz`` and then ``run.json``, each under a temporary name
 renamed into place; ``run.json`` carries the SHA-256 of ``run.npz``, so :meth:`RunRecord.load`
 refuses a pair that does not belong together (a save interrupted between the two files).
-A newer ``format_version`` than this code knows is an error naming both versions.
+A ``format_version`` this code does not know, or one that does not match the record's cameras,
+is an error naming the versions.
 """
 
 from __future__ import annotations
@@ -60,12 +75,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from slacbench.core.errors import InputError
+from slacbench.core.models import LensIntrinsics
 from slacbench.core.recording import Recording
 from slacbench.datasets.sources import SourceError, SourceSpec
 from slacbench.estimators.base import Estimate
 
-#: Version of the on-disk format written by :meth:`RunRecord.save`.
+#: Version of the on-disk format :meth:`RunRecord.save` writes for planar cameras.
 FORMAT_VERSION = 1
+#: Version written for 6-DOF cameras (the lenses and the detected point's height added).
+FORMAT_VERSION_6DOF = 2
 #: Value of ``run.json``'s ``format`` key.
 FORMAT_NAME = "slacbench-run"
 RECORD_FILE = "run.json"
@@ -77,6 +95,8 @@ _SCENE_ARRAYS = ("timestamps", "prior_cameras", "prior_camera_cov", "prior_beaco
                  "camera_heights", "camera_half_fov")
 _SCENE_OPTIONAL = ("truth_robot", "truth_cameras", "truth_beacons", "truth_range_calibration",
                    "map_image", "map_extent")
+#: The fields of a :class:`LensIntrinsics`, in ``run.json``'s ``lenses`` entries.
+_LENS_FIELDS = tuple(f.name for f in dataclasses.fields(LensIntrinsics))
 _ESTIMATE_ARRAYS = ("timestamps", "robot", "update_seconds", "robot_cov", "cameras",
                     "cameras_cov", "beacons", "beacons_cov", "range_calibration")
 
@@ -93,14 +113,19 @@ def _optional(value: Any) -> FloatArray | None:
 class Scene:
     """What a run's figures and files need of its recording. T frames, n cameras, m beacons.
 
-    name: the recording's name. timestamps ``(T,)`` s. truth_robot ``(T, 3)``, truth_cameras
-    ``(n, 3)``, truth_beacons ``(m, 2)``, truth_range_calibration ``(g, 2)`` (scale, offset m):
-    ground truth where known, else None. prior_cameras ``(n, 3)`` and prior_camera_cov
-    ``(n, 3, 3)``: the hand-measured cameras; prior_beacons ``(m, 2)``. camera_heights ``(n,)``
-    m above the detected point; camera_half_fov ``(n,)`` rad, half the horizontal field of view.
-    beacon_ids: the beacons' names in the source data. room: ``(width, depth)`` m of a
-    simulated room, else None. map_image ``(H, W)`` (1 occupied, 0.5 unknown, 0 free, row 0 at
-    the bottom) and map_extent ``(4,)`` ``(x_min, x_max, y_min, y_max)`` m, where there is a map.
+    name: the recording's name. timestamps ``(T,)`` s. camera_dim d: 3 for planar cameras
+    ``[x, y, yaw]`` (m, rad), 6 for 6-DOF ones ``[x, y, z, roll, pitch, yaw]`` (m, rad; z above
+    the floor). truth_robot ``(T, 3)``, truth_cameras ``(n, d)``, truth_beacons ``(m, 2)``,
+    truth_range_calibration ``(g, 2)`` (scale, offset m): ground truth where known, else None.
+    prior_cameras ``(n, d)`` and prior_camera_cov ``(n, d, d)``: the hand-measured cameras;
+    prior_beacons ``(m, 2)``. Planar cameras: camera_heights ``(n,)`` m above the detected point;
+    camera_half_fov ``(n,)`` rad, half the horizontal field of view. 6-DOF cameras: lenses, one
+    per camera; point_height, the robot's detected point's height above the floor (m);
+    camera_heights and camera_half_fov are empty (a 6-DOF camera's height is in its pose, its
+    view is its lens's). beacon_ids: the beacons' names in the source data. room:
+    ``(width, depth)`` m of a simulated room, else None. map_image ``(H, W)`` (1 occupied, 0.5
+    unknown, 0 free, row 0 at the bottom) and map_extent ``(4,)`` ``(x_min, x_max, y_min,
+    y_max)`` m, where there is a map.
     """
 
     name: str
@@ -118,8 +143,12 @@ class Scene:
     room: tuple[float, float] | None = None
     map_image: FloatArray | None = None
     map_extent: FloatArray | None = None
+    camera_dim: int = 3
+    lenses: tuple[LensIntrinsics, ...] = ()
+    point_height: float | None = None
 
     def __post_init__(self) -> None:
+        self._check_camera_model()
         for name in _SCENE_ARRAYS:
             object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=float))
         for name in _SCENE_OPTIONAL:
@@ -128,15 +157,20 @@ class Scene:
             raise RunRecordError(f"scene timestamps has shape {self.timestamps.shape}, "
                                  "expected (T,)")
         t = self.timestamps.shape[0]
+        d = self.camera_dim
         n = self.prior_cameras.shape[0] if self.prior_cameras.ndim == 2 else -1
-        checks = [("prior_cameras", self.prior_cameras, (n, 3)),
-                  ("prior_camera_cov", self.prior_camera_cov, (n, 3, 3)),
-                  ("camera_heights", self.camera_heights, (n,)),
-                  ("camera_half_fov", self.camera_half_fov, (n,))]
+        # 6-DOF cameras carry their heights in their poses and their views in their lenses.
+        per_camera = n if d == 3 else 0
+        checks = [("prior_cameras", self.prior_cameras, (n, d)),
+                  ("prior_camera_cov", self.prior_camera_cov, (n, d, d)),
+                  ("camera_heights", self.camera_heights, (per_camera,)),
+                  ("camera_half_fov", self.camera_half_fov, (per_camera,))]
+        if d == 6 and len(self.lenses) != n:
+            raise RunRecordError(f"scene has {len(self.lenses)} lenses for {n} 6-DOF cameras")
         if self.truth_robot is not None:
             checks.append(("truth_robot", self.truth_robot, (t, 3)))
         if self.truth_cameras is not None:
-            checks.append(("truth_cameras", self.truth_cameras, (n, 3)))
+            checks.append(("truth_cameras", self.truth_cameras, (n, d)))
         if self.map_extent is not None:
             checks.append(("map_extent", self.map_extent, (4,)))
         for name, arr, shape in checks:
@@ -151,13 +185,40 @@ class Scene:
         if self.room is not None:
             object.__setattr__(self, "room", (float(self.room[0]), float(self.room[1])))
 
+    def _check_camera_model(self) -> None:
+        if isinstance(self.camera_dim, bool) or self.camera_dim not in (3, 6):
+            raise RunRecordError(f"scene camera_dim must be 3 (planar cameras) or 6 (6-DOF "
+                                 f"cameras), got {self.camera_dim!r}")
+        object.__setattr__(self, "lenses", tuple(self.lenses))
+        if self.camera_dim == 3:
+            if self.lenses or self.point_height is not None:
+                raise RunRecordError("scene lenses and point_height describe 6-DOF cameras; a "
+                                     "planar scene has camera_heights and camera_half_fov")
+            return
+        for k, lens in enumerate(self.lenses):
+            if not isinstance(lens, LensIntrinsics):
+                raise RunRecordError(f"scene lens {k} must be LensIntrinsics, got "
+                                     f"{type(lens).__name__}")
+        height = self.point_height
+        if (isinstance(height, bool) or not isinstance(height, (int, float, np.floating))
+                or not math.isfinite(height)):
+            raise RunRecordError(f"a scene of 6-DOF cameras needs point_height, the detected "
+                                 f"point's height above the floor (m), got {height!r}")
+        object.__setattr__(self, "point_height", float(height))
+
     @classmethod
     def of(cls, recording: Recording) -> Scene:
         """The scene of a recording."""
         n = recording.n_cameras
-        heights = np.zeros(n)
-        half_fov = np.zeros(n)
-        if recording.cameras is not None:
+        six_dof = recording.camera_dim == 6
+        heights = np.zeros(0 if six_dof else n)
+        half_fov = np.zeros(0 if six_dof else n)
+        lenses: tuple[LensIntrinsics, ...] = ()
+        point_height = None
+        if recording.cameras is not None and six_dof:
+            lenses = recording.cameras.lenses
+            point_height = recording.cameras.point_height
+        elif recording.cameras is not None:
             heights = np.asarray(recording.cameras.heights, dtype=float)
             half_fov = np.array([math.atan2(i.width / 2.0, i.f)
                                  for i in recording.cameras.intrinsics])
@@ -179,14 +240,16 @@ class Scene:
             beacon_ids=tuple(recording.ranges.beacon_ids) if recording.ranges is not None else (),
             room=room,
             map_image=None if occupancy is None else occupancy.occupied_image(),
-            map_extent=None if occupancy is None else np.asarray(occupancy.extent(), dtype=float))
+            map_extent=None if occupancy is None else np.asarray(occupancy.extent(), dtype=float),
+            camera_dim=recording.camera_dim, lenses=lenses, point_height=point_height)
 
 
 @dataclass(frozen=True)
 class BoundStd:
     """Standard deviations of the Cramér-Rao bound, the part of it figures draw.
 
-    camera ``(n, 3)`` and camera_per_update ``(T, n, 3)``: camera x, y (m) and yaw (rad);
+    camera ``(n, d)`` and camera_per_update ``(T, n, d)``: over each camera's parameters, x, y
+    (m) and yaw (rad) for planar cameras, x, y, z (m), roll, pitch, yaw (rad) for 6-DOF ones;
     robot ``(T, 3)``: the smoothing bound of x, y (m) and yaw (rad); beacon ``(m, 2)`` m.
     """
 
@@ -280,8 +343,10 @@ class RunRecord:
         np.savez_compressed(tmp, **arrays)  # type: ignore[arg-type]
         digest = _sha256(tmp)
         os.replace(tmp, out / ARRAYS_FILE)
-        doc = {
-            "format": FORMAT_NAME, "format_version": FORMAT_VERSION,
+        six_dof = self.scene.camera_dim == 6
+        doc: dict[str, Any] = {
+            "format": FORMAT_NAME,
+            "format_version": FORMAT_VERSION_6DOF if six_dof else FORMAT_VERSION,
             "estimator": self.estimator, "config": self.config, "seed": self.seed,
             "source": self.source.to_dict(), "recording": self.scene.name,
             "versions": dict(self.versions), "timings_s": dict(self.timings),
@@ -293,6 +358,10 @@ class RunRecord:
             "diagnostics": sorted(self.estimate.diagnostics),
             "arrays": {"file": ARRAYS_FILE, "sha256": digest},
         }
+        if six_dof:
+            doc["camera_dof"] = 6
+            doc["point_height_m"] = self.scene.point_height
+            doc["lenses"] = [_jsonable(dataclasses.asdict(lens)) for lens in self.scene.lenses]
         text = json.dumps(doc, indent=1, default=str) + "\n"
         tmp_json = out / f".{RECORD_FILE}.tmp{os.getpid()}"
         tmp_json.write_text(text)
@@ -329,10 +398,7 @@ class RunRecord:
             raise RunRecordError(f"cannot read {path}: {exc}") from None
         if not isinstance(doc, dict) or doc.get("format") != FORMAT_NAME:
             raise RunRecordError(f"{path} is not a slacbench run record")
-        version = doc.get("format_version")
-        if version != FORMAT_VERSION:
-            raise RunRecordError(f"{path} has format_version {version!r}; this slacbench reads "
-                                 f"version {FORMAT_VERSION}")
+        _check_version(path, doc)
         try:
             arrays_doc = doc["arrays"]
             npz_path = d / str(arrays_doc["file"])
@@ -346,7 +412,7 @@ class RunRecord:
             return cls._from(doc, arrays)
         except RunRecordError:
             raise
-        except SourceError as exc:
+        except (SourceError, InputError) as exc:  # a source spec or a lens of the record
             raise RunRecordError(f"{path}: {exc}") from None
         except (KeyError, TypeError, ValueError, OSError) as exc:
             raise RunRecordError(f"malformed run record {path}: {exc!r}") from None
@@ -364,9 +430,13 @@ class RunRecord:
         estimate = Estimate(**{k: est[k] for k in _ESTIMATE_ARRAYS if k in est},
                             diagnostics=diagnostics)
         room = doc.get("room_m")
+        six_dof = doc["format_version"] == FORMAT_VERSION_6DOF
+        lenses = tuple(_lens(entry) for entry in doc["lenses"]) if six_dof else ()
         scene = Scene(name=str(doc.get("recording", "")),
                       beacon_ids=tuple(doc.get("beacon_ids", ())),
                       room=None if room is None else (room[0], room[1]),
+                      camera_dim=6 if six_dof else 3, lenses=lenses,
+                      point_height=doc["point_height_m"] if six_dof else None,
                       **part("scene."))  # type: ignore[arg-type]
         b = part("bound.")
         bound = BoundStd(**b) if b else None
@@ -379,6 +449,27 @@ class RunRecord:
             timings=dict(doc.get("timings_s", {})), bound=bound,
             bound_error=str(doc.get("bound_error", "")),
             alignment=str(doc.get("alignment", "se2")))
+
+
+def _check_version(path: Path, doc: Mapping[str, Any]) -> None:
+    """Refuse a format version this code does not read, or one its cameras do not match."""
+    version = doc.get("format_version")
+    if isinstance(version, bool) or version not in (FORMAT_VERSION, FORMAT_VERSION_6DOF):
+        raise RunRecordError(f"{path} has format_version {version!r}; this slacbench reads "
+                             f"versions {FORMAT_VERSION} (planar cameras) and "
+                             f"{FORMAT_VERSION_6DOF} (6-DOF cameras)")
+    dof = doc.get("camera_dof", 3)
+    if (version == FORMAT_VERSION_6DOF) != (dof == 6) or dof not in (3, 6):
+        raise RunRecordError(f"{path} has format_version {version!r} with camera_dof {dof!r}; "
+                             f"version {FORMAT_VERSION} holds planar cameras, version "
+                             f"{FORMAT_VERSION_6DOF} 6-DOF ones (camera_dof 6)")
+
+
+def _lens(entry: Any) -> LensIntrinsics:
+    if not isinstance(entry, Mapping) or set(entry) != set(_LENS_FIELDS):
+        raise ValueError(f"a lens entry must have exactly the keys {', '.join(_LENS_FIELDS)}, "
+                         f"got {entry!r}")
+    return LensIntrinsics(**entry)
 
 
 def _sha256(path: Path) -> str:
