@@ -3,6 +3,9 @@
 Rendering only: it draws a run's scene (:class:`~slacbench.eval.run_record.Scene`) and
 estimates, it computes no metric. Cameras and beacons are numbered from 0 in every figure, as
 in the metric names (``camera0_trans_err_m``, ``beacon0_trans_err_m``) and ``cameras.json``.
+A planar camera's view is its horizontal field of view; a 6-DOF camera's is its footprint, the
+outline of what its image sees of the plane of the robot's detected point
+(:func:`view_footprint`).
 """
 
 from __future__ import annotations
@@ -20,8 +23,15 @@ import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
+from slacbench.core import models  # noqa: E402
+from slacbench.core.models import LensIntrinsics  # noqa: E402
 from slacbench.estimators.base import Estimate  # noqa: E402
 from slacbench.eval.run_record import Scene  # noqa: E402
+
+#: Pixels sampled along each side of the image border for a 6-DOF camera's footprint.
+FOOTPRINT_SAMPLES_PER_SIDE = 16
+#: How far a 6-DOF camera's footprint is drawn (m) when the scene has no room to bound it.
+FOOTPRINT_REACH_M = 10.0
 
 
 def draw_camera(ax: Axes, pose: np.ndarray, half_fov: float, reach: float, color: str,
@@ -34,6 +44,54 @@ def draw_camera(ax: Axes, pose: np.ndarray, half_fov: float, reach: float, color
                 lw=0.8, alpha=0.6)
     ax.plot([x], [y], marker=(3, 0, math.degrees(yaw) - 90), ms=10, color=color, ls="none",
             label=label)
+
+
+def image_border(lens: LensIntrinsics, per_side: int = FOOTPRINT_SAMPLES_PER_SIDE) -> np.ndarray:
+    """``(4 per_side, 2)`` px around the image border, clockwise from the top-left corner."""
+    w, h = float(lens.width), float(lens.height)
+    a = np.linspace(0.0, 1.0, per_side, endpoint=False)
+    return np.concatenate([np.stack([a * w, np.zeros_like(a)], -1),
+                           np.stack([np.full_like(a, w), a * h], -1),
+                           np.stack([(1.0 - a) * w, np.full_like(a, h)], -1),
+                           np.stack([np.zeros_like(a), (1.0 - a) * h], -1)])
+
+
+def view_footprint(camera6: np.ndarray, lens: LensIntrinsics, point_height: float,
+                   reach: float, per_side: int = FOOTPRINT_SAMPLES_PER_SIDE) -> np.ndarray:
+    """The outline ``(4 per_side, 2)`` (x, y in m) of what a 6-DOF camera ``(6,)`` sees of the
+    plane at ``point_height`` (m above the floor), within ``reach`` (m) of the camera.
+
+    Each image border pixel goes through :func:`slacbench.core.models.backproject6`; a border
+    ray that meets the plane farther than ``reach`` away, or not at all (it points above the
+    horizon), is cut at ``reach`` along its horizontal direction.
+    """
+    cam = np.asarray(camera6, dtype=float)
+    border = image_border(lens, per_side)
+    points, _ = models.backproject6(border[:, None, :], cam[None], lens, point_height)
+    points = points[:, 0]
+    # Horizontal directions of the border rays: the optical rays (x, y, 1) in the world.
+    normalized = models.undistort_pixels(border, lens)
+    rays = np.column_stack([normalized, np.ones(len(border))]) @ \
+        models.camera6_world_from_optical(cam)[:3, :3].T
+    flat = rays[:, :2]
+    length = np.linalg.norm(flat, axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        horizon = cam[:2] + reach * flat / length
+    offset = points - cam[:2]
+    far = ~np.all(np.isfinite(points), axis=1) | (np.linalg.norm(offset, axis=1) > reach)
+    return np.where(far[:, None], horizon, points)
+
+
+def draw_camera6(ax: Axes, camera6: np.ndarray, lens: LensIntrinsics, point_height: float,
+                 reach: float, color: str, label: str | None = None, style: str = "-") -> None:
+    """A 6-DOF camera ``[x, y, z, roll, pitch, yaw]`` (m, rad) from above: a marker turned to its
+    yaw and its footprint on the detected point's plane (:func:`view_footprint`)."""
+    cam = np.asarray(camera6, dtype=float)
+    outline = view_footprint(cam, lens, point_height, reach)
+    closed = np.vstack([outline, outline[:1]])
+    ax.plot(closed[:, 0], closed[:, 1], style, color=color, lw=0.8, alpha=0.6)
+    ax.plot([cam[0]], [cam[1]], marker=(3, 0, math.degrees(cam[5]) - 90), ms=10, color=color,
+            ls="none", label=label)
 
 
 def number_sensors(ax: Axes, xy: np.ndarray, prefix: str) -> None:
@@ -65,6 +123,15 @@ def topview_figure(scene: Scene, estimates: Mapping[str, Estimate],
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     reach = 1.5
     half_fov = scene.camera_half_fov
+    reach6 = FOOTPRINT_REACH_M if scene.room is None else float(np.hypot(*scene.room))
+
+    def camera(pose: np.ndarray, k: int, color: str, label: str | None) -> None:
+        if scene.camera_dim == 6:
+            assert scene.point_height is not None  # a 6-DOF scene has it (Scene validates)
+            draw_camera6(ax, pose, scene.lenses[k], scene.point_height, reach6, color, label)
+        else:
+            draw_camera(ax, pose, float(half_fov[k]), reach, color, label)
+
     if scene.truth_robot is not None:
         ax.plot(scene.truth_robot[:, 0], scene.truth_robot[:, 1], "k-", lw=2.0,
                 label="ground truth")
@@ -73,16 +140,14 @@ def topview_figure(scene: Scene, estimates: Mapping[str, Estimate],
         ax.plot(est.robot[:, 0], est.robot[:, 1], "-", color=c, lw=1.2, label=name)
         if est.cameras is not None:
             for k, pose in enumerate(est.cameras[-1]):
-                draw_camera(ax, pose, float(half_fov[k]), reach, c,
-                            f"{name} cameras" if k == 0 else None)
+                camera(pose, k, c, f"{name} cameras" if k == 0 else None)
         if est.beacons is not None and est.beacons.shape[1]:
             ax.plot(est.beacons[-1, :, 0], est.beacons[-1, :, 1], "o", mfc="none", ms=9,
                     color=c, ls="none", label=f"{name} beacons")
     n_cam = scene.prior_cameras.shape[0]
     for k in range(n_cam):
         if scene.truth_cameras is not None:
-            draw_camera(ax, scene.truth_cameras[k], float(half_fov[k]), reach, "k",
-                        "true cameras" if k == 0 else None)
+            camera(scene.truth_cameras[k], k, "k", "true cameras" if k == 0 else None)
         prior = scene.prior_cameras[k]
         ax.plot([prior[0]], [prior[1]], "x", color="0.5",
                 label="hand-measured cameras" if k == 0 else None)
