@@ -246,3 +246,41 @@ def test_the_planar_metric_set_is_unchanged() -> None:
         "nees_cameras6"}
     assert all(mc.metric(k).reported_for(6) and not mc.metric(k).reported_for(3)
                for k in six - set(mc.names_for(2, 0, 0)))
+
+
+def test_a_6dof_score_against_its_bound(recording: Recording) -> None:
+    from slacbench.eval.bound import compute_bound
+
+    truth = recording.ground_truth
+    t = recording.n_frames
+    # converging from the prior's size of error onto a small final one
+    offset = np.array([0.3, -0.2, 0.08, *np.radians([4.0, -3.0, 5.0])])
+    decay = (np.exp(-np.arange(t) / 6.0) + 0.01)[:, None, None]
+    cams = np.array(truth.cameras)[None] + decay * offset
+    est = replace(_estimate(recording, truth.cameras,
+                            np.tile(np.diag([0.01, 0.01, 0.01, 1e-3, 1e-3, 1e-3]), (3, 1, 1))),
+                  cameras=cams)
+    b = compute_bound(recording)
+    s = score(recording, est, b)
+    err = cm.camera6_errors(cams[-1], truth.cameras)
+    for k in range(recording.n_cameras):
+        assert s[f"camera{k}_rot_bound_deg"] == b.camera_rot_deg[k]
+        assert s[f"camera{k}_pitch_bound_aligned_deg"] == b.camera_pitch_aligned_deg[k]
+        assert s[f"camera{k}_trans_bound_m"] == b.camera_trans_m[k]
+        assert s[f"camera{k}_rot_err_over_bound"] == pytest.approx(
+            err.rot_deg[k] / b.camera_rot_deg[k])
+        assert s[f"camera{k}_roll_err_aligned_over_bound"] == pytest.approx(
+            err.roll_aligned_deg[k] / b.camera_roll_aligned_deg[k])
+    assert s["camera_pitch_err_over_bound"] == pytest.approx(
+        np.sqrt(np.mean(err.pitch_deg**2)) / np.sqrt(np.mean(b.camera_pitch_deg**2)))
+    # convergence on the 3-D position and the geodesic rotation against twice the bound
+    trans, rot = cm.errors_over_time(cams, truth.cameras)
+    assert rot is not None
+    expected = cm.convergence_update(np.concatenate([trans, rot], axis=1),
+                                     np.r_[2 * b.camera_trans_m, 2 * b.camera_rot_deg])
+    assert expected is not None and 0 < expected < t and s["convergence_update"] == expected
+    assert np.isfinite(s["convergence_update_aligned"])
+    # every metric only a 6-DOF recording has is finite here
+    six_only = [spec.name for spec in mc.CATALOGUE if not spec.reported_for(3)]
+    assert not [n for n in six_only if not any(
+        np.isfinite(v) for key, v in s.items() if mc.metric(key).name == n)]
