@@ -16,6 +16,7 @@ from typing import Any, Literal
 
 from slacbench.core.config import Config, build_section
 from slacbench.core.errors import InputError
+from slacbench.core.models import LensIntrinsics
 from slacbench.core.resources import check_memory
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
@@ -39,14 +40,18 @@ def _non_negative(name: str, *values: float) -> None:
 def numbers_of(config: Any, where: str) -> None:
     """Check that every ``float`` and ``int`` field of a config holds a number and store it as
     that type: TOML gives strings, booleans and arrays as readily as numbers, and ``"b" > "a"``
-    would pass a range check. An ``int`` field takes an integral float (640.0)."""
+    would pass a range check. An ``int`` field takes an integral float (640.0). An optional
+    field (``float | None``, ``int | None``) may also hold None (not given)."""
     for f in fields(config):
-        if f.type not in ("float", "int"):
+        kind = f.type.removesuffix(" | None") if isinstance(f.type, str) else f.type
+        if kind not in ("float", "int"):
             continue
         v = getattr(config, f.name)
+        if v is None and kind != f.type:
+            continue
         if isinstance(v, bool) or not isinstance(v, int | float):
             raise ScenarioError(f"[{where}] {f.name} must be a number, got {v!r}")
-        if f.type == "int":
+        if kind == "int":
             if isinstance(v, float) and not (math.isfinite(v) and v.is_integer()):
                 raise ScenarioError(f"[{where}] {f.name} must be an integer, got {v!r}")
             object.__setattr__(config, f.name, int(v))
@@ -168,25 +173,95 @@ class OdometryConfig:
             raise ScenarioError("wheel_scale_error must be a small fraction")
 
 
+#: Height (m above the floor) of a planar mount that gives no ``mount_height``.
+DEFAULT_MOUNT_HEIGHT = 1.2
+#: A mount's keys of the 6-DOF pose; ``yaw_deg`` is shared with the planar camera.
+POSE6_KEYS = ("z", "roll_deg", "pitch_deg")
+#: A mount's own lens keys, each overriding the shared ``[cameras]`` value for that camera.
+LENS_KEYS = ("f", "fx", "fy", "cx", "cy", "width", "height", "k1", "k2", "p1", "p2", "k3")
+_BOTH_HEIGHTS = ("[cameras.mounts] give z (a 6-DOF camera's height) or mount_height (a planar "
+                 "camera's), not both")
+
+
 @dataclass(frozen=True)
 class CameraMount:
-    """One camera: planar pose (m, deg) and mounting height above the floor (m)."""
+    """One camera: its pose in the room and, optionally, its own lens.
+
+    Planar (the paper's camera, looking horizontally): x, y (m), yaw_deg and mount_height (m
+    above the floor). 6-DOF: x, y, z (m, z above the floor, in place of mount_height), roll_deg,
+    pitch_deg and yaw_deg (deg; ``R = Rz(yaw) Ry(pitch) Rx(roll)``, positive pitch looks down,
+    pitch within [-90, 90]); an omitted roll or pitch is 0. Lens keys (``f`` sets fx and fy;
+    fx, fy, cx, cy px; width, height px; k1 k2 p1 p2 k3 OpenCV's distortion) override the
+    shared ``[cameras]`` value for this camera; None: not given. A mount that gives z or
+    roll/pitch or any lens key makes its scenario 6-DOF (:attr:`CamerasConfig.six_dof`). A
+    mount with z carries that height in mount_height too, so every reader of mount_height
+    (placement checks, sight lines) sees the camera's height.
+    """
 
     x: float
     y: float
     yaw_deg: float
-    mount_height: float = 1.2
+    mount_height: float = DEFAULT_MOUNT_HEIGHT
+    z: float | None = None
+    roll_deg: float | None = None
+    pitch_deg: float | None = None
+    f: float | None = None
+    fx: float | None = None
+    fy: float | None = None
+    cx: float | None = None
+    cy: float | None = None
+    width: int | None = None
+    height: int | None = None
+    k1: float | None = None
+    k2: float | None = None
+    p1: float | None = None
+    p2: float | None = None
+    k3: float | None = None
 
     def __post_init__(self) -> None:
         numbers_of(self, "cameras.mounts")
         if not all(math.isfinite(v) for v in (self.x, self.y, self.yaw_deg)):
             raise ScenarioError("camera pose must be finite")
+        for name in POSE6_KEYS + LENS_KEYS:
+            v = getattr(self, name)
+            if v is not None and not math.isfinite(v):
+                raise ScenarioError(f"[cameras.mounts] {name} must be finite, got {v}")
+        if self.z is not None:
+            # The default stands for "not given"; a file giving both keys is refused when read.
+            if self.mount_height not in (DEFAULT_MOUNT_HEIGHT, self.z):
+                raise ScenarioError(_BOTH_HEIGHTS)
+            if self.z <= 0:
+                raise ScenarioError(f"[cameras.mounts] z must be positive (m above the floor), "
+                                    f"got {self.z:g}")
+            object.__setattr__(self, "mount_height", self.z)
         _positive("camera mount height", self.mount_height)
+        if self.pitch_deg is not None and not -90.0 <= self.pitch_deg <= 90.0:
+            raise ScenarioError(f"[cameras.mounts] pitch_deg {self.pitch_deg:g} must lie within "
+                                f"[-90, 90] deg (positive looks down)")
+        if self.f is not None and (self.fx is not None or self.fy is not None):
+            raise ScenarioError("[cameras.mounts] give f (both focal lengths) or fx and fy, "
+                                "not both")
+
+    @property
+    def six_dof(self) -> bool:
+        """Whether this mount gives a key the planar camera lacks (6-DOF pose or own lens)."""
+        return any(getattr(self, name) is not None for name in POSE6_KEYS + LENS_KEYS)
+
+    @property
+    def pose6(self) -> tuple[float, float, float, float, float, float]:
+        """The 6-DOF pose ``[x, y, z, roll, pitch, yaw]`` (m, rad); a planar mount is level at
+        its mount_height."""
+        return (self.x, self.y, self.mount_height, math.radians(self.roll_deg or 0.0),
+                math.radians(self.pitch_deg or 0.0), math.radians(self.yaw_deg))
 
 
 @dataclass(frozen=True)
 class CamerasConfig:
-    """Shared intrinsics (px), detection noise (px), miss and outlier rates, and the mounts."""
+    """Shared intrinsics (px), detection noise (px), miss and outlier rates, and the mounts.
+
+    fx, fy (px) default to f; k1 k2 p1 p2 k3 are OpenCV's distortion coefficients (0: none).
+    A mount's own lens keys override these for that camera (:meth:`lens`).
+    """
 
     f: float = 400.0
     skew: float = 0.0
@@ -198,6 +273,13 @@ class CamerasConfig:
     miss_probability: float = 0.05
     outlier_probability: float = 0.0
     mounts: tuple[CameraMount, ...] = ()
+    fx: float | None = None
+    fy: float | None = None
+    k1: float = 0.0
+    k2: float = 0.0
+    p1: float = 0.0
+    p2: float = 0.0
+    k3: float = 0.0
 
     def __post_init__(self) -> None:
         numbers_of(self, "cameras")
@@ -212,22 +294,79 @@ class CamerasConfig:
         for i, m in enumerate(self.mounts):
             if not isinstance(m, CameraMount):
                 raise ScenarioError(f"[cameras] mounts[{i}] must be a camera mount, got {m!r}")
+        if self._beyond_planar:
+            # LensIntrinsics refuses what no lens is (e.g. distortion that folds back).
+            try:
+                self.lens()
+            except InputError as exc:
+                raise ScenarioError(f"[cameras] {exc}") from None
+            for i in range(len(self.mounts)):
+                try:
+                    self.lens(i)
+                except InputError as exc:
+                    raise ScenarioError(f"[cameras] mounts[{i}] {exc}") from None
+
+    @property
+    def six_dof(self) -> bool:
+        """The 6-DOF rule: a scenario's cameras are 6-DOF when any mount gives z, roll_deg,
+        pitch_deg or a lens key of its own, or the shared lens is one the planar camera lacks
+        (fx != fy, or a distortion coefficient not zero); then every camera is simulated through
+        the 6-DOF model, a planar mount as a level camera at its mount_height. A scenario
+        without cameras is not 6-DOF."""
+        return bool(self.mounts) and self._beyond_planar
+
+    @property
+    def _beyond_planar(self) -> bool:
+        shared_planar = (self.focal_x == self.focal_y
+                         and not any((self.k1, self.k2, self.p1, self.p2, self.k3)))
+        return not shared_planar or any(m.six_dof for m in self.mounts)
+
+    @property
+    def focal_x(self) -> float:
+        """The shared horizontal focal length (px): fx, or f when fx is not given."""
+        return self.f if self.fx is None else self.fx
+
+    @property
+    def focal_y(self) -> float:
+        """The shared vertical focal length (px): fy, or f when fy is not given."""
+        return self.f if self.fy is None else self.fy
+
+    def lens(self, k: int | None = None) -> LensIntrinsics:
+        """The lens of camera ``k`` (its mount's lens keys over the shared values), or the shared
+        lens when k is None. Raises InputError for a lens no camera has."""
+        shared: dict[str, Any] = {
+            "fx": self.focal_x, "fy": self.focal_y, "cx": self.cx, "cy": self.cy,
+            "skew": self.skew, "width": self.width, "height": self.height, "k1": self.k1,
+            "k2": self.k2, "p1": self.p1, "p2": self.p2, "k3": self.k3}
+        if k is not None:
+            m = self.mounts[k]
+            if m.f is not None:
+                shared["fx"] = shared["fy"] = m.f
+            for name in ("fx", "fy", "cx", "cy", "width", "height", "k1", "k2", "p1", "p2", "k3"):
+                if getattr(m, name) is not None:
+                    shared[name] = getattr(m, name)
+        return LensIntrinsics(**shared)
 
 
 @dataclass(frozen=True)
 class PriorConfig:
     """How well things are known beforehand (1-sigma): robot start (m, deg) and the
-    hand-measured cameras (m, deg)."""
+    hand-measured cameras (m, deg). camera_sigma_z (m, height) and camera_sigma_tilt_deg (roll
+    and pitch, each) apply to 6-DOF cameras only."""
 
     robot_sigma_xy: float = 0.05
     robot_sigma_yaw_deg: float = 2.0
     camera_sigma_xy: float = 0.5
     camera_sigma_yaw_deg: float = 10.0
+    camera_sigma_z: float = 0.1
+    camera_sigma_tilt_deg: float = 5.0
 
     def __post_init__(self) -> None:
         numbers_of(self, "prior")
         _positive("prior sigmas", self.robot_sigma_xy, self.robot_sigma_yaw_deg,
                   self.camera_sigma_xy, self.camera_sigma_yaw_deg)
+        _positive("[prior] camera_sigma_z (m)", self.camera_sigma_z)
+        _positive("[prior] camera_sigma_tilt_deg", self.camera_sigma_tilt_deg)
 
 
 @dataclass(frozen=True)
@@ -342,19 +481,33 @@ def _pairs(value: Any) -> tuple[tuple[float, float], ...]:
     return tuple(out)
 
 
-def _tables(cls: type[Config], where: str) -> Callable[[Any], tuple[Any, ...]]:
-    """Converter of an array of tables (furniture, mounts) into a tuple of ``cls``."""
+def _tables(cls: type[Config], where: str,
+            exclusive: tuple[str, str] | None = None) -> Callable[[Any], tuple[Any, ...]]:
+    """Converter of an array of tables (furniture, mounts) into a tuple of ``cls``; an error of
+    one table names its index. exclusive: two keys a table may not both give."""
+    def one(i: int, table: Any) -> Any:
+        here = f"{where}[{i}]"
+        if exclusive and isinstance(table, dict) and all(k in table for k in exclusive):
+            raise ScenarioError(f"[{here}] gives both {exclusive[0]} and {exclusive[1]}; give one")
+        try:
+            return _build(cls, table, here)
+        except ScenarioError as exc:
+            message = str(exc)
+            if here in message:
+                raise
+            raise ScenarioError(f"[{here}] {message.removeprefix(f'[{where}] ')}") from None
+
     def convert(value: Any) -> tuple[Any, ...]:
         if not isinstance(value, list):
             raise ValueError(f"must be an array of tables, got {value!r}")
-        return tuple(_build(cls, v, f"{where}[{i}]") for i, v in enumerate(value))
+        return tuple(one(i, v) for i, v in enumerate(value))
     return convert
 
 
 #: How the nested values of each scenario section are read.
 _CONVERT: dict[type, dict[str, Callable[[Any], Any]]] = {
     RoomConfig: {"furniture": _tables(Box, "room.furniture")},
-    CamerasConfig: {"mounts": _tables(CameraMount, "cameras.mounts")},
+    CamerasConfig: {"mounts": _tables(CameraMount, "cameras.mounts", ("z", "mount_height"))},
     BeaconsConfig: {"positions": _pairs},
     RobotConfig: {"waypoints": _pairs},
 }
@@ -448,11 +601,12 @@ def check_placement(scenario: Scenario) -> None:
         if not _in_room(room, m.x, m.y):
             raise ScenarioError(f"[cameras] mounts[{i}] at ({m.x:g}, {m.y:g}) m is outside the "
                                 f"{size}")
+        key = "mount_height" if m.z is None else "z"
         if m.mount_height > room.wall_height:
-            raise ScenarioError(f"[cameras] mounts[{i}] mount_height {m.mount_height:g} m is above "
+            raise ScenarioError(f"[cameras] mounts[{i}] {key} {m.mount_height:g} m is above "
                                 f"the walls ({room.wall_height:g} m)")
         if m.mount_height <= robot.detected_point_height:
-            raise ScenarioError(f"[cameras] mounts[{i}] mount_height {m.mount_height:g} m must be "
+            raise ScenarioError(f"[cameras] mounts[{i}] {key} {m.mount_height:g} m must be "
                                 f"above the robot's detected point ([robot] "
                                 f"detected_point_height {robot.detected_point_height:g} m)")
     for i, (x, y) in enumerate(scenario.beacons.positions):

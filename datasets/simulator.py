@@ -2,7 +2,9 @@
 
 Everything random comes from one seed, split into independent streams (path, odometry,
 detections, priors) so that, e.g., changing the pixel noise leaves the trajectory unchanged.
-All measurement generation calls the shared model in :mod:`slacbench.core.models`.
+All measurement generation calls the shared model in :mod:`slacbench.core.models`: the planar
+camera (eq. 4-6), or for a 6-DOF scenario (:attr:`CamerasConfig.six_dof`) every camera through
+the 6-DOF model with its lens, drawing from the same streams in the same order.
 """
 
 from __future__ import annotations
@@ -14,9 +16,11 @@ from numpy.typing import NDArray
 
 from slacbench.core.models import (
     CameraIntrinsics,
+    LensIntrinsics,
     OdometryNoise,
     predict_range,
     project,
+    project6,
     relative_increments,
     sample_motion,
     se2_compose,
@@ -92,14 +96,39 @@ def odometry_noise_of(scenario: Scenario) -> OdometryNoise:
 
 
 def camera_intrinsics_of(scenario: Scenario) -> CameraIntrinsics:
+    """The shared pinhole intrinsics of a planar scenario's cameras (px)."""
     c = scenario.cameras
-    return CameraIntrinsics(f=c.f, skew=c.skew, cx=c.cx, cy=c.cy, width=c.width, height=c.height)
+    return CameraIntrinsics(f=c.focal_x, skew=c.skew, cx=c.cx, cy=c.cy, width=c.width,
+                            height=c.height)
+
+
+def is_6dof(scenario: Scenario) -> bool:
+    """Whether the scenario's cameras are simulated through the 6-DOF model (the rule of
+    :attr:`~slacbench.datasets.scenario.CamerasConfig.six_dof`)."""
+    return scenario.cameras.six_dof
+
+
+def camera_lenses(scenario: Scenario) -> tuple[LensIntrinsics, ...]:
+    """Each camera's lens: its mount's lens keys over the shared ``[cameras]`` values."""
+    return tuple(scenario.cameras.lens(k) for k in range(len(scenario.cameras.mounts)))
 
 
 def true_cameras(scenario: Scenario) -> NDArray[np.float64]:
-    """True camera extrinsics ``(n, 3)`` (m, m, rad)."""
+    """True planar camera extrinsics ``(n, 3)`` (m, m, rad): x, y and yaw of every mount."""
     return np.array([[m.x, m.y, math.radians(m.yaw_deg)] for m in scenario.cameras.mounts],
                     dtype=float).reshape(-1, 3)
+
+
+def true_cameras6(scenario: Scenario) -> NDArray[np.float64]:
+    """True 6-DOF camera poses ``(n, 6)`` ``[x, y, z, roll, pitch, yaw]`` (m, rad); a planar
+    mount is a level camera at its mount_height."""
+    return np.array([m.pose6 for m in scenario.cameras.mounts], dtype=float).reshape(-1, 6)
+
+
+def true_camera_params(scenario: Scenario) -> NDArray[np.float64]:
+    """The true cameras in the recording's parameter vector: :func:`true_cameras6` for a 6-DOF
+    scenario, :func:`true_cameras` for a planar one."""
+    return true_cameras6(scenario) if is_6dof(scenario) else true_cameras(scenario)
 
 
 def camera_heights(scenario: Scenario) -> NDArray[np.float64]:
@@ -115,32 +144,44 @@ def pixel_covariances(sigma: float, n: int) -> NDArray[np.float64]:
 
 def camera_rig_of(scenario: Scenario, detections: NDArray[np.float64],
                   detected: NDArray[np.bool_]) -> CameraRig:
-    """The scenario's cameras (intrinsics, heights, ``pixel_sigma``) carrying ``detections``
-    ``(T, n, 2)`` px (NaN where none) and the mask ``detected`` ``(T, n)``."""
+    """The scenario's cameras (intrinsics and heights, or for a 6-DOF scenario lenses and the
+    detected point's height; ``pixel_sigma``) carrying ``detections`` ``(T, n, 2)`` px (NaN
+    where none) and the mask ``detected`` ``(T, n)``."""
     n = len(scenario.cameras.mounts)
+    if is_6dof(scenario):
+        return CameraRig(camera_dim=6, lenses=camera_lenses(scenario),
+                         point_height=scenario.robot.detected_point_height,
+                         pixel_cov=pixel_covariances(scenario.cameras.pixel_sigma, n),
+                         detections=detections, detected=detected)
     return CameraRig(intrinsics=(camera_intrinsics_of(scenario),) * n, heights=camera_heights(scenario),
                      pixel_cov=pixel_covariances(scenario.cameras.pixel_sigma, n),
                      detections=detections, detected=detected)
 
 
 def prior_sigmas(scenario: Scenario) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Standard deviations ``(3,)`` (m, m, rad) of the robot's start pose and of each camera's
-    pose, from the scenario's ``[prior]``."""
+    """Standard deviations of the robot's start pose ``(3,)`` (m, m, rad) and of each camera's
+    pose, from the scenario's ``[prior]``: ``(3,)`` over [x, y, yaw] for planar cameras, ``(6,)``
+    over [x, y, z, roll, pitch, yaw] (m, rad) for a 6-DOF scenario."""
     p = scenario.prior
     robot_std = np.array([p.robot_sigma_xy, p.robot_sigma_xy, math.radians(p.robot_sigma_yaw_deg)])
-    cam_std = np.array([p.camera_sigma_xy, p.camera_sigma_xy, math.radians(p.camera_sigma_yaw_deg)])
-    return robot_std, cam_std
+    yaw = math.radians(p.camera_sigma_yaw_deg)
+    if is_6dof(scenario):
+        tilt = math.radians(p.camera_sigma_tilt_deg)
+        return robot_std, np.array([p.camera_sigma_xy, p.camera_sigma_xy, p.camera_sigma_z,
+                                    tilt, tilt, yaw])
+    return robot_std, np.array([p.camera_sigma_xy, p.camera_sigma_xy, yaw])
 
 
 def scenario_prior(scenario: Scenario, robot_mean: NDArray[np.float64],
                    camera_mean: NDArray[np.float64], **beacons: NDArray[np.float64]) -> Prior:
     """The prior with the scenario's sigmas (:func:`prior_sigmas`) about ``robot_mean`` ``(3,)``
-    and ``camera_mean`` ``(n, 3)`` (m, m, rad); ``beacons``: the beacon and range-calibration
-    fields of :class:`~slacbench.core.recording.Prior`."""
+    and ``camera_mean`` ``(n, d)`` (m, rad; d = 3, or 6 for a 6-DOF scenario), a diagonal
+    covariance per camera; ``beacons``: the beacon and range-calibration fields of
+    :class:`~slacbench.core.recording.Prior`."""
     robot_std, cam_std = prior_sigmas(scenario)
-    n = camera_mean.shape[0]
+    n, d = camera_mean.shape[0], cam_std.size
     return Prior(robot_mean=robot_mean, robot_cov=np.diag(robot_std**2), camera_mean=camera_mean,
-                 camera_cov=np.broadcast_to(np.diag(cam_std**2), (n, 3, 3)).copy(), **beacons)
+                 camera_cov=np.broadcast_to(np.diag(cam_std**2), (n, d, d)).copy(), **beacons)
 
 
 def noisy_odometry(truth: NDArray[np.float64], scenario: Scenario,
@@ -158,28 +199,49 @@ def noisy_odometry(truth: NDArray[np.float64], scenario: Scenario,
     return measured
 
 
+def ideal_pixels(truth: NDArray[np.float64], scenario: Scenario
+                 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Noise-free pixels ``(T, n, 2)`` (px) of the robot's detected point in every camera and
+    whether it is in view ``(T, n)`` (in front of the camera, inside its image), through the
+    planar model or, for a 6-DOF scenario, the 6-DOF one with each camera's lens."""
+    if is_6dof(scenario):
+        pixels, _, in_view = project6(truth, true_cameras6(scenario), camera_lenses(scenario),
+                                      scenario.robot.detected_point_height)
+        return pixels, in_view
+    cams, heights, intr = true_cameras(scenario), camera_heights(scenario), camera_intrinsics_of(scenario)
+    pixels = np.empty((truth.shape[0], cams.shape[0], 2))
+    in_view = np.empty((truth.shape[0], cams.shape[0]), dtype=bool)
+    for k in range(cams.shape[0]):
+        pixels[:, k], _, in_view[:, k] = project(truth, cams[k], intr, heights[k])
+    return pixels, in_view
+
+
 def simulate_detections(
     truth: NDArray[np.float64], scenario: Scenario, rng: np.random.Generator
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-    """Ideal detections with pixel noise, misses and outliers: ``(T, n, 2)`` px, ``(T, n)``."""
-    cams = true_cameras(scenario)
-    heights = camera_heights(scenario)
-    intr = camera_intrinsics_of(scenario)
+    """Ideal detections with pixel noise, misses, outliers and furniture occlusion:
+    ``(T, n, 2)`` px, ``(T, n)``."""
     c = scenario.cameras
-    n_frames, n = truth.shape[0], cams.shape[0]
+    pixels, in_view = ideal_pixels(truth, scenario)
+    sizes = ([(lens.width, lens.height) for lens in camera_lenses(scenario)] if is_6dof(scenario)
+             else [(c.width, c.height)] * len(c.mounts))
+    n_frames, n = truth.shape[0], len(c.mounts)
     det = np.full((n_frames, n, 2), np.nan)
     seen = np.zeros((n_frames, n), dtype=bool)
-    for k in range(n):
-        px, _, in_view = project(truth, cams[k], intr, heights[k])
+    for k, mount in enumerate(c.mounts):
+        width, height = sizes[k]
+        px = pixels[:, k]
         noisy = px + rng.normal(0.0, c.pixel_sigma, size=px.shape)
-        inside = ((noisy[:, 0] >= 0) & (noisy[:, 0] < intr.width)
-                  & (noisy[:, 1] >= 0) & (noisy[:, 1] < intr.height))
+        inside = ((noisy[:, 0] >= 0) & (noisy[:, 0] < width)
+                  & (noisy[:, 1] >= 0) & (noisy[:, 1] < height))
         miss = np.asarray(rng.random(n_frames) < c.miss_probability)
         outlier = np.asarray(rng.random(n_frames) < c.outlier_probability)
-        wild = np.column_stack([rng.uniform(0, intr.width, n_frames),
-                                rng.uniform(0, intr.height, n_frames)])
+        wild = np.column_stack([rng.uniform(0, width, n_frames),
+                                rng.uniform(0, height, n_frames)])
         noisy = np.where(outlier[:, None], wild, noisy)
-        ok = in_view & inside & ~miss & ~_occluded(truth, cams[k], scenario)
+        hidden = sight_blocked(truth[:, :2], np.array([mount.x, mount.y]), mount.mount_height,
+                               scenario.robot.detected_point_height, scenario.room.furniture)
+        ok = in_view[:, k] & inside & ~miss & ~hidden
         det[ok, k] = noisy[ok]
         seen[:, k] = ok
     return det, seen
@@ -188,7 +250,8 @@ def simulate_detections(
 def sight_blocked(points: NDArray[np.float64], camera: NDArray[np.float64], mount_height: float,
                   point_height: float, boxes: tuple[Box, ...]) -> NDArray[np.bool_]:
     """Which of the points ``(T, 2)`` (m) at ``point_height`` m above the floor a camera at
-    ``camera`` ``(3,)`` (m, rad), ``mount_height`` m up, cannot see because a box (furniture,
+    ``camera`` (m; its first two entries, x and y, are used: a planar ``(3,)`` or 6-DOF ``(6,)``
+    pose or a position ``(2,)``), ``mount_height`` m up, cannot see because a box (furniture,
     or a full-height interior wall) rises above the sight line: ``(T,)``.
 
     Exact for the segment: a box hides the point when the stretch of the sight line over its
@@ -219,15 +282,6 @@ def sight_blocked(points: NDArray[np.float64], camera: NDArray[np.float64], moun
     # The sight line falls linearly from the mount to the point.
     below = (mount_height - tops) / (mount_height - point_height)  # (B,): past it, under the top
     return np.asarray((np.maximum(enter, below[None, :]) < leave).any(axis=1))
-
-
-def _occluded(truth: NDArray[np.float64], camera: NDArray[np.float64],
-              scenario: Scenario) -> NDArray[np.bool_]:
-    """Frames ``(T,)`` where a box of the room hides the robot's detected point from a camera."""
-    mounts = {(m.x, m.y): m.mount_height for m in scenario.cameras.mounts}
-    top = mounts.get((float(camera[0]), float(camera[1])), scenario.room.wall_height)
-    return sight_blocked(truth[:, :2], camera, top, scenario.robot.detected_point_height,
-                         scenario.room.furniture)
 
 
 def simulate_ranges(truth: NDArray[np.float64], scenario: Scenario,
@@ -279,11 +333,16 @@ def simulate(scenario: Scenario, seed: int) -> Recording:
     timestamps = np.arange(n_frames) / scenario.robot.rate
 
     robot_std, cam_std = prior_sigmas(scenario)
-    cams = true_cameras(scenario)
-    n = cams.shape[0]
+    cams = true_camera_params(scenario)
+    n, d = cams.shape
     robot_prior = se2_compose(truth[0], rng_prior.normal(0.0, robot_std))
-    cam_prior = cams + rng_prior.normal(0.0, 1.0, size=(n, 3)) * cam_std
-    cam_prior[:, 2] = wrap_angle(cam_prior[:, 2])
+    cam_prior = cams + rng_prior.normal(0.0, 1.0, size=(n, d)) * cam_std
+    cam_prior[:, d - 1] = wrap_angle(cam_prior[:, d - 1])  # yaw, last in both vectors
+    if d == 6:
+        cam_prior[:, 3] = wrap_angle(cam_prior[:, 3])
+        # A tape-and-protractor reading never says a camera looks past straight down (a pitch
+        # beyond 90 deg is another camera pose's Euler angles).
+        cam_prior[:, 4] = np.clip(cam_prior[:, 4], -0.5 * math.pi, 0.5 * math.pi)
     # The sixth child stream is the beacons' (children are fixed by index, so adding streams
     # leaves every earlier stream, and so every earlier recording, unchanged).
     rng_beacons = np.random.default_rng(np.random.SeedSequence(seed).spawn(6)[5])
@@ -298,7 +357,7 @@ def simulate(scenario: Scenario, seed: int) -> Recording:
     if scenario.beacons.positions and scenario.beacons.calibration_groups:
         cal_truth = np.tile([scenario.beacons.scale, scenario.beacons.offset],
                             (scenario.beacons.calibration_groups, 1))
-    prior = scenario_prior(scenario, robot_prior, cam_prior.reshape(n, 3), **beacon_prior)
+    prior = scenario_prior(scenario, robot_prior, cam_prior.reshape(n, d), **beacon_prior)
 
     rig = None
     if n:
@@ -310,7 +369,7 @@ def simulate(scenario: Scenario, seed: int) -> Recording:
         name=scenario.name, timestamps=timestamps, odometry=odometry,
         odometry_noise=odometry_noise_of(scenario), prior=prior, cameras=rig, ranges=ranges,
         laser=laser, occupancy=occupancy,
-        ground_truth=GroundTruth(robot=truth, cameras=cams.reshape(n, 3), beacons=beacon_truth,
+        ground_truth=GroundTruth(robot=truth, cameras=cams.reshape(n, d), beacons=beacon_truth,
                                  range_calibration=cal_truth),
         metadata=(("source", "simulated"), ("scenario", scenario.name), ("seed", str(seed)),
                   ("room_width", str(scenario.room.width)),
