@@ -2,7 +2,9 @@
 
 The centroid of a silhouette is not the projection of the robot's reference point:
 :func:`centroid_residuals` measures the difference against the ideal (noise-free) projection
-and :class:`CentroidBiasModel` fits the correction the data supports (see its docstring).
+(the planar model's or, for 6-DOF cameras, :func:`~slacbench.core.models.project6` through
+the lens) and :class:`CentroidBiasModel` fits the correction the data supports (see its
+docstring).
 """
 
 from __future__ import annotations
@@ -15,8 +17,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from slacbench.core.models import project
-from slacbench.core.recording import Recording
+from slacbench.core.models import camera6_rotations, project, project6, project6_jacobians
+from slacbench.core.recording import CameraRig, Recording
 from slacbench.datasets.detector import DetectionError, DetectionTrack
 
 
@@ -48,13 +50,21 @@ def centroid_residuals(recording: Recording, track: DetectionTrack,
         raise DetectionError("residuals need a recording with cameras and ground truth")
     rig, gt = recording.cameras, recording.ground_truth
     assert gt.robot is not None and gt.cameras is not None
+    if rig.camera_dim == 6:
+        assert rig.point_height is not None
+        px6, depth6, _ = project6(gt.robot, gt.cameras, rig.lenses, rig.point_height)
     rows: list[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64],
                      NDArray[np.float64], NDArray[np.float64]]] = []
     for k in range(rig.n):
-        intr = rig.intrinsics[k]
-        px, depth, _ = project(gt.robot, gt.cameras[k], intr, rig.heights[k])
-        inside = ((depth > 0.3) & (px[:, 0] >= margin) & (px[:, 0] < intr.width - margin)
-                  & (px[:, 1] >= margin) & (px[:, 1] < intr.height - margin))
+        if rig.camera_dim == 6:
+            px, depth = px6[:, k], depth6[:, k]
+            width, height = rig.lenses[k].width, rig.lenses[k].height
+        else:
+            intr = rig.intrinsics[k]
+            px, depth, _ = project(gt.robot, gt.cameras[k], intr, rig.heights[k])
+            width, height = intr.width, intr.height
+        inside = ((depth > 0.3) & (px[:, 0] >= margin) & (px[:, 0] < width - margin)
+                  & (px[:, 1] >= margin) & (px[:, 1] < height - margin))
         ok = inside & track.detected[:, k]
         idx = np.flatnonzero(ok)
         rows.append((np.full(idx.size, k, dtype=np.int64), idx.astype(np.int64), depth[idx],
@@ -85,7 +95,16 @@ class CentroidBiasModel:
       ``coefficients[k] = (delta_k,)``.
     - ``kind="depth"``: a row bias polynomial in the inverse depth the measured row implies,
       ``s = (v - cy) / (f h_k)`` (1/m): ``dv = c0 + c1 s + c2 s^2`` (px), subtracted from v.
-      ``coefficients[k] = (c0, c1, c2)``.
+      ``coefficients[k] = (c0, c1, c2)``. Planar cameras only (it reads the planar model's
+      rows).
+
+    6-DOF cameras see the robot from any angle, a ceiling camera from above (its top disc and
+    the side facing it). The silhouette is symmetric about the plane through the camera and
+    the robot's axis, so to first order its centroid is the image of a point on that axis:
+    ``kind="height"`` is the offset of that point, ``delta`` m below the rig's detected point
+    (fitted on ``project6``'s derivative in the point's height). A 6-DOF rig has one detected
+    point, so the model is one offset shared by all cameras (``pooled``), applied by lowering
+    the rig's ``point_height`` by ``delta``.
     """
 
     kind: BiasKind
@@ -116,6 +135,8 @@ class CentroidBiasModel:
         rig = pairs[0][0].cameras
         if rig is None:
             raise DetectionError("the recording has no cameras")
+        if rig.camera_dim == 6:
+            return cls._fit6(pairs, kind, pooled)
         groups = [list(range(rig.n))] if pooled else [[k] for k in range(rig.n)]
         coeffs: list[tuple[float, ...]] = [()] * rig.n
         for group in groups:
@@ -142,6 +163,31 @@ class CentroidBiasModel:
                 coeffs[k] = row
         return cls(kind=kind, coefficients=tuple(coeffs))
 
+    @classmethod
+    def _fit6(cls, pairs: list[tuple[Recording, CentroidResiduals]], kind: BiasKind,
+              pooled: bool) -> CentroidBiasModel:
+        """The pooled point-height offset of 6-DOF cameras (see the class docstring)."""
+        if kind != "height":
+            raise DetectionError("the depth bias model reads the planar camera model's rows; "
+                                 "6-DOF cameras take kind='height'")
+        if not pooled:
+            raise DetectionError("a 6-DOF rig has one detected point height: fit its height "
+                                 "bias model pooled")
+        numerator = denominator = 0.0
+        count = 0
+        for recording, res in pairs:
+            g = point_height_gradient(recording, res)
+            numerator += float(np.sum(g * res.residual))
+            denominator += float(np.sum(g * g))
+            count += res.camera.size
+        if count < 3 or denominator <= 0:
+            raise DetectionError("the cameras have too few detections to fit a bias model")
+        # Lowering the point by delta moves its image by -g delta: measured = ideal - g delta.
+        delta = -numerator / denominator
+        rig = pairs[0][0].cameras
+        assert rig is not None
+        return cls(kind=kind, coefficients=((delta,),) * rig.n)
+
     def apply(self, recording: Recording) -> Recording:
         """The recording with corrected camera heights (``height``) or detections (``depth``)."""
         rig = recording.cameras
@@ -149,6 +195,8 @@ class CentroidBiasModel:
             raise DetectionError("the recording has no cameras")
         if rig.n != len(self.coefficients):
             raise DetectionError(f"bias model has {len(self.coefficients)} cameras, recording {rig.n}")
+        if rig.camera_dim == 6:
+            return replace(recording, cameras=self._apply6(rig))
         if self.kind == "height":
             heights = np.asarray(rig.heights) + np.array([c[0] for c in self.coefficients])
             return replace(recording, cameras=replace(rig, heights=heights))
@@ -158,3 +206,32 @@ class CentroidBiasModel:
             s = (det[:, k, 1] - cy) / (f * float(rig.heights[k]))
             det[:, k, 1] -= c0 + c1 * s + c2 * s**2
         return replace(recording, cameras=replace(rig, detections=det))
+
+    def _apply6(self, rig: CameraRig) -> CameraRig:
+        offsets = {c[0] for c in self.coefficients}
+        if self.kind != "height" or len(offsets) != 1:
+            raise DetectionError("a 6-DOF rig has one detected point height: its bias model is "
+                                 "one height offset shared by every camera")
+        assert rig.point_height is not None
+        lowered = rig.point_height - offsets.pop()
+        if lowered < 0:
+            raise DetectionError(f"the height offset lowers the detected point below the floor "
+                                 f"({lowered:g} m)")
+        return replace(rig, point_height=lowered)
+
+
+def point_height_gradient(recording: Recording, residuals: CentroidResiduals) -> NDArray[np.float64]:
+    """``d pixel / d point_height`` ``(M, 2)`` px/m at each residual's true robot pose and camera
+    (6-DOF recordings). Raising the point by dz images it as lowering the camera by dz: the
+    camera's tangent translation ``v = R^T (0, 0, -dz)``, through ``project6_jacobians``."""
+    rig, gt = recording.cameras, recording.ground_truth
+    assert rig is not None and rig.point_height is not None
+    assert gt is not None and gt.robot is not None and gt.cameras is not None
+    out = np.zeros((residuals.camera.size, 2))
+    for k in np.unique(residuals.camera):
+        sel = residuals.camera == k
+        _, j_camera = project6_jacobians(gt.robot[residuals.frame[sel]], gt.cameras[k],
+                                         rig.lenses[k], rig.point_height)
+        down = -camera6_rotations(gt.cameras[k])[2]  # R^T (0, 0, -1): the world's down, in the body
+        out[sel] = j_camera[:, 0, :, 3:] @ down
+    return out

@@ -34,7 +34,12 @@ from slacbench.datasets.detector import (
 )
 from slacbench.datasets.render import Image
 from slacbench.datasets.scenario import Scenario
-from slacbench.datasets.simulator import camera_rig_of, odometry_noise_of, scenario_prior, true_cameras
+from slacbench.datasets.simulator import (
+    camera_rig_of,
+    odometry_noise_of,
+    scenario_prior,
+    true_camera_params,
+)
 
 #: Image suffixes read from a folder of frames (sorted by file name).
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp")
@@ -431,7 +436,8 @@ def recording_from_files(
     its later frames count as not detected. The odometry poses are interpolated (linearly, yaw
     unwrapped) at those times and turned into increments. ``rig`` is a scenario whose
     ``[cameras]`` gives the intrinsics, pixel_sigma and the hand-measured mounts (the camera
-    prior), ``[robot] detected_point_height`` the height of the detected point, ``[odometry]``
+    prior; 6-DOF mounts with their lenses give a 6-DOF recording, the scenario's rule),
+    ``[robot] detected_point_height`` the height of the detected point, ``[odometry]``
     the noise estimators assume and ``[prior]`` the sigmas. start: the robot's start pose
     ``(3,)`` (m, m, rad) in the world frame (default: the odometry pose at the first frame).
     """
@@ -475,7 +481,7 @@ def recording_from_files(
     pix[detections.frame[ok], detections.camera[ok]] = detections.pixels[ok]
     seen[detections.frame[ok], detections.camera[ok]] = True
     # The rig's mounts are hand-measured: the mean of the camera prior, not a ground truth.
-    prior = scenario_prior(rig, start_pose, true_cameras(rig))
+    prior = scenario_prior(rig, start_pose, true_camera_params(rig))
     return Recording(name=name, timestamps=times, odometry=increments,
                      odometry_noise=odometry_noise_of(rig), prior=prior,
                      cameras=camera_rig_of(rig, pix, seen),

@@ -16,17 +16,51 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
-from slacbench.core.recording import CameraRig, Recording
+from slacbench.core.recording import Recording
 from slacbench.core.resources import check_memory
 from slacbench.datasets.detector import DetectionError, DetectionTrack, DetectorConfig, detect_streams
-from slacbench.datasets.render import Image, RenderConfig, RenderScene, render_frames
+from slacbench.datasets.render import (
+    Image,
+    RenderConfig,
+    RenderScene,
+    canvas_pinhole,
+    has_distortion,
+    render_frames,
+)
 from slacbench.datasets.scenario import Scenario
-from slacbench.datasets.simulator import pixel_covariances, simulate
+from slacbench.datasets.simulator import camera_lenses, is_6dof, pixel_covariances, simulate
 
 #: Estimated bytes per pixel of each camera while rendering and detecting: the background
 #: (3) and its float32 grain (16), the frame and its noise copies (12) and the MOG2 model
 #: (5 Gaussians of 5 float32 each, 100).
 RENDER_BYTES_PER_PIXEL = 131
+
+#: Bytes per pixel of a distorting lens's canvas (:func:`~slacbench.datasets.render.lens_canvas`):
+#: its background (3), grain (16), the frame drawn on it (3) and the robot mask (1); its
+#: resampling table adds 4 bytes per image pixel.
+CANVAS_BYTES_PER_PIXEL = 23
+
+
+def image_sizes(scenario: Scenario) -> list[tuple[int, int]]:
+    """Each camera's image (width, height) px: the shared ``[cameras]`` size, or its lens's."""
+    if is_6dof(scenario):
+        return [(lens.width, lens.height) for lens in camera_lenses(scenario)]
+    return [(scenario.cameras.width, scenario.cameras.height)] * len(scenario.cameras.mounts)
+
+
+def render_bytes(scenario: Scenario) -> float:
+    """Estimated memory (bytes) of rendering and detecting every camera of the scenario."""
+    cams = scenario.cameras
+    if not is_6dof(scenario):
+        return float(len(cams.mounts)) * cams.width * cams.height * RENDER_BYTES_PER_PIXEL
+    total = 0.0
+    for lens in camera_lenses(scenario):
+        total += float(lens.width) * lens.height * RENDER_BYTES_PER_PIXEL
+        if has_distortion(lens):
+            canvas = canvas_pinhole(lens)
+            total += float(canvas.width) * canvas.height * CANVAS_BYTES_PER_PIXEL
+            total += 4.0 * lens.width * lens.height
+    return total
 
 
 def check_renderable(scenario: Scenario) -> None:
@@ -38,9 +72,9 @@ def check_renderable(scenario: Scenario) -> None:
     if n == 0:
         raise DetectionError(f"scenario {scenario.name!r} has no cameras to render; image "
                              "detections need a scenario with cameras")
-    check_memory(f"rendering scenario {scenario.name!r}: {n} cameras of {cams.width} x "
-                 f"{cams.height} px", float(n) * cams.width * cams.height
-                 * RENDER_BYTES_PER_PIXEL)
+    sizes = sorted({f"{w} x {h}" for w, h in image_sizes(scenario)})
+    what = f"{n} cameras of {' / '.join(sizes)} px"
+    check_memory(f"rendering scenario {scenario.name!r}: {what}", render_bytes(scenario))
 
 
 def _timed_poses(recording: Recording) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -111,8 +145,10 @@ def with_detections(recording: Recording, track: DetectionTrack,
         raise DetectionError(f"detections {track.pixels.shape} do not match the recording "
                              f"({recording.n_frames} frames, {rig.n} cameras)")
     cov = rig.pixel_cov if pixel_sigma is None else pixel_covariances(pixel_sigma, rig.n)
-    new_rig = CameraRig(intrinsics=rig.intrinsics, heights=rig.heights, pixel_cov=cov,
-                        detections=track.pixels, detected=track.detected)
+    # The same cameras (planar or 6-DOF, with their lenses and point height); the blobs of
+    # the replaced detections do not belong to the new ones.
+    new_rig = replace(rig, pixel_cov=cov, detections=track.pixels, detected=track.detected,
+                      blobs=None)
     meta = tuple((k, v) for k, v in recording.metadata if k != "detections")
     return replace(recording, cameras=new_rig, metadata=meta + (("detections", source),))
 

@@ -49,7 +49,13 @@ from slacbench.core.models import (
     world_points_to_camera,
 )
 from slacbench.datasets.scenario import Box, RoomConfig, Scenario
-from slacbench.datasets.simulator import camera_intrinsics_of, true_cameras
+from slacbench.datasets.simulator import (
+    camera_intrinsics_of,
+    camera_lenses,
+    is_6dof,
+    true_cameras,
+    true_cameras6,
+)
 
 Image = NDArray[np.uint8]
 Color = tuple[int, int, int]
@@ -207,6 +213,11 @@ class RenderScene:
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> RenderScene:
+        """The scenario's room, true cameras (planar, or 6-DOF with their lenses) and robot."""
+        if is_6dof(scenario):
+            return cls(room=scenario.room, cameras=true_cameras6(scenario),
+                       lenses=camera_lenses(scenario), robot_radius=scenario.robot.radius,
+                       robot_height=scenario.robot.body_height)
         return cls(room=scenario.room, cameras=true_cameras(scenario),
                    mount_heights=np.array([m.mount_height for m in scenario.cameras.mounts]),
                    intrinsics=camera_intrinsics_of(scenario),
@@ -312,8 +323,8 @@ class LensCanvas:
 
 
 @functools.lru_cache(maxsize=16)
-def lens_canvas(lens: LensIntrinsics) -> LensCanvas:
-    """The canvas of a distorting lens (cached per lens; the tables are read-only).
+def canvas_pinhole(lens: LensIntrinsics) -> LensIntrinsics:
+    """The distortion-free lens (px) of a distorting lens's canvas (cached per lens).
 
     Its focal lengths and skew are the lens's (the image centre keeps its resolution) unless
     the imaged directions span more than :data:`MAX_CANVAS_AREA` image areas; its extent is the
@@ -337,11 +348,18 @@ def lens_canvas(lens: LensIntrinsics) -> LensCanvas:
     v = lens.fy * directions[:, 1]
     span_u, span_v = float(u.max() - u.min()), float(v.max() - v.min())
     scale = min(1.0, math.sqrt(MAX_CANVAS_AREA * w * h / (span_u * span_v)))
-    pinhole = LensIntrinsics(
+    return LensIntrinsics(
         fx=lens.fx * scale, fy=lens.fy * scale, skew=lens.skew * scale,
         cx=_CANVAS_MARGIN - scale * float(u.min()), cy=_CANVAS_MARGIN - scale * float(v.min()),
         width=int(math.ceil(scale * span_u + 2.0 * _CANVAS_MARGIN)),
         height=int(math.ceil(scale * span_v + 2.0 * _CANVAS_MARGIN)))
+
+
+@functools.lru_cache(maxsize=16)
+def lens_canvas(lens: LensIntrinsics) -> LensCanvas:
+    """The canvas of a distorting lens and its resampling table (cached per lens; read-only)."""
+    pinhole = canvas_pinhole(lens)
+    w, h = lens.width, lens.height
     grid = np.stack(np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float)), axis=-1)
     normalized = undistort_pixels(grid, lens)
     rays = np.concatenate([normalized, np.ones((h, w, 1))], axis=-1)

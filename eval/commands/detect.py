@@ -33,7 +33,12 @@ from slacbench.datasets.footage import (
     recording_from_files,
     write_detections_csv,
 )
-from slacbench.datasets.image_pipeline import image_rng, simulated_frames, with_detections
+from slacbench.datasets.image_pipeline import (
+    image_rng,
+    image_sizes,
+    simulated_frames,
+    with_detections,
+)
 from slacbench.datasets.render import Image, RenderConfig
 from slacbench.datasets.scenario import load_scenario
 from slacbench.datasets.simulator import simulate
@@ -54,7 +59,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--from-csv", help="use this detections CSV instead of running on videos")
     p.add_argument("--odometry", help="odometry CSV (time_s,x_m,y_m,yaw_rad) for --recording")
     p.add_argument("--rig", help="scenario TOML (or built-in name) describing the cameras: "
-                                 "intrinsics, hand-measured mounts, priors, odometry noise")
+                                 "intrinsics, hand-measured mounts (planar, or 6-DOF with z, "
+                                 "roll/pitch/yaw and lens distortion, as in a scenario), priors, "
+                                 "odometry noise")
     p.add_argument("--start", help="robot start pose X,Y,YAW_DEG in the world frame "
                                    "(default: the odometry's pose at the first frame)")
     p.add_argument("--recording", help="recording directory to write")
@@ -67,8 +74,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help="with --simulate: empty-room frames shown before the run (default 20)")
     p.add_argument("--height-offset", type=float, default=0.0, metavar="M",
                    help="add M metres to every camera's height above the detected point in the "
-                        "written recording: the centroid bias correction (measured 0.021 m for "
-                        "the built-in robot; see the README)")
+                        "written recording (6-DOF cameras: lower the detected point by M): the "
+                        "centroid bias correction (measured 0.021 m for the built-in robot and "
+                        "wall cameras; see the README)")
     p.add_argument("--background", choices=("median", "first-frame", "adaptive"), default="median",
                    help="how each video's background model starts: the per-pixel median of "
                         "25-50 frames spread over the video (default; right even when the robot "
@@ -178,8 +186,7 @@ def _run_simulated(args: argparse.Namespace, config: DetectorConfig) -> int:
         folder = Path(args.frames)
         folder.mkdir(parents=True, exist_ok=True)
         fourcc = cv2.VideoWriter.fourcc(*"MJPG")
-        size = (scenario.cameras.width, scenario.cameras.height)
-        for k in range(recording.n_cameras):
+        for k, size in enumerate(image_sizes(scenario)):
             writers.append(cv2.VideoWriter(str(folder / f"cam{k}.avi"), fourcc,
                                            scenario.robot.rate, size))
             if not writers[-1].isOpened():

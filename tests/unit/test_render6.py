@@ -10,7 +10,11 @@ import numpy as np
 import pytest
 
 from slacbench.core.models import LensIntrinsics, project6
-from slacbench.datasets.detector import detect_streams
+from slacbench.core.recording import load_recording
+from slacbench.datasets.centroid_bias import CentroidBiasModel, centroid_residuals
+from slacbench.datasets.detector import DetectionError, DetectionTrack, detect_streams
+from slacbench.datasets.footage import read_detections_csv
+from slacbench.datasets.image_pipeline import image_detections, with_detections
 from slacbench.datasets.render import (
     CameraRenderer,
     RenderConfig,
@@ -19,7 +23,9 @@ from slacbench.datasets.render import (
     lens_canvas,
     render_frames,
 )
-from slacbench.datasets.scenario import Box, RoomConfig
+from slacbench.datasets.scenario import Box, RoomConfig, load_scenario
+from slacbench.datasets.simulator import simulate, true_cameras6
+from slacbench.eval.cli import main
 
 #: A small wide lens with visible barrel distortion (the ceiling scenario's, at half size).
 LENS = LensIntrinsics(fx=150.0, fy=150.0, cx=160.0, cy=120.0, width=320, height=240,
@@ -130,3 +136,128 @@ def test_render_scene_refuses_a_mixed_or_short_rig():
     with pytest.raises(RenderError, match="planar cameras need"):
         RenderScene(room=ROOM, cameras=CAMERAS[:, :3], mount_heights=np.ones(2),
                     robot_radius=0.2, robot_height=0.5)
+
+
+#: A small 6-DOF rig: a tilted wall camera and a ceiling camera behind barrel-distorting
+#: lenses (the wall camera with its own), in the keys of a scenario file.
+RIG6 = """
+name = "rig6"
+[room]
+width = 6.0
+depth = 5.0
+wall_height = 3.0
+[robot]
+path = "loop"
+speed = 0.4
+duration = 4.0
+rate = 5.0
+margin = 1.2
+[cameras]
+f = 150.0
+cx = 160.0
+cy = 120.0
+width = 320
+height = 240
+k1 = -0.25
+k2 = 0.07
+pixel_sigma = 2.0
+[[cameras.mounts]]
+x = 0.1
+y = 2.5
+z = 1.8
+roll_deg = 1.0
+pitch_deg = 20.0
+yaw_deg = 0.0
+fx = 160.0
+fy = 161.0
+k1 = -0.2
+k2 = 0.05
+p1 = 0.001
+[[cameras.mounts]]
+x = 3.0
+y = 4.4
+z = 2.8
+roll_deg = -2.0
+pitch_deg = 60.0
+yaw_deg = -90.0
+"""
+
+
+@pytest.fixture(scope="module")
+def rig6(tmp_path_factory):
+    path = tmp_path_factory.mktemp("rig6") / "rig6.toml"
+    path.write_text(RIG6)
+    return path
+
+
+def test_image_pipeline_detects_through_6dof_lenses(rig6):
+    scenario = load_scenario(rig6)
+    recording = simulate(scenario, seed=3)
+    track = image_detections(recording, scenario, np.random.default_rng(5), warmup_frames=6)
+    res = centroid_residuals(recording, track)
+    assert res.camera.size > 0.6 * recording.n_frames * recording.n_cameras
+    assert np.abs(res.residual).max() < 8.0
+    out = with_detections(recording, track)
+    assert out.cameras is not None and out.cameras.camera_dim == 6
+    assert out.cameras.lenses == recording.cameras.lenses
+    assert out.cameras.point_height == recording.cameras.point_height
+    # The pooled bias model lowers the rig's one detected point by its offset.
+    model = CentroidBiasModel.fit([(recording, res)], "height", pooled=True)
+    fixed = model.apply(out)
+    assert fixed.cameras.point_height == pytest.approx(
+        out.cameras.point_height - model.coefficients[0][0])
+    with pytest.raises(DetectionError, match="pooled"):
+        CentroidBiasModel.fit([(recording, res)], "height")
+    with pytest.raises(DetectionError, match="6-DOF"):
+        CentroidBiasModel.fit([(recording, res)], "depth", pooled=True)
+
+
+def test_point_height_bias_model_recovers_an_offset(rig6):
+    scenario = load_scenario(rig6)
+    recording = simulate(scenario, seed=4)
+    rig, gt = recording.cameras, recording.ground_truth
+    # Detections of a point 3 cm lower than the rig says, with 0.3 px noise.
+    px, _, seen = project6(gt.robot, gt.cameras, rig.lenses, rig.point_height - 0.03)
+    inside = seen & np.all((px >= 0) & (px < [320, 240]), axis=-1)
+    px = px + np.random.default_rng(0).normal(0.0, 0.3, px.shape)
+    track = DetectionTrack(pixels=np.where(inside[..., None], px, np.nan), detected=inside,
+                           area=np.zeros(inside.shape, dtype=np.int64))
+    model = CentroidBiasModel.fit([(recording, centroid_residuals(recording, track))], "height",
+                                  pooled=True)
+    assert model.coefficients[0][0] == pytest.approx(0.03, abs=0.003)
+
+
+def test_detect_rig_with_6dof_mounts_round_trips(rig6, tmp_path):
+    scenario = load_scenario(rig6)
+    frames = tmp_path / "frames"
+    assert main(["detect", "--simulate", str(rig6), "--seed", "1", "--warmup", "6",
+                 "--frames", str(frames), "--recording", str(tmp_path / "sim")]) == 0
+    simulated = load_recording(tmp_path / "sim")
+    assert simulated.cameras.camera_dim == 6
+    # Detect the written videos, then build a recording from the CSV, odometry and the rig.
+    det = tmp_path / "det.csv"
+    assert main(["detect", str(frames / "cam0.avi"), str(frames / "cam1.avi"),
+                 "--background", "first-frame", "--out", str(det)]) == 0
+    table = read_detections_csv(det)
+    truth = simulated.ground_truth.robot
+    t = np.arange(6 + truth.shape[0]) / scenario.robot.rate
+    poses = np.vstack([np.repeat(truth[:1], 6, axis=0), truth])
+    odo = tmp_path / "odo.csv"
+    odo.write_text("time_s,x_m,y_m,yaw_rad\n" + "\n".join(
+        f"{a:.3f},{b:.6f},{c:.6f},{d:.6f}" for a, (b, c, d) in zip(t, poses, strict=True)))
+    assert main(["detect", "--from-csv", str(det), "--odometry", str(odo), "--rig", str(rig6),
+                 "--recording", str(tmp_path / "rec"), "--height-offset", "0.02"]) == 0
+    rec = load_recording(tmp_path / "rec")
+    assert rec.camera_dim == 6 and rec.n_frames == 6 + truth.shape[0]
+    assert rec.cameras.lenses == tuple(scenario.cameras.lens(k) for k in range(2))
+    assert rec.cameras.lenses[0].fx == 160.0 and rec.cameras.lenses[0].p1 == 0.001
+    np.testing.assert_allclose(rec.prior.camera_mean, true_cameras6(scenario))
+    assert rec.prior.camera_cov.shape == (2, 6, 6)
+    assert rec.cameras.point_height == pytest.approx(scenario.robot.detected_point_height - 0.02)
+    np.testing.assert_array_equal(rec.cameras.detected, table.detected.reshape(2, -1).T)
+    # The videos' detections are the in-process ones (frame k of the run is video frame 6 + k).
+    run = rec.cameras.detected[6:]
+    both = run & simulated.cameras.detected
+    assert both.sum() > 0.8 * simulated.cameras.detected.sum()
+    np.testing.assert_allclose(rec.cameras.detections[6:][both],
+                               simulated.cameras.detections[both], atol=1.5)
