@@ -368,3 +368,22 @@ def test_fingerprint_and_save_load_of_a_6dof_bound(tmp_path) -> None:
     np.savez(bad, **arrays)
     with pytest.raises(bd.BoundError, match="camera_cov_aligned must have shape"):
         bd.load_bound(bad)
+
+
+def test_ceiling_bound_has_the_expected_size() -> None:
+    """ceiling-4cam: the images fix each camera's height to about 1.5 cm and its roll and pitch
+    to tenths of a degree; the absolute position and rotation carry the start prior's SE(2)
+    gauge (5 cm, 2 deg), and alignment takes it away."""
+    rec = simulate(load_scenario("ceiling-4cam"), seed=0)
+    b = bd.compute_bound(rec)
+    assert b.camera_cov.shape == (4, 6, 6) and b.camera_euler_rate.shape == (4, 3, 3)
+    std = b.camera_std
+    assert np.all(std[:, 2] < 0.03) and np.all(b.camera_roll_deg < 0.6)
+    assert np.all(b.camera_pitch_deg < 0.3)
+    assert np.all((b.camera_trans_m > 0.05) & (b.camera_trans_m < 0.25))
+    assert np.all((b.camera_rot_deg > 0.8) & (b.camera_rot_deg < 2.0))
+    assert np.all(b.camera_trans_aligned_m < 0.4 * b.camera_trans_m)
+    assert np.all(b.camera_rot_aligned_deg < 0.2 * b.camera_rot_deg)
+    assert 0 < b.robot_ate_aligned_m < 0.2 * b.robot_ate_m
+    # The first update knows little more than the prior (0.3 m, 0.1 m in height, 5 deg).
+    assert np.all(b.camera_trans_per_update_m[0] > 0.25)
