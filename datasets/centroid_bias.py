@@ -3,8 +3,9 @@
 The centroid of a silhouette is not the projection of the robot's reference point:
 :func:`centroid_residuals` measures the difference against the ideal (noise-free) projection
 (the planar model's or, for 6-DOF cameras, :func:`~slacbench.core.models.project6` through
-the lens) and :class:`CentroidBiasModel` fits the correction the data supports (see its
-docstring).
+the lens); :class:`CentroidBiasModel` fits the correction the data supports (see its
+docstring), and :class:`SilhouetteCorrection` removes the geometric bias of 6-DOF cameras
+that see the robot from above, computed from the robot's body.
 """
 
 from __future__ import annotations
@@ -14,10 +15,19 @@ from collections.abc import Iterable
 from dataclasses import dataclass, replace
 from typing import Literal
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from slacbench.core.models import camera6_rotations, project, project6, project6_jacobians
+from slacbench.core.models import (
+    MIN_DEPTH,
+    LensIntrinsics,
+    backproject6,
+    camera6_rotations,
+    project,
+    project6,
+    project6_jacobians,
+)
 from slacbench.core.recording import CameraRig, Recording
 from slacbench.datasets.detector import DetectionError, DetectionTrack
 
@@ -235,3 +245,96 @@ def point_height_gradient(recording: Recording, residuals: CentroidResiduals) ->
         down = -camera6_rotations(gt.cameras[k])[2]  # R^T (0, 0, -1): the world's down, in the body
         out[sel] = j_camera[:, 0, :, 3:] @ down
     return out
+
+
+#: Fixed-point steps of the silhouette correction; each shrinks the error of the floor point
+#: the bias is evaluated at some tenfold (0.1 px left after two at the steepest camera).
+_SILHOUETTE_STEPS = 3
+
+
+@dataclass(frozen=True)
+class SilhouetteCorrection:
+    """Moves 6-DOF detections from the silhouette's centroid to the detected point's image.
+
+    A camera that sees the robot from above sees its top disc and the side facing it, and
+    through a distorting lens the blob is no longer symmetric about the point: its centroid
+    lies up to 10 px from the projection of the detected point (``ceiling-4cam``'s steepest
+    camera), by an amount that changes with where the robot stands in the image. The bias is
+    geometry, not noise: it is the centroid of the image of the robot's body, a vertical
+    cylinder of ``radius`` and ``body_height`` (m) standing on the floor, less the image of the
+    detected point. :meth:`apply` subtracts it from every detection, evaluated through the
+    hand-measured camera poses (the prior; the bias changes little over their error) at the
+    floor point the detection itself backprojects to (a fixed point: :data:`_SILHOUETTE_STEPS`
+    times, each from the last corrected pixel). The silhouette is the convex hull of the
+    images of the body's top and bottom rings (``sides`` points each), whose area centroid is
+    exact for the pinhole image and within a few tenths of a pixel of the rendered body's
+    through the lens (furniture that hides part of the body is not modelled).
+    """
+
+    radius: float
+    body_height: float
+    sides: int = 48
+
+    def __post_init__(self) -> None:
+        for name in ("radius", "body_height"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise DetectionError(f"silhouette {name} must be a positive number (m), got {value!r}")
+        if isinstance(self.sides, bool) or not isinstance(self.sides, int) or self.sides < 8:
+            raise DetectionError(f"silhouette sides must be an integer of at least 8, got {self.sides!r}")
+
+    def bias(self, floor_points: NDArray[np.float64], camera: NDArray[np.float64],
+             lens: LensIntrinsics, point_height: float) -> NDArray[np.float64]:
+        """Silhouette centroid minus the detected point's image, ``(M, 2)`` px, of the robot
+        standing at ``floor_points`` ``(M, 2)`` (m) seen by one camera ``(6,)`` through ``lens``;
+        NaN where part of the body is behind the camera."""
+        points = np.asarray(floor_points, dtype=float).reshape(-1, 2)
+        m = points.shape[0]
+        angle = np.linspace(0.0, 2.0 * np.pi, self.sides, endpoint=False)
+        ring = points[:, None, :] + self.radius * np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+        poses = np.concatenate([ring.reshape(-1, 2), np.zeros((m * self.sides, 1))], axis=1)
+        rims = []
+        in_front = np.ones(m, dtype=bool)
+        for height in (0.0, self.body_height):
+            px, depth, _ = project6(poses, camera, lens, height)
+            rims.append(px[:, 0].reshape(m, self.sides, 2))
+            in_front &= np.all(depth[:, 0].reshape(m, self.sides) > MIN_DEPTH, axis=1)
+        outline = np.concatenate(rims, axis=1).astype(np.float32)
+        point, _, _ = project6(np.concatenate([points, np.zeros((m, 1))], axis=1), camera, lens,
+                               point_height)
+        out = np.full((m, 2), np.nan)
+        for i in np.flatnonzero(in_front):
+            moments = cv2.moments(cv2.convexHull(outline[i]))
+            if moments["m00"] > 0:
+                out[i] = (moments["m10"] / moments["m00"], moments["m01"] / moments["m00"])
+        return out - point[:, 0]
+
+    def apply(self, recording: Recording) -> Recording:
+        """The recording with every 6-DOF detection corrected (see the class docstring); a
+        detection the correction moves outside its image, or whose ray misses the floor, is
+        dropped."""
+        rig = recording.cameras
+        if rig is None:
+            raise DetectionError("the recording has no cameras")
+        if rig.camera_dim != 6:
+            raise DetectionError("the silhouette correction is for 6-DOF cameras; planar ones "
+                                 "take CentroidBiasModel")
+        assert rig.point_height is not None
+        cameras = np.asarray(recording.prior.camera_mean)
+        detections = np.array(rig.detections)
+        detected = np.array(rig.detected)
+        for k, lens in enumerate(rig.lenses):
+            rows = np.flatnonzero(detected[:, k])
+            measured = detections[rows, k]
+            corrected = measured
+            for _ in range(_SILHOUETTE_STEPS):
+                floor, _ = backproject6(corrected[:, None, :], cameras[k][None], lens,
+                                        rig.point_height)
+                corrected = measured - self.bias(floor[:, 0], cameras[k], lens, rig.point_height)
+            keep = (np.all(np.isfinite(corrected), axis=1)
+                    & np.all((corrected >= 0) & (corrected <= [lens.width - 1, lens.height - 1]),
+                             axis=1))
+            detections[rows[keep], k] = corrected[keep]
+            detections[rows[~keep], k] = np.nan
+            detected[rows[~keep], k] = False
+        return replace(recording, cameras=replace(rig, detections=detections, detected=detected))

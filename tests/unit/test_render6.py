@@ -11,7 +11,11 @@ import pytest
 
 from slacbench.core.models import LensIntrinsics, project6
 from slacbench.core.recording import load_recording
-from slacbench.datasets.centroid_bias import CentroidBiasModel, centroid_residuals
+from slacbench.datasets.centroid_bias import (
+    CentroidBiasModel,
+    SilhouetteCorrection,
+    centroid_residuals,
+)
 from slacbench.datasets.detector import DetectionError, DetectionTrack, detect_streams
 from slacbench.datasets.footage import read_detections_csv
 from slacbench.datasets.image_pipeline import image_detections, with_detections
@@ -261,3 +265,42 @@ def test_detect_rig_with_6dof_mounts_round_trips(rig6, tmp_path):
     assert both.sum() > 0.8 * simulated.cameras.detected.sum()
     np.testing.assert_allclose(rec.cameras.detections[6:][both],
                                simulated.cameras.detections[both], atol=1.5)
+
+
+def test_silhouette_bias_is_the_rendered_body_centroid():
+    renderer = _renderer(LENS, 1)
+    correction = SilhouetteCorrection(radius=0.2, body_height=0.5, sides=96)
+    floor = np.array([[3.0, 2.5], [2.0, 4.0], [5.5, 2.0], [4.2, 3.4], [1.5, 3.0], [6.5, 3.0]])
+    bias = correction.bias(floor, CAMERAS[1], LENS, POINT_HEIGHT)
+    point, _, _ = project6(floor, CAMERAS[1], LENS, POINT_HEIGHT)
+    for i, xy in enumerate(floor):
+        vs, us = np.nonzero(renderer.robot_mask(np.array([xy[0], xy[1], 0.0])))
+        np.testing.assert_allclose(point[i, 0] + bias[i], [us.mean(), vs.mean()], atol=0.4)
+    # Seen from nearly straight above, the body's top and the lens pull the centroid off the
+    # point (by 2-10 px at the full-size ceiling-4cam lens).
+    assert np.abs(bias).max() > 1.0
+
+
+def test_silhouette_correction_returns_detections_to_the_point(rig6):
+    scenario = load_scenario(rig6)
+    recording = simulate(scenario, seed=2)
+    rig, gt = recording.cameras, recording.ground_truth
+    correction = SilhouetteCorrection(scenario.robot.radius, scenario.robot.body_height)
+    ideal, _, seen = project6(gt.robot, gt.cameras, rig.lenses, rig.point_height)
+    blob = ideal.copy()
+    for k, lens in enumerate(rig.lenses):
+        blob[:, k] += correction.bias(gt.robot[:, :2], gt.cameras[k], lens, rig.point_height)
+    inside = seen & np.all((blob >= 0) & (blob < [319, 239]), axis=-1)
+    track = DetectionTrack(pixels=np.where(inside[..., None], blob, np.nan), detected=inside,
+                           area=np.zeros(inside.shape, dtype=np.int64))
+    # Hand-measured cameras equal to the truth: the correction is then exact up to its
+    # fixed-point steps.
+    exact = dataclasses.replace(recording, prior=dataclasses.replace(recording.prior,
+                                                                     camera_mean=gt.cameras))
+    fixed = correction.apply(with_detections(exact, track))
+    ok = fixed.cameras.detected
+    assert ok.sum() > 0.95 * inside.sum()
+    np.testing.assert_allclose(fixed.cameras.detections[ok], ideal[ok], atol=0.05)
+    assert np.abs(blob[ok] - ideal[ok]).max() > 1.0
+    with pytest.raises(DetectionError, match="radius"):
+        SilhouetteCorrection(radius=0.0, body_height=0.5)
