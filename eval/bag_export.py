@@ -6,7 +6,8 @@ recording's planar frame with z up; the robot at z = 0):
 
 - ``/tf_static`` (``tf2_msgs/msg/TFMessage``): the cameras' final static transforms, exactly
   :func:`slacbench.eval.export.static_transforms` (``world -> camera{k}_link ->
-  camera{k}_optical``), once at the first frame; only when the estimate has camera poses.
+  camera{k}_optical``; a 6-DOF camera's link carries its full rotation, roll and pitch
+  included), once at the first frame; only when the estimate has camera poses.
 - ``/tf`` (``tf2_msgs/msg/TFMessage``): ``world -> base_link``, the estimated robot pose, one
   per frame.
 - ``/slacbench/odom_estimate`` (``nav_msgs/msg/Odometry``, optional): the same pose per frame,

@@ -22,6 +22,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
 
 from slacbench.core import models  # noqa: E402
 from slacbench.core.models import LensIntrinsics  # noqa: E402
@@ -83,13 +85,24 @@ def view_footprint(camera6: np.ndarray, lens: LensIntrinsics, point_height: floa
 
 
 def draw_camera6(ax: Axes, camera6: np.ndarray, lens: LensIntrinsics, point_height: float,
-                 reach: float, color: str, label: str | None = None, style: str = "-") -> None:
+                 reach: float, color: str, label: str | None = None, style: str = "-",
+                 room: tuple[float, float] | None = None) -> None:
     """A 6-DOF camera ``[x, y, z, roll, pitch, yaw]`` (m, rad) from above: a marker turned to its
-    yaw and its footprint on the detected point's plane (:func:`view_footprint`)."""
+    yaw and its footprint on the detected point's plane (:func:`view_footprint`), drawn only
+    inside the room ``(width, depth)`` m when given (a wall ends what a camera sees)."""
     cam = np.asarray(camera6, dtype=float)
     outline = view_footprint(cam, lens, point_height, reach)
     closed = np.vstack([outline, outline[:1]])
-    ax.plot(closed[:, 0], closed[:, 1], style, color=color, lw=0.8, alpha=0.6)
+    if room is None:
+        ax.plot(closed[:, 0], closed[:, 1], style, color=color, lw=0.8, alpha=0.6)
+    else:
+        # Added as an artist, not a line: the part beyond the walls widens neither the axes'
+        # limits nor the layout.
+        line = Line2D(closed[:, 0], closed[:, 1], linestyle=style, color=color, lw=0.8,
+                      alpha=0.6)
+        line.set_in_layout(False)
+        ax.add_artist(line)
+        line.set_clip_path(Rectangle((0.0, 0.0), room[0], room[1], transform=ax.transData))
     ax.plot([cam[0]], [cam[1]], marker=(3, 0, math.degrees(cam[5]) - 90), ms=10, color=color,
             ls="none", label=label)
 
@@ -128,7 +141,8 @@ def topview_figure(scene: Scene, estimates: Mapping[str, Estimate],
     def camera(pose: np.ndarray, k: int, color: str, label: str | None) -> None:
         if scene.camera_dim == 6:
             assert scene.point_height is not None  # a 6-DOF scene has it (Scene validates)
-            draw_camera6(ax, pose, scene.lenses[k], scene.point_height, reach6, color, label)
+            draw_camera6(ax, pose, scene.lenses[k], scene.point_height, reach6, color, label,
+                         room=scene.room)
         else:
             draw_camera(ax, pose, float(half_fov[k]), reach, color, label)
 

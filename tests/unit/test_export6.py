@@ -39,7 +39,12 @@ from slacbench.eval.run_record import (
     RunRecordError,
     Scene,
 )
-from slacbench.eval.topview import image_border, topview_figure, view_footprint
+from slacbench.eval.topview import (
+    FOOTPRINT_SAMPLES_PER_SIDE,
+    image_border,
+    topview_figure,
+    view_footprint,
+)
 
 #: Agreement asked of OpenCV's reprojection against the model (px).
 PIXEL_TOL = 1e-9
@@ -421,16 +426,24 @@ def test_the_footprint_is_what_the_image_border_sees():
         assert outline.contains_point(below[k]) == sees_below
 
 
-def test_the_top_view_draws_6dof_cameras(rec, tmp_path):
+@pytest.mark.parametrize("room", [None, (6.0, 5.0)])
+def test_the_top_view_draws_6dof_cameras(rec, room):
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
     record = _record(rec, _estimate(rec, np.random.default_rng(14)))
-    fig = topview_figure(record.scene, {"hand": record.estimate})
+    scene = replace(record.scene, room=room)
+    fig = topview_figure(scene, {"hand": record.estimate})
     ax = fig.axes[0]
-    # One footprint and one marker per estimated and per true camera.
-    outlines = [line for line in ax.lines
-                if len(line.get_xdata()) == 4 * 16 + 1]
+    # One footprint per estimated and per true camera, cut at the walls when there is a room.
+    outlines = [a for a in ax.get_children() if isinstance(a, Line2D)
+                and len(a.get_xdata()) == 4 * FOOTPRINT_SAMPLES_PER_SIDE + 1]
     assert len(outlines) == 2 * N_CAMERAS
+    if room is not None:  # cut at the walls, and what lies beyond does not widen the figure
+        for a in outlines:
+            clip = ax.transData.inverted().transform_bbox(a.get_clip_box())
+            assert np.allclose(clip.bounds, (0.0, 0.0, *room), atol=1e-9)
+        assert ax.get_xlim()[1] < room[0] + 1.0 and ax.get_ylim()[1] < room[1] + 1.0
     plt.close(fig)
 
 
