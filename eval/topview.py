@@ -177,7 +177,9 @@ def topview_figure(scene: Scene, estimates: Mapping[str, Estimate],
     if scene.room is not None:
         w, d = scene.room
         ax.plot([0, w, w, 0, 0], [0, 0, d, d, 0], color="0.3", lw=1.0)
-    ax.set_aspect("equal")
+    # The limits grow to fill the axes: a fixed-size box left the constrained layout pushing the
+    # axes' labels and legend past the figure's edge for rooms of some aspect ratios.
+    ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title(title or scene.name)

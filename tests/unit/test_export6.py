@@ -457,3 +457,17 @@ def test_a_planar_record_keeps_format_version_1(tmp_path):
     assert doc["format_version"] == FORMAT_VERSION
     assert not {"camera_dof", "lenses", "point_height_m"} & set(doc)
     assert "camera_model" not in sensors_document(record)
+
+
+@pytest.mark.parametrize("room", [(8.0, 6.0), (8.5, 6.2), (10.0, 6.5), (6.0, 6.0)])
+def test_the_top_view_stays_inside_its_figure(room):
+    """Axes labels and the legend beside the room stay on the figure for any room's aspect."""
+    import matplotlib.pyplot as plt
+    from synthetic_runs import synthetic_record
+
+    record = synthetic_record(np.random.default_rng(1))
+    fig = topview_figure(replace(record.scene, room=room), {"filter": record.estimate})
+    fig.canvas.draw()
+    box = fig.axes[0].get_tightbbox(fig.canvas.get_renderer())
+    assert box.x0 >= 0.0 and box.x1 <= fig.bbox.x1 and box.y0 >= 0.0 and box.y1 <= fig.bbox.y1
+    plt.close(fig)
