@@ -10,6 +10,16 @@ The two factors have the same minimum and agree to first order in the residual; 
 one is evaluated in C++ and so avoids a Python callback per factor per linearization.
 
 Bearing is measured counter-clockwise from the camera's optical axis (rad), range in metres.
+
+6-DOF cameras (:class:`BuiltinCamera6Factors`): a detection is GTSAM's
+``GenericProjectionFactorCal3DS2`` between the camera's world-from-body ``Pose3`` (its sensor
+offset the body-from-optical rotation, so the variable and its tangent are the shared model's) and
+a ``Point3`` of the robot's detected point at that frame under :func:`point_key` ``(k)``. GTSAM's
+``Cal3DS2`` is OpenCV's lens model without k3, so a lens with k3 != 0 is refused. No built-in
+factor ties a ``Point3`` to a ``Pose2``; :func:`point_factor` (a ``CustomFactor``, one per frame
+with a detection) holds the point at ``[x, y, point_height]`` of the robot pose to within
+:data:`POINT_TIE_SIGMA`. The graph then has the custom formulation's minimum (to 1e-5 m); what it saves is
+the Python projection per detection per linearization (one trivial callback per frame instead).
 """
 
 from __future__ import annotations
@@ -20,12 +30,19 @@ import gtsam
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from slacbench.core.models import CameraIntrinsics, backproject, project_jacobians
+from slacbench.core.models import (
+    OPTICAL_FROM_BODY,
+    CameraIntrinsics,
+    LensIntrinsics,
+    backproject,
+    project_jacobians,
+)
 from slacbench.core.recording import Recording
 from slacbench.estimators.gtsam_factors import (
     FactorGraphError,
     camera_key,
     noise_model,
+    pose_array,
     range_factors,
     robot_key,
 )
@@ -145,5 +162,147 @@ class BuiltinCameraFactors:
             _factor(robot_key(k), camera_key(j), self.bearing_range[k, j], self.covariance[k, j],
                     robust, robust_k)
             for j in np.flatnonzero(self.usable[k]).tolist()]
+        out.extend(range_factors(recording, k, robust, robust_k))
+        return out
+
+
+# ----------------------------------------------------------------------------------------------
+# 6-DOF cameras
+# ----------------------------------------------------------------------------------------------
+
+#: Standard deviation (m) that ties the detected point's ``Point3`` to the robot pose: a hundredth
+#: of what one pixel covers on the floor (about 1 cm at 3 m through f = 300 px), so the minimum
+#: and the marginals are the custom formulation's to 1e-5 relative; much tighter ties lose the
+#: pixels' information to rounding when iSAM2's Cholesky eliminates the point (at 1e-6 m it
+#: stops with an indeterminate system).
+POINT_TIE_SIGMA = 1e-4
+
+
+def point_key(k: int) -> int:
+    """GTSAM key of the robot's detected point at frame k (``Point3``, m), 6-DOF built-in only."""
+    return int(gtsam.symbol("p", int(k)))
+
+
+def body_from_optical() -> gtsam.Pose3:
+    """The camera's optical frame in its body frame: the projection factor's sensor offset."""
+    return gtsam.Pose3(gtsam.Rot3(OPTICAL_FROM_BODY.T), np.zeros(3))
+
+
+def lens_refusal(recording: Recording) -> str | None:
+    """Why the 6-DOF built-in formulation cannot model ``recording``'s lenses, or None."""
+    rig = recording.cameras
+    if rig is None or rig.camera_dim != 6:
+        return None
+    with_k3 = [j for j, lens in enumerate(rig.lenses) if lens.k3 != 0.0]
+    if with_k3:
+        return (f"formulation=builtin models lenses with GTSAM's Cal3DS2, which has no k3; camera "
+                f"{with_k3[0]} has k3 = {rig.lenses[with_k3[0]].k3:g} (use formulation=custom)")
+    return None
+
+
+def cal3ds2(lens: LensIntrinsics) -> gtsam.Cal3DS2:
+    """GTSAM's ``Cal3DS2`` of a lens (K, k1, k2, p1, p2); a lens with k3 != 0 is refused."""
+    if lens.k3 != 0.0:
+        raise FactorGraphError(f"GTSAM's Cal3DS2 has no k3; this lens has k3 = {lens.k3:g}")
+    return gtsam.Cal3DS2(lens.fx, lens.fy, lens.skew, lens.cx, lens.cy, lens.k1, lens.k2,
+                         lens.p1, lens.p2)
+
+
+def projection6_factor(point: int, camera: int, measured: ArrayLike, cov: ArrayLike,
+                       calibration: gtsam.Cal3DS2, robust: str | None = None,
+                       robust_k: float | None = None) -> gtsam.GenericProjectionFactorCal3DS2:
+    """Built-in factor on (camera ``Pose3``, detected point ``Point3``) for one detection.
+
+    measured: ``(2,)`` px; cov: ``(2, 2)`` px^2. Error ``(2,)`` px = projection - measured, as
+    :func:`slacbench.estimators.gtsam_factors.pixel6_factor`'s.
+    """
+    z = np.asarray(measured, dtype=float).reshape(2)
+    if not np.all(np.isfinite(z)):
+        raise FactorGraphError("pixel measurement must be finite")
+    # No cheirality exception: a point behind the camera mid-solve is a large error, not a crash.
+    return gtsam.GenericProjectionFactorCal3DS2(z, noise_model(cov, robust, robust_k), int(camera),
+                                                int(point), calibration, False, False,
+                                                body_from_optical())
+
+
+def point_factor(robot: int, point: int, point_height: float) -> gtsam.CustomFactor:
+    """Factor on (robot ``Pose2``, detected point ``Point3``): error ``(3,)`` m =
+    ``point - [x, y, point_height]`` with standard deviation :data:`POINT_TIE_SIGMA`."""
+    h = float(point_height)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values,
+              jacobians: list[NDArray[np.float64]] | None) -> NDArray[np.float64]:
+        pose = values.atPose2(this.keys()[0])
+        p = np.asarray(values.atPoint3(this.keys()[1]), dtype=float)
+        if jacobians is not None:
+            # Pose2.retract moves the translation by R(yaw) xi[:2]; the yaw does not move it.
+            c, s = np.cos(pose.theta()), np.sin(pose.theta())
+            jacobians[0] = np.array([[-c, s, 0.0], [-s, -c, 0.0], [0.0, 0.0, 0.0]])
+            jacobians[1] = np.eye(3)
+        return np.array([p[0] - pose.x(), p[1] - pose.y(), p[2] - h])
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(3, POINT_TIE_SIGMA),
+                              [int(robot), int(point)], error)
+
+
+@dataclass(frozen=True)
+class BuiltinCamera6Factors:
+    """6-DOF detections as GTSAM's built-in projection factors (see the module doc).
+
+    calibrations: one ``Cal3DS2`` per camera; point_height: the detected point above the floor
+    (m); frames: ``(T,)`` whether frame k has a detection (and so a point variable).
+    """
+
+    calibrations: tuple[gtsam.Cal3DS2, ...]
+    point_height: float
+    frames: NDArray[np.bool_]
+
+    @classmethod
+    def of(cls, recording: Recording) -> BuiltinCamera6Factors:
+        """The factors of ``recording``'s 6-DOF rig; a lens with k3 != 0 is refused."""
+        rig = recording.cameras
+        if rig is None or rig.camera_dim != 6 or rig.point_height is None:
+            raise FactorGraphError("the 6-DOF built-in formulation needs a 6-DOF camera rig")
+        reason = lens_refusal(recording)
+        if reason is not None:
+            raise FactorGraphError(reason)
+        return cls(tuple(cal3ds2(lens) for lens in rig.lenses), float(rig.point_height),
+                   np.asarray(np.asarray(rig.detected).any(axis=1), dtype=bool))
+
+    def point_keys(self) -> list[int]:
+        """Keys of every point variable (frames with a detection)."""
+        return [point_key(k) for k in np.flatnonzero(self.frames).tolist()]
+
+    def point_values(self, k: int, robot: ArrayLike) -> gtsam.Values:
+        """Frame k's point variable at ``[x, y, point_height]`` of robot pose ``(3,)`` (empty
+        Values for a frame without detections)."""
+        values = gtsam.Values()
+        if self.frames[k]:
+            r = np.asarray(robot, dtype=float)
+            values.insert(point_key(k), np.array([r[0], r[1], self.point_height]))
+        return values
+
+    def add_points(self, values: gtsam.Values) -> gtsam.Values:
+        """A copy of ``values`` (robot poses included) with every point variable added at its
+        robot pose."""
+        out = gtsam.Values(values)
+        for k in np.flatnonzero(self.frames).tolist():
+            out.insert(self.point_values(k, pose_array(values.atPose2(robot_key(k)))))
+        return out
+
+    def measurement_factors(self, recording: Recording, k: int, robust: str | None = None,
+                            robust_k: float | None = None) -> list[gtsam.NonlinearFactor]:
+        """Frame k's measurements as in
+        :func:`slacbench.estimators.gtsam_factors.measurement_factors`: the point's tie to the
+        robot pose and one built-in projection factor per detection (ranges stay the shared
+        range factor). ``recording`` must be the one these factors were made of."""
+        out: list[gtsam.NonlinearFactor] = []
+        rig = recording.cameras
+        if rig is not None and self.frames[k]:
+            out.append(point_factor(robot_key(k), point_key(k), self.point_height))
+            for j in np.flatnonzero(rig.detected[k]).tolist():
+                out.append(projection6_factor(point_key(k), camera_key(j), rig.detections[k, j],
+                                              rig.pixel_cov[j], self.calibrations[j], robust,
+                                              robust_k))
         out.extend(range_factors(recording, k, robust, robust_k))
         return out

@@ -19,6 +19,13 @@ wrong minimum, while the incremental pass corrects every pose as it is added. Co
 marginals converted from its body-frame tangent to additive world ``[x, y, yaw]``
 (:func:`slacbench.core.models.tangent_cov_to_world`).
 
+6-DOF cameras (``CameraRig.camera_dim == 6``) are ``Pose3`` variables: ``formulation="custom"``
+is the shared ``project6`` pixel factor; ``formulation="builtin"`` GTSAM's projection factor with
+a point variable per frame (:class:`slacbench.estimators.gtsam_builtin.BuiltinCamera6Factors`,
+the same minimum, about 7x less CPU; lenses with k3 != 0 refused). Camera estimates and
+covariances are over ``[x, y, z, roll, pitch, yaw]`` (marginals carried from the ``Pose3``
+tangent by :func:`slacbench.core.models.camera6_tangent_to_params`).
+
 ``gtsam-batch`` returns the smoothed trajectory and the final calibration (repeated for every
 frame; its whole wall time is booked on the last frame). ``gtsam-isam2`` adds each frame's new
 factors and values only, and reports after every update the current robot pose and camera /
@@ -48,7 +55,7 @@ from slacbench.estimators.base import (
     OnlineEstimator,
     Snapshot,
 )
-from slacbench.estimators.gtsam_builtin import BuiltinCameraFactors
+from slacbench.estimators.gtsam_builtin import BuiltinCamera6Factors, BuiltinCameraFactors, lens_refusal
 from slacbench.estimators.gtsam_factors import (
     ROBUST_DEFAULT_K,
     MeasurementFactors,
@@ -79,7 +86,8 @@ class SmootherConfig(EstimatorConfig):
     """Settings shared by both smoothers.
 
     formulation: "custom" (pixel CustomFactor from the shared model) or "builtin"
-    (BearingRangeFactorPose2 with the pixel noise propagated). robust: "none", "huber",
+    (BearingRangeFactorPose2 with the pixel noise propagated; 6-DOF cameras: GTSAM's
+    GenericProjectionFactorCal3DS2 on a point variable per frame). robust: "none", "huber",
     "cauchy" or "tukey"; robust_k: kernel threshold in whitened units (0: the 95 %-efficiency
     default). covariances: compute marginal covariances.
     """
@@ -180,8 +188,20 @@ class Isam2SmootherConfig(SmootherConfig):
 # ----------------------------------------------------------------------------------------------
 
 
-def _measurements(recording: Recording, config: SmootherConfig) -> MeasurementFactors:
-    """The measurement-factor builder of ``config``'s formulation for ``recording``."""
+def _points(recording: Recording, config: SmootherConfig) -> BuiltinCamera6Factors | None:
+    """The built-in 6-DOF formulation, whose detected points are variables of their own, when
+    ``config`` asks for the built-in formulation of a 6-DOF recording; else None."""
+    if config.formulation == "builtin" and recording.camera_dim == 6:
+        return BuiltinCamera6Factors.of(recording)
+    return None
+
+
+def _measurements(recording: Recording, config: SmootherConfig,
+                  points: BuiltinCamera6Factors | None = None) -> MeasurementFactors:
+    """The measurement-factor builder of ``config``'s formulation for ``recording``
+    (``points``: its :func:`_points`)."""
+    if points is not None:
+        return points.measurement_factors
     if config.formulation == "builtin":
         return BuiltinCameraFactors.of(recording).measurement_factors
     return measurement_factors
@@ -190,7 +210,16 @@ def _measurements(recording: Recording, config: SmootherConfig) -> MeasurementFa
 def smoother_graph(recording: Recording, config: SmootherConfig) -> gtsam.NonlinearFactorGraph:
     """The whole recording's graph in the configured formulation."""
     return build_graph(recording, config.kernel, None, config.kernel_k,
-                       _measurements(recording, config))
+                       _measurements(recording, config, _points(recording, config)))
+
+
+def _refusal(name: str, config: SmootherConfig, recording: Recording) -> str | None:
+    """Why smoother ``name`` cannot run on ``recording`` with ``config``, or None."""
+    if config.formulation == "builtin":
+        reason = lens_refusal(recording)
+        if reason is not None:
+            return f"{name}: {reason}"
+    return None
 
 
 def smoother_initial_values(recording: Recording) -> gtsam.Values:
@@ -261,9 +290,13 @@ def _damping_graph(dims: Mapping[int, int], lam: float) -> gtsam.GaussianFactorG
     return damp
 
 
-def variable_dims(recording: Recording) -> dict[int, int]:
-    """Tangent dimension of every variable of the recording's graph, by key."""
+def variable_dims(recording: Recording,
+                  points: BuiltinCamera6Factors | None = None) -> dict[int, int]:
+    """Tangent dimension of every variable of the recording's graph, by key (``points``: the
+    built-in 6-DOF formulation's, whose point variables are added)."""
     dims = {robot_key(k): 3 for k in range(recording.n_frames)}
+    if points is not None:
+        dims.update({key: 3 for key in points.point_keys()})
     dims.update({camera_key(j): recording.camera_dim for j in range(recording.n_cameras)})
     dims.update({beacon_key(j): 2 for j in range(recording.n_beacons)})
     dims.update({key: 2 for key in _calibration_keys(recording)})
@@ -323,14 +356,23 @@ class GtsamBatchSmoother(Estimator[BatchSmootherConfig]):
     uses = ("odometry", "cameras", "ranges")
     camera_dof = (3, 6)
 
+    def supports(self, recording: Recording) -> str | None:
+        return super().supports(recording) or _refusal(self.name, self.config, recording)
+
     def run(self, recording: Recording, rng: np.random.Generator) -> Estimate:
         cfg = self.config
         t0 = time.perf_counter()
-        graph = smoother_graph(recording, cfg)
-        values = (incremental_start(recording, cfg) if cfg.initialization == "isam2"
-                  else smoother_initial_values(recording))
+        points = _points(recording, cfg)
+        graph = build_graph(recording, cfg.kernel, None, cfg.kernel_k,
+                            _measurements(recording, cfg, points))
+        if cfg.initialization == "isam2":
+            values = incremental_start(recording, cfg)
+        else:
+            values = smoother_initial_values(recording)
+            if points is not None:
+                values = points.add_points(values)
         t_init = time.perf_counter() - t0
-        result, iterations = levenberg_marquardt(graph, values, variable_dims(recording),
+        result, iterations = levenberg_marquardt(graph, values, variable_dims(recording, points),
                                                  cfg.max_iterations,
                                                  cfg.relative_tolerance, cfg.absolute_tolerance)
         t_opt = time.perf_counter() - t0
@@ -392,7 +434,8 @@ class Isam2Session:
         params.relinearizeSkip = config.relinearize_skip
         self.isam = gtsam.ISAM2(params)
         self._initial = smoother_initial_values(recording)
-        self._measurements = _measurements(recording, config)
+        self.points = _points(recording, config)
+        self._measurements = _measurements(recording, config, self.points)
         self._last_robot: FloatArray | None = None
         self._cameras_cov: FloatArray | None = None
         self._beacons_cov: FloatArray | None = None
@@ -410,7 +453,8 @@ class Isam2Session:
         if k == 0:
             for f in prior_factors(rec):
                 graph.add(f)
-            values.insert(robot_key(0), pose2(rec.prior.robot_mean))
+            guess = np.asarray(rec.prior.robot_mean, dtype=float)
+            values.insert(robot_key(0), pose2(guess))
             camera_at = self._initial.atPose3 if rec.camera_dim == 6 else self._initial.atPose2
             for j in range(rec.n_cameras):
                 values.insert(camera_key(j), camera_at(camera_key(j)))
@@ -420,6 +464,8 @@ class Isam2Session:
             assert self._last_robot is not None
             guess = motion_predict(self._last_robot[None], rec.odometry[k])[0]
             values.insert(robot_key(k), pose2(guess))
+        if self.points is not None:
+            values.insert(self.points.point_values(k, guess))
         for f in frame_factors(rec, k, self.config.kernel, self.config.kernel_k,
                                self._measurements):
             graph.add(f)
@@ -503,19 +549,24 @@ def _copy(a: FloatArray | None) -> FloatArray | None:
 def incremental_start(recording: Recording, config: SmootherConfig) -> gtsam.Values:
     """Start values for the batch solve: the estimate after one iSAM2 pass over every frame.
 
-    The pass over planar cameras uses the built-in camera formulation (its factors are
-    linearized in C++, and the batch solve that follows refines the estimate in ``config``'s own
-    formulation); over 6-DOF cameras it uses ``config``'s formulation. Either way ``config``'s
-    robust kernel and no covariances. Unlike dead reckoning, whose error grows with the drive,
-    each new pose starts from the current estimate of the one before.
+    The pass uses the built-in camera formulation (its factors are linearized in C++, and the
+    batch solve that follows refines the estimate in ``config``'s own formulation; the 6-DOF
+    one's point variables are dropped for the custom formulation), except on lenses it cannot
+    model (k3 != 0), where it uses the custom one; ``config``'s robust kernel and no
+    covariances. Unlike dead reckoning, whose error grows with the drive, each new pose starts
+    from the current estimate of the one before.
     """
-    formulation = "builtin" if recording.camera_dim == 3 else config.formulation
+    builtin = lens_refusal(recording) is None
     session = Isam2Session(recording, Isam2SmootherConfig(
-        formulation=formulation, robust=config.robust, robust_k=config.robust_k,
-        covariances=False))
+        formulation="builtin" if builtin else "custom", robust=config.robust,
+        robust_k=config.robust_k, covariances=False))
     for k in range(recording.n_frames):
         session.add_frame(k)
-    return session.isam.calculateEstimate()
+    estimate = session.isam.calculateEstimate()
+    if session.points is not None and config.formulation != "builtin":
+        for key in session.points.point_keys():
+            estimate.erase(key)
+    return estimate
 
 
 class GtsamIsam2Smoother(OnlineEstimator[Isam2SmootherConfig, Isam2Session]):
@@ -528,6 +579,9 @@ class GtsamIsam2Smoother(OnlineEstimator[Isam2SmootherConfig, Isam2Session]):
     config_type = Isam2SmootherConfig
     uses = ("odometry", "cameras", "ranges")
     camera_dof = (3, 6)
+
+    def supports(self, recording: Recording) -> str | None:
+        return super().supports(recording) or _refusal(self.name, self.config, recording)
 
     def initialize(self, recording: Recording, rng: np.random.Generator) -> Isam2Session:
         session = Isam2Session(recording, self.config)

@@ -5,6 +5,7 @@ from the priors, covariance consistency (NEES) and the conformance suite."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import gtsam
@@ -14,12 +15,14 @@ import pytest
 from slacbench.core import models
 from slacbench.core.models import LensIntrinsics, OdometryNoise
 from slacbench.core.recording import CameraRig, GroundTruth, Prior, Recording
+from slacbench.estimators import gtsam_builtin as gb
 from slacbench.estimators import gtsam_factors as gf
 from slacbench.estimators.base import Estimate
 from slacbench.estimators.gtsam_smoothers import (
     BatchSmootherConfig,
     GtsamBatchSmoother,
     GtsamIsam2Smoother,
+    Isam2SmootherConfig,
 )
 from slacbench.estimators.testing import estimator_checks
 from slacbench.eval.trajectory import align_se2
@@ -88,6 +91,18 @@ def batch(recording: Recording) -> Estimate:
 @pytest.fixture(scope="module")
 def isam2(recording: Recording) -> Estimate:
     return GtsamIsam2Smoother().run(recording, np.random.default_rng(0))
+
+
+@pytest.fixture(scope="module")
+def batch_builtin(recording: Recording) -> Estimate:
+    return GtsamBatchSmoother(BatchSmootherConfig(formulation="builtin")).run(
+        recording, np.random.default_rng(0))
+
+
+@pytest.fixture(scope="module")
+def isam2_builtin(recording: Recording) -> Estimate:
+    return GtsamIsam2Smoother(Isam2SmootherConfig(formulation="builtin")).run(
+        recording, np.random.default_rng(0))
 
 
 # -- factor and prior ----------------------------------------------------------------------------
@@ -206,7 +221,7 @@ def _aligned_errors(est: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.nd
     return trans, np.degrees(np.linalg.norm(models.so3_log(relative), axis=1))
 
 
-@pytest.mark.parametrize("which", ["batch", "isam2"])
+@pytest.mark.parametrize("which", ["batch", "isam2", "batch_builtin", "isam2_builtin"])
 def test_smoothers_bring_6dof_cameras_from_the_prior_to_the_truth(
         recording: Recording, which: str, request: pytest.FixtureRequest) -> None:
     est: Estimate = request.getfixturevalue(which)
@@ -243,10 +258,11 @@ def test_isam2_final_cameras_agree_with_the_batch(batch: Estimate, isam2: Estima
 
 def test_batch_covariance_is_consistent_over_seeds() -> None:
     """NEES of each camera's final 6-vector (absolute: the covariance includes the gauge the
-    priors leave) over a few seeds: chi-square with 6 degrees of freedom, mean 6."""
+    priors leave) over a few seeds: chi-square with 6 degrees of freedom, mean 6. The built-in
+    formulation keeps it quick; it has the custom one's minimum and marginals (test below)."""
     nees = []
-    config = BatchSmootherConfig(max_iterations=20)
-    for seed in range(3):
+    config = BatchSmootherConfig(formulation="builtin")
+    for seed in range(4):
         rec = build_recording(np.random.default_rng(100 + seed), n_frames=60, dt=0.5)
         est = GtsamBatchSmoother(config).run(rec, np.random.default_rng(0))
         assert est.cameras is not None and est.cameras_cov is not None
@@ -255,9 +271,9 @@ def test_batch_covariance_is_consistent_over_seeds() -> None:
         error[:, 3:] = models.wrap_angle(error[:, 3:])
         nees += [float(e @ np.linalg.solve(s, e)) for e, s in zip(error, est.cameras_cov[-1],
                                                                    strict=True)]
-    # 12 draws of chi2(6): their mean has std 1; a covariance off by 2x in every direction
+    # 16 draws of chi2(6): their mean has std 0.87; a covariance off by 2x in every direction
     # would move it to 3 or 12.
-    assert 3.5 < np.mean(nees) < 9.5, nees
+    assert 3.8 < np.mean(nees) < 9.0, nees
 
 
 def test_both_smoothers_declare_6dof_cameras(recording: Recording) -> None:
@@ -271,3 +287,79 @@ def test_conformance_on_a_6dof_recording(cls: type) -> None:
     short = build_recording(np.random.default_rng(8), n_frames=25, dt=0.8)
     for check in estimator_checks(cls, recordings=[lambda: short]):
         check()
+
+
+# -- the built-in formulation ----------------------------------------------------------------------
+
+
+def test_builtin_projection_factor_is_the_pixel6_factor(recording: Recording) -> None:
+    """GTSAM's projection factor on (camera Pose3, point Point3) gives the shared model's error,
+    and its camera Jacobian the shared model's, in the same Pose3 tangent."""
+    robot = np.array([-0.7, 1.1, 2.0])
+    camera = models.camera6_retract(TRUE_CAMERAS[1], [0.02, -0.03, 0.01, 0.04, 0.05, -0.02])
+    z = np.array([300.0, 250.0])
+    custom = gf.pixel6_factor(gf.robot_key(0), gf.camera_key(0), z, np.eye(2), LENS, POINT_HEIGHT)
+    builtin = gb.projection6_factor(gb.point_key(0), gf.camera_key(0), z, np.eye(2),
+                                    gb.cal3ds2(LENS))
+    values = _values(robot, camera)
+    values.insert(gb.point_key(0), np.array([robot[0], robot[1], POINT_HEIGHT]))
+    np.testing.assert_allclose(builtin.unwhitenedError(values), custom.unwhitenedError(values),
+                               atol=1e-9)
+    a_custom, _ = custom.linearize(values).jacobian()
+    a_builtin, _ = builtin.linearize(values).jacobian()  # columns: camera (6), point (3)
+    np.testing.assert_allclose(a_builtin[:, :6], a_custom[:, 3:], rtol=1e-9, atol=1e-8)
+
+
+def test_point_tie_jacobians_match_gtsam_numerics() -> None:
+    factor = gb.point_factor(gf.robot_key(0), gb.point_key(0), POINT_HEIGHT)
+    values = gtsam.Values()
+    values.insert(gf.robot_key(0), gf.pose2([0.4, -0.2, 2.3]))
+    values.insert(gb.point_key(0), np.array([0.41, -0.25, 0.27]))
+    a, _ = factor.linearize(gtsam.Values(values)).jacobian()
+    a = a * gb.POINT_TIE_SIGMA  # unwhiten
+    eps = 1e-6
+    for col, (key, dim) in enumerate(((gf.robot_key(0), 3), (gb.point_key(0), 3))):
+        for i in range(dim):
+            d = np.zeros(dim)
+            d[i] = eps
+            plus, minus = gtsam.Values(values), gtsam.Values(values)
+            if col == 0:
+                plus.update(key, values.atPose2(key).retract(d))
+                minus.update(key, values.atPose2(key).retract(-d))
+            else:
+                plus.update(key, values.atPoint3(key) + d)
+                minus.update(key, values.atPoint3(key) - d)
+            numeric = (factor.unwhitenedError(plus) - factor.unwhitenedError(minus)) / (2 * eps)
+            np.testing.assert_allclose(a[:, 3 * col + i], numeric, atol=1e-8)
+    np.testing.assert_allclose(factor.unwhitenedError(values), [0.01, -0.05, 0.27 - POINT_HEIGHT],
+                               atol=1e-12)
+
+
+def test_builtin_formulation_reaches_the_custom_minimum(batch: Estimate, batch_builtin: Estimate,
+                                                        isam2: Estimate,
+                                                        isam2_builtin: Estimate) -> None:
+    for custom, builtin, atol in ((batch, batch_builtin, 1e-4), (isam2, isam2_builtin, 0.01)):
+        assert custom.cameras is not None and builtin.cameras is not None
+        assert custom.cameras_cov is not None and builtin.cameras_cov is not None
+        np.testing.assert_allclose(builtin.cameras[-1], custom.cameras[-1], atol=atol)
+        np.testing.assert_allclose(builtin.robot, custom.robot, atol=atol)
+    assert batch.cameras_cov is not None and batch_builtin.cameras_cov is not None
+    np.testing.assert_allclose(batch_builtin.cameras_cov[-1], batch.cameras_cov[-1], rtol=1e-3,
+                               atol=1e-9)
+
+
+def test_builtin_formulation_refuses_a_lens_with_k3_in_one_line(recording: Recording) -> None:
+    assert recording.cameras is not None
+    lenses = list(recording.cameras.lenses)
+    lenses[2] = dataclasses.replace(LENS, k3=0.004)
+    rec = dataclasses.replace(recording, cameras=dataclasses.replace(recording.cameras,
+                                                                     lenses=tuple(lenses)))
+    for cls, config in ((GtsamBatchSmoother, BatchSmootherConfig(formulation="builtin")),
+                        (GtsamIsam2Smoother, Isam2SmootherConfig(formulation="builtin"))):
+        reason = cls(config).supports(rec)
+        assert reason is not None and "\n" not in reason
+        assert reason.startswith(f"{cls.name}: formulation=builtin") and "camera 2" in reason
+        assert cls().supports(rec) is None  # the custom formulation models k3
+    with pytest.raises(gf.FactorGraphError, match="k3"):
+        GtsamBatchSmoother(BatchSmootherConfig(formulation="builtin")).run(
+            rec, np.random.default_rng(0))
