@@ -754,6 +754,10 @@ OPTICAL_FROM_BODY = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0
 OPTICAL_FROM_BODY.setflags(write=False)
 
 
+#: Largest magnitude of a distortion coefficient a lens may have (real ones are of order 1).
+MAX_DISTORTION_COEFFICIENT = 1e4
+
+
 def _check_lens_number(name: str, value: object) -> None:
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
         raise InputError(f"lens intrinsics: {name} must be a number, got {value!r}")
@@ -796,6 +800,11 @@ class LensIntrinsics:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | np.integer) or value <= 0:
                 raise InputError(f"lens intrinsics: {name} must be a positive integer (px), got {value!r}")
+        for name in ("k1", "k2", "p1", "p2", "k3"):
+            # A calibration's coefficients are of order 1; past this the polynomial overflows.
+            if abs(getattr(self, name)) > MAX_DISTORTION_COEFFICIENT:
+                raise InputError(f"lens intrinsics: {name} = {getattr(self, name):g} is no lens's "
+                                 f"distortion (|{name}| <= {MAX_DISTORTION_COEFFICIENT:g})")
         # Every pixel of the image border must be the image of a direction; then so is the inside.
         edge = np.linspace(0.0, 1.0, 17)
         border = np.concatenate([np.stack([edge * self.width, np.zeros(17)], -1),
