@@ -471,3 +471,29 @@ def test_the_top_view_stays_inside_its_figure(room):
     box = fig.axes[0].get_tightbbox(fig.canvas.get_renderer())
     assert box.x0 >= 0.0 and box.x1 <= fig.bbox.x1 and box.y0 >= 0.0 and box.y1 <= fig.bbox.y1
     plt.close(fig)
+
+
+@pytest.mark.parametrize("scenario", ["ceiling-4cam", "mixed-6cam"])
+def test_the_true_rig_of_a_6dof_scenario_reprojects_its_robot_path(tmp_path, scenario):
+    """End to end on the built-ins: the simulated truth exported, the true path reprojected by
+    OpenCV through the exported rvec, t, K and distortion onto project6's pixels."""
+    from slacbench.datasets.scenario import load_scenario
+    from slacbench.datasets.simulator import simulate
+
+    sim = simulate(load_scenario(scenario), 0)
+    t, n = sim.n_frames, sim.n_cameras
+    truth = sim.ground_truth
+    est = Estimate(timestamps=np.array(sim.timestamps), robot=np.array(truth.robot),
+                   update_seconds=np.zeros(t),
+                   cameras=np.broadcast_to(truth.cameras, (t, n, 6)).copy())
+    fs = _read_opencv(export.write_exports(tmp_path, sim, est, bag=False)["opencv"])
+    height = sim.cameras.point_height
+    model_px, _, in_view = models.project6(truth.robot, truth.cameras, sim.cameras.lenses, height)
+    world = np.column_stack([truth.robot[:, :2], np.full(t, height)])
+    for k in range(n):
+        node = fs.getNode(f"camera{k}")
+        K, D, t_vec, rvec = (node.getNode(key).mat() for key in ("K", "D", "t", "rvec"))
+        assert np.any(D != 0.0)  # the built-ins' lenses distort
+        assert in_view[:, k].sum() > 0.2 * t
+        cv_px, _ = cv2.projectPoints(world[in_view[:, k]], rvec, t_vec, K, D)
+        assert np.max(np.abs(cv_px[:, 0] - model_px[in_view[:, k], k])) < PIXEL_TOL
