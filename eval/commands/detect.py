@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import TextIO
 
 from slacbench.core.recording import Recording, save_recording
-from slacbench.datasets.centroid_bias import CentroidBiasModel
+from slacbench.datasets.centroid_bias import CentroidBiasModel, SilhouetteCorrection
 from slacbench.datasets.detector import DetectionError, DetectorConfig, detect_streams
 from slacbench.datasets.footage import (
     FootageWarning,
@@ -40,7 +40,7 @@ from slacbench.datasets.image_pipeline import (
     with_detections,
 )
 from slacbench.datasets.render import Image, RenderConfig
-from slacbench.datasets.scenario import load_scenario
+from slacbench.datasets.scenario import Scenario, load_scenario
 from slacbench.datasets.simulator import simulate
 from slacbench.eval.commands import start_pose_value
 
@@ -77,6 +77,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                         "written recording (6-DOF cameras: lower the detected point by M): the "
                         "centroid bias correction (measured 0.021 m for the built-in robot and "
                         "wall cameras; see the README)")
+    p.add_argument("--silhouette", action="store_true",
+                   help="6-DOF cameras: move each detection from the centroid of the robot's "
+                        "silhouette to its detected point's image, from the body's [robot] "
+                        "radius and body_height and the hand-measured mounts (cameras that see "
+                        "the robot from above; see the README)")
     p.add_argument("--background", choices=("median", "first-frame", "adaptive"), default="median",
                    help="how each video's background model starts: the per-pixel median of "
                         "25-50 frames spread over the video (default; right even when the robot "
@@ -114,9 +119,17 @@ def detector_config(args: argparse.Namespace) -> DetectorConfig:
         reject_cut=not args.keep_cut, grayscale=args.grayscale)
 
 
-def _corrected(recording: Recording, height_offset: float) -> Recording:
+def _corrected(recording: Recording, height_offset: float, silhouette: Scenario | None) -> Recording:
+    """The recording with the centroid corrections asked for: the silhouette's (the body of the
+    scenario's robot), then the height offset."""
     if not math.isfinite(height_offset):
         raise DetectionError("--height-offset must be finite")
+    if silhouette is not None:
+        if recording.camera_dim != 6:
+            raise DetectionError("--silhouette corrects 6-DOF cameras; planar ones take "
+                                 "--height-offset")
+        robot = silhouette.robot
+        recording = SilhouetteCorrection(robot.radius, robot.body_height).apply(recording)
     if height_offset == 0.0:
         return recording
     model = CentroidBiasModel("height", ((height_offset,),) * recording.n_cameras)
@@ -162,7 +175,8 @@ def _run(args: argparse.Namespace) -> int:
         rig = load_scenario(args.rig)
         name = Path(args.from_csv or args.videos[0]).stem
         rec = recording_from_files(table, times, poses, rig, start=start_pose_value(args.start), name=name)
-        out = save_recording(_corrected(rec, args.height_offset), args.recording)
+        out = save_recording(_corrected(rec, args.height_offset, rig if args.silhouette else None),
+                             args.recording)
         print(f"wrote {out}: {rec.n_frames} frames, {rec.n_cameras} cameras")
     elif args.odometry or args.rig:
         raise DetectionError("--odometry and --rig only make sense with --recording DIR")
@@ -205,8 +219,8 @@ def _run_simulated(args: argparse.Namespace, config: DetectorConfig) -> int:
     finally:
         for w in writers:
             w.release()
-    out = save_recording(_corrected(with_detections(recording, track), args.height_offset),
-                         args.recording)
+    out = save_recording(_corrected(with_detections(recording, track), args.height_offset,
+                                    scenario if args.silhouette else None), args.recording)
     print(f"wrote {out}: {recording.n_frames} frames, {recording.n_cameras} cameras, "
           f"{int(track.detected.sum())} image-derived detections")
     if writers:

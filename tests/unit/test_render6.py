@@ -304,3 +304,20 @@ def test_silhouette_correction_returns_detections_to_the_point(rig6):
     assert np.abs(blob[ok] - ideal[ok]).max() > 1.0
     with pytest.raises(DetectionError, match="radius"):
         SilhouetteCorrection(radius=0.0, body_height=0.5)
+
+
+def test_detect_silhouette_option_corrects_6dof_detections_only(rig6, tmp_path, capsys):
+    assert main(["detect", "--simulate", str(rig6), "--seed", "1", "--warmup", "6",
+                 "--recording", str(tmp_path / "raw")]) == 0
+    assert main(["detect", "--simulate", str(rig6), "--seed", "1", "--warmup", "6",
+                 "--silhouette", "--recording", str(tmp_path / "fixed")]) == 0
+    raw, fixed = load_recording(tmp_path / "raw"), load_recording(tmp_path / "fixed")
+    both = raw.cameras.detected & fixed.cameras.detected
+    assert both.sum() > 0.95 * raw.cameras.detected.sum()
+    moved = np.linalg.norm(fixed.cameras.detections[both] - raw.cameras.detections[both], axis=-1)
+    assert 0.0 < moved.max() < 8.0
+    assert fixed.cameras.point_height == raw.cameras.point_height
+    capsys.readouterr()
+    assert main(["detect", "--simulate", "tiny-2cam", "--warmup", "2", "--silhouette",
+                 "--recording", str(tmp_path / "planar")]) == 2
+    assert "6-DOF" in capsys.readouterr().err
