@@ -113,6 +113,14 @@ def camera_lenses(scenario: Scenario) -> tuple[LensIntrinsics, ...]:
     return tuple(scenario.cameras.lens(k) for k in range(len(scenario.cameras.mounts)))
 
 
+def image_sizes(scenario: Scenario) -> list[tuple[int, int]]:
+    """Each camera's image ``(width, height)`` (px): its lens's in a 6-DOF scenario, else the
+    shared one."""
+    if is_6dof(scenario):
+        return [(lens.width, lens.height) for lens in camera_lenses(scenario)]
+    return [(scenario.cameras.width, scenario.cameras.height)] * len(scenario.cameras.mounts)
+
+
 def true_cameras(scenario: Scenario) -> NDArray[np.float64]:
     """True planar camera extrinsics ``(n, 3)`` (m, m, rad): x, y and yaw of every mount."""
     return np.array([[m.x, m.y, math.radians(m.yaw_deg)] for m in scenario.cameras.mounts],
@@ -184,6 +192,22 @@ def scenario_prior(scenario: Scenario, robot_mean: NDArray[np.float64],
                  camera_cov=np.broadcast_to(np.diag(cam_std**2), (n, d, d)).copy(), **beacons)
 
 
+def hand_measured(cameras: NDArray[np.float64], std: NDArray[np.float64],
+                  rng: np.random.Generator) -> NDArray[np.float64]:
+    """Hand-measured cameras: the true ``cameras`` ``(n, d)`` plus independent Gaussian errors
+    of ``std`` ``(d,)`` per parameter (m, rad), angles wrapped; d = 3 ``[x, y, yaw]`` or 6
+    ``[x, y, z, roll, pitch, yaw]``, whose pitch is kept within [-90, 90] deg."""
+    n, d = cameras.shape
+    measured = cameras + rng.normal(0.0, 1.0, size=(n, d)) * std
+    measured[:, d - 1] = wrap_angle(measured[:, d - 1])  # yaw, last in both vectors
+    if d == 6:
+        measured[:, 3] = wrap_angle(measured[:, 3])
+        # A protractor never reads past straight down: a pitch beyond 90 deg would be another
+        # pose's Euler angles (rolled and yawed by 180 deg), not a measurement near this one.
+        measured[:, 4] = np.clip(measured[:, 4], -0.5 * math.pi, 0.5 * math.pi)
+    return measured
+
+
 def noisy_odometry(truth: NDArray[np.float64], scenario: Scenario,
                    rng: np.random.Generator) -> NDArray[np.float64]:
     """Measured increments ``(T, 3)``: true increments scaled by the wheel error plus noise."""
@@ -223,8 +247,7 @@ def simulate_detections(
     ``(T, n, 2)`` px, ``(T, n)``."""
     c = scenario.cameras
     pixels, in_view = ideal_pixels(truth, scenario)
-    sizes = ([(lens.width, lens.height) for lens in camera_lenses(scenario)] if is_6dof(scenario)
-             else [(c.width, c.height)] * len(c.mounts))
+    sizes = image_sizes(scenario)
     n_frames, n = truth.shape[0], len(c.mounts)
     det = np.full((n_frames, n, 2), np.nan)
     seen = np.zeros((n_frames, n), dtype=bool)
@@ -336,13 +359,7 @@ def simulate(scenario: Scenario, seed: int) -> Recording:
     cams = true_camera_params(scenario)
     n, d = cams.shape
     robot_prior = se2_compose(truth[0], rng_prior.normal(0.0, robot_std))
-    cam_prior = cams + rng_prior.normal(0.0, 1.0, size=(n, d)) * cam_std
-    cam_prior[:, d - 1] = wrap_angle(cam_prior[:, d - 1])  # yaw, last in both vectors
-    if d == 6:
-        cam_prior[:, 3] = wrap_angle(cam_prior[:, 3])
-        # A tape-and-protractor reading never says a camera looks past straight down (a pitch
-        # beyond 90 deg is another camera pose's Euler angles).
-        cam_prior[:, 4] = np.clip(cam_prior[:, 4], -0.5 * math.pi, 0.5 * math.pi)
+    cam_prior = hand_measured(cams, cam_std, rng_prior)
     # The sixth child stream is the beacons' (children are fixed by index, so adding streams
     # leaves every earlier stream, and so every earlier recording, unchanged).
     rng_beacons = np.random.default_rng(np.random.SeedSequence(seed).spawn(6)[5])

@@ -122,6 +122,7 @@ def test_the_planar_focal_length_follows_the_shared_fx():
     ({**TILTED, "f": 300.0, "fx": 300.0}, {}, {}, ("mounts[1]", "f", "fx")),
     ({**TILTED, "fy": -5.0}, {}, {}, ("[cameras] mounts[1]", "fy must be positive")),
     ({**TILTED, "k1": -0.6}, {}, {}, ("[cameras] mounts[1]", "folds back")),
+    ({**TILTED, "k3": 1e308}, {}, {}, ("[cameras] mounts[1]", "k3", "no lens")),
     ({**TILTED, "yaw_deg": float("inf")}, {}, {}, ("mounts[1]", "finite")),
     ({**TILTED, "tilt_deg": 3.0}, {}, {}, ("cameras.mounts[1]", "unknown key", "tilt_deg")),
     (TILTED, {"k1": -0.6}, {}, ("[cameras] lens", "folds back")),
