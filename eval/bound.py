@@ -64,7 +64,7 @@ for planar cameras), reported in deg.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, overload
 
 import numpy as np
 import scipy.linalg
@@ -84,6 +84,37 @@ FloatArray = NDArray[np.float64]
 
 class BoundError(InputError):
     """The bound cannot be computed for this recording (e.g. no ground truth)."""
+
+
+class _CameraBound:
+    """A read-only attribute of :class:`CramerRaoBound`: one scalar bound per camera, computed
+    from one of its camera covariance fields ``(..., n, d, d)``.
+
+    quantity: ``"trans"`` the square root of the position block's trace (x, y; x, y, z for
+    6-DOF cameras; m), ``"yaw"``, ``"roll"``, ``"pitch"`` that angle's standard deviation (deg;
+    NaN for an angle the camera model does not have) or ``"rot"`` the rotation bound (deg, see
+    :func:`_camera_rot_deg`). Returns ``(..., n)``.
+    """
+
+    def __init__(self, quantity: str, cov_field: str) -> None:
+        self.quantity = quantity
+        self.cov_field = cov_field
+
+    @overload
+    def __get__(self, bound: None, owner: type) -> _CameraBound: ...
+
+    @overload
+    def __get__(self, bound: CramerRaoBound, owner: type) -> FloatArray: ...
+
+    def __get__(self, bound: CramerRaoBound | None, owner: type) -> FloatArray | _CameraBound:
+        if bound is None:
+            return self
+        cov = getattr(bound, self.cov_field)
+        if self.quantity == "trans":
+            return _camera_position_m(cov)
+        if self.quantity == "rot":
+            return _camera_rot_deg(cov, bound.camera_euler_rate)
+        return _camera_angle_deg(cov, self.quantity)
 
 
 @dataclass(frozen=True)
@@ -136,94 +167,30 @@ class CramerRaoBound:
         return int(self.camera_cov.shape[-1])
 
     # -- per-sensor scalar bounds ------------------------------------------------------------
+    # Cameras ``(n,)`` from the smoothing bound, ``(T, n)`` after every update: position (m),
+    # yaw, roll and pitch (deg; roll and pitch NaN for planar cameras) and rotation (deg); see
+    # :class:`_CameraBound`.
 
-    @property
-    def camera_trans_m(self) -> FloatArray:
-        """``(n,)`` position bound (m): sqrt(var_x + var_y), with + var_z for 6-DOF cameras."""
-        return _camera_position_m(self.camera_cov)
-
-    @property
-    def camera_yaw_deg(self) -> FloatArray:
-        """``(n,)`` yaw bound (deg)."""
-        return _camera_angle_deg(self.camera_cov, "yaw")
-
-    @property
-    def camera_roll_deg(self) -> FloatArray:
-        """``(n,)`` roll bound (deg); NaN for planar cameras."""
-        return _camera_angle_deg(self.camera_cov, "roll")
-
-    @property
-    def camera_pitch_deg(self) -> FloatArray:
-        """``(n,)`` pitch bound (deg); NaN for planar cameras."""
-        return _camera_angle_deg(self.camera_cov, "pitch")
-
-    @property
-    def camera_rot_deg(self) -> FloatArray:
-        """``(n,)`` rotation bound (deg): the RMS geodesic angle, sqrt(trace cov(w)); the yaw
-        bound for planar cameras."""
-        return _camera_rot_deg(self.camera_cov, self.camera_euler_rate)
-
-    @property
-    def camera_trans_aligned_m(self) -> FloatArray:
-        return _camera_position_m(self.camera_cov_aligned)
-
-    @property
-    def camera_yaw_aligned_deg(self) -> FloatArray:
-        return _camera_angle_deg(self.camera_cov_aligned, "yaw")
-
-    @property
-    def camera_roll_aligned_deg(self) -> FloatArray:
-        return _camera_angle_deg(self.camera_cov_aligned, "roll")
-
-    @property
-    def camera_pitch_aligned_deg(self) -> FloatArray:
-        return _camera_angle_deg(self.camera_cov_aligned, "pitch")
-
-    @property
-    def camera_rot_aligned_deg(self) -> FloatArray:
-        return _camera_rot_deg(self.camera_cov_aligned, self.camera_euler_rate)
-
-    @property
-    def camera_trans_per_update_m(self) -> FloatArray:
-        """``(T, n)`` position bound after every update (m)."""
-        return _camera_position_m(self.camera_cov_per_update)
-
-    @property
-    def camera_yaw_per_update_deg(self) -> FloatArray:
-        """``(T, n)`` yaw bound after every update (deg)."""
-        return _camera_angle_deg(self.camera_cov_per_update, "yaw")
-
-    @property
-    def camera_roll_per_update_deg(self) -> FloatArray:
-        return _camera_angle_deg(self.camera_cov_per_update, "roll")
-
-    @property
-    def camera_pitch_per_update_deg(self) -> FloatArray:
-        return _camera_angle_deg(self.camera_cov_per_update, "pitch")
-
-    @property
-    def camera_rot_per_update_deg(self) -> FloatArray:
-        return _camera_rot_deg(self.camera_cov_per_update, self.camera_euler_rate)
-
-    @property
-    def camera_trans_aligned_per_update_m(self) -> FloatArray:
-        return _camera_position_m(self.camera_cov_aligned_per_update)
-
-    @property
-    def camera_yaw_aligned_per_update_deg(self) -> FloatArray:
-        return _camera_angle_deg(self.camera_cov_aligned_per_update, "yaw")
-
-    @property
-    def camera_roll_aligned_per_update_deg(self) -> FloatArray:
-        return _camera_angle_deg(self.camera_cov_aligned_per_update, "roll")
-
-    @property
-    def camera_pitch_aligned_per_update_deg(self) -> FloatArray:
-        return _camera_angle_deg(self.camera_cov_aligned_per_update, "pitch")
-
-    @property
-    def camera_rot_aligned_per_update_deg(self) -> FloatArray:
-        return _camera_rot_deg(self.camera_cov_aligned_per_update, self.camera_euler_rate)
+    camera_trans_m = _CameraBound("trans", "camera_cov")
+    camera_yaw_deg = _CameraBound("yaw", "camera_cov")
+    camera_roll_deg = _CameraBound("roll", "camera_cov")
+    camera_pitch_deg = _CameraBound("pitch", "camera_cov")
+    camera_rot_deg = _CameraBound("rot", "camera_cov")
+    camera_trans_aligned_m = _CameraBound("trans", "camera_cov_aligned")
+    camera_yaw_aligned_deg = _CameraBound("yaw", "camera_cov_aligned")
+    camera_roll_aligned_deg = _CameraBound("roll", "camera_cov_aligned")
+    camera_pitch_aligned_deg = _CameraBound("pitch", "camera_cov_aligned")
+    camera_rot_aligned_deg = _CameraBound("rot", "camera_cov_aligned")
+    camera_trans_per_update_m = _CameraBound("trans", "camera_cov_per_update")
+    camera_yaw_per_update_deg = _CameraBound("yaw", "camera_cov_per_update")
+    camera_roll_per_update_deg = _CameraBound("roll", "camera_cov_per_update")
+    camera_pitch_per_update_deg = _CameraBound("pitch", "camera_cov_per_update")
+    camera_rot_per_update_deg = _CameraBound("rot", "camera_cov_per_update")
+    camera_trans_aligned_per_update_m = _CameraBound("trans", "camera_cov_aligned_per_update")
+    camera_yaw_aligned_per_update_deg = _CameraBound("yaw", "camera_cov_aligned_per_update")
+    camera_roll_aligned_per_update_deg = _CameraBound("roll", "camera_cov_aligned_per_update")
+    camera_pitch_aligned_per_update_deg = _CameraBound("pitch", "camera_cov_aligned_per_update")
+    camera_rot_aligned_per_update_deg = _CameraBound("rot", "camera_cov_aligned_per_update")
 
     @property
     def beacon_trans_m(self) -> FloatArray:
