@@ -7,6 +7,7 @@ name (``paper-3cam``) or the path of a user's own TOML file.
 
 from __future__ import annotations
 
+import functools
 import math
 import tomllib
 from collections.abc import Callable
@@ -345,7 +346,14 @@ class CamerasConfig:
             for name in ("fx", "fy", "cx", "cy", "width", "height", "k1", "k2", "p1", "p2", "k3"):
                 if getattr(m, name) is not None:
                     shared[name] = getattr(m, name)
-        return LensIntrinsics(**shared)
+        return _lens(**shared)
+
+
+@functools.lru_cache(maxsize=1024)
+def _lens(**values: Any) -> LensIntrinsics:
+    """A validated lens, built once per set of values: its fold and folding checks cost about a
+    millisecond, and every camera of a rig usually shares one lens."""
+    return LensIntrinsics(**values)
 
 
 @dataclass(frozen=True)
