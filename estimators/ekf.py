@@ -10,6 +10,25 @@ contribute nothing. Yaw states are wrapped to [-pi, pi) after every update.
 The state is the one of :class:`slacbench.core.models.StateLayout`:
 ``[robot x, y, yaw | camera_1 x, y, yaw | ... | beacon_1 x, y | ... | scale, offset | ...]``.
 
+6-DOF cameras (``[x, y, z, roll, pitch, yaw]``, :func:`slacbench.core.models.project6`) make
+it an error-state filter: the mean keeps each camera's parameter vector, but the covariance
+rows of a camera are over its ``Pose3`` tangent ``[w, v]`` (a right perturbation), the
+Jacobian is :func:`~slacbench.core.models.project6_jacobians`' one with respect to that tangent,
+and an update moves a camera by :func:`~slacbench.core.models.camera6_retract` of its tangent
+correction. Euler angles would be the other chart; the tangent is chosen because it is the
+same at every orientation, while the Euler chart degenerates towards pitch +-90 deg (a camera
+on the ceiling looking down: roll and yaw turn the image about nearly the same axis, the map
+from the tangent to the angles has a 1/cos(pitch) in it), where an additive Gaussian over the
+angles is neither a good prior nor a good posterior. The prior covariance over the parameter
+vector is carried into the tangent at the prior mean
+(:func:`~slacbench.core.models.camera6_params_to_tangent`), the reported one back into the
+parameter vector at the estimate (:func:`~slacbench.core.models.camera6_tangent_to_params`).
+The iterated update is Gauss-Newton in the tangent at the frame's prior mean ``x_0``: the
+iterate ``x_0 (+) e`` is relinearized through SE(3)'s right Jacobian
+(:func:`~slacbench.core.models.camera6_retract_jacobian`), which the first update's corrections
+(tenths of a metre and several degrees along the directions one frame leaves open) need: taking
+the tangents at ``x_0`` and at the iterate as one leaves a measurably worse fixed point.
+
 Known weakness: with a poor camera prior the pixel column u is far from linear in the camera
 yaw (it goes through a tangent), and one linearization per frame can lock the filter onto a
 wrong yaw. ``iterations > 1`` turns the update into an iterated EKF (Gauss-Newton on the
@@ -27,11 +46,18 @@ from numpy.typing import NDArray
 from slacbench.core.models import (
     MIN_DEPTH,
     StateLayout,
+    camera6_local,
+    camera6_params_to_tangent,
+    camera6_retract,
+    camera6_retract_jacobian,
+    camera6_tangent_to_params,
     motion_jacobians,
     motion_predict,
     odometry_covariance,
     predict_range,
     project,
+    project6,
+    project6_jacobians,
     project_jacobians,
     range_jacobians,
     wrap_angle,
@@ -98,6 +124,8 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
         self.x = np.zeros(self.layout.dim)
         self._angle_idx = np.array(self.layout.angle_indices, dtype=int)
         self._static_q = self._static_process_noise()
+        #: 6-DOF cameras: the covariance is over their tangent, the mean moves by retraction.
+        self.six_dof = self.layout.camera_dim == 6 and self.layout.n_cameras > 0
 
     def _static_process_noise(self) -> FloatArray:
         q = np.zeros(self.layout.dim)
@@ -139,19 +167,35 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
 
     def measurement_function(self, x: FloatArray, meas: _Measurements) -> FloatArray:
         """Predicted measurements ``(M,)`` (px, m) at state ``x`` for the frame's blocks."""
-        rig = self.recording.cameras
         out = np.empty(meas.z.shape[0])
-        row = 0
-        for k in meas.cameras:
-            assert rig is not None
-            px, _, _ = project(x[None, :3], x[None, self.layout.camera(k)], rig.intrinsics[k],
-                               rig.heights[k])
-            out[row:row + 2] = px[0]
-            row += 2
+        row = 2 * len(meas.cameras)
+        out[:row] = self.camera_predictions(x, meas.cameras)[0].ravel()
         for j, _ in meas.ranges:
             out[row] = self._range_prediction(x, j)
             row += 1
         return out
+
+    def camera_predictions(self, x: FloatArray, cameras: tuple[int, ...]
+                           ) -> tuple[FloatArray, FloatArray]:
+        """The robot's predicted pixels ``(C, 2)`` in the given cameras at state ``x``, and
+        its depths ``(C,)`` (m) along their optical axes."""
+        rig = self.recording.cameras
+        if not cameras:
+            return np.zeros((0, 2)), np.zeros(0)
+        assert rig is not None
+        if self.six_dof:
+            # One call for the frame's cameras: a 6-DOF projection's setup costs more than it.
+            assert rig.point_height is not None
+            cams = np.stack([x[self.layout.camera(k)] for k in cameras])
+            px6, depth6, _ = project6(x[None, :3], cams, tuple(rig.lenses[k] for k in cameras),
+                                      rig.point_height)
+            return px6[0], depth6[0]
+        pixels, depths = np.empty((len(cameras), 2)), np.empty(len(cameras))
+        for i, k in enumerate(cameras):
+            px, depth, _ = project(x[None, :3], x[None, self.layout.camera(k)],
+                                   rig.intrinsics[k], rig.heights[k])
+            pixels[i], depths[i] = px[0], depth[0]
+        return pixels, depths
 
     def _range_prediction(self, x: FloatArray, j: int) -> float:
         r = self.recording.ranges
@@ -160,17 +204,29 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
                                    r.antenna)[0])
 
     def measurement_jacobian(self, x: FloatArray, meas: _Measurements) -> FloatArray:
-        """Jacobian ``(M, dim)`` of :meth:`measurement_function` at ``x``."""
+        """Jacobian ``(M, dim)`` of :meth:`measurement_function` at ``x`` (a 6-DOF camera's
+        columns with respect to its tangent ``[w, v]``)."""
         rig = self.recording.cameras
         H = np.zeros((meas.z.shape[0], self.layout.dim))
         row = 0
-        for k in meas.cameras:
-            assert rig is not None
-            j_r, j_c = project_jacobians(x[None, :3], x[None, self.layout.camera(k)],
-                                         rig.intrinsics[k], rig.heights[k])
-            H[row:row + 2, :3] = j_r[0]
-            H[row:row + 2, self.layout.camera(k)] = j_c[0]
-            row += 2
+        if self.six_dof and meas.cameras:
+            assert rig is not None and rig.point_height is not None
+            cams = np.stack([x[self.layout.camera(k)] for k in meas.cameras])
+            j_r6, j_c6 = project6_jacobians(x[None, :3], cams,
+                                            tuple(rig.lenses[k] for k in meas.cameras),
+                                            rig.point_height)
+            for i, k in enumerate(meas.cameras):
+                H[row:row + 2, :3] = j_r6[0, i]
+                H[row:row + 2, self.layout.camera(k)] = j_c6[0, i]
+                row += 2
+        elif not self.six_dof:
+            for k in meas.cameras:
+                assert rig is not None
+                j_r, j_c = project_jacobians(x[None, :3], x[None, self.layout.camera(k)],
+                                             rig.intrinsics[k], rig.heights[k])
+                H[row:row + 2, :3] = j_r[0]
+                H[row:row + 2, self.layout.camera(k)] = j_c[0]
+                row += 2
         ranges = self.recording.ranges
         for j, _ in meas.ranges:
             assert ranges is not None
@@ -184,10 +240,27 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
         return H
 
     def state_difference(self, a: FloatArray, b: FloatArray) -> FloatArray:
-        """``a - b`` with the angle entries wrapped to [-pi, pi)."""
+        """``a (-) b`` ``(dim,)`` in the error state at ``b``: ``a - b`` with the angle entries
+        wrapped to [-pi, pi), and for 6-DOF cameras the tangent ``[w, v]`` at b's camera that
+        retracts to a's (:func:`camera6_local`)."""
         d = a - b
         d[self._angle_idx] = wrap_angle(d[self._angle_idx])
+        if self.six_dof:
+            cams = self.layout.cameras
+            n = self.layout.n_cameras
+            d[cams] = camera6_local(b[cams].reshape(n, 6), a[cams].reshape(n, 6)).ravel()
         return d
+
+    def retract(self, x: FloatArray, delta: FloatArray) -> FloatArray:
+        """The state ``x (+) delta`` ``(dim,)``: ``x + delta`` with the angles wrapped, and for
+        6-DOF cameras their pose moved by the tangent correction (:func:`camera6_retract`)."""
+        out = x + delta
+        out[self._angle_idx] = wrap_angle(out[self._angle_idx])
+        if self.six_dof:
+            cams = self.layout.cameras
+            n = self.layout.n_cameras
+            out[cams] = camera6_retract(x[cams].reshape(n, 6), delta[cams].reshape(n, 6)).ravel()
+        return out
 
     # -- measurement selection --------------------------------------------------------------
 
@@ -202,15 +275,15 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
         r_blocks: list[FloatArray] = []
         cams: list[int] = []
         if rig is not None:
-            for c in (int(i) for i in np.flatnonzero(rig.detected[k])):
-                px, depth, _ = project(self.x[None, :3], self.x[None, self.layout.camera(c)],
-                                       rig.intrinsics[c], rig.heights[c])
-                if depth[0] <= MIN_DEPTH:
+            seen = tuple(int(i) for i in np.flatnonzero(rig.detected[k]))
+            predicted, depths = self.camera_predictions(self.x, seen)
+            for c, px, depth in zip(seen, predicted, depths, strict=True):
+                if depth <= MIN_DEPTH:
                     continue
                 z = rig.detections[k, c]
                 if self.config.gate_chi2 > 0:
                     single = _Measurements(z=z, R=rig.pixel_cov[c], cameras=(c,))
-                    if self._nis(single, z - px[0]) > self.config.gate_chi2:
+                    if self._nis(single, z - px) > self.config.gate_chi2:
                         continue
                 z_parts.append(np.array(z))
                 r_blocks.append(np.array(rig.pixel_cov[c]))
@@ -255,7 +328,7 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
             self.x_post = self.x.copy()
             self.P_post = self.P.copy()
             return 0
-        if self.config.iterations == 1:
+        if self.config.iterations == 1 and not self.six_dof:
             self.update(meas.z, self.measurement_jacobian, self.measurement_function, R=meas.R,
                         args=(meas,), hx_args=(meas,))
         else:
@@ -268,33 +341,62 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
         return len(meas.cameras) + len(meas.ranges)
 
     def _iterated_update(self, meas: _Measurements) -> None:
-        """Iterated EKF: relinearize at each iterate ``x_i`` and solve
-        ``x_{i+1} = x_0 + K_i (z - h(x_i) - H_i (x_0 - x_i))`` until the step is tiny."""
+        """Iterated EKF: Gauss-Newton on the frame's measurements and the prior ``N(x_0, P_0)``,
+        relinearized at each iterate ``x_i = x_0 (+) e_i``, until the step is tiny:
+        ``e_{i+1} = K_i (z - h(x_i) - H_i (x_0 (-) x_i))`` with ``K_i`` from ``H_i``, the
+        Jacobian of ``h(x_0 (+) e)`` at ``e_i``. For planar cameras ``(+)`` is a sum and
+        ``H_i`` the measurement Jacobian at ``x_i``; for 6-DOF ones (the error state at
+        ``x_0``) ``H_i`` is the measurement Jacobian at ``x_i`` times the chart's
+        (:meth:`chart_jacobian`), ``x_0 (-) x_i = -e_i``, and the posterior covariance, over the
+        tangent at ``x_0``, is carried to the tangent at the new mean by the chart's Jacobian."""
         x0 = self.x.copy()
         P0 = self.P
         xi = x0.copy()
+        e = np.zeros(self.layout.dim)  # x_i (-) x_0, in the tangent at x_0
         H: FloatArray = np.zeros((0, 0))
         K: FloatArray = H
         S: FloatArray = H
         for _ in range(self.config.iterations):
             H = self.measurement_jacobian(xi, meas)
+            if self.six_dof:
+                H = H @ self.chart_jacobian(e)
+                offset = -e
+            else:
+                offset = self.state_difference(x0, xi)
             S = H @ P0 @ H.T + meas.R
             K = np.asarray(np.linalg.solve(S, H @ P0).T, dtype=float)
-            innovation = meas.z - self.measurement_function(xi, meas) - H @ self.state_difference(
-                x0, xi)
-            x_next = x0 + K @ innovation
-            x_next[self._angle_idx] = wrap_angle(x_next[self._angle_idx])
-            step = self.state_difference(x_next, xi)
-            xi = x_next
+            innovation = meas.z - self.measurement_function(xi, meas) - H @ offset
+            correction = K @ innovation
+            x_next = self.retract(x0, correction)
+            step = correction - e if self.six_dof else self.state_difference(x_next, xi)
+            xi, e = x_next, correction
             if np.max(np.abs(step)) < 1e-9:
                 break
         # The covariance uses the last linearization, so one iteration is exactly the EKF.
         I_KH = np.eye(self.layout.dim) - K @ H
+        P = I_KH @ P0 @ I_KH.T + K @ meas.R @ K.T
+        if self.six_dof:
+            D = self.chart_jacobian(e)
+            P = D @ P @ D.T
         self.x = xi
-        self.P = I_KH @ P0 @ I_KH.T + K @ meas.R @ K.T
+        self.P = P
         self.S, self.K = S, K
         self.y = meas.z - self.measurement_function(xi, meas)
         self.z = meas.z.copy()
+
+    def chart_jacobian(self, e: FloatArray) -> FloatArray:
+        """``(dim, dim)`` derivative of ``(x (+) e) (-)``-coordinates: the tangent at
+        ``x (+) e`` that ``x (+) (e + d)`` is, to first order in ``d`` -- the identity but for
+        the 6-DOF cameras' blocks, SE(3)'s right Jacobian at their part of ``e (dim,)``
+        (:func:`camera6_retract_jacobian`)."""
+        D = np.eye(self.layout.dim)
+        if self.six_dof:
+            n = self.layout.n_cameras
+            blocks = camera6_retract_jacobian(e[self.layout.cameras].reshape(n, 6))
+            for k in range(n):
+                sl = self.layout.camera(k)
+                D[sl, sl] = blocks[k]
+        return D
 
 
 @dataclass(frozen=True)
@@ -309,6 +411,7 @@ class SLACExtendedKalmanFilter(OnlineEstimator[EKFConfig, _EKFState]):
     name = "ekf"
     config_type = EKFConfig
     uses = ("odometry", "cameras", "ranges")
+    camera_dof = (3, 6)
 
     def initialize(self, recording: Recording, rng: np.random.Generator) -> _EKFState:
         kf = SLACKalmanFilter(recording, self.config)
@@ -330,8 +433,12 @@ class SLACExtendedKalmanFilter(OnlineEstimator[EKFConfig, _EKFState]):
         x, P = kf.x, kf.P
         cams = cams_cov = beacons = beacons_cov = cal = None
         if lay.n_cameras:
-            cams = x[lay.cameras].reshape(lay.n_cameras, 3).copy()
+            cams = x[lay.cameras].reshape(lay.n_cameras, lay.camera_dim).copy()
             cams_cov = np.stack([P[lay.camera(k), lay.camera(k)] for k in range(lay.n_cameras)])
+            if kf.six_dof:
+                # From the tangent to the parameter vector the estimate reports.
+                to_params = camera6_tangent_to_params(cams)
+                cams_cov = to_params @ cams_cov @ np.swapaxes(to_params, 1, 2)
         if lay.n_beacons:
             beacons = x[lay.beacons].reshape(lay.n_beacons, 2).copy()
             beacons_cov = np.stack([P[lay.beacon(j), lay.beacon(j)] for j in range(lay.n_beacons)])
@@ -359,6 +466,8 @@ def initial_state(recording: Recording, use_range_initializer: bool = True
 
     With range data and ``use_range_initializer`` the beacon means and covariances come from
     the range-only initializer (:func:`slacbench.estimators.range_init.initialize_beacons`).
+    A 6-DOF camera's block is over its tangent at the prior mean (the error state of
+    :class:`SLACKalmanFilter`), carried there from the prior over the parameter vector.
     """
     lay = recording.layout
     p = recording.prior
@@ -368,7 +477,11 @@ def initial_state(recording: Recording, use_range_initializer: bool = True
     P[:3, :3] = p.robot_cov
     for k in range(lay.n_cameras):
         x[lay.camera(k)] = p.camera_mean[k]
-        P[lay.camera(k), lay.camera(k)] = p.camera_cov[k]
+        cov = np.asarray(p.camera_cov[k], dtype=float)
+        if lay.camera_dim == 6:
+            to_tangent = camera6_params_to_tangent(p.camera_mean[k])
+            cov = to_tangent @ cov @ to_tangent.T
+        P[lay.camera(k), lay.camera(k)] = cov
     beacon_mean = np.array(p.beacon_mean)
     beacon_cov = np.array(p.beacon_cov)
     if lay.n_beacons and use_range_initializer:
