@@ -285,6 +285,7 @@ class CamerasConfig:
     def __post_init__(self) -> None:
         numbers_of(self, "cameras")
         _positive("camera intrinsics", self.f, float(self.width), float(self.height))
+        _positive("[cameras] fx and fy", self.focal_x, self.focal_y)
         if not all(math.isfinite(v) for v in (self.skew, self.cx, self.cy)):
             raise ScenarioError("[cameras] skew, cx and cy must be finite")
         _positive("pixel_sigma", self.pixel_sigma)
@@ -343,7 +344,7 @@ class CamerasConfig:
             m = self.mounts[k]
             if m.f is not None:
                 shared["fx"] = shared["fy"] = m.f
-            for name in ("fx", "fy", "cx", "cy", "width", "height", "k1", "k2", "p1", "p2", "k3"):
+            for name in LENS_KEYS[1:]:  # f, first, was applied above
                 if getattr(m, name) is not None:
                     shared[name] = getattr(m, name)
         return _lens(**shared)

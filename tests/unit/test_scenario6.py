@@ -126,7 +126,8 @@ def test_the_planar_focal_length_follows_the_shared_fx():
     ({**TILTED, "yaw_deg": float("inf")}, {}, {}, ("mounts[1]", "finite")),
     ({**TILTED, "tilt_deg": 3.0}, {}, {}, ("cameras.mounts[1]", "unknown key", "tilt_deg")),
     (TILTED, {"k1": -0.6}, {}, ("[cameras] lens", "folds back")),
-    (TILTED, {"fx": 0.0}, {}, ("[cameras] lens", "fx must be positive")),
+    (TILTED, {"fx": 0.0}, {}, ("[cameras] fx and fy", "positive")),
+    ((LEVEL | {"y": 1.0}), {"fx": -3.0, "fy": -3.0}, {}, ("[cameras] fx and fy", "positive")),
     (TILTED, {}, {"camera_sigma_z": 0.0}, ("camera_sigma_z", "positive")),
     (TILTED, {}, {"camera_sigma_tilt_deg": -1.0}, ("camera_sigma_tilt_deg", "positive")),
 ])
