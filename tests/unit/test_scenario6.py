@@ -30,10 +30,12 @@ from slacbench.datasets.simulator import (
     camera_intrinsics_of,
     camera_lenses,
     ideal_pixels,
+    image_sizes,
     is_6dof,
     prior_sigmas,
     sight_blocked,
     simulate,
+    true_camera_params,
     true_cameras,
     true_cameras6,
 )
@@ -85,6 +87,8 @@ def test_mount_keys_parse_into_a_pose_and_a_lens_over_the_shared_one():
     assert own == LensIntrinsics(fx=310.0, fy=312.0, cx=318.0, cy=250.0, width=800, height=600,
                                  k1=-0.2, k2=0.05, p1=0.001, p2=-0.0005, k3=0.001)
     assert (focal.fx, focal.fy, focal.k1) == (350.0, 350.0, -0.05)
+    assert image_sizes(sc) == [(640, 480), (800, 600), (640, 480)]
+    np.testing.assert_array_equal(true_camera_params(sc), true_cameras6(sc))
     sigmas = prior_sigmas(sc)[1]
     np.testing.assert_allclose(sigmas, [0.5, 0.5, 0.1, math.radians(5.0), math.radians(5.0),
                                         math.radians(10.0)])
@@ -109,6 +113,8 @@ def test_the_6dof_rule(mounts, shared, six_dof):
 def test_the_planar_focal_length_follows_the_shared_fx():
     sc = scenario_from_dict(_mounts(LEVEL, fx=350.0, fy=350.0), "fx")
     assert camera_intrinsics_of(sc).f == 350.0
+    assert image_sizes(sc) == [(640, 480)]
+    np.testing.assert_array_equal(true_camera_params(sc), true_cameras(sc))
 
 
 @pytest.mark.parametrize("mount, shared, prior, words", [
