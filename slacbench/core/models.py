@@ -16,6 +16,7 @@ re-derives the math. Conventions, fixed once for the whole project:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Literal
 
@@ -853,10 +854,7 @@ class LensIntrinsics:
         The first positive root of ``d/dr [r (1 + k1 r^2 + k2 r^4 + k3 r^6)] = 0``; directions
         beyond it are not imaged (their distorted pixel would be a ghost of a nearer direction).
         """
-        roots = np.roots([7.0 * self.k3, 5.0 * self.k2, 3.0 * self.k1, 1.0])
-        real = roots[(np.abs(roots.imag) <= 1e-9 * np.maximum(1.0, np.abs(roots.real)))
-                     & (roots.real > 0)].real
-        return float(np.sqrt(real.min())) if real.size else float("inf")
+        return _fold_radius(float(self.k1), float(self.k2), float(self.k3))
 
     def pixel_to_distorted(self, pixels: ArrayLike) -> FloatArray:
         """Pixels ``(..., 2)`` px -> distorted normalized coordinates ``(..., 2)`` (K inverted)."""
@@ -864,6 +862,17 @@ class LensIntrinsics:
         y = (px[..., 1] - self.cy) / self.fy
         x = (px[..., 0] - self.cx - self.skew * y) / self.fx
         return np.stack([x, y], axis=-1)
+
+
+@functools.lru_cache(maxsize=1024)
+def _fold_radius(k1: float, k2: float, k3: float) -> float:
+    """:meth:`LensIntrinsics.fold_radius` of the radial coefficients, computed once per set:
+    every projection through a lens asks for it, and the polynomial's roots cost more than the
+    projection of a few points."""
+    roots = np.roots([7.0 * k3, 5.0 * k2, 3.0 * k1, 1.0])
+    real = roots[(np.abs(roots.imag) <= 1e-9 * np.maximum(1.0, np.abs(roots.real)))
+                 & (roots.real > 0)].real
+    return float(np.sqrt(real.min())) if real.size else float("inf")
 
 
 #: One lens for every camera, or one per camera.
