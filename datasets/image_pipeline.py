@@ -28,7 +28,13 @@ from slacbench.datasets.render import (
     render_frames,
 )
 from slacbench.datasets.scenario import Scenario
-from slacbench.datasets.simulator import camera_lenses, is_6dof, pixel_covariances, simulate
+from slacbench.datasets.simulator import (
+    camera_lenses,
+    image_sizes,
+    is_6dof,
+    pixel_covariances,
+    simulate,
+)
 
 #: Estimated bytes per pixel of each camera while rendering and detecting: the background
 #: (3) and its float32 grain (16), the frame and its noise copies (12) and the MOG2 model
@@ -39,13 +45,6 @@ RENDER_BYTES_PER_PIXEL = 131
 #: its background (3), grain (16), the frame drawn on it (3) and the robot mask (1); its
 #: resampling table adds 4 bytes per image pixel.
 CANVAS_BYTES_PER_PIXEL = 23
-
-
-def image_sizes(scenario: Scenario) -> list[tuple[int, int]]:
-    """Each camera's image (width, height) px: the shared ``[cameras]`` size, or its lens's."""
-    if is_6dof(scenario):
-        return [(lens.width, lens.height) for lens in camera_lenses(scenario)]
-    return [(scenario.cameras.width, scenario.cameras.height)] * len(scenario.cameras.mounts)
 
 
 def render_bytes(scenario: Scenario) -> float:

@@ -33,15 +33,10 @@ from slacbench.datasets.footage import (
     recording_from_files,
     write_detections_csv,
 )
-from slacbench.datasets.image_pipeline import (
-    image_rng,
-    image_sizes,
-    simulated_frames,
-    with_detections,
-)
+from slacbench.datasets.image_pipeline import image_rng, simulated_frames, with_detections
 from slacbench.datasets.render import Image, RenderConfig
 from slacbench.datasets.scenario import Scenario, load_scenario
-from slacbench.datasets.simulator import simulate
+from slacbench.datasets.simulator import image_sizes, simulate
 from slacbench.eval.commands import start_pose_value
 
 
