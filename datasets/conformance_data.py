@@ -1,4 +1,4 @@
-"""Regenerates the two small recordings the public conformance suite runs on.
+"""Regenerates the small recordings the public conformance suite runs on.
 
 :mod:`slacbench.estimators.testing` ships them as package data of ``slacbench.estimators``
 (``estimators/conformance/``), since estimators do not import the simulator. They are simulated
@@ -25,6 +25,8 @@ CONFORMANCE_SOURCES: dict[str, tuple[str, int, int, int]] = {
     "camera": ("tiny-2cam", 7, 0, 40),
     # 60 frames of the range-only beacons-4: four beacons, one unknown range scale/offset.
     "range": ("beacons-4", 7, 0, 60),
+    # 40 frames of ceiling-4cam: four tilted 6-DOF ceiling cameras with distorting lenses.
+    "camera6": ("ceiling-4cam", 7, 0, 40),
 }
 
 

@@ -76,9 +76,16 @@ def range_recording() -> Recording:
     return load_recording(RECORDINGS_DIR / "range")
 
 
+@cache
+def camera6_recording() -> Recording:
+    """40 frames of the ``ceiling-4cam`` scenario, seed 7: four 6-DOF ceiling cameras pitched
+    down through distorting lenses, laser scans and the map."""
+    return load_recording(RECORDINGS_DIR / "camera6")
+
+
 def candidate_recordings() -> list[Callable[[], Recording]]:
     """Recordings tried in turn; an estimator is checked on every one it supports."""
-    return [camera_recording, range_recording]
+    return [camera_recording, range_recording, camera6_recording]
 
 
 def _supported(cls: type[Estimator]) -> list[Callable[[], Recording]]:  # type: ignore[type-arg]

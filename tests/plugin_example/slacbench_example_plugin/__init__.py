@@ -40,6 +40,6 @@ class ConstantVelocityEstimator(Estimator[ConstantVelocityConfig]):
         cams = None
         if recording.n_cameras:
             cams = np.broadcast_to(recording.prior.camera_mean,
-                                   (n_frames, recording.n_cameras, 3)).copy()
+                                   (n_frames, *recording.prior.camera_mean.shape)).copy()
         return Estimate(timestamps=np.array(recording.timestamps), robot=robot,
                         update_seconds=np.zeros(n_frames), cameras=cams)
