@@ -23,6 +23,7 @@ import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
+from slacbench.core.models import project6  # noqa: E402
 from slacbench.eval.run_record import RunRecord, Scene  # noqa: E402
 from slacbench.eval.topview import legend_beside, number_sensors  # noqa: E402
 
@@ -408,3 +409,78 @@ def error_over_time(records: Mapping[str, RunRecord], path: str | Path,
                     title: str = "") -> Path | None:
     """:func:`error_over_time_figure` saved at ``path``; None without ground truth."""
     return _save(error_over_time_figure(records, title), path)
+
+
+#: Spacing (m) of the floor grid a camera view draws, and points per grid line.
+_FLOOR_GRID_M = 0.5
+_GRID_SAMPLES = 200
+
+
+def _through(scene: Scene, camera6: np.ndarray, k: int, xy: np.ndarray, height: float) -> np.ndarray:
+    """Pixels ``(N, 2)`` of floor-plane points ``xy`` ``(N, 2)`` m at ``height`` m through a
+    6-DOF camera ``(6,)`` and camera k's lens; NaN where the camera does not see them."""
+    poses = np.column_stack([xy, np.zeros(len(xy))])
+    px, _, seen = project6(poses, camera6, scene.lenses[k], height)
+    return np.where(seen[:, 0, None], px[:, 0], np.nan)
+
+
+def camera_view_figure(records: Mapping[str, RunRecord], camera: int = 0,
+                       title: str = "") -> Figure | None:
+    """The scene through one 6-DOF camera (0-based ``camera``), as its lens images it.
+
+    Draws the floor grid (every 0.5 m; the lens's distortion bends it) and the room's floor
+    outline through the true camera, the robot's true path (its detected point) through the
+    true camera, and the same path through each record's final estimate of the camera: how far
+    the estimated camera would put the robot in the image (px). None without 6-DOF cameras or
+    ground truth.
+    """
+    if not records:
+        return None
+    scene = next(iter(records.values())).scene
+    truth = scene.truth_cameras
+    if (scene.camera_dim != 6 or truth is None or scene.truth_robot is None
+            or scene.point_height is None or not 0 <= camera < truth.shape[0]):
+        return None
+    lens = scene.lenses[camera]
+    fig, ax = plt.subplots(figsize=(7.5, 6.0), layout="constrained")
+    t = np.linspace(0.0, 1.0, _GRID_SAMPLES)
+    if scene.room is not None:
+        w, d = scene.room
+        # (points, on the room's outline): lines of constant x, then of constant y
+        lines = [(np.column_stack([np.full_like(t, x), t * d]), x in (0.0, w))
+                 for x in np.arange(0.0, w + 1e-9, _FLOOR_GRID_M)]
+        lines += [(np.column_stack([t * w, np.full_like(t, y)]), y in (0.0, d))
+                  for y in np.arange(0.0, d + 1e-9, _FLOOR_GRID_M)]
+        for i, (line, outline) in enumerate(lines):
+            px = _through(scene, truth[camera], camera, line, 0.0)
+            ax.plot(px[:, 0], px[:, 1], "-", color="0.35" if outline else "0.8",
+                    lw=1.2 if outline else 0.6, label="floor grid (0.5 m)" if i == 0 else None)
+    path = scene.truth_robot[:, :2]
+    px = _through(scene, truth[camera], camera, path, scene.point_height)
+    ax.plot(px[:, 0], px[:, 1], "k-", lw=2.0, label="robot path, true camera")
+    colors = _colors()
+    for i, (name, rec) in enumerate(records.items()):
+        cams = rec.estimate.cameras
+        if cams is None or cams.shape[-1] != 6 or camera >= cams.shape[1]:
+            continue
+        est = _through(scene, cams[-1, camera], camera, path, scene.point_height)
+        ax.plot(est[:, 0], est[:, 1], "--", color=colors[i % len(colors)], lw=1.2,
+                label=f"through {name}'s camera")
+    ax.plot([0, lens.width, lens.width, 0, 0], [0, 0, lens.height, lens.height, 0], "k-",
+            lw=1.0)
+    ax.set_xlim(-0.05 * lens.width, 1.05 * lens.width)
+    ax.set_ylim(1.05 * lens.height, -0.05 * lens.height)  # image rows grow downwards
+    ax.set_aspect("equal")
+    ax.set_xlabel("u (px)")
+    ax.set_ylabel("v (px)")
+    pose = truth[camera]
+    ax.set_title(title or f"camera {camera} at z {pose[2]:.2f} m, pitched "
+                          f"{math.degrees(pose[4]):.0f} deg down")
+    legend_beside(ax, fontsize=7)
+    return fig
+
+
+def camera_view(records: Mapping[str, RunRecord], path: str | Path, camera: int = 0,
+                title: str = "") -> Path | None:
+    """:func:`camera_view_figure` saved at ``path``; None without 6-DOF cameras."""
+    return _save(camera_view_figure(records, camera, title), path)

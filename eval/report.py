@@ -31,6 +31,13 @@ and a list of sections, each drawing one study::
     filter = "sir"
     references = ["mcl", "dead-reckoning"]
 
+    [[report.section]]
+    study = "six-dof"
+    kind = "camera-views"                 # from above and through one camera, one seed
+    source = "ceiling-4cam"
+    camera = 0
+    references = ["gtsam-batch", "ekf"]
+
 A section's ``title`` and ``text`` may say ``{seeds}`` ("5 seeds"), ``{seed_list}`` ("0, 1, 2")
 and ``{duration}`` ("60 s", the recordings' length), filled in from the plan actually rendered
 (its quick variant too) and its finished runs. Every section also states the seeds and
@@ -62,6 +69,7 @@ from slacbench.eval.divergence import DIVERGED_RESIDUAL
 from slacbench.eval.plan import SweepError, SweepPlan
 from slacbench.eval.run_record import RunRecord, RunRecordError
 from slacbench.eval.store import load_record, read_results, select
+from slacbench.eval.topview import plot_topview
 
 
 class ReportError(InputError):
@@ -82,7 +90,7 @@ class Column:
 DEFAULT_COLUMNS: tuple[Column, ...] = tuple(
     Column(c.metric, c.label, c.format) for c in metric_catalogue.report_columns())
 
-SECTION_KINDS = ("comparison", "lines", "paper-figures")
+SECTION_KINDS = ("comparison", "lines", "paper-figures", "camera-views")
 
 
 @dataclass(frozen=True)
@@ -108,6 +116,8 @@ class Section:
     #: further studies whose runs the section draws with its own (e.g. an estimator swept
     #: over a smaller grid than the others)
     also: tuple[str, ...] = ()
+    #: the camera a camera-views section looks through (0-based)
+    camera: int = 0
 
 
 @dataclass(frozen=True)
@@ -384,13 +394,16 @@ def _lines(doc: _Doc, sec: Section, rows: Any, settings: ReportSettings) -> None
         doc.add("Not shown:", "", *bullets, "")
 
 
-def _paper_figures(doc: _Doc, sec: Section, rows: Any, results: Path) -> None:
+def _saved_records(doc: _Doc, sec: Section, rows: Any,
+                   results: Path) -> tuple[str, dict[str, RunRecord]] | None:
+    """The section's source label and the saved estimates of its seed by estimator (one each,
+    the first variant), or None (said in the document) when there are none."""
     have = rows[(rows["status"] == "ok") & (rows["artifact"] != "") & (rows["seed"] == sec.seed)]
     if sec.source:
         have = have[have["label"] == sec.source]
     if have.empty:
         doc.add(f"No saved estimates for seed {sec.seed} yet.", "")
-        return
+        return None
     label = sec.source or sorted(have["label"].unique())[0]
     have = have[have["label"] == label]
     arts: dict[str, RunRecord] = {}
@@ -405,6 +418,42 @@ def _paper_figures(doc: _Doc, sec: Section, rows: Any, results: Path) -> None:
     if unreadable:
         doc.add("Saved estimate unreadable, rerun `slac report` to remake it: "
                 + "; ".join(unreadable), "")
+    return label, arts
+
+
+def _camera_views(doc: _Doc, sec: Section, rows: Any, results: Path) -> None:
+    """The scene of one seed from above and through camera ``sec.camera``, with the saved
+    estimates of ``sec.references`` (every saved one when empty)."""
+    saved = _saved_records(doc, sec, rows, results)
+    if saved is None:
+        return
+    label, arts = saved
+    names = [n for n in sec.references if n in arts] or sorted(arts)
+    if not names:
+        return
+    shown = {n: arts[n] for n in names}
+    stem = _slug(f"{sec.study}-{label}")
+    scene = shown[names[0]].scene
+    top = doc.out / f"{stem}-top.png"
+    plot_topview(scene, {n: r.estimate for n, r in shown.items()}, top,
+                 title=f"{label}, seed {sec.seed}, from above")
+    doc.figure(top, f"{label} (seed {sec.seed}) from above: true, hand-measured and estimated "
+                    "cameras (" + ", ".join(f"`{n}`" for n in names) + ")")
+    doc.figure(plots.camera_view(shown, doc.out / f"{stem}-camera{sec.camera}.png",
+                                 camera=sec.camera),
+               f"Through camera {sec.camera} of {label} (seed {sec.seed}): the floor grid and the "
+               "robot's true path as the lens images them, and the path through each "
+               "estimator's final camera")
+    missing = [n for n in sec.references if n not in arts]
+    if missing:
+        doc.add("Not drawn (no saved estimate): " + ", ".join(f"`{n}`" for n in missing), "")
+
+
+def _paper_figures(doc: _Doc, sec: Section, rows: Any, results: Path) -> None:
+    saved = _saved_records(doc, sec, rows, results)
+    if saved is None:
+        return
+    label, arts = saved
     stem = _slug(f"{sec.study}-{label}")
     main = arts.get(sec.filter)
     if main is not None:
@@ -511,6 +560,8 @@ def _render(plan: SweepPlan, results: Path, df: Any, settings: ReportSettings, o
             _comparison(doc, sec, rows, settings)
         elif sec.kind == "lines":
             _lines(doc, sec, rows, settings)
+        elif sec.kind == "camera-views":
+            _camera_views(doc, sec, rows, results)
         else:
             _paper_figures(doc, sec, rows, results)
     shown = [c for c in settings.columns if c.metric in df.columns

@@ -162,3 +162,44 @@ def test_box_plots_of_timings_are_log_scale_with_0_ms_at_the_floor() -> None:
     zeros = df.assign(ms_per_update=0.0)
     flat = plots.box_plots_figure(zeros, [("ms_per_update", "ms")], logy=["ms_per_update"])
     assert flat is not None and flat.axes[0].get_yscale() == "linear"
+
+
+def _six_dof_record(estimator: str = "dead-reckoning"):
+    from slacbench.datasets.sources import SourceSpec
+    from slacbench.estimators import registry
+    from slacbench.eval.pipeline import run_estimator
+
+    spec = SourceSpec.parse("ceiling-4cam")
+    rec = spec.load(0).window(0, 60)
+    return run_estimator(registry.create(estimator), rec, 0, spec, with_bound=False)
+
+
+def test_camera_view_draws_the_floor_through_the_lens_and_the_path_through_each_camera() -> None:
+    record = _six_dof_record()
+    fig = plots.camera_view_figure({"dead-reckoning": record}, camera=3)
+    assert fig is not None
+    ax = fig.axes[0]
+    labels = [line.get_label() for line in ax.get_lines()]
+    assert "robot path, true camera" in labels and "through dead-reckoning's camera" in labels
+    lens = record.scene.lenses[3]
+    # every drawn pixel lies inside the image: what the lens does not see is not drawn
+    for line in ax.get_lines()[:-1]:
+        uv = np.column_stack(line.get_data()).astype(float)
+        uv = uv[np.isfinite(uv).all(axis=1)]
+        assert np.all((uv >= -0.5) & (uv <= [lens.width + 0.5, lens.height + 0.5]))
+    # the barrel distortion bends the straight floor lines: a grid line is not straight
+    grid = [ln for ln in ax.get_lines() if ln.get_color() == "0.8"]
+    bent = 0.0
+    for line in grid:
+        uv = np.column_stack(line.get_data()).astype(float)
+        uv = uv[np.isfinite(uv).all(axis=1)]
+        if len(uv) > 20:
+            chord = uv[-1] - uv[0]
+            normal = np.array([-chord[1], chord[0]]) / np.linalg.norm(chord)
+            bent = max(bent, float(np.abs((uv - uv[0]) @ normal).max()))
+    assert bent > 5.0  # px off the chord
+
+
+def test_camera_view_needs_6dof_cameras() -> None:
+    record = synthetic_record(np.random.default_rng(0))
+    assert plots.camera_view_figure({"x": record}, camera=0) is None

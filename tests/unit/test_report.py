@@ -247,3 +247,42 @@ def test_render_only_refuses_a_store_of_another_code_version(swept, capsys, monk
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "none of its" in err and "SLACBENCH_CODE_VERSION" in err
     assert readme.read_text() == before  # the report already rendered stays as it was
+
+
+SIX_DOF_SWEEP = """
+name = "unit-six-dof"
+results = "results/six.sqlite"
+seeds = [0]
+
+[[study]]
+name = "six-dof"
+sources = [{ source = "ceiling-4cam", set = { "robot.duration" = 8.0 } }]
+estimators = ["dead-reckoning"]
+save_estimates = [0]
+bound = false
+
+[report]
+output = "out"
+
+[[report.section]]
+study = "six-dof"
+kind = "camera-views"
+camera = 3
+references = ["dead-reckoning", "gtsam-batch"]
+title = "Ceiling cameras"
+"""
+
+
+def test_a_camera_views_section_draws_the_scene_from_above_and_through_a_camera(
+        tmp_path: Path) -> None:
+    path = tmp_path / "sweep.toml"
+    path.write_text(SIX_DOF_SWEEP)
+    plan = load_sweep(path)
+    with make_executor(workers=1) as ex:
+        summary = run_sweep(plan.runs(), plan.results, ex, progress=False)
+    assert summary.failed == 0, summary.failures
+    text = render_report(plan, plan.results).read_text()
+    figures = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
+    assert any(f.endswith("-top.png") for f in figures)
+    assert any(f.endswith("-camera3.png") for f in figures)
+    assert "Not drawn (no saved estimate): `gtsam-batch`" in text
