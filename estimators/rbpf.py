@@ -22,6 +22,18 @@ calibration together (the calibration groups couple the beacons). One update at 
 4. Resampling (:mod:`slacbench.estimators.resampling`) when the effective sample size drops
    below ``resample_threshold * N``.
 
+6-DOF cameras (``[x, y, z, roll, pitch, yaw]``, :func:`models.project6`): a particle's camera
+Gaussian is an error-state one, its mean the parameter vector and its covariance over the
+camera's ``Pose3`` tangent ``[w, v]`` at that mean (the EKF's chart, for the same reason: the
+tangent is alike at every orientation, the Euler angles degenerate towards a camera looking
+straight down). The sensor update is the iterated EKF in the tangent at the Gaussian's mean,
+relinearized through SE(3)'s right Jacobian (:func:`models.camera6_retract_jacobian`) and
+applied by :func:`models.camera6_retract`; the proposal and the weight take the tangent
+Jacobian of :func:`models.project6_jacobians` with the tangent covariance. The prior enters
+the tangent through :func:`models.camera6_params_to_tangent`; the reported moments are over the
+parameter vector (:func:`models.camera6_tangent_to_params`), and the gauge (x, y and yaw, the
+SE(2) motion of the scene) acts on a camera's x, y and yaw as it does on a planar camera.
+
 Sensor Gaussians live in a :class:`GaussianPool` (means ``(M, d)``, covariances ``(M, d, d)``)
 that particles reference through an index table ``(N, L)``: resampling copies table rows, never
 Gaussians, and an update writes a new slot for the particles it changes (copy-on-write), the
@@ -234,12 +246,18 @@ class SensorMeasurement:
     R: FloatArray
     predict: Callable[[FloatArray, FloatArray], Prediction]
     outside_log_likelihood: Callable[[FloatArray, FloatArray], FloatArray] | None = None
+    #: True for a 6-DOF camera: its Gaussians' covariances are over the Pose3 tangent at the
+    #: mean, and the model's sensor Jacobian is with respect to that tangent.
+    pose3: bool = False
 
 
 def camera_measurement(recording: Recording, k: int, c: int) -> SensorMeasurement:
-    """Camera c's detection at frame k through :func:`models.project` and its Jacobians."""
+    """Camera c's detection at frame k through :func:`models.project` (or, for 6-DOF cameras,
+    :func:`models.project6`) and its Jacobians."""
     rig = recording.cameras
     assert rig is not None
+    if rig.camera_dim == 6:
+        return _camera6_measurement(recording, k, c)
     intr, height, cov = rig.intrinsics[c], float(rig.heights[c]), rig.pixel_cov[c]
     z = np.array(rig.detections[k, c], dtype=float)
 
@@ -253,6 +271,27 @@ def camera_measurement(recording: Recording, k: int, c: int) -> SensorMeasuremen
         return models.pixel_log_likelihood(pixels, depth, z, cov, intr)
 
     return SensorMeasurement("cameras", c, z, np.array(cov, dtype=float), predict, behind)
+
+
+def _camera6_measurement(recording: Recording, k: int, c: int) -> SensorMeasurement:
+    """6-DOF camera c's detection at frame k: predictions for particles' cameras ``(n, 6)``."""
+    rig = recording.cameras
+    assert rig is not None and rig.point_height is not None
+    lens, height, cov = rig.lenses[c], float(rig.point_height), rig.pixel_cov[c]
+    z = np.array(rig.detections[k, c], dtype=float)
+
+    def predict(poses: FloatArray, cams: FloatArray) -> Prediction:
+        # One camera per particle: cameras (n, 1, 6).
+        pixels, depth, _ = models.project6(poses, cams[:, None], lens, height)
+        j_robot, j_cam = models.project6_jacobians(poses, cams[:, None], lens, height)
+        return pixels[:, 0], j_robot[:, 0], j_cam[:, 0], depth[:, 0] > models.MIN_DEPTH
+
+    def behind(poses: FloatArray, cams: FloatArray) -> FloatArray:
+        return models.cameras6_log_likelihood(poses, cams[:, None], z[None], np.ones(1, bool),
+                                              (lens,), height, np.asarray(cov)[None])
+
+    return SensorMeasurement("cameras", c, z, np.array(cov, dtype=float), predict, behind,
+                             pose3=True)
 
 
 def range_measurement(recording: Recording, k: int) -> SensorMeasurement | None:
@@ -353,9 +392,12 @@ def _wrapped(diff: FloatArray, angle_cols: tuple[int, ...]) -> FloatArray:
     return out
 
 
-def sensor_angle_columns(pool: str) -> tuple[int, ...]:
-    """Angle columns of a pool's sensor state: the camera yaw; none in the beacon block."""
-    return (2,) if pool == "cameras" else ()
+def sensor_angle_columns(pool: str, camera_dim: int = 3) -> tuple[int, ...]:
+    """Angle columns of a pool's sensor state: the camera yaw (a 6-DOF camera's roll, pitch
+    and yaw); none in the beacon block."""
+    if pool != "cameras":
+        return ()
+    return (2,) if camera_dim == 3 else (3, 4, 5)
 
 
 def iterated_update(poses: FloatArray, means: FloatArray, covs: FloatArray,
@@ -365,7 +407,12 @@ def iterated_update(poses: FloatArray, means: FloatArray, covs: FloatArray,
     ``poses (n, 3)``: Gauss-Newton on the measurement, relinearized at each iterate; the
     covariance from the last linearization (Joseph form). Returns new means and covariances
     and the rows ``(n,)`` the measurement model applies to at the prior means (the robot in
-    front of the camera); the other rows' results are meaningless and must be dropped."""
+    front of the camera); the other rows' results are meaningless and must be dropped.
+
+    For a 6-DOF camera (``meas.pose3``) the covariances are over the tangent at the means, and
+    Gauss-Newton runs in that tangent (:func:`_iterated_pose3_update`)."""
+    if meas.pose3:
+        return _iterated_pose3_update(poses, means, covs, meas, iterations)
     angles = sensor_angle_columns(meas.pool)
     x = means.copy()
     gain = jac = np.zeros((means.shape[0], means.shape[1], meas.z.size))
@@ -384,6 +431,35 @@ def iterated_update(poses: FloatArray, means: FloatArray, covs: FloatArray,
     i_kh = eye - gain @ jac
     cov = i_kh @ covs @ np.swapaxes(i_kh, 1, 2) + gain @ meas.R @ np.swapaxes(gain, 1, 2)
     return x, _sym(cov), applies
+
+
+def _iterated_pose3_update(poses: FloatArray, means: FloatArray, covs: FloatArray,
+                           meas: SensorMeasurement, iterations: int
+                           ) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """:func:`iterated_update` of 6-DOF cameras ``(n, 6)`` with covariances ``(n, 6, 6)`` over
+    the tangent at the means: the iterate is ``mean (+) e_i``, its Jacobian the model's at the
+    iterate times SE(3)'s right Jacobian at ``e_i``, ``e_{i+1} = K_i (z - h_i + H_i e_i)``;
+    the posterior covariance is carried to the tangent at the new mean by the right Jacobian
+    at the final correction."""
+    n, d = means.shape
+    e = np.zeros((n, d))
+    x = means
+    gain = jac = np.zeros((n, d, meas.z.size))
+    applies = np.ones(n, dtype=bool)
+    for it in range(iterations):
+        h, _, jac_x, ok = meas.predict(poses, x)
+        if it == 0:
+            applies = ok
+        jac = jac_x if it == 0 else jac_x @ models.camera6_retract_jacobian(e)
+        s = _sym(jac @ covs @ np.swapaxes(jac, 1, 2) + meas.R)
+        gain = np.swapaxes(inverse_and_logdet(s)[0] @ (jac @ covs), 1, 2)
+        lin = meas.z - h + np.einsum("nkd,nd->nk", jac, e)
+        e = np.einsum("ndk,nk->nd", gain, lin)
+        x = models.camera6_retract(means, e)
+    i_kh = np.eye(d) - gain @ jac
+    cov = i_kh @ covs @ np.swapaxes(i_kh, 1, 2) + gain @ meas.R @ np.swapaxes(gain, 1, 2)
+    carry = models.camera6_retract_jacobian(e)
+    return x, _sym(carry @ cov @ np.swapaxes(carry, 1, 2)), applies
 
 
 # ----------------------------------------------------------------------------------------------
@@ -426,9 +502,10 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
     name = "rbpf"
     config_type = RBPFConfig
     uses = ("odometry", "cameras", "ranges")
+    camera_dof = (3, 6)
 
     def supports(self, recording: Recording) -> str | None:
-        reason = super().supports(recording)  # the planar camera model only
+        reason = super().supports(recording)  # planar or 6-DOF cameras
         if reason is not None:
             return reason
         if recording.n_cameras == 0 and recording.n_beacons == 0:
@@ -439,19 +516,21 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
         """Adds the sensor pools (at most one Gaussian per particle and sensor, plus the
         slots an update writes before it frees the old ones, growing by doubling: twice
         that), the index tables and their resampled copies, and the per-update mixture
-        moments, which gather every particle's camera Gaussians ``(N, n, 3 + 9)``."""
+        moments, which gather every particle's camera Gaussians ``(N, n, d + d^2)``, d the
+        camera's dimension (3 or 6)."""
         needs = super().memory_needs(recording)
         n = self.config.particles
         layout = recording.layout
         cams = layout.n_cameras
+        d = layout.camera_dim
         db = beacon_block_dim(layout)
-        slot_bytes = 8.0 * (3 + 9 + 2)
+        slot_bytes = 8.0 * (d + d * d + 2)
         pools = 2.0 * (n * (cams + 1) + cams) * slot_bytes
         if db:
             pools += 2.0 * (2 * n + 1) * 8.0 * (db + db * db + 2)
         needs[f"sensor pools of {n} particles x {cams} cameras"] = pools
         needs[f"index tables and mixture moments of {n} particles"] = \
-            8.0 * n * (3 * (cams + 1) + 3 * 12 * cams + 3 * db * (db + 1) + 40)
+            8.0 * n * (3 * (cams + 1) + 3 * (d + d * d) * cams + 3 * db * (db + 1) + 40)
         return needs
 
     # -- the online interface ----------------------------------------------------------------
@@ -463,9 +542,14 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
         pools: dict[str, GaussianPool] = {}
         tables: dict[str, IntArray] = {}
         if layout.n_cameras:
-            pool = GaussianPool(3, 2 * layout.n_cameras + 2 * n)
-            slots = pool.add(np.array(prior.camera_mean, dtype=float),
-                             np.array(prior.camera_cov, dtype=float))
+            d = layout.camera_dim
+            camera_mean = np.array(prior.camera_mean, dtype=float)
+            camera_cov = np.array(prior.camera_cov, dtype=float)
+            if d == 6:  # the error state: covariances over the tangent at the mean
+                to_tangent = models.camera6_params_to_tangent(camera_mean)
+                camera_cov = _sym(to_tangent @ camera_cov @ np.swapaxes(to_tangent, 1, 2))
+            pool = GaussianPool(d, 2 * layout.n_cameras + 2 * n)
+            slots = pool.add(camera_mean, camera_cov)
             pool.refs[slots] = n  # every particle starts on the prior's one Gaussian per camera
             pools["cameras"] = pool
             tables["cameras"] = np.tile(slots, (n, 1))
@@ -506,8 +590,10 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
         cameras = cameras_cov = beacons = beacons_cov = calibration = None
         if layout.n_cameras:
             pool, table = state.pools["cameras"], state.tables["cameras"]
-            cameras, cameras_cov = mixture_moments(pool.means, pool.covs, table, w, (2,),
-                                                   state.shared["cameras"])
+            six = layout.camera_dim == 6
+            cameras, cameras_cov = mixture_moments(
+                pool.means, pool.covs, table, w, sensor_angle_columns("cameras", layout.camera_dim),
+                state.shared["cameras"], models.camera6_tangent_to_params if six else None)
         if layout.n_beacons:
             pool, table = state.pools["beacons"], state.tables["beacons"]
             mean, cov = mixture_moments(pool.means, pool.covs, table, w, (),
@@ -609,8 +695,10 @@ class GaugePrior:
     part of its posterior covariance ``Lambda^-1`` that the cloud's own start-pose spread no
     longer holds added to every reported covariance.
 
-    pivot ``(2,)`` m; start_mean ``(3,)``, start_info ``(3, 3)``; camera_mean ``(n, 3)``,
-    camera_info ``(n, 3, 3)``; beacon_mean ``(m, 2)``, beacon_info ``(m, 2, 2)``.
+    pivot ``(2,)`` m; start_mean ``(3,)``, start_info ``(3, 3)``; camera_mean ``(n, d)``,
+    camera_info ``(n, d, d)`` (d = 3 for planar cameras; 6 for 6-DOF ones, whose x, y and yaw
+    the gauge moves, their height, roll and pitch staying); beacon_mean ``(m, 2)``,
+    beacon_info ``(m, 2, 2)``.
     """
 
     pivot: FloatArray
@@ -631,9 +719,21 @@ class GaugePrior:
             c = np.asarray(cov, dtype=np.float64).reshape(-1, d, d)
             return np.asarray(np.linalg.inv(c) if c.shape[0] else c, dtype=np.float64)
 
+        d = recording.camera_dim
         return cls(mean[:2].copy(), mean, info(p.robot_cov, 3)[0],
-                   np.array(p.camera_mean, dtype=float).reshape(-1, 3), info(p.camera_cov, 3),
+                   np.array(p.camera_mean, dtype=float).reshape(-1, d), info(p.camera_cov, d),
                    np.array(p.beacon_mean, dtype=float).reshape(-1, 2), info(p.beacon_cov, 2))
+
+    def camera_jacobian(self, cameras: FloatArray) -> FloatArray:
+        """``(k, d, 3)`` derivative of cameras ``(k, d)`` w.r.t. delta at delta = 0: a planar
+        camera's is a pose's (:meth:`jacobian`); a 6-DOF camera's x and y move as a point's
+        and its yaw turns with theta."""
+        if cameras.shape[1] == 3:
+            return self.jacobian(cameras)
+        jac = np.zeros((cameras.shape[0], 6, 3))
+        jac[:, :2] = self.jacobian(cameras)[:, :2]
+        jac[:, 5, 2] = 1.0
+        return jac
 
     def jacobian(self, points: FloatArray) -> FloatArray:
         """``(k, 3, 3)`` derivative of poses ``(k, 3)`` (or ``(k, 2)`` points: the first two
@@ -654,8 +754,12 @@ class GaugePrior:
         terms.append((self.jacobian(start[None])[0], self.start_info, r0))
         if cameras is not None:
             rc = cameras - self.camera_mean
-            rc[:, 2] = models.wrap_angle(rc[:, 2])
-            for jac, info, r in zip(self.jacobian(cameras), self.camera_info, rc, strict=True):
+            if cameras.shape[1] == 3:
+                rc[:, 2] = models.wrap_angle(rc[:, 2])
+            else:
+                rc[:, 3:] = models.wrap_angle(rc[:, 3:])
+            for jac, info, r in zip(self.camera_jacobian(cameras), self.camera_info, rc,
+                                    strict=True):
                 terms.append((jac, info, r))
         if beacons is not None:
             rb = beacons - self.beacon_mean
@@ -672,8 +776,9 @@ class GaugePrior:
 
     def apply(self, poses: FloatArray, covs: FloatArray, shift: FloatArray,
               missing: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Poses ``(k, 3)`` or points ``(k, 2)`` and their covariances moved by the rigid
-        motion delta, with the gauge covariance ``missing (3, 3)`` added."""
+        """Poses ``(k, 3)``, points ``(k, 2)`` or 6-DOF cameras ``(k, 6)`` and their
+        covariances moved by the rigid motion delta, with the gauge covariance
+        ``missing (3, 3)`` added."""
         d = poses.shape[1]
         c, s = math.cos(shift[2]), math.sin(shift[2])
         rot = np.array([[c, -s], [s, c]])
@@ -683,7 +788,9 @@ class GaugePrior:
         turn[:2, :2] = rot
         if d == 3:
             out[:, 2] = models.wrap_angle(poses[:, 2] + shift[2])
-        jac = self.jacobian(out)[:, :d]
+        if d == 6:
+            out[:, 5] = models.wrap_angle(poses[:, 5] + shift[2])
+        jac = self.camera_jacobian(out) if d == 6 else self.jacobian(out)[:, :d]
         cov = turn @ covs @ turn.T + jac @ missing @ np.swapaxes(jac, 1, 2)
         return out, _sym(cov)
 
@@ -792,7 +899,8 @@ def _draw(mean: FloatArray, cov: FloatArray, rng: np.random.Generator) -> FloatA
 
 
 def mixture_moments(means: FloatArray, covs: FloatArray, table: IntArray, weights: FloatArray,
-                    angle_cols: tuple[int, ...], shared: BoolArray | None = None
+                    angle_cols: tuple[int, ...], shared: BoolArray | None = None,
+                    to_params: Callable[[FloatArray], FloatArray] | None = None
                     ) -> tuple[FloatArray, FloatArray]:
     """Moments of each sensor's Gaussian mixture over the particles.
 
@@ -801,20 +909,29 @@ def mixture_moments(means: FloatArray, covs: FloatArray, table: IntArray, weight
     and covariances ``(L, d, d)``: the weighted covariances plus the weighted spread of the
     means. Slots shared by several particles are gathered once with their summed weight.
     shared ``(L,)``: True for sensors every particle references one slot of (computed from
-    the table when not given).
+    the table when not given). to_params: for covariances over a tangent at each mean, the
+    map ``(k, d, d)`` of means ``(k, d)`` that carries them to the mean's parameters (the
+    moments are over the parameters).
     """
     # A sensor every particle shares one Gaussian of (the usual case for the sensors not
     # seen lately: resampling spreads one ancestor's slot) is that Gaussian: no weighting.
     if shared is None:
         shared = np.all(table == table[:1], axis=0)
+    def params_cov(slots: IntArray) -> FloatArray:
+        if to_params is None:
+            return covs[slots]
+        carry = to_params(means[slots])
+        return np.asarray(carry @ covs[slots] @ np.swapaxes(carry, 1, 2), dtype=np.float64)
+
     out_mean = np.array(means[table[0]])
-    out_cov = np.array(covs[table[0]])
+    out_cov = np.array(params_cov(table[0]))
     for c in np.flatnonzero(~shared):
         slots, inverse = np.unique(table[:, c], return_inverse=True)
-        w = np.bincount(inverse, weights=weights, minlength=slots.size)
+        w = np.asarray(np.bincount(inverse, weights=weights, minlength=slots.size),
+                       dtype=np.float64)
         m = means[slots]
         mean = weighted_mean(m, w, angle_cols)
-        cov = (np.einsum("s,sij->ij", w, covs[slots])
+        cov = (np.einsum("s,sij->ij", w, params_cov(slots))
                + weighted_covariance(deviations(m, mean, angle_cols), w))
         out_mean[c] = mean
         out_cov[c] = _sym(cov)
