@@ -258,7 +258,7 @@ class SilhouetteCorrection:
 
     A camera that sees the robot from above sees its top disc and the side facing it, and
     through a distorting lens the blob is no longer symmetric about the point: its centroid
-    lies up to 10 px from the projection of the detected point (``ceiling-4cam``'s steepest
+    lies up to 11 px from the projection of the detected point (``ceiling-4cam``'s steepest
     camera), by an amount that changes with where the robot stands in the image. The bias is
     geometry, not noise: it is the centroid of the image of the robot's body, a vertical
     cylinder of ``radius`` and ``body_height`` (m) standing on the floor, less the image of the
@@ -268,12 +268,19 @@ class SilhouetteCorrection:
     times, each from the last corrected pixel). The silhouette is the convex hull of the
     images of the body's top and bottom rings (``sides`` points each), whose area centroid is
     exact for the pinhole image and within a few tenths of a pixel of the rendered body's
-    through the lens (furniture that hides part of the body is not modelled).
+    through the lens.
+
+    Furniture that hides part of the body moves the blob's centroid onto what stays visible
+    (by up to 17 px, ``mixed-6cam``'s low wall cameras looking across a table); such a blob is
+    smaller than the body's image. Given the blobs' areas, :meth:`apply` drops a detection
+    whose blob covers less than ``min_visible`` of the silhouette's area (unhidden blobs measure
+    1.0-1.1 of it: MOG2's closing adds a rim).
     """
 
     radius: float
     body_height: float
     sides: int = 48
+    min_visible: float = 0.75
 
     def __post_init__(self) -> None:
         for name in ("radius", "body_height"):
@@ -282,12 +289,16 @@ class SilhouetteCorrection:
                 raise DetectionError(f"silhouette {name} must be a positive number (m), got {value!r}")
         if isinstance(self.sides, bool) or not isinstance(self.sides, int) or self.sides < 8:
             raise DetectionError(f"silhouette sides must be an integer of at least 8, got {self.sides!r}")
+        if not (isinstance(self.min_visible, int | float) and 0.0 <= self.min_visible < 1.0):
+            raise DetectionError(f"silhouette min_visible must be in [0, 1), got {self.min_visible!r}")
 
-    def bias(self, floor_points: NDArray[np.float64], camera: NDArray[np.float64],
-             lens: LensIntrinsics, point_height: float) -> NDArray[np.float64]:
-        """Silhouette centroid minus the detected point's image, ``(M, 2)`` px, of the robot
-        standing at ``floor_points`` ``(M, 2)`` (m) seen by one camera ``(6,)`` through ``lens``;
-        NaN where part of the body is behind the camera."""
+    def silhouette(self, floor_points: NDArray[np.float64], camera: NDArray[np.float64],
+                   lens: LensIntrinsics, point_height: float
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The body's image with the robot standing at ``floor_points`` ``(M, 2)`` (m), seen by
+        one camera ``(6,)`` through ``lens``: its centroid minus the detected point's image
+        ``(M, 2)`` px (the bias) and its area ``(M,)`` px^2; NaN where part of the body is
+        behind the camera."""
         points = np.asarray(floor_points, dtype=float).reshape(-1, 2)
         m = points.shape[0]
         angle = np.linspace(0.0, 2.0 * np.pi, self.sides, endpoint=False)
@@ -302,17 +313,22 @@ class SilhouetteCorrection:
         outline = np.concatenate(rims, axis=1).astype(np.float32)
         point, _, _ = project6(np.concatenate([points, np.zeros((m, 1))], axis=1), camera, lens,
                                point_height)
-        out = np.full((m, 2), np.nan)
+        centroid = np.full((m, 2), np.nan)
+        area = np.full(m, np.nan)
         for i in np.flatnonzero(in_front):
             moments = cv2.moments(cv2.convexHull(outline[i]))
             if moments["m00"] > 0:
-                out[i] = (moments["m10"] / moments["m00"], moments["m01"] / moments["m00"])
-        return out - point[:, 0]
+                centroid[i] = (moments["m10"] / moments["m00"], moments["m01"] / moments["m00"])
+                area[i] = moments["m00"]
+        return centroid - point[:, 0], area
 
-    def apply(self, recording: Recording) -> Recording:
-        """The recording with every 6-DOF detection corrected (see the class docstring); a
-        detection the correction moves outside its image, or whose ray misses the floor, is
-        dropped."""
+    def apply(self, recording: Recording, area: NDArray[np.float64] | None = None) -> Recording:
+        """The recording with every 6-DOF detection corrected (see the class docstring).
+
+        area: each detection's blob area ``(T, n)`` px (:attr:`DetectionTrack.area`); where
+        given, a blob under ``min_visible`` of the silhouette's area is dropped. A detection the
+        correction moves outside its image, or whose ray misses the floor, is dropped too.
+        """
         rig = recording.cameras
         if rig is None:
             raise DetectionError("the recording has no cameras")
@@ -320,6 +336,9 @@ class SilhouetteCorrection:
             raise DetectionError("the silhouette correction is for 6-DOF cameras; planar ones "
                                  "take CentroidBiasModel")
         assert rig.point_height is not None
+        if area is not None and np.shape(area) != rig.detected.shape:
+            raise DetectionError(f"blob areas {np.shape(area)} do not match the detections "
+                                 f"{rig.detected.shape}")
         cameras = np.asarray(recording.prior.camera_mean)
         detections = np.array(rig.detections)
         detected = np.array(rig.detected)
@@ -330,10 +349,13 @@ class SilhouetteCorrection:
             for _ in range(_SILHOUETTE_STEPS):
                 floor, _ = backproject6(corrected[:, None, :], cameras[k][None], lens,
                                         rig.point_height)
-                corrected = measured - self.bias(floor[:, 0], cameras[k], lens, rig.point_height)
+                bias, expected = self.silhouette(floor[:, 0], cameras[k], lens, rig.point_height)
+                corrected = measured - bias
             keep = (np.all(np.isfinite(corrected), axis=1)
                     & np.all((corrected >= 0) & (corrected <= [lens.width - 1, lens.height - 1]),
                              axis=1))
+            if area is not None:
+                keep &= np.asarray(area, dtype=float)[rows, k] >= self.min_visible * expected
             detections[rows[keep], k] = corrected[keep]
             detections[rows[~keep], k] = np.nan
             detected[rows[~keep], k] = False

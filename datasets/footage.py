@@ -265,6 +265,15 @@ def detect_videos(sources: Iterable[str | Path], config: DetectorConfig | None =
                           area=np.array(cols[6], dtype=np.int64))
 
 
+def table_areas(table: DetectionTable, n_frames: int, n_cameras: int) -> NDArray[np.float64]:
+    """Blob areas ``(n_frames, n_cameras)`` px of the table's detections, frame by camera (0
+    where a camera detected nothing), for the recording :func:`recording_from_files` builds."""
+    area = np.zeros((n_frames, n_cameras))
+    ok = table.detected
+    area[table.frame[ok], table.camera[ok]] = table.area[ok]
+    return area
+
+
 #: Relative frame-rate difference below which two cameras run at one rate.
 RATE_TOLERANCE = 1e-3
 

@@ -22,6 +22,9 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import TextIO
 
+import numpy as np
+from numpy.typing import NDArray
+
 from slacbench.core.recording import Recording, save_recording
 from slacbench.datasets.centroid_bias import CentroidBiasModel, SilhouetteCorrection
 from slacbench.datasets.detector import DetectionError, DetectorConfig, detect_streams
@@ -31,6 +34,7 @@ from slacbench.datasets.footage import (
     read_detections_csv,
     read_odometry_csv,
     recording_from_files,
+    table_areas,
     write_detections_csv,
 )
 from slacbench.datasets.image_pipeline import image_rng, simulated_frames, with_detections
@@ -76,7 +80,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help="6-DOF cameras: move each detection from the centroid of the robot's "
                         "silhouette to its detected point's image, from the body's [robot] "
                         "radius and body_height and the hand-measured mounts (cameras that see "
-                        "the robot from above; see the README)")
+                        "the robot from above), and drop a blob under 0.75 of the body's image "
+                        "(furniture hides part of it; see the README)")
     p.add_argument("--background", choices=("median", "first-frame", "adaptive"), default="median",
                    help="how each video's background model starts: the per-pixel median of "
                         "25-50 frames spread over the video (default; right even when the robot "
@@ -114,9 +119,11 @@ def detector_config(args: argparse.Namespace) -> DetectorConfig:
         reject_cut=not args.keep_cut, grayscale=args.grayscale)
 
 
-def _corrected(recording: Recording, height_offset: float, silhouette: Scenario | None) -> Recording:
+def _corrected(recording: Recording, height_offset: float, silhouette: Scenario | None,
+               area: NDArray[np.float64]) -> Recording:
     """The recording with the centroid corrections asked for: the silhouette's (the body of the
-    scenario's robot), then the height offset."""
+    scenario's robot; blobs of ``area`` ``(T, n)`` px too small for the whole body dropped),
+    then the height offset."""
     if not math.isfinite(height_offset):
         raise DetectionError("--height-offset must be finite")
     if silhouette is not None:
@@ -124,7 +131,7 @@ def _corrected(recording: Recording, height_offset: float, silhouette: Scenario 
             raise DetectionError("--silhouette corrects 6-DOF cameras; planar ones take "
                                  "--height-offset")
         robot = silhouette.robot
-        recording = SilhouetteCorrection(robot.radius, robot.body_height).apply(recording)
+        recording = SilhouetteCorrection(robot.radius, robot.body_height).apply(recording, area)
     if height_offset == 0.0:
         return recording
     model = CentroidBiasModel("height", ((height_offset,),) * recording.n_cameras)
@@ -170,8 +177,9 @@ def _run(args: argparse.Namespace) -> int:
         rig = load_scenario(args.rig)
         name = Path(args.from_csv or args.videos[0]).stem
         rec = recording_from_files(table, times, poses, rig, start=start_pose_value(args.start), name=name)
-        out = save_recording(_corrected(rec, args.height_offset, rig if args.silhouette else None),
-                             args.recording)
+        area = table_areas(table, rec.n_frames, rec.n_cameras)
+        out = save_recording(_corrected(rec, args.height_offset, rig if args.silhouette else None,
+                                        area), args.recording)
         print(f"wrote {out}: {rec.n_frames} frames, {rec.n_cameras} cameras")
     elif args.odometry or args.rig:
         raise DetectionError("--odometry and --rig only make sense with --recording DIR")
@@ -215,7 +223,8 @@ def _run_simulated(args: argparse.Namespace, config: DetectorConfig) -> int:
         for w in writers:
             w.release()
     out = save_recording(_corrected(with_detections(recording, track), args.height_offset,
-                                    scenario if args.silhouette else None), args.recording)
+                                    scenario if args.silhouette else None,
+                                    track.area.astype(float)), args.recording)
     print(f"wrote {out}: {recording.n_frames} frames, {recording.n_cameras} cameras, "
           f"{int(track.detected.sum())} image-derived detections")
     if writers:

@@ -271,11 +271,12 @@ def test_silhouette_bias_is_the_rendered_body_centroid():
     renderer = _renderer(LENS, 1)
     correction = SilhouetteCorrection(radius=0.2, body_height=0.5, sides=96)
     floor = np.array([[3.0, 2.5], [2.0, 4.0], [5.5, 2.0], [4.2, 3.4], [1.5, 3.0], [6.5, 3.0]])
-    bias = correction.bias(floor, CAMERAS[1], LENS, POINT_HEIGHT)
+    bias, area = correction.silhouette(floor, CAMERAS[1], LENS, POINT_HEIGHT)
     point, _, _ = project6(floor, CAMERAS[1], LENS, POINT_HEIGHT)
     for i, xy in enumerate(floor):
         vs, us = np.nonzero(renderer.robot_mask(np.array([xy[0], xy[1], 0.0])))
         np.testing.assert_allclose(point[i, 0] + bias[i], [us.mean(), vs.mean()], atol=0.4)
+        assert area[i] == pytest.approx(us.size, rel=0.1)
     # Seen from nearly straight above, the body's top and the lens pull the centroid off the
     # point (by 2-10 px at the full-size ceiling-4cam lens).
     assert np.abs(bias).max() > 1.0
@@ -288,8 +289,11 @@ def test_silhouette_correction_returns_detections_to_the_point(rig6):
     correction = SilhouetteCorrection(scenario.robot.radius, scenario.robot.body_height)
     ideal, _, seen = project6(gt.robot, gt.cameras, rig.lenses, rig.point_height)
     blob = ideal.copy()
+    area = np.zeros(ideal.shape[:2])
     for k, lens in enumerate(rig.lenses):
-        blob[:, k] += correction.bias(gt.robot[:, :2], gt.cameras[k], lens, rig.point_height)
+        bias, area[:, k] = correction.silhouette(gt.robot[:, :2], gt.cameras[k], lens,
+                                                 rig.point_height)
+        blob[:, k] += bias
     inside = seen & np.all((blob >= 0) & (blob < [319, 239]), axis=-1)
     track = DetectionTrack(pixels=np.where(inside[..., None], blob, np.nan), detected=inside,
                            area=np.zeros(inside.shape, dtype=np.int64))
@@ -302,6 +306,14 @@ def test_silhouette_correction_returns_detections_to_the_point(rig6):
     assert ok.sum() > 0.95 * inside.sum()
     np.testing.assert_allclose(fixed.cameras.detections[ok], ideal[ok], atol=0.05)
     assert np.abs(blob[ok] - ideal[ok]).max() > 1.0
+    # A blob of half the body's image is a body half hidden (by furniture): dropped.
+    hidden = np.zeros(inside.shape, dtype=bool)
+    hidden[::3] = True
+    seen_area = np.where(hidden, 0.5, 1.0) * area
+    kept = correction.apply(with_detections(exact, track), area=seen_area).cameras.detected
+    np.testing.assert_array_equal(kept, ok & ~hidden)
+    with pytest.raises(DetectionError, match="areas"):
+        correction.apply(with_detections(exact, track), area=seen_area[1:])
     with pytest.raises(DetectionError, match="radius"):
         SilhouetteCorrection(radius=0.0, body_height=0.5)
 
