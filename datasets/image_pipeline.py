@@ -49,16 +49,12 @@ CANVAS_BYTES_PER_PIXEL = 23
 
 def render_bytes(scenario: Scenario) -> float:
     """Estimated memory (bytes) of rendering and detecting every camera of the scenario."""
-    cams = scenario.cameras
-    if not is_6dof(scenario):
-        return float(len(cams.mounts)) * cams.width * cams.height * RENDER_BYTES_PER_PIXEL
-    total = 0.0
-    for lens in camera_lenses(scenario):
-        total += float(lens.width) * lens.height * RENDER_BYTES_PER_PIXEL
-        if has_distortion(lens):
-            canvas = canvas_pinhole(lens)
-            total += float(canvas.width) * canvas.height * CANVAS_BYTES_PER_PIXEL
-            total += 4.0 * lens.width * lens.height
+    total = float(sum(w * h for w, h in image_sizes(scenario))) * RENDER_BYTES_PER_PIXEL
+    lenses = camera_lenses(scenario) if is_6dof(scenario) else ()
+    for lens in filter(has_distortion, lenses):
+        canvas = canvas_pinhole(lens)
+        total += float(canvas.width) * canvas.height * CANVAS_BYTES_PER_PIXEL
+        total += 4.0 * lens.width * lens.height
     return total
 
 

@@ -8,6 +8,9 @@
   rendered frames (``--frames DIR`` also writes each camera's video, the empty-room warm-up
   frames first, so detecting those videos reproduces the run's detections).
 
+A rig or scenario with 6-DOF mounts gives a 6-DOF recording; ``--silhouette`` corrects its
+detections for the robot's silhouette (:class:`~slacbench.datasets.centroid_bias.SilhouetteCorrection`).
+
 Footage that is usable with a caveat (a video that ends early, accepted with
 ``--allow-short``) prints one ``warning: ...`` line per caveat on stderr.
 """
