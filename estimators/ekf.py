@@ -347,8 +347,10 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
         Jacobian of ``h(x_0 (+) e)`` at ``e_i``. For planar cameras ``(+)`` is a sum and
         ``H_i`` the measurement Jacobian at ``x_i``; for 6-DOF ones (the error state at
         ``x_0``) ``H_i`` is the measurement Jacobian at ``x_i`` times the chart's
-        (:meth:`chart_jacobian`), ``x_0 (-) x_i = -e_i``, and the posterior covariance, over the
-        tangent at ``x_0``, is carried to the tangent at the new mean by the chart's Jacobian."""
+        (:meth:`chart_jacobian`) with the gauge at ``x_0`` projected out
+        (:meth:`gauge_projection`), ``x_0 (-) x_i = -e_i``, and the posterior covariance, over
+        the tangent at ``x_0``, is carried to the tangent at the new mean by the chart's
+        Jacobian."""
         x0 = self.x.copy()
         P0 = self.P
         xi = x0.copy()
@@ -356,10 +358,11 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
         H: FloatArray = np.zeros((0, 0))
         K: FloatArray = H
         S: FloatArray = H
+        unseen = self.gauge_projection(x0) if self.six_dof else None
         for _ in range(self.config.iterations):
             H = self.measurement_jacobian(xi, meas)
-            if self.six_dof:
-                H = H @ self.chart_jacobian(e)
+            if unseen is not None:
+                H = H @ self.chart_jacobian(e) @ unseen
                 offset = -e
             else:
                 offset = self.state_difference(x0, xi)
@@ -383,6 +386,40 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
         self.S, self.K = S, K
         self.y = meas.z - self.measurement_function(xi, meas)
         self.z = meas.z.copy()
+
+    def gauge_basis(self, x: FloatArray) -> FloatArray:
+        """``(dim, 3)``: how the planar gauge -- a world translation ``[tx, ty]`` (m) and a turn
+        ``theta`` (rad) about the vertical through the origin, which no measurement sees --
+        moves the error state at ``x``: robot and beacons as planar points and poses, a 6-DOF
+        camera's x, y and yaw carried into its tangent (:func:`camera6_params_to_tangent`)."""
+        lay = self.layout
+        G = np.zeros((lay.dim, 3))
+        G[0, 0] = G[1, 1] = G[2, 2] = 1.0
+        G[0, 2], G[1, 2] = -x[1], x[0]
+        for k in range(lay.n_cameras):
+            sl = lay.camera(k)
+            c = x[sl]
+            params = np.zeros((6, 3))
+            params[0, 0] = params[1, 1] = params[5, 2] = 1.0
+            params[0, 2], params[1, 2] = -c[1], c[0]
+            G[sl] = camera6_params_to_tangent(c) @ params
+        for j in range(lay.n_beacons):
+            sl = lay.beacon(j)
+            G[sl, :2] = np.eye(2)
+            G[sl.start, 2], G[sl.start + 1, 2] = -x[sl.start + 1], x[sl.start]
+        return G
+
+    def gauge_projection(self, x: FloatArray) -> FloatArray:
+        """``(dim, dim)`` projection onto the error states at ``x`` orthogonal to the gauge
+        (:meth:`gauge_basis`). The iterated update multiplies its Jacobians by it, so that no
+        frame informs the gauge at the prior mean (the observability constraint of Huang et
+        al.'s OC-EKF): relinearized at another point the Jacobian's null space is that point's
+        gauge, and the difference, fed back frame after frame, made the iterated EKF drift
+        (ceiling-4cam with priors at the truth: the cameras' yaw 1.5 deg off on average over 8
+        seeds, all the same way, against -0.2 deg with the constraint)."""
+        G = self.gauge_basis(x)
+        return np.asarray(np.eye(self.layout.dim) - G @ np.linalg.solve(G.T @ G, G.T),
+                          dtype=float)
 
     def chart_jacobian(self, e: FloatArray) -> FloatArray:
         """``(dim, dim)`` derivative of ``(x (+) e) (-)``-coordinates: the tangent at

@@ -89,9 +89,29 @@ def test_the_measurement_jacobian_is_the_tangents_one(ceiling):
     np.testing.assert_allclose(H, numeric, atol=1e-4 * np.abs(H).max())
 
 
-def test_the_iterated_update_is_the_frames_map(ceiling):
-    """Gauss-Newton in the prior's tangent: the same minimum as a generic solver of the
-    frame's cost ``|e|^2_P0 + |z - h(x0 (+) e)|^2_R``."""
+def test_the_measurements_do_not_see_the_gauge(ceiling):
+    """The planar gauge (a world translation and a turn about the vertical) leaves every
+    predicted pixel as it is: the measurement Jacobian annihilates the gauge basis."""
+    kf = SLACKalmanFilter(ceiling, EKFConfig())
+    x, _ = initial_state(ceiling)
+    kf.x = x
+    meas = kf.frame_measurements(0)
+    assert meas is not None
+    H = kf.measurement_jacobian(x, meas)
+    G = kf.gauge_basis(x)
+    assert np.abs(H @ G).max() < 1e-9 * np.abs(H).max()
+    moved = kf.retract(x, G @ np.array([1e-3, -2e-3, 1e-3]))
+    np.testing.assert_allclose(kf.measurement_function(moved, meas),
+                               kf.measurement_function(x, meas), atol=1e-3)
+    projection = kf.gauge_projection(x)
+    np.testing.assert_allclose(projection @ G, 0.0, atol=1e-12)
+    np.testing.assert_allclose(projection @ projection, projection, atol=1e-12)
+
+
+def test_the_iterated_update_nearly_reaches_the_frames_map(ceiling):
+    """Gauss-Newton in the prior's tangent with the gauge held: within a thousandth of the
+    minimum of the frame's cost ``|e|^2_P0 + |z - h(x0 (+) e)|^2_R`` (a generic solver's),
+    which one linearization (the plain EKF) misses."""
     kf = SLACKalmanFilter(ceiling, EKFConfig(iterations=30))
     x0, P0 = initial_state(ceiling)
     kf.x, kf.P = x0.copy(), P0.copy()
@@ -101,19 +121,23 @@ def test_the_iterated_update_is_the_frames_map(ceiling):
     prior_root = np.linalg.cholesky(np.linalg.inv(P0))
     noise_root = np.linalg.cholesky(np.linalg.inv(meas.R))
 
+    def cost(e: np.ndarray) -> float:
+        predicted = kf.measurement_function(kf.retract(x0, e), meas)
+        return float(np.sum((prior_root.T @ e) ** 2)
+                     + np.sum((noise_root.T @ (meas.z - predicted)) ** 2))
+
     def residual(e: np.ndarray) -> np.ndarray:
         predicted = kf.measurement_function(kf.retract(x0, e), meas)
         return np.concatenate([prior_root.T @ e, noise_root.T @ (meas.z - predicted)])
 
     best = least_squares(residual, np.zeros_like(x0), xtol=1e-15, ftol=1e-15, gtol=1e-15)
-    found = kf.state_difference(kf.x, x0)
-    assert np.sum(residual(found) ** 2) <= np.sum(best.fun ** 2) * (1 + 1e-9)
-    np.testing.assert_allclose(found, best.x, atol=1e-6)
-    # One iteration is a plain error-state EKF: a worse point of the same cost.
+    minimum = float(np.sum(best.fun ** 2))
+    iterated = cost(kf.state_difference(kf.x, x0))
+    assert minimum <= iterated < minimum * 1.001
     plain = SLACKalmanFilter(ceiling, EKFConfig(iterations=1))
     plain.x, plain.P = x0.copy(), P0.copy()
     plain.update_frame(0)
-    assert np.sum(residual(plain.state_difference(plain.x, x0)) ** 2) > np.sum(best.fun ** 2)
+    assert cost(plain.state_difference(plain.x, x0)) > 1.05 * minimum
 
 
 def test_ekf_calibrates_ceiling_cameras_well_below_their_prior(ceiling):
@@ -133,13 +157,15 @@ def test_ekf_calibrates_ceiling_cameras_well_below_their_prior(ceiling):
     assert np.degrees(np.abs(err[:, 3:5])).max() < 0.6
 
 
-def test_camera_covariance_is_consistent_over_seeds():
+@pytest.mark.parametrize("iterations", [1, 3])
+def test_camera_covariance_is_consistent_over_seeds(iterations):
     """The final cameras' NEES over the 6-dim parameter vector, averaged over 3 seeds and 4
     cameras (12 values, each 6 dof when consistent; the EKF is slightly optimistic)."""
     nees = []
     for seed in range(3):
         rec = simulate(load_scenario("ceiling-4cam"), seed).window(0, 100)
-        est = SLACExtendedKalmanFilter().run(rec, np.random.default_rng(0))
+        est = SLACExtendedKalmanFilter(EKFConfig(iterations=iterations)).run(
+            rec, np.random.default_rng(0))
         assert est.cameras is not None and est.cameras_cov is not None
         err = parameter_error(est.cameras[-1], rec.ground_truth.cameras)
         nees += [float(e @ np.linalg.solve(cov, e)) for e, cov in zip(err, est.cameras_cov[-1],
