@@ -1,6 +1,6 @@
 """Metrics of 6-DOF cameras: position, geodesic rotation and per-axis errors of known
 perturbations (absolute and SE(2)-aligned), NEES of dimension 6, divergence residuals through
-``project6``, and the metric sets of 6-DOF and planar recordings."""
+``project6``, and the metric sets of 6-DOF (``ceiling-4cam``) and planar recordings."""
 
 from __future__ import annotations
 
@@ -9,16 +9,24 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from test_recording6 import TRUE_CAMERAS, build_recording
 
 from slacbench.core import models
 from slacbench.core.recording import Recording
+from slacbench.datasets.scenario import load_scenario
+from slacbench.datasets.simulator import simulate
 from slacbench.estimators.base import Estimate
 from slacbench.eval import cameras as cm
 from slacbench.eval import consistency as cs
 from slacbench.eval import divergence as dv
 from slacbench.eval import metric_catalogue as mc
 from slacbench.eval.score import ScoreError, score
+
+#: [x, y, z, roll, pitch, yaw] (m, rad): two wall cameras tilted down, one on the ceiling.
+TRUE_CAMERAS = np.array([
+    [-3.0, -0.5, 2.2, math.radians(2.0), math.radians(25.0), math.radians(5.0)],
+    [3.0, 2.0, 2.5, math.radians(-3.0), math.radians(40.0), math.radians(-150.0)],
+    [0.3, -0.2, 2.8, math.radians(1.0), math.radians(80.0), math.radians(90.0)],
+])
 
 
 def _gauge_moved(cameras: np.ndarray, tx: float, ty: float, angle: float) -> np.ndarray:
@@ -32,7 +40,9 @@ def _gauge_moved(cameras: np.ndarray, tx: float, ty: float, angle: float) -> np.
 
 @pytest.fixture(scope="module")
 def recording() -> Recording:
-    return build_recording(np.random.default_rng(12))
+    """The first 20 s (101 frames) of ``ceiling-4cam``, seed 0."""
+    sc = load_scenario("ceiling-4cam")
+    return simulate(replace(sc, robot=replace(sc.robot, duration=20.0)), seed=0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -179,7 +189,7 @@ def test_a_camera_turned_away_counts_its_detections_as_image_sized_residuals(
         recording: Recording) -> None:
     rig = recording.cameras
     turned = np.array(recording.ground_truth.cameras)
-    turned[0, 5] += math.pi  # the robot is now behind camera 0
+    turned[0, 4] = math.radians(-80.0)  # looking up at the ceiling: the floor is behind camera 0
     got = dv.camera_residuals(recording, _estimate(recording, turned))
     seen = int(rig.detected[:, 0].sum())
     lens = rig.lenses[0]
@@ -195,18 +205,18 @@ def test_a_camera_turned_away_counts_its_detections_as_image_sized_residuals(
 def test_a_6dof_score_has_the_6dof_metric_set(recording: Recording) -> None:
     truth = recording.ground_truth
     cams = np.array(truth.cameras)
-    cams[2, 3] += math.radians(1.5)  # roll of the ceiling camera
-    cov = np.tile(np.diag([0.01, 0.01, 0.01, 1e-3, 1e-3, 1e-3]), (3, 1, 1))
+    cams[2, 3] += math.radians(1.5)  # roll of the camera 65 deg down
+    cov = np.tile(np.diag([0.01, 0.01, 0.01, 1e-3, 1e-3, 1e-3]), (4, 1, 1))
     s = score(recording, _estimate(recording, cams, cov))
-    names = mc.names_for(3, 0, 0, camera_dim=6)
+    names = mc.names_for(4, 0, 0, camera_dim=6)
     assert set(s) <= set(names) and "nees_cameras" not in s
     assert {n for n in names if not mc.metric(n).reported_for(3)} <= set(s)
     assert s["camera2_roll_err_deg"] == pytest.approx(1.5)
     assert s["camera2_rot_err_deg"] == pytest.approx(1.5)
     assert s["camera2_roll_err_aligned_deg"] == pytest.approx(1.5)
-    assert s["camera_rot_err_deg"] == pytest.approx(1.5 / math.sqrt(3))
+    assert s["camera_rot_err_deg"] == pytest.approx(1.5 / 2.0)
     assert s["camera0_pitch_err_deg"] == pytest.approx(0.0, abs=1e-9)
-    assert s["nees_cameras6"] == pytest.approx(math.radians(1.5) ** 2 / 1e-3 / 3)
+    assert s["nees_cameras6"] == pytest.approx(math.radians(1.5) ** 2 / 1e-3 / 4)
     # no bound given: bounds and ratios NaN, errors finite
     assert np.isnan(s["camera2_rot_bound_deg"]) and np.isnan(s["camera2_rot_err_over_bound"])
     # convergence on position and rotation with absolute thresholds
@@ -216,7 +226,7 @@ def test_a_6dof_score_has_the_6dof_metric_set(recording: Recording) -> None:
     s_abs = score(recording, _estimate(recording, cams), convergence_trans_m=0.01,
                   convergence_yaw_deg=2.0)
     assert s_abs["convergence_update"] == 0.0
-    with pytest.raises(ScoreError, match=r"\(60, 3, 6\)"):
+    with pytest.raises(ScoreError, match=r"\(101, 4, 6\)"):
         score(recording, _estimate(recording, cams[:, :3]))
 
 
@@ -258,7 +268,7 @@ def test_a_6dof_score_against_its_bound(recording: Recording) -> None:
     decay = (np.exp(-np.arange(t) / 6.0) + 0.01)[:, None, None]
     cams = np.array(truth.cameras)[None] + decay * offset
     est = replace(_estimate(recording, truth.cameras,
-                            np.tile(np.diag([0.01, 0.01, 0.01, 1e-3, 1e-3, 1e-3]), (3, 1, 1))),
+                            np.tile(np.diag([0.01, 0.01, 0.01, 1e-3, 1e-3, 1e-3]), (4, 1, 1))),
                   cameras=cams)
     b = compute_bound(recording)
     s = score(recording, est, b)
