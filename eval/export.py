@@ -84,7 +84,7 @@ from numpy.typing import ArrayLike, NDArray
 from slacbench.core import models
 from slacbench.core.errors import InputError
 from slacbench.core.models import CameraIntrinsics, LensIntrinsics, wrap_angle
-from slacbench.core.recording import Recording
+from slacbench.core.recording import CameraRig, Recording
 from slacbench.estimators.base import Estimate
 
 FloatArray = NDArray[np.float64]
@@ -397,7 +397,7 @@ def rig_export(recording: Recording, estimate: Estimate, *,
     final, covs = _final_cameras(estimate, rig.n, rig.camera_dim)
     height = _point_height(recording, point_height)
     if rig.camera_dim == 6:
-        return _rig_export6(recording, final, covs, height)
+        return _rig_export6(rig, final, covs, height)
     base_z = 0.0 if height is None else height
     out = []
     for k in range(rig.n):
@@ -436,11 +436,10 @@ def _final_cameras(estimate: Estimate, n: int,
     return final, covs
 
 
-def _rig_export6(recording: Recording, final: FloatArray, covs: FloatArray | None,
+def _rig_export6(rig: CameraRig, final: FloatArray, covs: FloatArray | None,
                  given_height: float | None) -> RigExport:
     """:func:`rig_export` of 6-DOF cameras: final poses ``(n, 6)``, covariances ``(n, 6, 6)``."""
-    rig = recording.cameras
-    assert rig is not None and rig.point_height is not None  # a validated 6-DOF rig has both
+    assert rig.point_height is not None  # a validated 6-DOF rig has it
     height = rig.point_height
     if given_height is not None and abs(given_height - height) > 1e-12:
         raise ExportError(f"point_height {given_height!r} m differs from the recording's 6-DOF "
