@@ -42,13 +42,17 @@ The threshold is measured (``residual_p75`` in sigmas; seeds 0-2 unless said):
 - good runs stay at 0.5-2.8: gtsam-batch and gtsam-isam2 1.5-1.8 on paper-3cam, hall-5cam,
   tiny-2cam and sparse-overlap, 1.1-1.2 on beacons-4, 0.5-0.7 with MOG2 detections from
   rendered images (their centroids are less noisy than the 2 px assumed); rbpf 1.1-2.2; sir
-  (default) 1.9-2.3; beacon-localization 1.1; the plain EKF's good runs 1.1-2.8;
+  (default) 1.9-2.3; beacon-localization 1.1; the plain EKF's good runs 1.1-2.8; with 6-DOF
+  cameras through distorting lenses the same: gtsam-batch (dead-reckoning start) 1.58-1.70 on
+  ceiling-4cam (seeds 0-4) and 1.57-1.67 on mixed-6cam, the EKF 2.0-2.9 on ceiling-4cam;
 - diverged runs reach 9-37: the plain EKF on a 30 x 20 m hall with 24 wall cameras and a 300 s
   lawnmower drive, seeds 0-3, cameras 5-24 m off: 37, 9.2, 9.3, 24; sir at 2,000 particles on
   tiny-2cam (seed 0 of the regression subset, a camera 23 deg off): 24;
 - between them, runs that failed by ground truth without losing their data entirely: the
   plain EKF on paper-3cam seed 0 (cameras 3.8 m off, flagged at 8.0), on sparse-overlap
-  seed 2 (1.1 m, 4.0) and on paper-3cam with MOG2 detections seed 0 (2.6 m, 6.0).
+  seed 2 (1.1 m, 4.0) and on paper-3cam with MOG2 detections seed 0 (2.6 m, 6.0); sir
+  (default) on ceiling-4cam seed 0 (aligned camera errors 13 times the bound in position, 23 in
+  rotation: 5.0, not flagged).
 
 :data:`DIVERGED_RESIDUAL` = 6 leaves a factor 2 above the good runs and 1.5 below the
 diverged ones.
