@@ -24,6 +24,7 @@ from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
+from matplotlib.typing import LineStyleType  # noqa: E402
 
 from slacbench.core import models  # noqa: E402
 from slacbench.core.models import LensIntrinsics  # noqa: E402
@@ -85,8 +86,8 @@ def view_footprint(camera6: np.ndarray, lens: LensIntrinsics, point_height: floa
 
 
 def draw_camera6(ax: Axes, camera6: np.ndarray, lens: LensIntrinsics, point_height: float,
-                 reach: float, color: str, label: str | None = None, style: str = "-",
-                 room: tuple[float, float] | None = None) -> None:
+                 reach: float, color: str, label: str | None = None,
+                 style: LineStyleType = "-", room: tuple[float, float] | None = None) -> None:
     """A 6-DOF camera ``[x, y, z, roll, pitch, yaw]`` (m, rad) from above: a marker turned to its
     yaw and its footprint on the detected point's plane (:func:`view_footprint`), drawn only
     inside the room ``(width, depth)`` m when given (a wall ends what a camera sees)."""
@@ -94,7 +95,7 @@ def draw_camera6(ax: Axes, camera6: np.ndarray, lens: LensIntrinsics, point_heig
     outline = view_footprint(cam, lens, point_height, reach)
     closed = np.vstack([outline, outline[:1]])
     if room is None:
-        ax.plot(closed[:, 0], closed[:, 1], style, color=color, lw=0.8, alpha=0.6)
+        ax.plot(closed[:, 0], closed[:, 1], linestyle=style, color=color, lw=0.8, alpha=0.6)
     else:
         # Added as an artist, not a line: the part beyond the walls widens neither the axes'
         # limits nor the layout.
