@@ -273,14 +273,17 @@ class SilhouetteCorrection:
     Furniture that hides part of the body moves the blob's centroid onto what stays visible
     (by up to 17 px, ``mixed-6cam``'s low wall cameras looking across a table); such a blob is
     smaller than the body's image. Given the blobs' areas, :meth:`apply` drops a detection
-    whose blob covers less than ``min_visible`` of the silhouette's area (unhidden blobs measure
-    1.0-1.1 of it: MOG2's closing adds a rim).
+    whose blob covers less than ``min_visible`` of the silhouette's area, relative to the
+    camera's median ratio of the two: through the true pose whole blobs measure 1.0-1.1 of it
+    (MOG2's closing adds a rim), but through a hand-measured pose the whole image is scaled by
+    the pose's error in distance (by up to 1.4 in ``ceiling-4cam``), nearly alike for every
+    detection of the camera, while the camera sees the body whole in most frames.
     """
 
     radius: float
     body_height: float
     sides: int = 48
-    min_visible: float = 0.75
+    min_visible: float = 0.7
 
     def __post_init__(self) -> None:
         for name in ("radius", "body_height"):
@@ -326,7 +329,8 @@ class SilhouetteCorrection:
         """The recording with every 6-DOF detection corrected (see the class docstring).
 
         area: each detection's blob area ``(T, n)`` px (:attr:`DetectionTrack.area`); where
-        given, a blob under ``min_visible`` of the silhouette's area is dropped. A detection the
+        given, a blob under ``min_visible`` of the silhouette's area (relative to the camera's
+        median) is dropped. A detection the
         correction moves outside its image, or whose ray misses the floor, is dropped too.
         """
         rig = recording.cameras
@@ -344,6 +348,8 @@ class SilhouetteCorrection:
         detected = np.array(rig.detected)
         for k, lens in enumerate(rig.lenses):
             rows = np.flatnonzero(detected[:, k])
+            if not rows.size:
+                continue
             measured = detections[rows, k]
             corrected = measured
             for _ in range(_SILHOUETTE_STEPS):
@@ -355,7 +361,10 @@ class SilhouetteCorrection:
                     & np.all((corrected >= 0) & (corrected <= [lens.width - 1, lens.height - 1]),
                              axis=1))
             if area is not None:
-                keep &= np.asarray(area, dtype=float)[rows, k] >= self.min_visible * expected
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    visible = np.asarray(area, dtype=float)[rows, k] / expected
+                scale = np.nanmedian(visible) if np.isfinite(visible).any() else 1.0
+                keep &= visible >= self.min_visible * scale
             detections[rows[keep], k] = corrected[keep]
             detections[rows[~keep], k] = np.nan
             detected[rows[~keep], k] = False

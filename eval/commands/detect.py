@@ -83,7 +83,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help="6-DOF cameras: move each detection from the centroid of the robot's "
                         "silhouette to its detected point's image, from the body's [robot] "
                         "radius and body_height and the hand-measured mounts (cameras that see "
-                        "the robot from above), and drop a blob under 0.75 of the body's image "
+                        "the robot from above), and drop a blob under 0.7 of the body's image "
                         "(furniture hides part of it; see the README)")
     p.add_argument("--background", choices=("median", "first-frame", "adaptive"), default="median",
                    help="how each video's background model starts: the per-pixel median of "
