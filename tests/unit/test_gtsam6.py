@@ -25,7 +25,7 @@ from slacbench.estimators.gtsam_smoothers import (
     Isam2SmootherConfig,
 )
 from slacbench.estimators.testing import estimator_checks
-from slacbench.eval.trajectory import align_se2
+from slacbench.eval.cameras import camera6_errors
 
 POINT_HEIGHT = 0.3  # m above the floor
 PIXEL_SIGMA = 1.0  # px
@@ -209,16 +209,9 @@ def test_graph_of_a_6dof_recording_is_zero_at_noise_free_truth(recording: Record
 
 def _aligned_errors(est: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-camera position (m) and geodesic rotation (deg) errors of cameras ``(n, 6)`` after
-    the planar SE(2) gauge fit of their positions (which moves x, y and yaw only)."""
-    tx, ty, angle = align_se2(est[:, :2], ref[:, :2])
-    c, s = math.cos(angle), math.sin(angle)
-    moved = est.copy()
-    moved[:, 0] = c * est[:, 0] - s * est[:, 1] + tx
-    moved[:, 1] = s * est[:, 0] + c * est[:, 1] + ty
-    moved[:, 5] = models.wrap_angle(est[:, 5] + angle)
-    trans = np.linalg.norm(moved[:, :3] - ref[:, :3], axis=1)
-    relative = np.swapaxes(models.camera6_rotations(moved), -1, -2) @ models.camera6_rotations(ref)
-    return trans, np.degrees(np.linalg.norm(models.so3_log(relative), axis=1))
+    the planar SE(2) gauge fit, as the metrics measure them."""
+    errors = camera6_errors(est, ref)
+    return errors.trans_aligned_m, errors.rot_aligned_deg
 
 
 @pytest.mark.parametrize("which", ["batch", "isam2", "batch_builtin", "isam2_builtin"])
