@@ -41,6 +41,7 @@ from slacbench.core.recording import Recording
 from slacbench.estimators.gtsam_factors import (
     FactorGraphError,
     camera_key,
+    measured_pixel,
     noise_model,
     pose_array,
     range_factors,
@@ -92,9 +93,7 @@ def bearing_range_factor(
     measured: ``(2,)`` px; cov: ``(2, 2)`` px^2, propagated to ``(2, 2)`` [rad, m] covariance.
     Raises :class:`FactorGraphError` for a pixel at or above the principal row (no depth).
     """
-    z = np.asarray(measured, dtype=float).reshape(1, 2)
-    if not np.all(np.isfinite(z)):
-        raise FactorGraphError("pixel measurement must be finite")
+    z = measured_pixel(measured)[None]
     if z[0, 1] <= intrinsics.cy:
         raise FactorGraphError(
             f"pixel row {z[0, 1]:.1f} is not below the principal row {intrinsics.cy}: no depth")
@@ -216,9 +215,7 @@ def projection6_factor(point: int, camera: int, measured: ArrayLike, cov: ArrayL
     measured: ``(2,)`` px; cov: ``(2, 2)`` px^2. Error ``(2,)`` px = projection - measured, as
     :func:`slacbench.estimators.gtsam_factors.pixel6_factor`'s.
     """
-    z = np.asarray(measured, dtype=float).reshape(2)
-    if not np.all(np.isfinite(z)):
-        raise FactorGraphError("pixel measurement must be finite")
+    z = measured_pixel(measured)
     # No cheirality exception: a point behind the camera mid-solve is a large error, not a crash.
     return gtsam.GenericProjectionFactorCal3DS2(z, noise_model(cov, robust, robust_k), int(camera),
                                                 int(point), calibration, False, False,

@@ -177,6 +177,14 @@ def noise_model(cov: ArrayLike, robust: str | None = None,
 # ----------------------------------------------------------------------------------------------
 
 
+def measured_pixel(measured: ArrayLike) -> FloatArray:
+    """A detection ``(2,)`` px as floats; a non-finite one is refused."""
+    z = np.asarray(measured, dtype=float).reshape(2)
+    if not np.all(np.isfinite(z)):
+        raise FactorGraphError("pixel measurement must be finite")
+    return z
+
+
 def pixel_factor(
     robot: int,
     camera: int,
@@ -192,9 +200,7 @@ def pixel_factor(
     measured: ``(2,)`` px; cov: ``(2, 2)`` px^2; height: camera above the detected point (m).
     Error ``(2,)`` px = ``project(robot, camera) - measured``.
     """
-    z = np.asarray(measured, dtype=float).reshape(2)
-    if not np.all(np.isfinite(z)):
-        raise FactorGraphError("pixel measurement must be finite")
+    z = measured_pixel(measured)
     h = float(height)
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values,
@@ -229,9 +235,7 @@ def pixel6_factor(
     ``project6(robot, camera) - measured``; the camera Jacobian of
     :func:`~slacbench.core.models.project6_jacobians` is taken in ``Pose3``'s own tangent.
     """
-    z = np.asarray(measured, dtype=float).reshape(2)
-    if not np.all(np.isfinite(z)):
-        raise FactorGraphError("pixel measurement must be finite")
+    z = measured_pixel(measured)
     h = float(point_height)
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values,
