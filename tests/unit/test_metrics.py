@@ -372,5 +372,6 @@ def test_score_returns_exactly_the_catalogued_metrics() -> None:
                 assert mc.bound_of(key) in s and mc.ratio_of(key) in s, key
             if np.isfinite(value):
                 finite.add(spec.name)
-    never = [spec.name for spec in mc.CATALOGUE if spec.name not in finite]
+    # planar recordings: the 6-DOF-only metrics are checked in test_metrics6.py
+    never = [spec.name for spec in mc.CATALOGUE if spec.name not in finite and spec.reported_for(3)]
     assert not never, never
