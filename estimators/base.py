@@ -137,8 +137,11 @@ class Estimate:
     for a filter the filtered one; robot_cov ``(T, 3, 3)`` or None.
     cameras: ``(T, n, 3)`` camera extrinsics as estimated after each update; cameras_cov
     ``(T, n, 3, 3)`` or None. beacons ``(T, m, 2)``, beacons_cov ``(T, m, 2, 2)``;
-    range_calibration ``(T, g, 2)`` (scale, offset m). update_seconds: ``(T,)`` wall time of
-    each update (s). diagnostics: named per-frame arrays (e.g. particle counts).
+    range_calibration ``(T, g, 2)`` (scale, offset m). odometry_scale ``(T, 2)``: the estimated
+    ratio of measured to true odometry translation and rotation, where the estimator calibrates
+    the wheels; camera_time_offset ``(T, n)`` s: each camera's estimated clock offset (camera
+    minus odometry), where it estimates them. update_seconds: ``(T,)`` wall time of each update
+    (s). diagnostics: named per-frame arrays (e.g. particle counts).
     """
 
     timestamps: FloatArray
@@ -150,6 +153,8 @@ class Estimate:
     beacons: FloatArray | None = None
     beacons_cov: FloatArray | None = None
     range_calibration: FloatArray | None = None
+    odometry_scale: FloatArray | None = None
+    camera_time_offset: FloatArray | None = None
     diagnostics: Mapping[str, FloatArray] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -235,6 +240,8 @@ class Snapshot:
     beacons: FloatArray | None = None
     beacons_cov: FloatArray | None = None
     range_calibration: FloatArray | None = None
+    odometry_scale: FloatArray | None = None
+    camera_time_offset: FloatArray | None = None
     diagnostics: dict[str, float] = field(default_factory=dict)
 
 
@@ -308,4 +315,5 @@ def stack_snapshots(timestamps: FloatArray, snaps: list[Snapshot], seconds: Floa
         timestamps=np.array(timestamps, dtype=float), robot=robot, update_seconds=seconds,
         robot_cov=stack("robot_cov"), cameras=stack("cameras"), cameras_cov=stack("cameras_cov"),
         beacons=stack("beacons"), beacons_cov=stack("beacons_cov"),
-        range_calibration=stack("range_calibration"), diagnostics=diagnostics)
+        range_calibration=stack("range_calibration"), odometry_scale=stack("odometry_scale"),
+        camera_time_offset=stack("camera_time_offset"), diagnostics=diagnostics)

@@ -193,7 +193,8 @@ def check_output_shapes(cls: type[Estimator], rec: Recording) -> None:  # type: 
     want = {"robot": (n_frames, 3), "update_seconds": (n_frames,),
             "robot_cov": (n_frames, 3, 3), "cameras": (n_frames, n, d),
             "cameras_cov": (n_frames, n, d, d), "beacons": (n_frames, m, 2),
-            "beacons_cov": (n_frames, m, 2, 2)}
+            "beacons_cov": (n_frames, m, 2, 2), "odometry_scale": (n_frames, 2),
+            "camera_time_offset": (n_frames, n)}
     for name, shape in want.items():
         value = getattr(est, name)
         if value is None:
