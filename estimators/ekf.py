@@ -27,7 +27,10 @@ The iterated update is Gauss-Newton in the tangent at the frame's prior mean ``x
 iterate ``x_0 (+) e`` is relinearized through SE(3)'s right Jacobian
 (:func:`~slacbench.core.models.camera6_retract_jacobian`), which the first update's corrections
 (tenths of a metre and several degrees along the directions one frame leaves open) need: taking
-the tangents at ``x_0`` and at the iterate as one leaves a measurably worse fixed point.
+the tangents at ``x_0`` and at the iterate as one leaves a measurably worse fixed point. The
+update's Jacobians have the planar gauge at ``x_0`` projected out
+(:meth:`SLACKalmanFilter.gauge_projection`), so that relinearizing elsewhere does not let a frame
+inform the gauge; at one iteration the Jacobian already annihilates it.
 
 Known weakness: with a poor camera prior the pixel column u is far from linear in the camera
 yaw (it goes through a tangent), and one linearization per frame can lock the filter onto a
