@@ -204,30 +204,34 @@ def errors_over_time(est: ArrayLike, ref: ArrayLike,
     """Sensor errors after every update.
 
     est: ``(T, k, 3)`` planar camera poses, ``(T, k, 6)`` 6-DOF ones or ``(T, k, 2)`` beacon
-    positions; ref: ``(k, 3|6|2)``. Returns position errors ``(T, k)`` (m; 3-D for 6-DOF) and,
-    for cameras, rotation errors ``(T, k)`` (deg: the yaw error for planar cameras, the geodesic
-    angle for 6-DOF ones), else None. With ``aligned`` each update is aligned on its own (NaN
-    for k < 2).
+    positions; ref: ``(k, 3|6|2)``, the same truth at every update, or ``(T, k, 3|6|2)``, the
+    truth at each update (a camera that moved: ``GroundTruth.camera_track``). Returns position
+    errors ``(T, k)`` (m; 3-D for 6-DOF) and, for cameras, rotation errors ``(T, k)`` (deg: the
+    yaw error for planar cameras, the geodesic angle for 6-DOF ones), else None. With
+    ``aligned`` each update is aligned on its own truth (NaN for k < 2).
     """
     e = np.asarray(est, dtype=float)
     r = np.asarray(ref, dtype=float)
-    if e.ndim != 3 or e.shape[1:] != r.shape or r.shape[1] not in (2, 3, 6):
+    if r.ndim == 2 and e.ndim == 3:
+        r = np.broadcast_to(r, e.shape)
+    if e.ndim != 3 or e.shape != r.shape or r.shape[2] not in (2, 3, 6):
         raise CalibrationErrorInputError(
-            f"estimates over time {e.shape} must be (T, k, d) for a reference (k, d), d = 2|3|6")
+            f"estimates over time {e.shape} must be (T, k, d) for a reference (k, d) or "
+            f"(T, k, d), d = 2|3|6; got a reference {np.shape(ref)}")
     if not np.all(np.isfinite(e)):
         raise CalibrationErrorInputError("sensor estimates over time contain NaN or inf")
-    is_camera = r.shape[1] != 2
+    is_camera = r.shape[2] != 2
     if aligned:
-        if r.shape[0] < 2:
+        if r.shape[1] < 2:
             nan = np.full(e.shape[:2], np.nan)
             return nan, (nan.copy() if is_camera else None)
         move = apply_gauge if is_camera else apply_se2
-        e = np.stack([move(align_se2(ek[:, :2], r[:, :2]), ek) for ek in e])
-    if r.shape[1] == 6:
+        e = np.stack([move(align_se2(ek[:, :2], rk[:, :2]), ek) for ek, rk in zip(e, r, strict=True)])
+    if r.shape[2] == 6:
         trans, rot, _ = pose6_errors(e, r)
         return trans, rot
-    trans = np.hypot(e[..., 0] - r[:, 0], e[..., 1] - r[:, 1])
-    yaw = np.degrees(np.abs(wrap_angle(e[..., 2] - r[:, 2]))) if is_camera else None
+    trans = np.hypot(e[..., 0] - r[..., 0], e[..., 1] - r[..., 1])
+    yaw = np.degrees(np.abs(wrap_angle(e[..., 2] - r[..., 2]))) if is_camera else None
     return trans, yaw
 
 

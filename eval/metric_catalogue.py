@@ -3,9 +3,12 @@
 Each :class:`MetricSpec` gives a metric's name (a pattern for per-sensor metrics: ``{k}`` camera
 index, ``{j}`` beacon index, ``{g}`` range-calibration group), its unit, what it needs to be
 finite, its Cramér-Rao bound and error / bound ratio where one exists, which direction is
-better, and a one-line definition. The scorer, the report's default columns and the metric
-table of the README all read this table; a test checks that ``score()`` returns exactly the
-catalogued names and that the README's table is the one :func:`render_markdown` gives.
+better, and a one-line definition. :data:`CATALOGUE` holds the metrics of every recording;
+:data:`FAULT_CATALOGUE` those only a recording whose ground truth knows a fault reports (a
+bumped camera's track, the true odometry scale or clock offsets). The scorer, the report's
+default columns and the metric table of the README all read these tables; a test checks that
+``score()`` returns exactly the catalogued names and that the README's table is the one
+:func:`render_markdown` gives.
 
 Rewrite the README's table after changing the catalogue (from the repository root)::
 
@@ -18,7 +21,7 @@ import argparse
 import functools
 import re
 import sys
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -38,9 +41,11 @@ Better = Literal["lower", "higher", "ideal"]
 Kind = Literal["error", "bound", "ratio", "consistency", "convergence", "divergence", "timing",
                "memory"]
 Group = Literal["robot", "cameras", "convergence", "beacons", "calibration", "consistency",
-                "divergence", "timing", "memory"]
+                "divergence", "timing", "memory", "faults"]
 Need = Literal["truth", "cameras", "beacons", "calibration", "covariance", "bound", "two sensors",
-               "measurements", "planar cameras", "6-DOF cameras"]
+               "measurements", "planar cameras", "6-DOF cameras", "fault truth", "camera track",
+               "odometry scale truth", "clock offset truth", "odometry scale",
+               "clock offsets"]
 
 #: What each :data:`Need` means; without it the metric is NaN.
 NEEDS: Mapping[Need, str] = {
@@ -57,7 +62,26 @@ NEEDS: Mapping[Need, str] = {
                       "recording does not report the metric",
     "6-DOF cameras": "a recording of 6-DOF cameras ``[x, y, z, roll, pitch, yaw]`` (camera_dim "
                      "6); a planar recording does not report the metric",
+    "fault truth": "a recording whose ground truth knows a fault (any of camera track, odometry "
+                   "scale truth, clock offset truth); a recording without one does not report "
+                   "the metric",
+    "camera track": "the ground truth's ``camera_track`` (every camera's pose at every frame, "
+                    "as a bumped camera has); a recording without it does not report the metric",
+    "odometry scale truth": "the ground truth's ``odometry_scale``; a recording without it does "
+                            "not report the metric",
+    "clock offset truth": "the ground truth's ``camera_time_offset``; a recording without it "
+                          "does not report the metric",
+    "odometry scale": "an estimator that estimates the odometry scale (``Estimate.odometry_scale``)",
+    "clock offsets": "an estimator that estimates the cameras' clock offsets "
+                     "(``Estimate.camera_time_offset``)",
 }
+
+#: The needs naming a kind of fault truth, by the ``GroundTruth`` field that holds it: a metric
+#: needing one exists only for recordings whose ground truth has it (absent, not NaN, without).
+#: ``fault truth`` is any of them.
+FAULT_TRUTH_NEEDS: Mapping[Need, str] = {"camera track": "camera_track",
+                                         "odometry scale truth": "odometry_scale",
+                                         "clock offset truth": "camera_time_offset"}
 
 #: The needs naming a camera model, by the ``camera_dim`` that model has: a metric needing one
 #: exists only for recordings of that model (it is absent, not NaN, for the other).
@@ -112,6 +136,15 @@ class MetricSpec:
         the metric: it needs no camera model or that one (:data:`CAMERA_MODEL_NEEDS`)."""
         models = {CAMERA_MODEL_NEEDS[n] for n in self.needs if n in CAMERA_MODEL_NEEDS}
         return not models or camera_dim in models
+
+    def reported_with(self, camera_dim: int, faults: Collection[Need]) -> bool:
+        """True when a recording of this ``camera_dim`` whose ground truth holds the fault
+        truths ``faults`` (keys of :data:`FAULT_TRUTH_NEEDS`) has the metric."""
+        if not self.reported_for(camera_dim):
+            return False
+        if "fault truth" in self.needs and not faults:
+            return False
+        return all(n in faults for n in self.needs if n in FAULT_TRUTH_NEEDS)
 
 
 @dataclass(frozen=True)
@@ -328,6 +361,57 @@ CATALOGUE: tuple[MetricSpec, ...] = (
                "kernel's high-water mark)"),
 )
 
+_TRACK: tuple[Need, ...] = ("truth", "cameras", "bound", "camera track")
+
+#: The metrics of recordings whose ground truth knows a fault (:data:`FAULT_TRUTH_NEEDS`),
+#: after :data:`CATALOGUE` in the README's table. A recording without that truth does not
+#: report them, so its metric set is exactly the :data:`CATALOGUE` one.
+FAULT_CATALOGUE: tuple[MetricSpec, ...] = (
+    MetricSpec("camera{k}_recovery_updates", "update", "faults", "convergence",
+               "for a camera whose true pose jumps (a bump at frame b, the last change of "
+               "``camera_track``): the updates from b until its position and rotation errors "
+               "(yaw for a planar camera, the geodesic angle for a 6-DOF one) against its truth "
+               "at each frame are back within twice its final bound (camera k's entries of the "
+               "bound's camera covariance; ``score``'s convergence_factor) and stay there; NaN "
+               "when it never recovers or did not move", _TRACK),
+    MetricSpec("camera{k}_recovered", "1", "faults", "convergence",
+               "1 when camera k's true pose jumps and ``camera{k}_recovery_updates`` is finite, "
+               "0 when it never recovers; NaN when it did not move", _TRACK, better="higher"),
+    MetricSpec("camera_recovery_updates", "update", "faults", "convergence",
+               "the largest ``camera{k}_recovery_updates`` over the cameras that moved; NaN when "
+               "one never recovers or none moved", _TRACK),
+    MetricSpec("camera_recovered", "1", "faults", "convergence",
+               "1 when every camera that moved recovered (``camera{k}_recovered``), else 0; NaN "
+               "when none moved", _TRACK, better="higher"),
+    MetricSpec("camera_worst_err_over_bound", "1", "faults", "ratio",
+               "the worst camera's error / bound: the largest over the cameras of "
+               "``camera{k}_trans_err_over_bound`` and ``camera{k}_yaw_err_over_bound`` (planar) "
+               "or ``camera{k}_rot_err_over_bound`` (6-DOF); the faults table's cell",
+               ("truth", "cameras", "bound", "fault truth")),
+    MetricSpec("camera_worst_err_aligned_over_bound", "1", "faults", "ratio",
+               "``camera_worst_err_over_bound`` of the aligned ratios "
+               "(``camera{k}_trans_err_aligned_over_bound`` with the aligned yaw or rotation one)",
+               ("truth", "cameras", "bound", "two sensors", "fault truth")),
+    MetricSpec("odometry_trans_scale_err", "1", "faults", "error",
+               "final estimated minus true odometry translation scale (measured / true "
+               "distance), as a fraction (0.002 is 0.2 %)",
+               ("truth", "odometry scale", "odometry scale truth"), better="ideal", ideal=0.0),
+    MetricSpec("odometry_rot_scale_err", "1", "faults", "error",
+               "final estimated minus true odometry rotation scale (measured / true turn), as "
+               "a fraction", ("truth", "odometry scale", "odometry scale truth"), better="ideal",
+               ideal=0.0),
+    MetricSpec("camera{k}_time_offset_err_ms", "ms", "faults", "error",
+               "final estimated minus true clock offset of camera k (camera minus odometry clock)",
+               ("truth", "cameras", "clock offsets", "clock offset truth"), better="ideal",
+               ideal=0.0),
+    MetricSpec("camera_time_offset_err_ms", "ms", "faults", "error",
+               "RMS over the cameras of ``camera{k}_time_offset_err_ms``",
+               ("truth", "cameras", "clock offsets", "clock offset truth")),
+)
+
+#: Every catalogued metric: :data:`CATALOGUE` then :data:`FAULT_CATALOGUE`.
+ALL_METRICS: tuple[MetricSpec, ...] = CATALOGUE + FAULT_CATALOGUE
+
 #: The report's table columns when its sweep file lists none, in this order.
 REPORT_COLUMNS: tuple[ReportColumn, ...] = (
     ReportColumn("robot_ate_m", "robot ATE (m)", ".3f"),
@@ -356,9 +440,9 @@ def _pattern_regex(pattern: str) -> re.Pattern[str]:
     return re.compile(body)
 
 
-_EXACT: Mapping[str, MetricSpec] = {s.name: s for s in CATALOGUE if s.index is None}
+_EXACT: Mapping[str, MetricSpec] = {s.name: s for s in ALL_METRICS if s.index is None}
 _PATTERNS: tuple[tuple[re.Pattern[str], MetricSpec], ...] = tuple(
-    (_pattern_regex(s.name), s) for s in CATALOGUE if s.index is not None)
+    (_pattern_regex(s.name), s) for s in ALL_METRICS if s.index is not None)
 
 
 @functools.lru_cache(maxsize=4096)
@@ -377,7 +461,7 @@ def find(name: str) -> MetricSpec | None:
     resolved = _resolve(name)
     if resolved is not None:
         return resolved[0]
-    return next((s for s in CATALOGUE if s.name == name), None)
+    return next((s for s in ALL_METRICS if s.name == name), None)
 
 
 def metric(name: str) -> MetricSpec:
@@ -429,13 +513,15 @@ def seed_rms_of(name: str) -> tuple[str, str] | None:
     return f"{stem}_rms{UNIT_SUFFIX[metric(name).unit]}", f"{stem}_rms{RATIO_SUFFIX}"
 
 
-def names_for(n_cameras: int, n_beacons: int, n_groups: int, camera_dim: int = 3) -> tuple[str, ...]:
-    """Every concrete metric name of a recording with these numbers of sensors and groups and
-    cameras of this ``camera_dim`` (3 planar, 6 for 6-DOF)."""
+def names_for(n_cameras: int, n_beacons: int, n_groups: int, camera_dim: int = 3,
+              faults: Collection[Need] = ()) -> tuple[str, ...]:
+    """Every concrete metric name of a recording with these numbers of sensors and groups,
+    cameras of this ``camera_dim`` (3 planar, 6 for 6-DOF) and a ground truth holding these
+    fault truths (keys of :data:`FAULT_TRUTH_NEEDS`; none: exactly the :data:`CATALOGUE`)."""
     counts = {"k": n_cameras, "j": n_beacons, "g": n_groups}
     out: list[str] = []
-    for spec in CATALOGUE:
-        if not spec.reported_for(camera_dim):
+    for spec in ALL_METRICS:
+        if not spec.reported_with(camera_dim, faults):
             continue
         index = spec.index
         if index is None:
@@ -468,7 +554,7 @@ def is_machine_dependent(name: str) -> bool:
 def of_kind(kinds: Iterable[Kind]) -> tuple[MetricSpec, ...]:
     """The catalogued metrics of the given kinds, in catalogue order."""
     wanted = set(kinds)
-    return tuple(s for s in CATALOGUE if s.kind in wanted)
+    return tuple(s for s in ALL_METRICS if s.kind in wanted)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -492,10 +578,10 @@ def _better_text(spec: MetricSpec) -> str:
 
 def render_markdown() -> str:
     """The README's metric table: one row per metric, its bound and ratio in the same row."""
-    folded = {name for s in CATALOGUE for name in (s.bound, s.ratio) if name}
+    folded = {name for s in ALL_METRICS for name in (s.bound, s.ratio) if name}
     head = ("metric", "unit", "needs", "better", "bound", "error / bound", "definition")
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
-    for spec in CATALOGUE:
+    for spec in ALL_METRICS:
         if spec.name in folded:
             continue
         definition = spec.definition

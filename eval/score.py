@@ -11,6 +11,14 @@ errors, plus the rotation (geodesic angle), roll and pitch errors of every camer
 bounds and ratios, and ``nees_cameras6`` (dimension 6) in place of ``nees_cameras``; a planar
 recording gets exactly the planar set (the catalogue's camera-model needs say which is which).
 
+A recording whose ground truth knows a fault (``camera_track`` of a bumped camera,
+``odometry_scale`` of lying wheels, ``camera_time_offset`` of disagreeing clocks) adds the
+catalogue's fault metrics (:data:`slacbench.eval.metric_catalogue.FAULT_CATALOGUE`): the worst
+camera's error / bound, the bumped cameras' recovery, and the errors of the estimated odometry
+scale and clock offsets (NaN for an estimator that does not estimate them). With a camera track,
+errors over time (convergence, recovery) are against each camera's truth at that frame. A
+recording without fault truth gets exactly the metrics it got before faults existed.
+
 Every name :func:`score` returns, with its unit, what it needs, its bound and ratio, which
 direction is better and its definition, is declared in :mod:`slacbench.eval.metric_catalogue`
 (and rendered in the README's metric table); the names of an error's bound and ratio are
@@ -123,6 +131,9 @@ def score(
     out.update(_robot_metrics(estimate, gt.robot if gt is not None else None, bound, alignment))
     out.update(_camera_metrics(recording, estimate, gt.cameras if gt is not None else None, bound,
                                convergence_factor, convergence_trans_m, convergence_yaw_deg))
+    faults = fault_truths(recording)
+    if faults:
+        out.update(_fault_metrics(recording, estimate, bound, convergence_factor, faults, out))
     out.update(_beacon_metrics(recording, estimate, gt.beacons if gt is not None else None, bound))
     out.update(_calibration_metrics(recording, estimate,
                                     gt.range_calibration if gt is not None else None, bound))
@@ -243,6 +254,15 @@ def _camera_metrics(
     return out
 
 
+def _truth_over_time(recording: Recording, truth: FloatArray) -> FloatArray:
+    """Every camera's truth at every frame ``(T, n, d)``: the camera track where known (a camera
+    that moved), else the final truth ``(n, d)`` at every frame."""
+    gt = recording.ground_truth
+    if gt is not None and gt.camera_track is not None:
+        return np.asarray(gt.camera_track, dtype=float)
+    return np.broadcast_to(truth, (recording.n_frames, *truth.shape))
+
+
 def _convergence(recording: Recording, cams: FloatArray, truth: FloatArray,
                  bound: CramerRaoBound | None, factor: float, abs_trans: float | None,
                  abs_rot: float | None) -> dict[str, float]:
@@ -252,7 +272,8 @@ def _convergence(recording: Recording, cams: FloatArray, truth: FloatArray,
     out = {"convergence_update": NAN, "convergence_time_s": NAN,
            "convergence_update_aligned": NAN}
     planar = recording.camera_dim == 3
-    trans, rot = cm.errors_over_time(cams, truth)
+    track = _truth_over_time(recording, truth)
+    trans, rot = cm.errors_over_time(cams, track)
     assert rot is not None
     thr_t = (np.full(n, abs_trans) if abs_trans is not None
              else factor * bound.camera_trans_m if bound is not None else None)
@@ -265,13 +286,118 @@ def _convergence(recording: Recording, cams: FloatArray, truth: FloatArray,
             out["convergence_update"] = float(k)
             out["convergence_time_s"] = float(recording.timestamps[k] - recording.timestamps[0])
     if bound is not None and n >= 2:
-        trans_a, rot_a = cm.errors_over_time(cams, truth, aligned=True)
+        trans_a, rot_a = cm.errors_over_time(cams, track, aligned=True)
         assert rot_a is not None
         rot_bound = bound.camera_yaw_aligned_deg if planar else bound.camera_rot_aligned_deg
         k = cm.convergence_update(np.concatenate([trans_a, rot_a], axis=1),
                                   np.r_[factor * bound.camera_trans_aligned_m, factor * rot_bound])
         if k is not None:
             out["convergence_update_aligned"] = float(k)
+    return out
+
+
+def fault_truths(recording: Recording) -> frozenset[catalogue.Need]:
+    """The fault truths the recording's ground truth holds (keys of
+    :data:`slacbench.eval.metric_catalogue.FAULT_TRUTH_NEEDS`); empty for a still, clean world."""
+    gt = recording.ground_truth
+    if gt is None:
+        return frozenset()
+    return frozenset(need for need, field in catalogue.FAULT_TRUTH_NEEDS.items()
+                     if getattr(gt, field) is not None)
+
+
+def _fault_metrics(recording: Recording, estimate: Estimate, bound: CramerRaoBound | None,
+                   factor: float, faults: Collection[catalogue.Need],
+                   scores: Mapping[str, float]) -> dict[str, float]:
+    """The fault metrics (:data:`slacbench.eval.metric_catalogue.FAULT_CATALOGUE`) of a recording
+    holding the fault truths ``faults``; ``scores`` the camera metrics already computed."""
+    out: dict[str, float] = {}
+    gt = recording.ground_truth
+    assert gt is not None
+    n = recording.n_cameras
+    rot_kind = "yaw" if recording.camera_dim == 3 else "rot"
+    if n:
+        for aligned, key in (("", "camera_worst_err_over_bound"),
+                             ("_aligned", "camera_worst_err_aligned_over_bound")):
+            out[key] = worst_ratio([scores[f"camera{k}_{q}_err{aligned}_over_bound"]
+                                    for k in range(n) for q in ("trans", rot_kind)])
+    if "camera track" in faults and n:
+        assert gt.camera_track is not None
+        out.update(_recovery(recording, estimate, np.asarray(gt.camera_track, dtype=float), bound,
+                             factor))
+    if "odometry scale truth" in faults:
+        assert gt.odometry_scale is not None
+        err = np.full(2, np.nan)
+        if estimate.odometry_scale is not None:
+            err = np.asarray(estimate.odometry_scale, dtype=float)[-1] - gt.odometry_scale
+        out["odometry_trans_scale_err"] = float(err[0])
+        out["odometry_rot_scale_err"] = float(err[1])
+    if "clock offset truth" in faults and n:
+        assert gt.camera_time_offset is not None
+        err_ms = np.full(n, np.nan)
+        if estimate.camera_time_offset is not None:
+            err_ms = 1000.0 * (np.asarray(estimate.camera_time_offset, dtype=float)[-1]
+                               - gt.camera_time_offset)
+        for k in range(n):
+            out[f"camera{k}_time_offset_err_ms"] = float(err_ms[k])
+        out["camera_time_offset_err_ms"] = _rms(err_ms)
+    return out
+
+
+def worst_ratio(ratios: Iterable[float]) -> float:
+    """The largest finite error / bound ratio; NaN when none is finite."""
+    r = np.asarray(list(ratios), dtype=float)
+    r = r[np.isfinite(r)]
+    return float(r.max()) if r.size else NAN
+
+
+def bump_frames(track: FloatArray) -> NDArray[np.int_]:
+    """Each camera's bump frame ``(n,)``: the last frame b where its true pose ``track``
+    ``(T, n, d)`` differs from frame b - 1 (the pose it then keeps); -1 for a camera that never
+    moved."""
+    moved = np.any(track[1:] != track[:-1], axis=2)  # (T-1, n): frame t+1 differs from t
+    out = np.full(track.shape[1], -1, dtype=int)
+    for k in range(track.shape[1]):
+        changes = np.flatnonzero(moved[:, k])
+        if changes.size:
+            out[k] = int(changes[-1] + 1)
+    return out
+
+
+def _recovery(recording: Recording, estimate: Estimate, track: FloatArray,
+              bound: CramerRaoBound | None, factor: float) -> dict[str, float]:
+    """Recovery of the bumped cameras: updates from the bump until the position and rotation
+    errors against the truth at each frame stay within ``factor`` times the final bound."""
+    n = recording.n_cameras
+    bumps = bump_frames(track)
+    updates = np.full(n, np.nan)
+    recovered = np.full(n, np.nan)
+    cams = None if estimate.cameras is None else np.asarray(estimate.cameras, dtype=float)
+    if cams is not None and bound is not None:
+        # a camera estimate that went NaN or infinite has lost the camera: not recovered
+        recovered[bumps >= 0] = 0.0
+    if cams is not None and bool(np.all(np.isfinite(cams))) and bound is not None:
+        trans, rot = cm.errors_over_time(cams, track)
+        assert rot is not None
+        rot_bound = bound.camera_yaw_deg if recording.camera_dim == 3 else bound.camera_rot_deg
+        for c in np.flatnonzero(bumps >= 0):
+            b = int(bumps[c])
+            after = np.stack([trans[b:, c], rot[b:, c]], axis=1)
+            back = cm.convergence_update(after, factor * np.r_[bound.camera_trans_m[c],
+                                                              rot_bound[c]])
+            if back is not None:
+                updates[c] = float(back)
+                recovered[c] = 1.0
+    out: dict[str, float] = {}
+    for k in range(n):
+        out[f"camera{k}_recovery_updates"] = float(updates[k])
+        out[f"camera{k}_recovered"] = float(recovered[k])
+    bumped = bumps >= 0
+    out["camera_recovery_updates"] = (float(updates[bumped].max())
+                                      if bumped.any() and np.all(np.isfinite(updates[bumped]))
+                                      else NAN)
+    out["camera_recovered"] = (float(np.all(recovered[bumped] == 1.0))
+                               if bumped.any() and np.all(np.isfinite(recovered[bumped])) else NAN)
     return out
 
 
