@@ -38,6 +38,22 @@ and a list of sections, each drawing one study::
     camera = 0
     references = ["gtsam-batch", "ekf"]
 
+    [[report.section]]
+    study = "faults"
+    kind = "matrix"                       # rows x columns of results, one metric per cell
+    rows = "label"                        # a results column: the source label naming the fault
+    cols = "estimator"                    # another: estimator, variant or a param:<name>
+    order = ["clean", "people", "bumped"] # rows first in this order, the rest sorted
+    metric = "camera_worst_err_over_bound"
+    format = ".2f"
+    beside = "camera_recovered"           # optional second metric, shown in brackets
+    beside_label = "recovered"
+    beside_format = "k/n"                 # runs where it is 1 / runs where it is known, or a spec
+
+A matrix cell is the metric's mean over the seeds that finished and did not diverge, as in the
+comparison tables (:func:`diverged_runs`), with the number of diverged runs beside it; a cell of
+only diverged runs says so; a combination without runs is "-".
+
 A section's ``title`` and ``text`` may say ``{seeds}`` ("5 seeds"), ``{seed_list}`` ("0, 1, 2")
 and ``{duration}`` ("60 s", the recordings' length), filled in from the plan actually rendered
 (its quick variant too) and its finished runs. Every section also states the seeds and
@@ -90,7 +106,7 @@ class Column:
 DEFAULT_COLUMNS: tuple[Column, ...] = tuple(
     Column(c.metric, c.label, c.format) for c in metric_catalogue.report_columns())
 
-SECTION_KINDS = ("comparison", "lines", "paper-figures", "camera-views")
+SECTION_KINDS = ("comparison", "lines", "paper-figures", "camera-views", "matrix")
 
 
 @dataclass(frozen=True)
@@ -118,6 +134,17 @@ class Section:
     also: tuple[str, ...] = ()
     #: the camera a camera-views section looks through (0-based)
     camera: int = 0
+    #: a matrix section: the results columns giving its rows and columns, the rows' order
+    rows: str = "label"
+    cols: str = "estimator"
+    order: tuple[str, ...] = ()
+    #: a matrix section: the metric of its cells, its format, and an optional second metric
+    #: shown beside it (``beside_format`` "k/n": runs where it is 1 / runs where it is known)
+    metric: str = ""
+    format: str = ".2f"
+    beside: str = ""
+    beside_label: str = ""
+    beside_format: str = "k/n"
 
 
 @dataclass(frozen=True)
@@ -161,7 +188,7 @@ def report_settings(plan: SweepPlan, quick: bool = False) -> ReportSettings:
         if unknown:
             raise ReportError(f"report section {i}: unknown key(s) {', '.join(sorted(unknown))}")
         kw: dict[str, Any] = {**s, "kind": kind}  # kind defaults to a comparison
-        for key in ("panels", "references", "box_metrics", "logy", "also"):
+        for key in ("panels", "references", "box_metrics", "logy", "also", "order"):
             if key in kw:
                 kw[key] = tuple(str(v) for v in kw[key])
         if "columns" in kw:
@@ -170,6 +197,13 @@ def report_settings(plan: SweepPlan, quick: bool = False) -> ReportSettings:
             if plan.study(name) is None and name not in plan.skipped:
                 raise ReportError(f"report section {i} names study {name!r}, which the sweep "
                                   f"lacks")
+        if kind == "matrix" and not kw.get("metric"):
+            raise ReportError(f"report section {i}: a matrix section needs a 'metric'")
+        for key in ("metric", "beside"):
+            name = str(kw.get(key, ""))
+            if name and not metric_catalogue.is_metric(name):
+                raise ReportError(f"report section {i}: {key} {name!r} is not a metric of the "
+                                  "catalogue (slacbench.eval.metric_catalogue)")
         sections.append(Section(**kw))
     out = str(r.get("output", "."))
     if quick:
@@ -265,6 +299,69 @@ def comparison_table(df: Any, columns: Sequence[Column], rows: str = "variant") 
             lines.append("| " + " | ".join(
                 cells + [_cell(ok[bad][c.metric].to_numpy(float), c) for c in present]) + " |")
     return "\n".join(lines)
+
+
+def _beside_text(values: np.ndarray, spec: str) -> str:
+    v = values[np.isfinite(values)]
+    if v.size == 0:
+        return "-"
+    if spec == "k/n":
+        return f"{int(np.sum(v > 0.5))}/{v.size}"
+    return _fmt(float(v.mean()), spec)
+
+
+def matrix_table(df: Any, sec: Section) -> str:
+    """Markdown: one row per value of ``sec.rows`` (those of ``sec.order`` first, in that order),
+    one column per value of ``sec.cols``; each cell the mean over the finished, not diverged runs
+    of ``sec.metric`` (format ``sec.format``), ``sec.beside`` in brackets when given, and the
+    diverged runs counted; "-" where the combination has no finished run."""
+    for name in (sec.rows, sec.cols):
+        if name not in df.columns:
+            raise ReportError(f"matrix section of study {sec.study!r}: {name!r} is not a column "
+                              "of the results")
+    listed = [r for r in sec.order if r in set(df[sec.rows])]
+    row_values = listed + sorted(set(df[sec.rows]) - set(listed))
+    col_values = sorted(df[sec.cols].unique())
+    head = [sec.rows.removeprefix("param:"), *(f"`{c}`" for c in col_values)]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    fmt = Column(sec.metric, sec.metric, sec.format)
+    for row in row_values:
+        cells = [f"`{row}`"]
+        for col in col_values:
+            part = df[(df[sec.rows] == row) & (df[sec.cols] == col)]
+            ok = part[part["status"] == "ok"] if "status" in part else part
+            bad = diverged_runs(ok)
+            good = ok[~bad]
+            if ok.empty:
+                cells.append("-")
+                continue
+            if good.empty:
+                cells.append(f"diverged ({len(ok)}/{len(ok)})")
+                continue
+            values = (good[sec.metric].to_numpy(float) if sec.metric in good.columns
+                      else np.full(len(good), np.nan))
+            v = values[np.isfinite(values)]
+            text = _fmt(float(v.mean()), fmt.format) if v.size else "-"
+            if sec.beside:
+                extra = (good[sec.beside].to_numpy(float) if sec.beside in good.columns
+                         else np.full(len(good), np.nan))
+                label = f" {sec.beside_label}" if sec.beside_label else f" `{sec.beside}`"
+                text += f" ({_beside_text(extra, sec.beside_format)}{label})"
+            if bad.any():
+                text += f" [{int(bad.sum())}/{len(ok)} diverged]"
+            cells.append(text)
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _matrix(doc: _Doc, sec: Section, rows: Any) -> None:
+    beside = f", {sec.beside_label or sec.beside} (`{sec.beside}`) beside it" if sec.beside else ""
+    doc.add(matrix_table(rows, sec), "",
+            f"Cells: `{sec.metric}`, mean over the seeds that finished and did not diverge"
+            f"{beside}; [k/n diverged]: runs left out as diverged; -: no finished run.", "")
+    bullets = problems(rows)
+    if bullets:
+        doc.add("Not in the table:", "", *bullets, "")
 
 
 def problems(df: Any) -> list[str]:
@@ -562,6 +659,8 @@ def _render(plan: SweepPlan, results: Path, df: Any, settings: ReportSettings, o
             _lines(doc, sec, rows, settings)
         elif sec.kind == "camera-views":
             _camera_views(doc, sec, rows, results)
+        elif sec.kind == "matrix":
+            _matrix(doc, sec, rows)
         else:
             _paper_figures(doc, sec, rows, results)
     shown = [c for c in settings.columns if c.metric in df.columns
