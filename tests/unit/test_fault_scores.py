@@ -160,3 +160,20 @@ def test_a_recording_without_fault_truth_scores_exactly_as_before(
     assert np.isnan(s_still["camera_recovered"])
     assert s_still["camera_worst_err_over_bound"] == max(
         s[f"camera{k}_{q}_err_over_bound"] for k in range(2) for q in ("trans", "yaw"))
+
+
+def test_slac_run_prints_the_6dof_rotation_and_fault_metrics() -> None:
+    from slacbench.eval.commands.run import summary_lines
+
+    metrics = {"camera_trans_err_m": 0.05, "camera_rot_err_deg": 0.7, "camera0_rot_err_deg": 0.6,
+               "nees_cameras6": 6.5, "camera_worst_err_over_bound": 1.8,
+               "camera0_recovery_updates": 31.0, "camera0_recovered": 1.0,
+               "camera1_recovered": math.nan, "odometry_trans_scale_err": 0.001,
+               "camera_time_offset_err_ms": 4.0}
+    lines = summary_lines(metrics)
+    assert [line for line in lines if not line.startswith("  ")] == [
+        "cameras:", "consistency:", "faults:"]
+    names = [line.split()[0] for line in lines if line.startswith("  ")]
+    assert names == ["camera_trans_err_m", "camera_rot_err_deg", "camera0_rot_err_deg",
+                     "nees_cameras6", "camera_worst_err_over_bound", "camera0_recovery_updates",
+                     "camera0_recovered", "odometry_trans_scale_err", "camera_time_offset_err_ms"]
