@@ -47,7 +47,8 @@ planar records only refuses a 6-DOF one in one line naming both versions.
 ``run.npz`` (arrays; absent optional ones are simply missing): ``estimate.<field>`` for the
 :class:`~slacbench.estimators.base.Estimate` fields (``timestamps`` (T,) s, ``robot`` (T, 3),
 ``update_seconds`` (T,) s, ``robot_cov``, ``cameras`` (T, n, d), ``cameras_cov``, ``beacons``
-(T, m, 2), ``beacons_cov``, ``range_calibration`` (T, g, 2)); ``diagnostics.<name>`` for each
+(T, m, 2), ``beacons_cov``, ``range_calibration`` (T, g, 2), ``odometry_scale`` (T, 2),
+``camera_time_offset`` (T, n) s); ``diagnostics.<name>`` for each
 name in ``diagnostics``; ``scene.<field>`` for the :class:`Scene` arrays; ``bound.<field>``
 for the :class:`BoundStd` arrays. Robot poses and planar cameras (d = 3) are (x m, y m, yaw
 rad); 6-DOF cameras (d = 6) are (x, y, z m, roll, pitch, yaw rad), z above the floor.
@@ -98,7 +99,8 @@ _SCENE_OPTIONAL = ("truth_robot", "truth_cameras", "truth_beacons", "truth_range
 #: The fields of a :class:`LensIntrinsics`, in ``run.json``'s ``lenses`` entries.
 _LENS_FIELDS = tuple(f.name for f in dataclasses.fields(LensIntrinsics))
 _ESTIMATE_ARRAYS = ("timestamps", "robot", "update_seconds", "robot_cov", "cameras",
-                    "cameras_cov", "beacons", "beacons_cov", "range_calibration")
+                    "cameras_cov", "beacons", "beacons_cov", "range_calibration",
+                    "odometry_scale", "camera_time_offset")
 
 
 class RunRecordError(InputError):
