@@ -417,6 +417,203 @@ class BeaconsConfig:
 
 
 @dataclass(frozen=True)
+class PeopleConfig:
+    """Pedestrians walking through the room (off with count 0): ``count`` people, each at its
+    own constant speed drawn from ``speed`` +- ``speed_spread`` (m/s, uniform), upright
+    cylinders of ``radius`` m and ``height`` m, walking straight between random waypoints in
+    the free room (drawn from the seed, clear of furniture by their radius)."""
+
+    count: int = 0
+    speed: float = 1.0
+    speed_spread: float = 0.3
+    radius: float = 0.25
+    height: float = 1.7
+
+    def __post_init__(self) -> None:
+        numbers_of(self, "people")
+        if self.count < 0:
+            raise ScenarioError(f"[people] count must not be negative, got {self.count}")
+        _positive("[people] speed (m/s), radius (m) and height (m)", self.speed, self.radius,
+                  self.height)
+        if not (math.isfinite(self.speed_spread) and 0.0 <= self.speed_spread < self.speed):
+            raise ScenarioError(f"[people] speed_spread must lie in [0, speed {self.speed:g}) "
+                                f"m/s, got {self.speed_spread}")
+
+    @property
+    def enabled(self) -> bool:
+        return self.count > 0
+
+
+#: The ``knock`` preset of [bump]: a camera knocked hard, translation (m) and rotation (deg).
+KNOCK_TRANSLATION_M, KNOCK_ROTATION_DEG = 0.3, 20.0
+#: [bump]'s explicit per-axis keys (m, deg), in the 6-DOF parameter order.
+BUMP_AXES = ("dx", "dy", "dz", "droll_deg", "dpitch_deg", "dyaw_deg")
+
+
+@dataclass(frozen=True)
+class BumpConfig:
+    """A camera bumped at ``time_s`` (s; None: halfway through the drive): its extrinsics jump
+    and stay. Either a random direction (drawn from the seed) of ``translation_m`` m and a
+    random rotation axis of ``rotation_deg`` deg (a planar camera moves in x, y and turns in
+    yaw), or ``knock`` (a large bump: 0.3 m and 20 deg), or explicit per-axis steps dx, dy, dz
+    (m) and droll_deg, dpitch_deg, dyaw_deg (deg; a planar camera takes dx, dy, dyaw_deg)."""
+
+    camera: int = 0
+    time_s: float | None = None
+    translation_m: float = 0.0
+    rotation_deg: float = 0.0
+    knock: bool = False
+    dx: float | None = None
+    dy: float | None = None
+    dz: float | None = None
+    droll_deg: float | None = None
+    dpitch_deg: float | None = None
+    dyaw_deg: float | None = None
+
+    def __post_init__(self) -> None:
+        numbers_of(self, "bump")
+        if not isinstance(self.knock, bool):
+            raise ScenarioError(f"[bump] knock must be true or false, got {self.knock!r}")
+        if self.camera < 0:
+            raise ScenarioError(f"[bump] camera must be a camera index, got {self.camera}")
+        if self.time_s is not None and not (math.isfinite(self.time_s) and self.time_s > 0):
+            raise ScenarioError(f"[bump] time_s must be positive (s), got {self.time_s}")
+        _non_negative("[bump] translation_m and rotation_deg", self.translation_m,
+                      self.rotation_deg)
+        if self.rotation_deg > 180.0:
+            raise ScenarioError(f"[bump] rotation_deg must be at most 180, got "
+                                f"{self.rotation_deg:g}")
+        for name in BUMP_AXES:
+            v = getattr(self, name)
+            if v is not None and not math.isfinite(v):
+                raise ScenarioError(f"[bump] {name} must be finite, got {v}")
+        random_size = self.translation_m > 0 or self.rotation_deg > 0
+        if sum((random_size, self.knock, self.explicit)) > 1:
+            raise ScenarioError("[bump] give translation_m/rotation_deg, knock or the per-axis "
+                                "steps (dx ... dyaw_deg), only one of them")
+
+    @property
+    def explicit(self) -> bool:
+        """Whether the bump gives its per-axis steps."""
+        return any(getattr(self, name) is not None for name in BUMP_AXES)
+
+    @property
+    def enabled(self) -> bool:
+        return (self.translation_m > 0 or self.rotation_deg > 0 or self.knock
+                or any(getattr(self, name) for name in BUMP_AXES))
+
+
+@dataclass(frozen=True)
+class ClocksConfig:
+    """Each camera's clock against the odometry's: offset_s (s, camera minus odometry; one
+    value for every camera or a list, one per camera), jitter_s (s, std of each frame's stamp
+    error) and drop_probability (each camera frame lost independently)."""
+
+    offset_s: float | tuple[float, ...] = 0.0
+    jitter_s: float = 0.0
+    drop_probability: float = 0.0
+
+    def __post_init__(self) -> None:
+        numbers_of(self, "clocks")
+        values = self.offset_s if isinstance(self.offset_s, list | tuple) else (self.offset_s,)
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise ScenarioError(f"[clocks] offset_s must be a number of seconds or a list of "
+                                    f"them, got {self.offset_s!r}")
+            if abs(v) > 5.0:
+                raise ScenarioError(f"[clocks] offset_s {v:g} s is beyond 5 s: not a clock "
+                                    f"offset")
+        if isinstance(self.offset_s, list | tuple):
+            object.__setattr__(self, "offset_s", tuple(float(v) for v in self.offset_s))
+        else:
+            object.__setattr__(self, "offset_s", float(self.offset_s))
+        _non_negative("[clocks] jitter_s", self.jitter_s)
+        if not 0.0 <= self.drop_probability < 1.0:
+            raise ScenarioError(f"[clocks] drop_probability must be in [0, 1), got "
+                                f"{self.drop_probability}")
+
+    def offsets(self, n: int) -> tuple[float, ...]:
+        """Each of ``n`` cameras' offset (s)."""
+        if isinstance(self.offset_s, tuple):
+            return self.offset_s
+        return (self.offset_s,) * n
+
+    @property
+    def enabled(self) -> bool:
+        return bool(any(self.offsets(1)) or self.jitter_s or self.drop_probability)
+
+
+@dataclass(frozen=True)
+class WheelsConfig:
+    """Systematic and bursty odometry errors. scale_error: fraction on translation (0.02 reads
+    2 % long; the same as [odometry] wheel_scale_error, give one of them); wheelbase_error:
+    fraction, the reported rotation is the true one divided by 1 + wheelbase_error. Slips:
+    events at slip_rate_per_min (Poisson), each slip_duration_s long, during which translation
+    reads a fraction drawn uniformly in [slip_translation_min, slip_translation_max] of the
+    truth and rotation gains N(0, slip_rotation_sigma_deg^2) deg per frame."""
+
+    scale_error: float = 0.0
+    wheelbase_error: float = 0.0
+    slip_rate_per_min: float = 0.0
+    slip_duration_s: float = 1.0
+    slip_translation_min: float = 0.0
+    slip_translation_max: float = 0.5
+    slip_rotation_sigma_deg: float = 2.0
+
+    def __post_init__(self) -> None:
+        numbers_of(self, "wheels")
+        for name in ("scale_error", "wheelbase_error"):
+            v = getattr(self, name)
+            if not abs(v) < 0.5:
+                raise ScenarioError(f"[wheels] {name} must be a small fraction (|e| < 0.5), "
+                                    f"got {v}")
+        _non_negative("[wheels] slip_rate_per_min and slip_rotation_sigma_deg",
+                      self.slip_rate_per_min, self.slip_rotation_sigma_deg)
+        _positive("[wheels] slip_duration_s", self.slip_duration_s)
+        if not 0.0 <= self.slip_translation_min <= self.slip_translation_max <= 1.0:
+            raise ScenarioError(f"[wheels] slip_translation_min <= slip_translation_max must lie "
+                                f"in [0, 1], got {self.slip_translation_min:g} and "
+                                f"{self.slip_translation_max:g}")
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.scale_error or self.wheelbase_error or self.slip_rate_per_min)
+
+
+@dataclass(frozen=True)
+class KidnapConfig:
+    """The robot carried elsewhere at ``time_s`` (s; None: no kidnapping), the odometry knowing
+    nothing of it; it lands at x, y (m), yaw_deg (deg), or, when none is given, at a random
+    free pose drawn from the seed, and drives on toward its next waypoint."""
+
+    time_s: float | None = None
+    x: float | None = None
+    y: float | None = None
+    yaw_deg: float | None = None
+
+    def __post_init__(self) -> None:
+        numbers_of(self, "kidnap")
+        if self.time_s is not None and not (math.isfinite(self.time_s) and self.time_s > 0):
+            raise ScenarioError(f"[kidnap] time_s must be positive (s), got {self.time_s}")
+        given = [getattr(self, k) is not None for k in ("x", "y", "yaw_deg")]
+        if any(given) and not all(given):
+            raise ScenarioError("[kidnap] give all of x, y and yaw_deg, or none (a random free "
+                                "pose)")
+        for name in ("x", "y", "yaw_deg"):
+            v = getattr(self, name)
+            if v is not None and not math.isfinite(v):
+                raise ScenarioError(f"[kidnap] {name} must be finite, got {v}")
+
+    @property
+    def enabled(self) -> bool:
+        return self.time_s is not None
+
+
+#: The fault sections, each off by default.
+FAULT_SECTIONS = ("people", "bump", "clocks", "wheels", "kidnap")
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A complete simulated experiment."""
 
@@ -428,6 +625,11 @@ class Scenario:
     cameras: CamerasConfig = field(default_factory=CamerasConfig)
     prior: PriorConfig = field(default_factory=PriorConfig)
     beacons: BeaconsConfig = field(default_factory=BeaconsConfig)
+    people: PeopleConfig = field(default_factory=PeopleConfig)
+    bump: BumpConfig = field(default_factory=BumpConfig)
+    clocks: ClocksConfig = field(default_factory=ClocksConfig)
+    wheels: WheelsConfig = field(default_factory=WheelsConfig)
+    kidnap: KidnapConfig = field(default_factory=KidnapConfig)
     extra: tuple[tuple[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
@@ -440,6 +642,31 @@ class Scenario:
                      f"({self.robot.duration:g} s at {self.robot.rate:g} Hz), "
                      f"{len(self.cameras.mounts)} cameras in a {self.room.width:g} x "
                      f"{self.room.depth:g} m room", self.simulation_bytes())
+        self._check_faults()
+
+    def _check_faults(self) -> None:
+        """The fault sections against the rest: a camera index, times within the drive."""
+        n, duration = len(self.cameras.mounts), self.robot.duration
+        if self.wheels.scale_error and self.odometry.wheel_scale_error:
+            raise ScenarioError("[wheels] scale_error and [odometry] wheel_scale_error are the "
+                                "same error; give one")
+        if self.bump.enabled:
+            if self.bump.camera >= n:
+                raise ScenarioError(f"[bump] camera {self.bump.camera} is not one of the "
+                                    f"scenario's {n} cameras")
+            if self.bump.time_s is not None and self.bump.time_s >= duration:
+                raise ScenarioError(f"[bump] time_s {self.bump.time_s:g} s is past the drive's "
+                                    f"end ({duration:g} s)")
+            if not self.cameras.six_dof and any(
+                    getattr(self.bump, k) for k in ("dz", "droll_deg", "dpitch_deg")):
+                raise ScenarioError("[bump] dz, droll_deg and dpitch_deg move a 6-DOF camera; "
+                                    "this scenario's cameras are planar (dx, dy, dyaw_deg)")
+        if isinstance(self.clocks.offset_s, tuple) and len(self.clocks.offset_s) != n:
+            raise ScenarioError(f"[clocks] offset_s lists {len(self.clocks.offset_s)} offsets "
+                                f"for {n} cameras")
+        if self.kidnap.time_s is not None and self.kidnap.time_s >= duration:
+            raise ScenarioError(f"[kidnap] time_s {self.kidnap.time_s:g} s is past the drive's "
+                                f"end ({duration:g} s)")
 
     def simulation_bytes(self) -> float:
         """Estimated peak memory (bytes) of simulating this scenario: the per-frame arrays
@@ -472,6 +699,8 @@ class Scenario:
 _SECTIONS: dict[str, type] = {
     "room": RoomConfig, "robot": RobotConfig, "odometry": OdometryConfig,
     "cameras": CamerasConfig, "prior": PriorConfig, "beacons": BeaconsConfig,
+    "people": PeopleConfig, "bump": BumpConfig, "clocks": ClocksConfig, "wheels": WheelsConfig,
+    "kidnap": KidnapConfig,
 }
 #: Tables kept as they are for the modules that read them (``Scenario.section``): the laser
 #: (datasets/laser.py), the occupancy map (datasets/world.py), the renderer and the detector.
@@ -621,6 +850,9 @@ def check_placement(scenario: Scenario) -> None:
     for i, (x, y) in enumerate(scenario.beacons.positions):
         if not _in_room(room, x, y):
             raise ScenarioError(f"[beacons] positions[{i}] ({x:g}, {y:g}) m is outside the {size}")
+    k = scenario.kidnap
+    if k.x is not None and k.y is not None and not _in_room(room, k.x, k.y):
+        raise ScenarioError(f"[kidnap] ({k.x:g}, {k.y:g}) m is outside the {size}")
     if robot.path == "custom":
         for i, (x, y) in enumerate(robot.waypoints):
             if not _in_room(room, x, y):

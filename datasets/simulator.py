@@ -27,6 +27,16 @@ from slacbench.core.models import (
     wrap_angle,
 )
 from slacbench.core.recording import CameraRig, GroundTruth, Prior, RangeMeasurements, Recording
+from slacbench.datasets.faults import (
+    bumped_cameras,
+    camera_track,
+    fault_streams,
+    kidnap_pose,
+    positions_at,
+    slip_odometry,
+    stamp_times,
+    wheel_factors,
+)
 from slacbench.datasets.laser import simulate_laser
 from slacbench.datasets.scenario import Box, RobotConfig, RoomConfig, Scenario, ScenarioError
 
@@ -61,19 +71,27 @@ def simulate_trajectory(robot: RobotConfig, room: RoomConfig,
                         rng: np.random.Generator) -> NDArray[np.float64]:
     """True robot poses ``(T, 3)`` at the frame rate: a unicycle at constant speed steering
     toward the next waypoint with a bounded turn rate (rad/s)."""
-    wps = scenario_waypoints(robot, room, rng)
-    goals = [(float(x), float(y)) for x, y in wps]
+    goals = [(float(x), float(y)) for x, y in scenario_waypoints(robot, room, rng)]
+    x, y = goals[0]
+    start = (x, y, math.atan2(goals[1][1] - y, goals[1][0] - x))
+    return _drive(robot, goals, start, 1, robot.n_frames)[0]
+
+
+def _drive(robot: RobotConfig, goals: list[tuple[float, float]],
+           start: tuple[float, float, float], target: int, n_frames: int
+           ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """The path follower from ``start`` (m, m, rad) toward ``goals[target]`` and on: poses
+    ``(n_frames, 3)`` and the waypoint index it steers for at each frame ``(n_frames,)``."""
     dt = 1.0 / robot.rate / _SUBSTEPS
     step = robot.speed * dt
-    x, y = goals[0]
+    x, y, heading = start
     # Python floats, not numpy scalars, in this loop of T x _SUBSTEPS steps: same arithmetic
     # (the wrap is models.wrap_angle's formula), many times faster.
-    heading = math.atan2(goals[1][1] - y, goals[1][0] - x)
-    target = 1
-    out = np.empty((robot.n_frames, 3))
-    out[0] = (x, y, heading)
+    out = np.empty((n_frames, 3))
+    targets = np.empty(n_frames, dtype=np.int64)
+    out[0], targets[0] = (x, y, heading), target
     reach = max(0.3, robot.speed / robot.max_turn_rate * 0.6)
-    for k in range(1, robot.n_frames):
+    for k in range(1, n_frames):
         for _ in range(_SUBSTEPS):
             gx, gy = goals[target % len(goals)]
             if math.hypot(gx - x, gy - y) < reach:
@@ -84,8 +102,31 @@ def simulate_trajectory(robot: RobotConfig, room: RoomConfig,
             omega = min(max(2.0 * err, -robot.max_turn_rate), robot.max_turn_rate)
             x, y, heading = (x + step * math.cos(heading), y + step * math.sin(heading),
                              (heading + omega * dt + math.pi) % (2.0 * math.pi) - math.pi)
-        out[k] = (x, y, heading)
-    return out
+        out[k], targets[k] = (x, y, heading), target
+    return out, targets
+
+
+def kidnapped_trajectory(scenario: Scenario, rng_path: np.random.Generator,
+                         rng_kidnap: np.random.Generator
+                         ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """True poses ``(T, 3)`` of a robot carried at ``[kidnap] time_s`` to the kidnap pose
+    (:func:`~slacbench.datasets.faults.kidnap_pose`), from where it drives on toward the
+    waypoint it was steering for, and the increments its wheels turned through ``(T, 3)``:
+    the true ones, but at the kidnap frame the step it drove before being lifted."""
+    robot, room = scenario.robot, scenario.room
+    goals = [(float(x), float(y)) for x, y in scenario_waypoints(robot, room, rng_path)]
+    x, y = goals[0]
+    start = (x, y, math.atan2(goals[1][1] - y, goals[1][0] - x))
+    path, targets = _drive(robot, goals, start, 1, robot.n_frames)
+    k0 = min(int(math.ceil(float(scenario.kidnap.time_s or 0.0) * robot.rate - 1e-9)),
+             robot.n_frames - 1)
+    put = kidnap_pose(scenario.kidnap, room, robot.radius, rng_kidnap)
+    after, _ = _drive(robot, goals, (float(put[0]), float(put[1]), float(put[2])),
+                      int(targets[k0]), robot.n_frames - k0)
+    truth = np.concatenate([path[:k0], after])
+    driven = relative_increments(truth)
+    driven[k0] = relative_increments(path)[k0]
+    return truth, driven
 
 
 def odometry_noise_of(scenario: Scenario) -> OdometryNoise:
@@ -208,19 +249,32 @@ def hand_measured(cameras: NDArray[np.float64], std: NDArray[np.float64],
     return measured
 
 
-def noisy_odometry(truth: NDArray[np.float64], scenario: Scenario,
-                   rng: np.random.Generator) -> NDArray[np.float64]:
-    """Measured increments ``(T, 3)``: true increments scaled by the wheel error plus noise."""
-    true_u = relative_increments(truth)
+def noisy_odometry(truth: NDArray[np.float64], scenario: Scenario, rng: np.random.Generator,
+                   driven: NDArray[np.float64] | None = None,
+                   rng_slip: np.random.Generator | None = None) -> NDArray[np.float64]:
+    """Measured increments ``(T, 3)``: true increments (or ``driven`` ``(T, 3)``, what the
+    wheels turned through when that is not the truth's) plus noise, the translation scaled by
+    the wheel-scale error and the rotation divided by 1 + the wheelbase error, then, with
+    ``[wheels]`` slips, ``rng_slip``'s slip events."""
+    true_u = relative_increments(truth) if driven is None else driven
     noise = odometry_noise_of(scenario)
     measured = np.zeros_like(true_u)
-    scale = 1.0 + scenario.odometry.wheel_scale_error
+    scale, turn = wheel_factors(scenario.wheels, wheel_scale_error(scenario))
     for k in range(1, truth.shape[0]):
         u = true_u[k]
         # Composing onto the origin makes the sampled pose equal to the noisy increment.
         noisy = sample_motion(np.zeros((1, 3)), u, noise, rng)[0]
-        measured[k] = [noisy[0] * scale, noisy[1] * scale, noisy[2]]
+        measured[k] = [noisy[0] * scale, noisy[1] * scale, noisy[2] * turn]
+    if scenario.wheels.slip_rate_per_min > 0:
+        if rng_slip is None:
+            raise ValueError("slip events need their generator (rng_slip)")
+        measured = slip_odometry(measured, scenario.wheels, scenario.robot.rate, rng_slip)[0]
     return measured
+
+
+def wheel_scale_error(scenario: Scenario) -> float:
+    """The translation's scale error (fraction), from ``[wheels]`` or ``[odometry]``."""
+    return scenario.wheels.scale_error or scenario.odometry.wheel_scale_error
 
 
 def ideal_pixels(truth: NDArray[np.float64], scenario: Scenario
@@ -240,17 +294,50 @@ def ideal_pixels(truth: NDArray[np.float64], scenario: Scenario
     return pixels, in_view
 
 
+def tracked_pixels(seen: NDArray[np.float64], track: NDArray[np.float64], scenario: Scenario
+                   ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Noise-free pixels ``(T, n, 2)`` (px) and in-view mask ``(T, n)`` of the robot's detected
+    point at the floor positions each camera saw it at, ``seen`` ``(T, n, 2)`` (m), through
+    the cameras' poses at each frame, ``track`` ``(T, n, d)`` (m, rad; d = 3 planar, 6)."""
+    n_frames, n = seen.shape[:2]
+    pixels = np.empty((n_frames, n, 2))
+    in_view = np.empty((n_frames, n), dtype=bool)
+    if is_6dof(scenario):
+        lenses = camera_lenses(scenario)
+        for k in range(n):
+            px, _, vis = project6(seen[:, k], track[:, k:k + 1], lenses[k],
+                                  scenario.robot.detected_point_height)
+            pixels[:, k], in_view[:, k] = px[:, 0], vis[:, 0]
+        return pixels, in_view
+    heights, intr = camera_heights(scenario), camera_intrinsics_of(scenario)
+    for k in range(n):
+        pixels[:, k], _, in_view[:, k] = project(seen[:, k], track[:, k], intr, heights[k])
+    return pixels, in_view
+
+
 def simulate_detections(
-    truth: NDArray[np.float64], scenario: Scenario, rng: np.random.Generator
+    truth: NDArray[np.float64], scenario: Scenario, rng: np.random.Generator,
+    seen: NDArray[np.float64] | None = None, track: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Ideal detections with pixel noise, misses, outliers and furniture occlusion:
-    ``(T, n, 2)`` px, ``(T, n)``."""
+    ``(T, n, 2)`` px, ``(T, n)``. With faults, ``seen`` ``(T, n, 2)`` (m) is where each camera
+    saw the robot (its own clock's instant) and ``track`` ``(T, n, d)`` each camera's pose at
+    each frame (a bumped camera moves); both default to the truth and the fixed mounts."""
     c = scenario.cameras
-    pixels, in_view = ideal_pixels(truth, scenario)
+    if seen is None and track is None:
+        pixels, in_view = ideal_pixels(truth, scenario)
+    else:
+        n_cams = len(c.mounts)
+        if seen is None:
+            seen = np.repeat(truth[:, None, :2], n_cams, axis=1)
+        if track is None:
+            track = np.broadcast_to(true_camera_params(scenario)[None],
+                                    (truth.shape[0], *true_camera_params(scenario).shape))
+        pixels, in_view = tracked_pixels(seen, track, scenario)
     sizes = image_sizes(scenario)
     n_frames, n = truth.shape[0], len(c.mounts)
     det = np.full((n_frames, n, 2), np.nan)
-    seen = np.zeros((n_frames, n), dtype=bool)
+    ok_all = np.zeros((n_frames, n), dtype=bool)
     for k, mount in enumerate(c.mounts):
         width, height = sizes[k]
         px = pixels[:, k]
@@ -262,12 +349,31 @@ def simulate_detections(
         wild = np.column_stack([rng.uniform(0, width, n_frames),
                                 rng.uniform(0, height, n_frames)])
         noisy = np.where(outlier[:, None], wild, noisy)
-        hidden = sight_blocked(truth[:, :2], np.array([mount.x, mount.y]), mount.mount_height,
-                               scenario.robot.detected_point_height, scenario.room.furniture)
+        if track is None:
+            hidden = sight_blocked(truth[:, :2], np.array([mount.x, mount.y]),
+                                   mount.mount_height, scenario.robot.detected_point_height,
+                                   scenario.room.furniture)
+        else:
+            hidden = _blocked_along(seen[:, k] if seen is not None else truth[:, :2],
+                                    track[:, k], mount.mount_height, scenario)
         ok = in_view[:, k] & inside & ~miss & ~hidden
         det[ok, k] = noisy[ok]
-        seen[:, k] = ok
-    return det, seen
+        ok_all[:, k] = ok
+    return det, ok_all
+
+
+def _blocked_along(points: NDArray[np.float64], poses: NDArray[np.float64], mount_height: float,
+                   scenario: Scenario) -> NDArray[np.bool_]:
+    """:func:`sight_blocked` for a camera whose pose ``(T, d)`` may change (a bump), one
+    stretch of constant pose at a time; a 6-DOF camera's height is its pose's z."""
+    hidden = np.zeros(points.shape[0], dtype=bool)
+    change = np.flatnonzero(np.any(np.diff(poses, axis=0) != 0, axis=1)) + 1
+    for lo, hi in zip(np.r_[0, change], np.r_[change, points.shape[0]], strict=True):
+        height = float(poses[lo, 2]) if poses.shape[1] == 6 else mount_height
+        hidden[lo:hi] = sight_blocked(points[lo:hi], poses[lo], height,
+                                      scenario.robot.detected_point_height,
+                                      scenario.room.furniture)
+    return hidden
 
 
 def sight_blocked(points: NDArray[np.float64], camera: NDArray[np.float64], mount_height: float,
@@ -350,8 +456,12 @@ def simulate(scenario: Scenario, seed: int) -> Recording:
     """One recording of the scenario; the same seed gives the same recording."""
     streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4)]
     rng_path, rng_odo, rng_det, rng_prior = streams
-    truth = simulate_trajectory(scenario.robot, scenario.room, rng_path)
-    odometry = noisy_odometry(truth, scenario, rng_odo)
+    faults = fault_streams(seed)
+    if scenario.kidnap.enabled:
+        truth, driven = kidnapped_trajectory(scenario, rng_path, faults["kidnap"])
+    else:
+        truth, driven = simulate_trajectory(scenario.robot, scenario.room, rng_path), None
+    odometry = noisy_odometry(truth, scenario, rng_odo, driven, faults["wheels"])
     n_frames = truth.shape[0]
     timestamps = np.arange(n_frames) / scenario.robot.rate
 
@@ -377,8 +487,23 @@ def simulate(scenario: Scenario, seed: int) -> Recording:
     prior = scenario_prior(scenario, robot_prior, cam_prior.reshape(n, d), **beacon_prior)
 
     rig = None
+    track = offsets = None
     if n:
-        rig = camera_rig_of(scenario, *simulate_detections(truth, scenario, rng_det))
+        seen = lost = None
+        if scenario.bump.enabled:
+            bump_time = (scenario.bump.time_s if scenario.bump.time_s is not None
+                         else 0.5 * scenario.robot.duration)
+            track = camera_track(cams.reshape(n, d),
+                                 bumped_cameras(cams.reshape(n, d), scenario.bump, faults["bump"]),
+                                 timestamps, bump_time)
+        if scenario.clocks.enabled:
+            times, dropped, offsets = stamp_times(timestamps, scenario.clocks, n, faults["clocks"])
+            seen, recorded = positions_at(truth, timestamps, times)
+            lost = dropped | ~recorded
+        det, detected = simulate_detections(truth, scenario, rng_det, seen, track)
+        if lost is not None:
+            det, detected = np.where(lost[..., None], np.nan, det), detected & ~lost
+        rig = camera_rig_of(scenario, det, detected)
     # The fifth child stream is the laser's, independent of all the others.
     laser, occupancy = simulate_laser(
         scenario, truth, np.random.default_rng(np.random.SeedSequence(seed).spawn(5)[4]))
@@ -386,8 +511,12 @@ def simulate(scenario: Scenario, seed: int) -> Recording:
         name=scenario.name, timestamps=timestamps, odometry=odometry,
         odometry_noise=odometry_noise_of(scenario), prior=prior, cameras=rig, ranges=ranges,
         laser=laser, occupancy=occupancy,
-        ground_truth=GroundTruth(robot=truth, cameras=cams.reshape(n, d), beacons=beacon_truth,
-                                 range_calibration=cal_truth),
+        ground_truth=GroundTruth(
+            robot=truth, cameras=cams.reshape(n, d) if track is None else track[-1],
+            beacons=beacon_truth, range_calibration=cal_truth, camera_track=track,
+            camera_time_offset=offsets,
+            odometry_scale=(wheel_factors(scenario.wheels, wheel_scale_error(scenario))
+                            if scenario.wheels.enabled else None)),
         metadata=(("source", "simulated"), ("scenario", scenario.name), ("seed", str(seed)),
                   ("room_width", str(scenario.room.width)),
                   ("room_depth", str(scenario.room.depth))))

@@ -31,7 +31,8 @@ IMAGES_SUFFIX = "+images"
 #: Where camera detections come from: the simulator's ideal ones, or rendered images.
 DETECTION_KINDS = ("ideal", "images")
 #: Scenario sections a spec's ``section.field`` edits may change.
-EDITABLE_SECTIONS = ("room", "robot", "odometry", "cameras", "prior")
+EDITABLE_SECTIONS = ("room", "robot", "odometry", "cameras", "prior", "people", "bump", "clocks",
+                     "wheels", "kidnap")
 
 #: Real recordings shipped inside installed packages: name -> "module:function" returning a
 #: Recording. Nothing is downloaded.
