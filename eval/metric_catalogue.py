@@ -599,8 +599,8 @@ def render_markdown() -> str:
         f"Per-sensor names carry an index: {placeholders}, from 0. Units: 1 is dimensionless, "
         "update an update index. *better*: which direction is an improvement; bounds "
         "have none (they depend on the recording, not on the estimator). Without what a metric "
-        f"*needs* it is NaN, except a camera model it needs, without which it is not reported at "
-        f"all: {needs}.", "",
+        f"*needs* it is NaN, except a camera model or a fault truth it needs, without which it is "
+        f"not reported at all: {needs}.", "",
         f"The report's default columns: {shown}.",
     ])
 
