@@ -102,6 +102,16 @@ def person_paths(people: PeopleConfig, room: RoomConfig, n_frames: int, rate: fl
     return out
 
 
+def person_presence(people: PeopleConfig, n_frames: int, rate: float,
+                    rng: np.random.Generator) -> NDArray[np.bool_]:
+    """Whether each person is in the room at each frame ``(P, T)``: visits of
+    ``visit_s`` s, each taken with probability ``presence``."""
+    span = max(1, int(round(people.visit_s * rate)))
+    n_visits = -(-n_frames // span)
+    taken = rng.random((people.count, n_visits)) < people.presence
+    return np.repeat(taken, span, axis=1)[:, :n_frames]
+
+
 def _next_waypoint(room: RoomConfig, here: NDArray[np.float64], clearance: float,
                    rng: np.random.Generator) -> NDArray[np.float64]:
     for _ in range(_MAX_TRIES):
@@ -243,4 +253,4 @@ def kidnap_pose(kidnap: KidnapConfig, room: RoomConfig, clearance: float,
 
 __all__ = ["STREAM_INDEX", "bump_step", "bumped_cameras", "camera_track",
            "cylinder_silhouette_area", "fault_streams", "free_point", "kidnap_pose",
-           "person_paths", "positions_at", "slip_odometry", "stamp_times", "wheel_factors"]
+           "person_paths", "person_presence", "positions_at", "slip_odometry", "stamp_times", "wheel_factors"]

@@ -421,20 +421,26 @@ class PeopleConfig:
     """Pedestrians walking through the room (off with count 0): ``count`` people, each at its
     own constant speed drawn from ``speed`` +- ``speed_spread`` (m/s, uniform), upright
     cylinders of ``radius`` m and ``height`` m, walking straight between random waypoints in
-    the free room (drawn from the seed, clear of furniture by their radius)."""
+    the free room (drawn from the seed, clear of furniture by their radius). A person is in
+    the room on visits of ``visit_s`` s, each taken with probability ``presence`` (1: always
+    there); away, they are seen by no camera."""
 
     count: int = 0
     speed: float = 1.0
     speed_spread: float = 0.3
     radius: float = 0.25
     height: float = 1.7
+    presence: float = 1.0
+    visit_s: float = 10.0
 
     def __post_init__(self) -> None:
         numbers_of(self, "people")
         if self.count < 0:
             raise ScenarioError(f"[people] count must not be negative, got {self.count}")
-        _positive("[people] speed (m/s), radius (m) and height (m)", self.speed, self.radius,
-                  self.height)
+        _positive("[people] speed (m/s), radius (m), height (m) and visit_s (s)", self.speed,
+                  self.radius, self.height, self.visit_s)
+        if not 0.0 < self.presence <= 1.0:
+            raise ScenarioError(f"[people] presence must lie in (0, 1], got {self.presence}")
         if not (math.isfinite(self.speed_spread) and 0.0 <= self.speed_spread < self.speed):
             raise ScenarioError(f"[people] speed_spread must lie in [0, speed {self.speed:g}) "
                                 f"m/s, got {self.speed_spread}")

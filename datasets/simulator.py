@@ -26,12 +26,22 @@ from slacbench.core.models import (
     se2_compose,
     wrap_angle,
 )
-from slacbench.core.recording import CameraRig, GroundTruth, Prior, RangeMeasurements, Recording
+from slacbench.core.recording import (
+    BlobDetections,
+    CameraRig,
+    GroundTruth,
+    Prior,
+    RangeMeasurements,
+    Recording,
+)
 from slacbench.datasets.faults import (
     bumped_cameras,
     camera_track,
+    cylinder_silhouette_area,
     fault_streams,
     kidnap_pose,
+    person_paths,
+    person_presence,
     positions_at,
     slip_odometry,
     stamp_times,
@@ -192,19 +202,19 @@ def pixel_covariances(sigma: float, n: int) -> NDArray[np.float64]:
 
 
 def camera_rig_of(scenario: Scenario, detections: NDArray[np.float64],
-                  detected: NDArray[np.bool_]) -> CameraRig:
+                  detected: NDArray[np.bool_], blobs: BlobDetections | None = None) -> CameraRig:
     """The scenario's cameras (intrinsics and heights, or for a 6-DOF scenario lenses and the
     detected point's height; ``pixel_sigma``) carrying ``detections`` ``(T, n, 2)`` px (NaN
-    where none) and the mask ``detected`` ``(T, n)``."""
+    where none), the mask ``detected`` ``(T, n)`` and, where known, every blob found."""
     n = len(scenario.cameras.mounts)
     if is_6dof(scenario):
         return CameraRig(camera_dim=6, lenses=camera_lenses(scenario),
                          point_height=scenario.robot.detected_point_height,
                          pixel_cov=pixel_covariances(scenario.cameras.pixel_sigma, n),
-                         detections=detections, detected=detected)
+                         detections=detections, detected=detected, blobs=blobs)
     return CameraRig(intrinsics=(camera_intrinsics_of(scenario),) * n, heights=camera_heights(scenario),
                      pixel_cov=pixel_covariances(scenario.cameras.pixel_sigma, n),
-                     detections=detections, detected=detected)
+                     detections=detections, detected=detected, blobs=blobs)
 
 
 def prior_sigmas(scenario: Scenario) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -294,6 +304,19 @@ def ideal_pixels(truth: NDArray[np.float64], scenario: Scenario
     return pixels, in_view
 
 
+def point_pixels(points: NDArray[np.float64], poses: NDArray[np.float64], k: int, z: float,
+                 scenario: Scenario
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """Camera ``k``'s image of floor positions ``points`` ``(T, 2)`` (m) raised ``z`` m above
+    the floor, the camera at ``poses`` ``(T, d)`` (m, rad; d = 3 planar, 6): pixels ``(T, 2)``
+    px, depth ``(T,)`` m and in view ``(T,)``, through the planar or the 6-DOF model."""
+    if is_6dof(scenario):
+        px, depth, vis = project6(points, poses[:, None], camera_lenses(scenario)[k], z)
+        return px[:, 0], depth[:, 0], vis[:, 0]
+    height = scenario.cameras.mounts[k].mount_height - z
+    return project(points, poses, camera_intrinsics_of(scenario), height)
+
+
 def tracked_pixels(seen: NDArray[np.float64], track: NDArray[np.float64], scenario: Scenario
                    ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Noise-free pixels ``(T, n, 2)`` (px) and in-view mask ``(T, n)`` of the robot's detected
@@ -302,17 +325,121 @@ def tracked_pixels(seen: NDArray[np.float64], track: NDArray[np.float64], scenar
     n_frames, n = seen.shape[:2]
     pixels = np.empty((n_frames, n, 2))
     in_view = np.empty((n_frames, n), dtype=bool)
-    if is_6dof(scenario):
-        lenses = camera_lenses(scenario)
-        for k in range(n):
-            px, _, vis = project6(seen[:, k], track[:, k:k + 1], lenses[k],
-                                  scenario.robot.detected_point_height)
-            pixels[:, k], in_view[:, k] = px[:, 0], vis[:, 0]
-        return pixels, in_view
-    heights, intr = camera_heights(scenario), camera_intrinsics_of(scenario)
     for k in range(n):
-        pixels[:, k], _, in_view[:, k] = project(seen[:, k], track[:, k], intr, heights[k])
+        pixels[:, k], _, in_view[:, k] = point_pixels(
+            seen[:, k], track[:, k], k, scenario.robot.detected_point_height, scenario)
     return pixels, in_view
+
+
+def _focal(scenario: Scenario, k: int) -> float:
+    """Camera k's mean focal length (px), for the image size of a body."""
+    if is_6dof(scenario):
+        lens = camera_lenses(scenario)[k]
+        return 0.5 * (lens.fx + lens.fy)
+    return scenario.cameras.focal_x
+
+
+def body_area(points: NDArray[np.float64], poses: NDArray[np.float64], k: int, radius: float,
+              height: float, scenario: Scenario) -> NDArray[np.float64]:
+    """Image area ``(T,)`` px^2 in camera k (poses ``(T, d)``) of upright cylinders of
+    ``radius`` and ``height`` m standing at ``points`` ``(T, 2)`` m
+    (:func:`~slacbench.datasets.faults.cylinder_silhouette_area`)."""
+    base = point_pixels(points, poses, k, 0.0, scenario)[0]
+    top = point_pixels(points, poses, k, height, scenario)[0]
+    depth = point_pixels(points, poses, k, 0.5 * height, scenario)[1]
+    return cylinder_silhouette_area(base, top, np.maximum(depth, 1e-3), radius,
+                                    _focal(scenario, k))
+
+
+def sight_crossed(camera_xy: NDArray[np.float64], camera_z: NDArray[np.float64] | float,
+                  points: NDArray[np.float64], point_z: float, person: NDArray[np.float64],
+                  radius: float, height: float) -> NDArray[np.bool_]:
+    """Whether a person (upright cylinder at ``person`` ``(T, 2)`` m, ``radius`` and
+    ``height`` m) stands on the sight line from the camera (``camera_xy`` ``(T, 2)`` m,
+    ``camera_z`` m up) to ``points`` ``(T, 2)`` at ``point_z`` m: between them, the person's
+    axis within their radius of the line, and the line below the person's head there
+    ``(T,)``."""
+    d = points - camera_xy
+    length2 = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
+    s = np.einsum("ij,ij->i", person - camera_xy, d) / length2
+    closest = camera_xy + s[:, None] * d
+    near = np.linalg.norm(person - closest, axis=1) < radius
+    line_z = camera_z + s * (point_z - camera_z)
+    return near & (s > 0.0) & (s < 1.0) & (line_z < height)
+
+
+def crowd_blobs(scenario: Scenario, det: NDArray[np.float64], detected: NDArray[np.bool_],
+                seen: NDArray[np.float64], track: NDArray[np.float64],
+                people: NDArray[np.float64], away: NDArray[np.bool_], lost: NDArray[np.bool_],
+                rng: np.random.Generator
+                ) -> tuple[NDArray[np.float64], NDArray[np.bool_], BlobDetections]:
+    """Every blob ideal detection finds among the robot and the people: the robot's
+    detections ``det`` ``(T, n, 2)`` px (``detected`` ``(T, n)``), seen at ``seen``
+    ``(T, n, 2)`` m by cameras at ``track`` ``(T, n, d)``, lose the frames a person hides the
+    robot in; each person at ``people`` ``(P, T, n, 2)`` m (where each camera saw them) and not
+    ``away`` ``(P, T)`` (out of the room) is a
+    blob at their centroid (half their height, pixel noise added) where in view, not behind
+    furniture and the camera frame not ``lost`` ``(T, n)`` (dropped). Areas are the bodies'
+    silhouettes. Returns the detections the paper's front end takes (each camera frame's
+    largest blob) ``(T, n, 2)``, ``(T, n)`` and every blob."""
+    cfg, robot = scenario.people, scenario.robot
+    n_frames, n = detected.shape
+    sizes = image_sizes(scenario)
+    per_cam: list[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64],
+                        NDArray[np.float64]]] = []
+    for k in range(n):
+        poses = track[:, k]
+        cam_xy = poses[:, :2]
+        cam_z = poses[:, 2] if poses.shape[1] == 6 else scenario.cameras.mounts[k].mount_height
+        hidden = np.zeros(n_frames, dtype=bool)
+        for p in range(cfg.count):
+            hidden |= ~away[p] & sight_crossed(cam_xy, cam_z, seen[:, k],
+                                               robot.detected_point_height, people[p, :, k],
+                                               cfg.radius, cfg.height)
+        robot_ok = detected[:, k] & ~hidden
+        frames = [np.flatnonzero(robot_ok)]
+        pixels = [det[robot_ok, k]]
+        areas = [body_area(seen[robot_ok, k], poses[robot_ok], k, robot.radius,
+                           robot.body_height, scenario)]
+        width, height = sizes[k]
+        for p in range(cfg.count):
+            px, _, vis = point_pixels(people[p, :, k], poses, k, 0.5 * cfg.height, scenario)
+            noisy = px + rng.normal(0.0, scenario.cameras.pixel_sigma, size=px.shape)
+            inside = ((noisy[:, 0] >= 0) & (noisy[:, 0] < width)
+                      & (noisy[:, 1] >= 0) & (noisy[:, 1] < height))
+            ok = vis & inside & ~_blocked_along(people[p, :, k], poses,
+                                               scenario.cameras.mounts[k].mount_height,
+                                               scenario, 0.5 * cfg.height)
+            ok &= ~lost[:, k] & ~away[p]
+            frames.append(np.flatnonzero(ok))
+            pixels.append(noisy[ok])
+            areas.append(body_area(people[p, ok, k], poses[ok], k, cfg.radius, cfg.height,
+                                   scenario))
+        per_cam.append((np.concatenate(frames), np.full(sum(f.size for f in frames), k),
+                        np.concatenate(pixels).reshape(-1, 2), np.concatenate(areas)))
+    frame = np.concatenate([c[0] for c in per_cam]).astype(np.int64)
+    camera = np.concatenate([c[1] for c in per_cam]).astype(np.int64)
+    pixel = np.concatenate([c[2] for c in per_cam]).reshape(-1, 2)
+    area = np.concatenate([c[3] for c in per_cam])
+    order = np.lexsort((camera, frame))
+    blobs = BlobDetections(frame=frame[order], camera=camera[order], pixel=pixel[order],
+                           area=area[order])
+    largest = np.full((n_frames, n), -np.inf)
+    taken = np.full((n_frames, n, 2), np.nan)
+    for i in range(blobs.size):
+        f, c = blobs.frame[i], blobs.camera[i]
+        if blobs.area[i] > largest[f, c]:
+            largest[f, c], taken[f, c] = blobs.area[i], blobs.pixel[i]
+    return taken, np.isfinite(largest), blobs
+
+
+def false_detection_rate(rec_detections: NDArray[np.float64], detected: NDArray[np.bool_],
+                         robot_pixels: NDArray[np.float64]) -> float:
+    """Fraction of detected camera frames whose detection ``(T, n, 2)`` px is not the robot's
+    own (not equal to ``robot_pixels`` ``(T, n, 2)``, the robot's blob, NaN where it has none)."""
+    same = np.all(rec_detections == robot_pixels, axis=-1)
+    total = int(detected.sum())
+    return float((detected & ~same).sum() / total) if total else 0.0
 
 
 def simulate_detections(
@@ -363,15 +490,16 @@ def simulate_detections(
 
 
 def _blocked_along(points: NDArray[np.float64], poses: NDArray[np.float64], mount_height: float,
-                   scenario: Scenario) -> NDArray[np.bool_]:
+                   scenario: Scenario, point_height: float | None = None) -> NDArray[np.bool_]:
     """:func:`sight_blocked` for a camera whose pose ``(T, d)`` may change (a bump), one
-    stretch of constant pose at a time; a 6-DOF camera's height is its pose's z."""
+    stretch of constant pose at a time; a 6-DOF camera's height is its pose's z. The point is
+    the robot's detected point unless ``point_height`` (m) is given."""
+    z = scenario.robot.detected_point_height if point_height is None else point_height
     hidden = np.zeros(points.shape[0], dtype=bool)
     change = np.flatnonzero(np.any(np.diff(poses, axis=0) != 0, axis=1)) + 1
     for lo, hi in zip(np.r_[0, change], np.r_[change, points.shape[0]], strict=True):
         height = float(poses[lo, 2]) if poses.shape[1] == 6 else mount_height
-        hidden[lo:hi] = sight_blocked(points[lo:hi], poses[lo], height,
-                                      scenario.robot.detected_point_height,
+        hidden[lo:hi] = sight_blocked(points[lo:hi], poses[lo], height, z,
                                       scenario.room.furniture)
     return hidden
 
@@ -489,7 +617,7 @@ def simulate(scenario: Scenario, seed: int) -> Recording:
     rig = None
     track = offsets = None
     if n:
-        seen = lost = None
+        seen = lost = times = None
         if scenario.bump.enabled:
             bump_time = (scenario.bump.time_s if scenario.bump.time_s is not None
                          else 0.5 * scenario.robot.duration)
@@ -503,7 +631,21 @@ def simulate(scenario: Scenario, seed: int) -> Recording:
         det, detected = simulate_detections(truth, scenario, rng_det, seen, track)
         if lost is not None:
             det, detected = np.where(lost[..., None], np.nan, det), detected & ~lost
-        rig = camera_rig_of(scenario, det, detected)
+        blobs = None
+        if scenario.people.enabled:
+            rng_people = faults["people"]
+            paths = person_paths(scenario.people, scenario.room, n_frames, scenario.robot.rate,
+                                 rng_people)
+            when = np.repeat(timestamps[:, None], n, 1) if times is None else times
+            crowd = np.stack([positions_at(path, timestamps, when)[0] for path in paths])
+            away = ~person_presence(scenario.people, n_frames, scenario.robot.rate, rng_people)
+            det, detected, blobs = crowd_blobs(
+                scenario, det, detected,
+                np.repeat(truth[:, None, :2], n, axis=1) if seen is None else seen,
+                np.repeat(cams.reshape(1, n, d), n_frames, axis=0) if track is None else track,
+                crowd, away, np.zeros((n_frames, n), dtype=bool) if lost is None else lost,
+                rng_people)
+        rig = camera_rig_of(scenario, det, detected, blobs)
     # The fifth child stream is the laser's, independent of all the others.
     laser, occupancy = simulate_laser(
         scenario, truth, np.random.default_rng(np.random.SeedSequence(seed).spawn(5)[4]))

@@ -9,10 +9,17 @@ import numpy as np
 import pytest
 
 from slacbench.core.models import project, project6, relative_increments
+from slacbench.datasets.faults import (
+    cylinder_silhouette_area,
+    fault_streams,
+    person_paths,
+    person_presence,
+)
 from slacbench.datasets.scenario import (
     BumpConfig,
     ClocksConfig,
     KidnapConfig,
+    PeopleConfig,
     ScenarioError,
     WheelsConfig,
     load_scenario,
@@ -22,6 +29,9 @@ from slacbench.datasets.simulator import (
     camera_heights,
     camera_intrinsics_of,
     camera_lenses,
+    false_detection_rate,
+    point_pixels,
+    sight_crossed,
     simulate,
 )
 from slacbench.datasets.sources import SourceError, SourceSpec
@@ -215,3 +225,92 @@ def test_fault_settings_are_sweep_edits():
     with pytest.raises(SourceError, match="bump"):
         SourceSpec(source="tiny-2cam", scenario_set=(("bump.camera", 5),
                                                     ("bump.translation_m", 0.1))).load(0)
+
+
+def _people_recording(scenario, seed, **people):
+    sc = _with(scenario, cameras=dataclasses.replace(scenario.cameras, pixel_sigma=1e-9),
+               people=PeopleConfig(**people))
+    return sc, simulate(sc, seed)
+
+
+def test_people_are_blobs_at_their_projected_centroids(tiny):
+    sc, rec = _people_recording(tiny, 3, count=2, presence=0.6)
+    rng = fault_streams(3)["people"]
+    paths = person_paths(sc.people, sc.room, rec.n_frames, sc.robot.rate, rng)
+    present = person_presence(sc.people, rec.n_frames, sc.robot.rate, rng)
+    blobs = rec.cameras.blobs
+    matched = 0
+    for p in range(2):
+        for k in range(rec.n_cameras):
+            px, _, vis = point_pixels(paths[p], np.repeat(rec.ground_truth.cameras[k:k + 1],
+                                                         rec.n_frames, axis=0),
+                                      k, 0.5 * sc.people.height, sc)
+            for f in np.flatnonzero(vis & present[p]):
+                sl = blobs.at_frame(int(f))
+                mine = blobs.pixel[sl][blobs.camera[sl] == k]
+                assert np.min(np.linalg.norm(mine - px[f], axis=1)) < 1e-6
+                matched += 1
+            for f in np.flatnonzero(~present[p]):
+                sl = blobs.at_frame(int(f))
+                mine = blobs.pixel[sl][blobs.camera[sl] == k]
+                assert mine.size == 0 or np.min(np.linalg.norm(mine - px[f], axis=1)) > 1e-3
+    assert matched > 50
+
+
+def test_the_detection_is_the_largest_blob_and_some_are_false(tiny):
+    plain = simulate(dataclasses.replace(tiny, cameras=dataclasses.replace(
+        tiny.cameras, pixel_sigma=1e-9)), 3)
+    _, rec = _people_recording(tiny, 3, count=1)
+    blobs = rec.cameras.blobs
+    robot_frames = 0
+    for f in range(rec.n_frames):
+        sl = blobs.at_frame(f)
+        for k in range(rec.n_cameras):
+            mine = blobs.camera[sl] == k
+            assert rec.cameras.detected[f, k] == mine.any()
+            if mine.any():
+                i = int(np.argmax(np.where(mine, blobs.area[sl], -1.0)))
+                np.testing.assert_array_equal(rec.cameras.detections[f, k], blobs.pixel[sl][i])
+            if plain.cameras.detected[f, k]:
+                robot_frames += bool(np.any(np.all(blobs.pixel[sl][mine]
+                                                   == plain.cameras.detections[f, k], axis=1)))
+    assert robot_frames > 0  # the robot is among the blobs where no one hides it
+    rate = false_detection_rate(rec.cameras.detections, rec.cameras.detected,
+                                plain.cameras.detections)
+    # one person of 1.7 m always in this small room is the larger blob most of the time
+    assert 0.5 < rate < 0.95
+    _, fewer = _people_recording(tiny, 3, count=1, presence=0.3)
+    assert false_detection_rate(fewer.cameras.detections, fewer.cameras.detected,
+                                plain.cameras.detections) < rate
+
+
+def test_a_person_on_the_sight_line_hides_the_robot():
+    cam, robot = np.array([[0.0, 0.0]]), np.array([[4.0, 0.0]])
+    on_line = sight_crossed(cam, 1.2, robot, 0.25, np.array([[2.0, 0.1]]), 0.25, 1.7)
+    beside = sight_crossed(cam, 1.2, robot, 0.25, np.array([[2.0, 0.5]]), 0.25, 1.7)
+    behind = sight_crossed(cam, 1.2, robot, 0.25, np.array([[5.0, 0.0]]), 0.25, 1.7)
+    # from a ceiling camera at 3 m the line is above a person's head far from the robot
+    overhead = sight_crossed(cam, 3.0, robot, 0.25, np.array([[0.5, 0.0]]), 0.25, 1.7)
+    near_robot = sight_crossed(cam, 3.0, robot, 0.25, np.array([[3.5, 0.0]]), 0.25, 1.7)
+    assert on_line[0] and near_robot[0]
+    assert not (beside[0] or behind[0] or overhead[0])
+
+
+def test_cylinder_silhouette_of_a_horizontal_view():
+    f, depth, r, h = 400.0, 4.0, 0.25, 1.7
+    area = cylinder_silhouette_area(np.array([320.0, 300.0]), np.array([320.0, 300 - h * f / depth]),
+                                    np.array(depth), r, f)
+    width = 2 * r * f / depth
+    assert math.isclose(float(area), width * h * f / depth + math.pi * (width / 2) ** 2)
+
+
+def test_people_in_a_6dof_scenario_and_with_every_fault():
+    sc = load_scenario("ceiling-4cam")
+    sc = _with(sc, robot=dataclasses.replace(sc.robot, duration=6.0),
+               people=PeopleConfig(count=3), bump=BumpConfig(camera=1, knock=True),
+               clocks=ClocksConfig(offset_s=0.1, drop_probability=0.1),
+               wheels=WheelsConfig(scale_error=0.02), kidnap=KidnapConfig(time_s=4.0))
+    a, b = simulate(sc, 2), simulate(sc, 2)
+    assert a.cameras.blobs.size > a.cameras.detected.sum()  # more blobs than detections
+    np.testing.assert_array_equal(a.cameras.blobs.pixel, b.cameras.blobs.pixel)
+    assert np.all(a.cameras.blobs.area > 0)
