@@ -383,6 +383,19 @@ FAULT_CATALOGUE: tuple[MetricSpec, ...] = (
     MetricSpec("camera_recovered", "1", "faults", "convergence",
                "1 when every camera that moved recovered (``camera{k}_recovered``), else 0; NaN "
                "when none moved", _TRACK, better="higher"),
+    MetricSpec("camera{k}_recovery_updates_aligned", "update", "faults", "convergence",
+               "``camera{k}_recovery_updates`` with each update's cameras aligned onto their truth "
+               "at that frame and twice the aligned bound (the unaligned bound is mostly the "
+               "priors' gauge, often wider than the bump)", (*_TRACK, "two sensors")),
+    MetricSpec("camera{k}_recovered_aligned", "1", "faults", "convergence",
+               "``camera{k}_recovered`` of ``camera{k}_recovery_updates_aligned``",
+               (*_TRACK, "two sensors"), better="higher"),
+    MetricSpec("camera_recovery_updates_aligned", "update", "faults", "convergence",
+               "the largest ``camera{k}_recovery_updates_aligned`` over the cameras that moved; "
+               "NaN when one never recovers or none moved", (*_TRACK, "two sensors")),
+    MetricSpec("camera_recovered_aligned", "1", "faults", "convergence",
+               "1 when every camera that moved recovered (``camera{k}_recovered_aligned``), else "
+               "0; NaN when none moved", (*_TRACK, "two sensors"), better="higher"),
     MetricSpec("camera_worst_err_over_bound", "1", "faults", "ratio",
                "the worst camera's error / bound: the largest over the cameras of "
                "``camera{k}_trans_err_over_bound`` and ``camera{k}_yaw_err_over_bound`` (planar) "

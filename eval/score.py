@@ -367,37 +367,47 @@ def bump_frames(track: FloatArray) -> NDArray[np.int_]:
 def _recovery(recording: Recording, estimate: Estimate, track: FloatArray,
               bound: CramerRaoBound | None, factor: float) -> dict[str, float]:
     """Recovery of the bumped cameras: updates from the bump until the position and rotation
-    errors against the truth at each frame stay within ``factor`` times the final bound."""
+    errors against the truth at each frame stay within ``factor`` times the final bound; the
+    ``_aligned`` ones with each update's cameras aligned and the aligned bound (the unaligned
+    bound is mostly the priors' gauge, often wider than the bump itself)."""
     n = recording.n_cameras
     bumps = bump_frames(track)
-    updates = np.full(n, np.nan)
-    recovered = np.full(n, np.nan)
     cams = None if estimate.cameras is None else np.asarray(estimate.cameras, dtype=float)
-    if cams is not None and bound is not None:
-        # a camera estimate that went NaN or infinite has lost the camera: not recovered
-        recovered[bumps >= 0] = 0.0
-    if cams is not None and bool(np.all(np.isfinite(cams))) and bound is not None:
-        trans, rot = cm.errors_over_time(cams, track)
-        assert rot is not None
-        rot_bound = bound.camera_yaw_deg if recording.camera_dim == 3 else bound.camera_rot_deg
-        for c in np.flatnonzero(bumps >= 0):
-            b = int(bumps[c])
-            after = np.stack([trans[b:, c], rot[b:, c]], axis=1)
-            back = cm.convergence_update(after, factor * np.r_[bound.camera_trans_m[c],
-                                                              rot_bound[c]])
-            if back is not None:
-                updates[c] = float(back)
-                recovered[c] = 1.0
     out: dict[str, float] = {}
-    for k in range(n):
-        out[f"camera{k}_recovery_updates"] = float(updates[k])
-        out[f"camera{k}_recovered"] = float(recovered[k])
-    bumped = bumps >= 0
-    out["camera_recovery_updates"] = (float(updates[bumped].max())
-                                      if bumped.any() and np.all(np.isfinite(updates[bumped]))
-                                      else NAN)
-    out["camera_recovered"] = (float(np.all(recovered[bumped] == 1.0))
-                               if bumped.any() and np.all(np.isfinite(recovered[bumped])) else NAN)
+    planar = recording.camera_dim == 3
+    for aligned in (False, True):
+        suffix = "_aligned" if aligned else ""
+        updates = np.full(n, np.nan)
+        recovered = np.full(n, np.nan)
+        if cams is not None and bound is not None and (n >= 2 or not aligned):
+            # a camera estimate that went NaN or infinite has lost the camera: not recovered
+            recovered[bumps >= 0] = 0.0
+            if bool(np.all(np.isfinite(cams))):
+                trans, rot = cm.errors_over_time(cams, track, aligned=aligned)
+                assert rot is not None
+                if aligned:
+                    thr_t = bound.camera_trans_aligned_m
+                    thr_r = bound.camera_yaw_aligned_deg if planar else bound.camera_rot_aligned_deg
+                else:
+                    thr_t = bound.camera_trans_m
+                    thr_r = bound.camera_yaw_deg if planar else bound.camera_rot_deg
+                for c in np.flatnonzero(bumps >= 0):
+                    b = int(bumps[c])
+                    after = np.stack([trans[b:, c], rot[b:, c]], axis=1)
+                    back = cm.convergence_update(after, factor * np.r_[thr_t[c], thr_r[c]])
+                    if back is not None:
+                        updates[c] = float(back)
+                        recovered[c] = 1.0
+        for k in range(n):
+            out[f"camera{k}_recovery_updates{suffix}"] = float(updates[k])
+            out[f"camera{k}_recovered{suffix}"] = float(recovered[k])
+        bumped = bumps >= 0
+        out[f"camera_recovery_updates{suffix}"] = (
+            float(updates[bumped].max())
+            if bumped.any() and np.all(np.isfinite(updates[bumped])) else NAN)
+        out[f"camera_recovered{suffix}"] = (
+            float(np.all(recovered[bumped] == 1.0))
+            if bumped.any() and np.all(np.isfinite(recovered[bumped])) else NAN)
     return out
 
 

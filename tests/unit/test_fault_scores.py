@@ -80,6 +80,9 @@ def test_a_camera_that_follows_its_truth_after_30_updates_recovers_in_30(
     s = score(rec, _estimate(rec, _following(rec, 30)), bound)
     assert s["camera0_recovery_updates"] == 30.0 and s["camera0_recovered"] == 1.0
     assert s["camera_recovery_updates"] == 30.0 and s["camera_recovered"] == 1.0
+    # aligned: the lagging pose stays outside twice the aligned bound after the alignment too
+    assert s["camera0_recovery_updates_aligned"] == 30.0
+    assert s["camera_recovered_aligned"] == 1.0
     # camera 1 did not move: no recovery to measure, and its errors are zero as before
     assert np.isnan(s["camera1_recovery_updates"]) and np.isnan(s["camera1_recovered"])
     assert s["camera1_trans_err_m"] == pytest.approx(0.0, abs=1e-12)
@@ -94,6 +97,7 @@ def test_a_camera_that_never_recovers_scores_nan_and_0(clean: Recording,
     s = score(rec, _estimate(rec, _following(rec, rec.n_frames)), bound)
     assert np.isnan(s["camera0_recovery_updates"]) and s["camera0_recovered"] == 0.0
     assert np.isnan(s["camera_recovery_updates"]) and s["camera_recovered"] == 0.0
+    assert np.isnan(s["camera_recovery_updates_aligned"]) and s["camera_recovered_aligned"] == 0.0
     # the final error is the bump, against the camera's final truth
     assert s["camera0_trans_err_m"] == pytest.approx(BUMP[0])
     assert s["camera0_yaw_err_deg"] == pytest.approx(10.0)
