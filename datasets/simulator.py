@@ -658,7 +658,7 @@ def simulate(scenario: Scenario, seed: int) -> Recording:
             beacons=beacon_truth, range_calibration=cal_truth, camera_track=track,
             camera_time_offset=offsets,
             odometry_scale=(wheel_factors(scenario.wheels, wheel_scale_error(scenario))
-                            if scenario.wheels.enabled else None)),
+                            if scenario.wheels.enabled or wheel_scale_error(scenario) else None)),
         metadata=(("source", "simulated"), ("scenario", scenario.name), ("seed", str(seed)),
                   ("room_width", str(scenario.room.width)),
                   ("room_depth", str(scenario.room.depth))))

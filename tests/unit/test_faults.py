@@ -139,6 +139,13 @@ def test_wheel_errors_scale_the_odometry(tiny):
                                rtol=1e-4)
 
 
+def test_the_odometry_sections_wheel_scale_error_is_the_same_truth(tiny):
+    sc = _with(tiny, odometry=dataclasses.replace(tiny.odometry, wheel_scale_error=0.03))
+    np.testing.assert_allclose(simulate(sc, 0).ground_truth.odometry_scale, [1.03, 1.0])
+    same = simulate(_with(tiny, wheels=WheelsConfig(scale_error=0.03)), 0)
+    np.testing.assert_array_equal(simulate(sc, 0).odometry, same.odometry)
+
+
 def test_wheel_slips_shorten_the_translation(tiny):
     rec = simulate(_with(tiny, wheels=WheelsConfig(slip_rate_per_min=20.0,
                                                    slip_translation_max=0.3)), 0)
