@@ -13,27 +13,37 @@ A test checks that the shipped copies equal what :func:`conformance_recordings` 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 from slacbench.core.recording import Recording, save_recording
-from slacbench.datasets.scenario import load_scenario
+from slacbench.datasets.scenario import Scenario, load_scenario
 from slacbench.datasets.simulator import simulate
 
-#: Recording name -> (scenario, seed, first frame, end frame).
-CONFORMANCE_SOURCES: dict[str, tuple[str, int, int, int]] = {
+#: Recording name -> (scenario, seed, first frame, end frame, cameras kept (None: all)).
+CONFORMANCE_SOURCES: dict[str, tuple[str, int, int, int, int | None]] = {
     # 40 frames of tiny-2cam: two cameras, laser scans and the occupancy map.
-    "camera": ("tiny-2cam", 7, 0, 40),
+    "camera": ("tiny-2cam", 7, 0, 40, None),
     # 60 frames of the range-only beacons-4: four beacons, one unknown range scale/offset.
-    "range": ("beacons-4", 7, 0, 60),
-    # 40 frames of ceiling-4cam: four tilted 6-DOF ceiling cameras with distorting lenses.
-    "camera6": ("ceiling-4cam", 7, 0, 40),
+    "range": ("beacons-4", 7, 0, 60, None),
+    # 15 frames of ceiling-4cam's first two cameras: tilted 6-DOF ceiling cameras behind
+    # distorting lenses (two keep the joint SIR's 15 states affordable at its default size).
+    "camera6": ("ceiling-4cam", 7, 0, 15, 2),
 }
+
+
+def _scenario(name: str, n_cameras: int | None) -> Scenario:
+    scenario = load_scenario(name)
+    if n_cameras is None:
+        return scenario
+    return dataclasses.replace(scenario, cameras=dataclasses.replace(
+        scenario.cameras, mounts=scenario.cameras.mounts[:n_cameras]))
 
 
 def conformance_recordings() -> dict[str, Recording]:
     """The conformance recordings, simulated afresh, by name."""
-    return {name: simulate(load_scenario(scenario), seed).window(start, stop)
-            for name, (scenario, seed, start, stop) in CONFORMANCE_SOURCES.items()}
+    return {name: simulate(_scenario(scenario, cameras), seed).window(start, stop)
+            for name, (scenario, seed, start, stop, cameras) in CONFORMANCE_SOURCES.items()}
 
 
 def write_conformance_recordings(directory: str | Path) -> list[Path]:

@@ -78,8 +78,8 @@ def range_recording() -> Recording:
 
 @cache
 def camera6_recording() -> Recording:
-    """40 frames of the ``ceiling-4cam`` scenario, seed 7: four 6-DOF ceiling cameras pitched
-    down through distorting lenses, laser scans and the map."""
+    """15 frames of the ``ceiling-4cam`` scenario's first two cameras, seed 7: 6-DOF ceiling
+    cameras pitched down through distorting lenses, laser scans and the map."""
     return load_recording(RECORDINGS_DIR / "camera6")
 
 
