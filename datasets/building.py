@@ -60,6 +60,15 @@ _FURNITURE_SPACING = 0.3
 _CORRIDOR_CAMERA_ANGLE = 25.0
 
 
+#: The largest building the layout takes: a floor side (m) and counts. The camera placement
+#: searches every room's lap (a point every 0.2 m) for each camera, so its work grows with the
+#: floor's size times the cameras; past these limits a layout would run for hours, and they are
+#: far above any one floor of a real building (building-100cam is 40 x 16 m, 8 cameras a room).
+_MAX_FLOOR_SIDE = 200.0
+_MAX_COUNTS = {"rooms": 50, "cameras_per_room": 20, "cameras_per_corridor": 100,
+               "furniture_per_room": 20}
+
+
 @dataclass(frozen=True)
 class BuildingConfig:
     """A building (the ``[building]`` table of a scenario file).
@@ -104,6 +113,14 @@ class BuildingConfig:
                                 f"positive (s), got {self.duration:g}")
         if self.rooms < 1:
             raise ScenarioError(f"[building] rooms must be at least 1, got {self.rooms}")
+        for name in ("width", "depth"):
+            if getattr(self, name) > _MAX_FLOOR_SIDE:
+                raise ScenarioError(f"[building] {name} {getattr(self, name):g} m is above the "
+                                    f"{_MAX_FLOOR_SIDE:g} m the layout takes")
+        for name, limit in _MAX_COUNTS.items():
+            if getattr(self, name) > limit:
+                raise ScenarioError(f"[building] {name} {getattr(self, name)} is above the "
+                                    f"{limit} the layout takes")
         for name in ("cameras_per_room", "cameras_per_corridor", "furniture_per_room",
                      "layout_seed"):
             if getattr(self, name) < 0:

@@ -236,3 +236,14 @@ def test_any_building_lays_out_or_is_one_line_error(**building):
     assert len(scenario.cameras.mounts) == (building["rooms"] * building["cameras_per_room"]
                                             + building["cameras_per_corridor"])
     assert scenario.robot.n_frames >= 2
+
+
+@pytest.mark.parametrize(("key", "value", "message"), [
+    ("width", 5000.0, "[building] width 5000 m is above the 200 m the layout takes"),
+    ("cameras_per_room", 400, "[building] cameras_per_room 400 is above the 20 the layout takes"),
+    ("rooms", 1000, "[building] rooms 1000 is above the 50 the layout takes"),
+])
+def test_a_building_too_large_to_lay_out_is_refused_at_once(key, value, message) -> None:
+    with pytest.raises(ScenarioError) as info:
+        BuildingConfig(**{key: value})
+    assert str(info.value) == message
