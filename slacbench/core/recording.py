@@ -104,6 +104,12 @@ IMAGE_MARGIN_PX = 0.5
 NEGATIVE_RANGE_SIGMAS = 5.0
 
 
+def _frames_between(frame: NDArray[np.int64], start: int, stop: int) -> slice:
+    """The slice of a frame-sorted index array ``(M,)`` holding frames ``start..stop-1``."""
+    lo, hi = np.searchsorted(frame, [start, stop])
+    return slice(int(lo), int(hi))
+
+
 @dataclass(frozen=True)
 class BlobDetections:
     """Every foreground blob the cameras' detectors found, not only the one taken as the robot.
@@ -147,14 +153,13 @@ class BlobDetections:
 
     def at_frame(self, k: int) -> slice:
         """Slice of the blobs of frame k (every camera)."""
-        lo, hi = np.searchsorted(self.frame, [k, k + 1])
-        return slice(int(lo), int(hi))
+        return _frames_between(self.frame, k, k + 1)
 
     def window(self, start: int, stop: int) -> BlobDetections:
         """The blobs of frames ``start..stop-1``, renumbered from 0."""
-        lo, hi = np.searchsorted(self.frame, [start, stop])
-        return BlobDetections(frame=self.frame[lo:hi] - start, camera=self.camera[lo:hi],
-                              pixel=self.pixel[lo:hi], area=self.area[lo:hi])
+        sl = _frames_between(self.frame, start, stop)
+        return BlobDetections(frame=self.frame[sl] - start, camera=self.camera[sl],
+                              pixel=self.pixel[sl], area=self.area[sl])
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -360,8 +365,7 @@ class RangeMeasurements:
 
     def at_frame(self, k: int) -> slice:
         """Slice of the measurements taken at frame k."""
-        lo, hi = np.searchsorted(self.frame, [k, k + 1])
-        return slice(int(lo), int(hi))
+        return _frames_between(self.frame, k, k + 1)
 
 
 @dataclass(frozen=True)
@@ -607,9 +611,9 @@ class Recording:
                            blobs=None if blobs is None else blobs.window(start, stop))
         ranges = None
         if self.ranges is not None:
-            lo, hi = np.searchsorted(self.ranges.frame, [start, stop])
-            ranges = replace(self.ranges, frame=self.ranges.frame[lo:hi] - start,
-                             beacon=self.ranges.beacon[lo:hi], value=self.ranges.value[lo:hi])
+            rs = _frames_between(self.ranges.frame, start, stop)
+            ranges = replace(self.ranges, frame=self.ranges.frame[rs] - start,
+                             beacon=self.ranges.beacon[rs], value=self.ranges.value[rs])
         laser = None if self.laser is None else replace(self.laser, ranges=self.laser.ranges[sl])
         gt = self.ground_truth
         prior = self.prior
