@@ -361,7 +361,10 @@ def _lens(**values: Any) -> LensIntrinsics:
 class PriorConfig:
     """How well things are known beforehand (1-sigma): robot start (m, deg) and the
     hand-measured cameras (m, deg). camera_sigma_z (m, height) and camera_sigma_tilt_deg (roll
-    and pitch, each) apply to 6-DOF cameras only."""
+    and pitch, each) apply to 6-DOF cameras only. odometry_scale_sigma and
+    odometry_rotation_scale_sigma (fractions): how far the wheels' scale on translation and on
+    rotation may be from 1; time_offset_sigma_s (s): how far a camera's clock may be from the
+    odometry's. Estimators that calibrate the wheels or the clocks start from these."""
 
     robot_sigma_xy: float = 0.05
     robot_sigma_yaw_deg: float = 2.0
@@ -369,9 +372,15 @@ class PriorConfig:
     camera_sigma_yaw_deg: float = 10.0
     camera_sigma_z: float = 0.1
     camera_sigma_tilt_deg: float = 5.0
+    odometry_scale_sigma: float = 0.05
+    odometry_rotation_scale_sigma: float = 0.05
+    time_offset_sigma_s: float = 0.1
 
     def __post_init__(self) -> None:
         numbers_of(self, "prior")
+        _positive("[prior] odometry_scale_sigma", self.odometry_scale_sigma)
+        _positive("[prior] odometry_rotation_scale_sigma", self.odometry_rotation_scale_sigma)
+        _positive("[prior] time_offset_sigma_s (s)", self.time_offset_sigma_s)
         _positive("prior sigmas", self.robot_sigma_xy, self.robot_sigma_yaw_deg,
                   self.camera_sigma_xy, self.camera_sigma_yaw_deg)
         _positive("[prior] camera_sigma_z (m)", self.camera_sigma_z)

@@ -239,8 +239,12 @@ def scenario_prior(scenario: Scenario, robot_mean: NDArray[np.float64],
     :class:`~slacbench.core.recording.Prior`."""
     robot_std, cam_std = prior_sigmas(scenario)
     n, d = camera_mean.shape[0], cam_std.size
+    p = scenario.prior
     return Prior(robot_mean=robot_mean, robot_cov=np.diag(robot_std**2), camera_mean=camera_mean,
-                 camera_cov=np.broadcast_to(np.diag(cam_std**2), (n, d, d)).copy(), **beacons)
+                 camera_cov=np.broadcast_to(np.diag(cam_std**2), (n, d, d)).copy(),
+                 odometry_scale_std=np.array([p.odometry_scale_sigma,
+                                              p.odometry_rotation_scale_sigma]),
+                 camera_time_offset_std=p.time_offset_sigma_s, **beacons)
 
 
 def hand_measured(cameras: NDArray[np.float64], std: NDArray[np.float64],

@@ -1471,3 +1471,163 @@ def backproject6(
     depth = np.where(depth > MIN_DEPTH, depth, np.nan)
     points = c[..., :2] + depth[..., None] * ray[..., :2]
     return points, depth
+
+
+# ----------------------------------------------------------------------------------------------
+# Faults: wheel calibration, camera clock offsets, several blobs per camera
+# ----------------------------------------------------------------------------------------------
+
+
+def calibrate_increments(increments: ArrayLike, scale: ArrayLike) -> FloatArray:
+    """The true odometry increment from a measured one, ``(..., 3)`` (m, m, rad).
+
+    increments: ``(..., 3)`` measured; scale: ``(..., 2)`` ``[s_t, s_r]``, the measured over the
+    true translation and rotation (a wheel-scale error reads ``s_t = 1 + error``; a wheelbase
+    error turns rotation by ``s_r``). Returns ``[ux / s_t, uy / s_t, uyaw / s_r]``.
+    """
+    u = np.asarray(increments, dtype=float)
+    s = np.asarray(scale, dtype=float)
+    return np.stack(np.broadcast_arrays(u[..., 0] / s[..., 0], u[..., 1] / s[..., 0],
+                                        u[..., 2] / s[..., 1]), axis=-1)
+
+
+def calibrate_increments_jacobian(increments: ArrayLike, scale: ArrayLike) -> FloatArray:
+    """Jacobian of :func:`calibrate_increments` w.r.t. the scale ``[s_t, s_r]``, ``(..., 3, 2)``."""
+    u = np.asarray(increments, dtype=float)
+    s = np.asarray(scale, dtype=float)
+    shape = np.broadcast_shapes(u.shape[:-1], s.shape[:-1])
+    jac = np.zeros((*shape, 3, 2))
+    jac[..., 0, 0] = -u[..., 0] / s[..., 0] ** 2
+    jac[..., 1, 0] = -u[..., 1] / s[..., 0] ** 2
+    jac[..., 2, 1] = -u[..., 2] / s[..., 1] ** 2
+    return jac
+
+
+def body_velocity(increments: ArrayLike, timestamps: ArrayLike) -> FloatArray:
+    """The robot's body-frame velocity at each frame from its odometry, ``(T, 3)`` (m/s, m/s, rad/s).
+
+    increments: ``(T, 3)`` odometry (row k moves frame k-1 to frame k, in frame k-1's axes; row
+    0 is zero); timestamps: ``(T,)`` s, increasing. At an inner frame the mean of the rates of
+    the increments into and out of it (the one into it turned into frame k's axes); one-sided
+    at the ends; zero for a single frame. Measured odometry is used as it is: a wheel-scale
+    error changes the velocity by that fraction, second order in a clock offset.
+    """
+    u = np.asarray(increments, dtype=float)
+    t = np.asarray(timestamps, dtype=float)
+    n = u.shape[0]
+    out = np.zeros((n, 3))
+    if n < 2:
+        return out
+    dt = np.diff(t)[:, None]
+    c, s = np.cos(u[1:, 2]), np.sin(u[1:, 2])
+    into = np.column_stack([c * u[1:, 0] + s * u[1:, 1], -s * u[1:, 0] + c * u[1:, 1],
+                            u[1:, 2]]) / dt  # step k-1 -> k in frame k's axes
+    out_of = u[1:] / dt  # step k -> k+1, already in frame k's axes
+    out[0] = out_of[0]
+    out[-1] = into[-1]
+    out[1:-1] = 0.5 * (into[:-1] + out_of[1:])
+    return out
+
+
+def shift_pose(poses: ArrayLike, velocity: ArrayLike, offset: ArrayLike) -> FloatArray:
+    """The pose at time ``t - offset``, to first order ``pose (+) (-offset * velocity)``, ``(..., 3)``.
+
+    poses: ``(..., 3)`` at t; velocity: ``(..., 3)`` body-frame (:func:`body_velocity`); offset:
+    ``(...)`` s. A camera whose clock runs ``offset`` ahead of the odometry's filed under frame
+    k the robot as it was at ``shift_pose(x_k, v_k, offset)``.
+    """
+    v = np.asarray(velocity, dtype=float)
+    d = np.asarray(offset, dtype=float)
+    return se2_compose(poses, -d[..., None] * v)
+
+
+def shift_pose_jacobians(poses: ArrayLike, velocity: ArrayLike, offset: ArrayLike
+                         ) -> tuple[FloatArray, FloatArray]:
+    """Jacobians of :func:`shift_pose` w.r.t. the pose ``(..., 3, 3)`` and the offset ``(..., 3)``."""
+    p = np.asarray(poses, dtype=float)
+    v = np.asarray(velocity, dtype=float)
+    d = np.asarray(offset, dtype=float)
+    step = -d[..., None] * v
+    shape = np.broadcast_shapes(p.shape, step.shape)
+    p_flat = np.broadcast_to(p, shape).reshape(-1, 3)
+    step_flat = np.broadcast_to(step, shape).reshape(-1, 3)
+    j_pose, j_step = se2_compose_jacobians(p_flat, step_flat)
+    v_flat = np.broadcast_to(v, shape).reshape(-1, 3)
+    j_offset = -np.einsum("nij,nj->ni", j_step, v_flat)
+    return j_pose.reshape(*shape, 3), j_offset.reshape(shape)
+
+
+def blob_log_likelihood(
+    predicted: ArrayLike,
+    blobs: ArrayLike,
+    covariance: ArrayLike,
+    outlier_probability: float,
+    image_area: float,
+    *,
+    depth: ArrayLike | None = None,
+    intrinsics: CameraIntrinsics | LensIntrinsics | None = None,
+) -> FloatArray:
+    """Log-likelihood of one camera's blobs at one frame for N predicted robot pixels, ``(N,)``.
+
+    predicted: ``(N, 2)`` px; blobs: ``(B, 2)`` px; covariance ``(2, 2)`` px^2;
+    outlier_probability w in [0, 1); image_area A (px^2). One of the B blobs is the robot with
+    probability 1 - w (each equally likely a priori), else what was detected is clutter uniform
+    over the image: ``log(w / A + (1 - w) / B * sum_j N(z_j; h, cov))``. B = 1 and w = 0 is
+    :func:`pixel_log_likelihood` exactly; B = 0 (the camera saw nothing) contributes 0. With
+    ``depth`` ``(N,)`` m and ``intrinsics``, predictions behind the camera score as in
+    :func:`pixel_log_likelihood`.
+    """
+    pred = np.atleast_2d(np.asarray(predicted, dtype=float))
+    z = np.asarray(blobs, dtype=float).reshape(-1, 2)
+    if not 0.0 <= outlier_probability < 1.0:
+        raise ValueError(f"outlier_probability must be in [0, 1), got {outlier_probability}")
+    if z.shape[0] == 0:
+        return np.zeros(pred.shape[0])
+    if depth is None or intrinsics is None:
+        depth_arr = np.full(pred.shape[0], np.inf)
+        lens: CameraIntrinsics | LensIntrinsics = intrinsics or CameraIntrinsics()
+    else:
+        depth_arr, lens = np.asarray(depth, dtype=float), intrinsics
+    per_blob = np.stack([pixel_log_likelihood(pred, depth_arr, zj, covariance, lens)
+                         for zj in z], axis=-1)  # (N, B)
+    if z.shape[0] == 1 and outlier_probability == 0.0:
+        return per_blob[:, 0]
+    top = per_blob.max(axis=-1)
+    robot = top + np.log(np.exp(per_blob - top[:, None]).sum(axis=-1)) - np.log(z.shape[0])
+    if outlier_probability == 0.0:
+        return robot
+    return np.logaddexp(np.log(outlier_probability / image_area),
+                        np.log1p(-outlier_probability) + robot)
+
+
+def associate_blobs(
+    predicted: ArrayLike,
+    innovation_cov: ArrayLike,
+    blob_pixels: ArrayLike,
+    blob_cameras: ArrayLike,
+    gate_chi2: float,
+) -> NDArray[np.intp]:
+    """For each of C cameras, the index of its blob nearest its predicted pixel, ``(C,)``.
+
+    predicted: ``(C, 2)`` px; innovation_cov: ``(C, 2, 2)`` px^2 (the predicted pixel's
+    uncertainty plus the pixel noise); blob_pixels: ``(B, 2)`` px; blob_cameras: ``(B,)`` the
+    camera index of each blob; gate_chi2: the largest squared Mahalanobis distance accepted
+    (0 or inf: no gate). Returns an index into the blobs, or -1 where the camera has no blob
+    within the gate (or its prediction is not finite).
+    """
+    pred = np.asarray(predicted, dtype=float).reshape(-1, 2)
+    cov = np.asarray(innovation_cov, dtype=float).reshape(-1, 2, 2)
+    z = np.asarray(blob_pixels, dtype=float).reshape(-1, 2)
+    cam = np.asarray(blob_cameras, dtype=np.intp).reshape(-1)
+    gate = np.inf if gate_chi2 <= 0 else float(gate_chi2)
+    chosen = np.full(pred.shape[0], -1, dtype=np.intp)
+    for c in np.unique(cam[(cam >= 0) & (cam < pred.shape[0])]):
+        if not np.all(np.isfinite(pred[c])) or not np.all(np.isfinite(cov[c])):
+            continue
+        idx = np.flatnonzero(cam == c)
+        r = z[idx] - pred[c]
+        maha = np.einsum("bi,ij,bj->b", r, np.linalg.inv(cov[c]), r)
+        best = int(np.argmin(maha))
+        if maha[best] <= gate:
+            chosen[c] = idx[best]
+    return chosen

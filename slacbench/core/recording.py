@@ -276,6 +276,16 @@ class CameraRig:
     def n(self) -> int:
         return len(self.lenses) if self.camera_dim == 6 else len(self.intrinsics)
 
+    def frame_blobs(self, k: int) -> tuple[NDArray[np.float64], ...]:
+        """Every blob of each camera at frame k: n arrays ``(B_c, 2)`` px. Without a blob table,
+        the camera's detection (one blob) where it detected the robot, else none."""
+        if self.blobs is None:
+            return tuple(self.detections[k, c][None] if self.detected[k, c] else np.zeros((0, 2))
+                         for c in range(self.n))
+        sl = self.blobs.at_frame(k)
+        cams, pixels = self.blobs.camera[sl], self.blobs.pixel[sl]
+        return tuple(pixels[cams == c] for c in range(self.n))
+
 
 def _check_in_image(det: NDArray[np.float64], detected: NDArray[np.bool_],
                     intrinsics: Sequence[CameraIntrinsics | LensIntrinsics]) -> None:
@@ -408,6 +418,10 @@ class Prior:
     pitch, yaw]`` (m, rad; the covariance over those same parameters, one block per camera);
     beacon_mean ``(m, 2)``, beacon_cov ``(m, 2, 2)``; range_calibration_mean ``(g, 2)`` and
     range_calibration_cov ``(g, 2, 2)`` for g calibration groups (scale, offset m).
+    odometry_scale_std ``(2,)``: 1-sigma of the wheels' scale on translation and rotation
+    (fraction; the prior mean is 1, a calibrated odometry); camera_time_offset_std (s): 1-sigma
+    of each camera's clock offset (prior mean 0). An estimator that calibrates the wheels or
+    the clocks takes its prior from these, and the bound the same.
     """
 
     robot_mean: NDArray[np.float64]
@@ -419,10 +433,23 @@ class Prior:
     range_calibration_mean: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
     range_calibration_cov: NDArray[np.float64] = field(
         default_factory=lambda: np.zeros((0, 2, 2)))
+    odometry_scale_std: NDArray[np.float64] = field(
+        default_factory=lambda: np.array([0.05, 0.05]))
+    camera_time_offset_std: float = 0.1
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            object.__setattr__(self, f.name, _frozen(getattr(self, f.name)))
+            if f.name != "camera_time_offset_std":
+                object.__setattr__(self, f.name, _frozen(getattr(self, f.name)))
+        _check_shape("prior odometry_scale_std", self.odometry_scale_std, (2,))
+        if not np.all(np.isfinite(self.odometry_scale_std) & (self.odometry_scale_std > 0)):
+            raise RecordingError(f"prior odometry_scale_std must be positive, got "
+                                 f"{self.odometry_scale_std.tolist()}")
+        offset_std = np.asarray(self.camera_time_offset_std, dtype=float)
+        if offset_std.shape != () or not (np.isfinite(offset_std) and offset_std > 0):
+            raise RecordingError(f"prior camera_time_offset_std must be one positive number (s), "
+                                 f"got {self.camera_time_offset_std!r}")
+        object.__setattr__(self, "camera_time_offset_std", float(offset_std))
         _check_shape("prior robot mean", self.robot_mean, (3,))
         _check_shape("prior robot covariance", self.robot_cov, (3, 3))
         _check_finite("prior robot mean", self.robot_mean)
@@ -806,6 +833,10 @@ def _read_stored(d: Path) -> _Stored:
     return _Stored(d, meta, arrays)
 
 
+#: Prior fields a recording may lack (written before they existed): their defaults apply.
+_LATER_PRIOR_FIELDS = ("odometry_scale_std", "camera_time_offset_std")
+
+
 def load_recording(directory: str | Path) -> Recording:
     """Read a recording written by :func:`save_recording`; malformed input -> RecordingError."""
     d = Path(directory)
@@ -823,7 +854,11 @@ def load_recording(directory: str | Path) -> Recording:
             raise RecordingError(f"{d}/recording.json: odometry_noise.alphas must be four numbers, "
                                  f"got {alphas!r}")
         noise_kw["alphas"] = tuple(float(a) for a in alphas)
-        prior = Prior(**{f.name: s.array(f"prior.{f.name}") for f in fields(Prior)})
+        # Recordings written before the wheel and clock priors existed keep their defaults.
+        prior_arrays: dict[str, Any] = {
+            f.name: s.array(f"prior.{f.name}") for f in fields(Prior)
+            if f.name not in _LATER_PRIOR_FIELDS or f"prior.{f.name}" in s.arrays}
+        prior = Prior(**prior_arrays)
         cams = None
         if "cameras" in meta:
             if not isinstance(meta["cameras"], list):
