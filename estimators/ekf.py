@@ -81,6 +81,13 @@ class EKFConfig(EstimatorConfig):
     innovation squared exceeds this (0 disables the gate; 13.8 is the 99.9 % point for 2 dof).
     camera_process_std / beacon_process_std: random-walk std per frame on static calibration
     states (m, and rad for camera yaw; 0 keeps them static, as they are).
+    associate: where the rig has a blob table (people in view), take as the robot each
+    camera's blob nearest its predicted pixel in Mahalanobis distance, within ``gate_chi2``
+    (without a gate, the nearest); without a blob table the detection is used as it is.
+    change_detection: a camera whose last ``change_window`` detections hold at least
+    ``change_count`` with a normalized innovation squared above ``change_chi2`` (2 dof; a
+    detection the gate rejected counts as one) has moved: its covariance goes back to its
+    prior's around its current mean, its cross-covariances to zero, and its window restarts.
     """
 
     iterations: int = 1
@@ -88,6 +95,11 @@ class EKFConfig(EstimatorConfig):
     camera_process_std: float = 0.0
     beacon_process_std: float = 0.0
     use_range_initializer: bool = True
+    associate: bool = True
+    change_detection: bool = False
+    change_window: int = 10
+    change_count: int = 6
+    change_chi2: float = 13.8
 
     def __post_init__(self) -> None:
         if not 1 <= self.iterations <= 50:
@@ -96,6 +108,14 @@ class EKFConfig(EstimatorConfig):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ConfigError(f"{name} must be finite and non-negative")
+        if not 1 <= self.change_window <= 1000:
+            raise ConfigError(f"change_window must be between 1 and 1000 detections, got "
+                              f"{self.change_window}")
+        if not 1 <= self.change_count <= self.change_window:
+            raise ConfigError(f"change_count must be between 1 and change_window "
+                              f"({self.change_window}), got {self.change_count}")
+        if not (np.isfinite(self.change_chi2) and self.change_chi2 > 0):
+            raise ConfigError(f"change_chi2 must be finite and positive, got {self.change_chi2}")
 
 
 @dataclass(frozen=True)
@@ -107,6 +127,17 @@ class _Measurements:
     R: FloatArray
     cameras: tuple[int, ...]  # camera index of each 2-row block, in order
     ranges: tuple[tuple[int, float], ...] = field(default=())  # (beacon, value) per range row
+
+
+@dataclass(frozen=True)
+class _CameraLook:
+    """What camera ``camera`` saw at one frame: the pixel ``(2,)`` px taken as the robot (None
+    when the gate rejected it) and its normalized innovation squared at the predicted state
+    (NaN when neither a gate nor change detection needs it)."""
+
+    camera: int
+    pixel: FloatArray | None
+    nis: float
 
 
 class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
@@ -129,6 +160,10 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
         self._static_q = self._static_process_noise()
         #: 6-DOF cameras: the covariance is over their tangent, the mean moves by retraction.
         self.six_dof = self.layout.camera_dim == 6 and self.layout.n_cameras > 0
+        #: Change detection: per camera, whether each of its last detections was an outlier.
+        self.outlier_history: tuple[tuple[bool, ...], ...] = ((),) * self.layout.n_cameras
+        #: How many times a camera was found moved and re-opened so far.
+        self.camera_changes = 0
 
     def _static_process_noise(self) -> FloatArray:
         q = np.zeros(self.layout.dim)
@@ -267,30 +302,59 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
 
     # -- measurement selection --------------------------------------------------------------
 
-    def frame_measurements(self, k: int) -> _Measurements | None:
-        """The frame's usable measurements at the current state, or None if there are none.
-
-        A camera's detection is used if it detected the robot, the current estimate puts the
-        robot in front of it, and (with a gate) its innovation passes the chi-square gate.
-        """
+    def innovation_covariances(self, cameras: tuple[int, ...]) -> FloatArray:
+        """``(C, 2, 2)`` px^2: each camera's innovation covariance ``H P H^T + R`` alone at
+        the current state (the 2x2 diagonal blocks of the stacked one)."""
         rig = self.recording.cameras
+        assert rig is not None
+        c = len(cameras)
+        stacked = _Measurements(z=np.zeros(2 * c), R=np.zeros((2 * c, 2 * c)), cameras=cameras)
+        H = self.measurement_jacobian(self.x, stacked).reshape(c, 2, -1)
+        return np.einsum("cid,de,cje->cij", H, self.P, H) + rig.pixel_cov[list(cameras)]
+
+    def camera_looks(self, k: int) -> list[_CameraLook]:
+        """What each camera that saw something at frame k, with the robot in front of it at
+        the current estimate, contributes: the pixel taken as the robot and its normalized
+        innovation squared. The detection, or with ``associate`` and a blob table the blob
+        nearest the prediction; a gate (``gate_chi2``) rejects a pixel above it."""
+        rig = self.recording.cameras
+        if rig is None:
+            return []
+        cfg = self.config
+        seen = tuple(int(i) for i in np.flatnonzero(rig.detected[k]))
+        predicted, depths = self.camera_predictions(self.x, seen)
+        front = tuple(c for c, d in zip(seen, depths, strict=True) if d > MIN_DEPTH)
+        predicted = predicted[[i for i, d in enumerate(depths) if d > MIN_DEPTH]]
+        if not (cfg.gate_chi2 > 0 or cfg.change_detection):
+            # No gate and no change detection: the NIS is not needed.
+            return [_CameraLook(c, rig.detections[k, c], np.nan) for c in front]
+        S = self.innovation_covariances(front) if front else np.zeros((0, 2, 2))
+        looks = []
+        for i, c in enumerate(front):
+            innovation = rig.detections[k, c] - predicted[i]
+            nis = float(innovation @ np.linalg.solve(S[i], innovation))
+            rejected = cfg.gate_chi2 > 0 and nis > cfg.gate_chi2
+            looks.append(_CameraLook(c, None if rejected else rig.detections[k, c], nis))
+        return looks
+
+    def frame_measurements(self, k: int, looks: list[_CameraLook] | None = None
+                           ) -> _Measurements | None:
+        """The frame's usable measurements at the current state, or None if there are none:
+        the pixels the gate kept of ``looks`` (by default :meth:`camera_looks` of frame k)
+        and the frame's ranges (with a gate only those whose innovation passes it)."""
+        rig = self.recording.cameras
+        if looks is None:
+            looks = self.camera_looks(k)
         z_parts: list[FloatArray] = []
         r_blocks: list[FloatArray] = []
         cams: list[int] = []
-        if rig is not None:
-            seen = tuple(int(i) for i in np.flatnonzero(rig.detected[k]))
-            predicted, depths = self.camera_predictions(self.x, seen)
-            for c, px, depth in zip(seen, predicted, depths, strict=True):
-                if depth <= MIN_DEPTH:
-                    continue
-                z = rig.detections[k, c]
-                if self.config.gate_chi2 > 0:
-                    single = _Measurements(z=z, R=rig.pixel_cov[c], cameras=(c,))
-                    if self._nis(single, z - px) > self.config.gate_chi2:
-                        continue
-                z_parts.append(np.array(z))
-                r_blocks.append(np.array(rig.pixel_cov[c]))
-                cams.append(c)
+        for look in looks:
+            if look.pixel is None:
+                continue
+            assert rig is not None
+            z_parts.append(np.array(look.pixel))
+            r_blocks.append(np.array(rig.pixel_cov[look.camera]))
+            cams.append(look.camera)
         ranges: list[tuple[int, float]] = []
         rm = self.recording.ranges
         if rm is not None:
@@ -321,12 +385,54 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
         S = H @ self.P @ H.T + meas.R
         return float(innovation @ np.linalg.solve(S, innovation))
 
+    # -- change detection -------------------------------------------------------------------
+
+    def detect_changes(self, looks: list[_CameraLook]) -> tuple[int, ...]:
+        """Record each look in its camera's outlier window (``outlier_history``) and return
+        the cameras whose window now holds ``change_count`` outliers (NIS above
+        ``change_chi2``, or rejected by the gate); their windows restart."""
+        cfg = self.config
+        history = list(self.outlier_history)
+        moved = []
+        for look in looks:
+            outlier = look.pixel is None or look.nis > cfg.change_chi2
+            window = (*history[look.camera], outlier)[-cfg.change_window:]
+            if sum(window) >= cfg.change_count:
+                moved.append(look.camera)
+                window = ()
+            history[look.camera] = window
+        self.outlier_history = tuple(history)
+        return tuple(moved)
+
+    def reopen_camera(self, c: int) -> None:
+        """Camera c has moved: its covariance block back to its prior's, around its current
+        mean (a 6-DOF camera's carried into the tangent there), its cross-covariances zero."""
+        sl = self.layout.camera(c)
+        cov = np.asarray(self.recording.prior.camera_cov[c], dtype=float)
+        if self.six_dof:
+            to_tangent = camera6_params_to_tangent(self.x[sl])
+            cov = to_tangent @ cov @ to_tangent.T
+        P = self.P.copy()
+        P[sl, :] = 0.0
+        P[:, sl] = 0.0
+        P[sl, sl] = cov
+        self.P = P
+        self.camera_changes += 1
+
     # -- update -----------------------------------------------------------------------------
 
     def update_frame(self, k: int) -> int:
         """Apply frame k's measurements (plain or iterated update); returns how many were used
-        (cameras + ranges)."""
-        meas = self.frame_measurements(k)
+        (cameras + ranges). With ``change_detection`` a camera found moved is re-opened first
+        (:meth:`reopen_camera`) and its detection of this frame looked at again."""
+        looks = self.camera_looks(k)
+        if self.config.change_detection:
+            moved = self.detect_changes(looks)
+            for c in moved:
+                self.reopen_camera(c)
+            if moved:
+                looks = self.camera_looks(k)
+        meas = self.frame_measurements(k, looks)
         if meas is None:
             self.x_post = self.x.copy()
             self.P_post = self.P.copy()
@@ -486,9 +592,12 @@ class SLACExtendedKalmanFilter(OnlineEstimator[EKFConfig, _EKFState]):
             # Group g is the one beacon g uses (beacon 0 for a single shared group).
             cal = np.stack([x[lay.range_calibration(g)]
                             for g in range(lay.range_calibration_groups)])
+        diagnostics = {"measurements_used": float(state.used)}
+        if kf.config.change_detection:
+            diagnostics["camera_changes"] = float(kf.camera_changes)
         return Snapshot(robot=x[:3].copy(), robot_cov=P[:3, :3].copy(), cameras=cams,
                         cameras_cov=cams_cov, beacons=beacons, beacons_cov=beacons_cov,
-                        range_calibration=cal, diagnostics={"measurements_used": float(state.used)})
+                        range_calibration=cal, diagnostics=diagnostics)
 
 
 def _copy_filter(kf: SLACKalmanFilter) -> SLACKalmanFilter:
