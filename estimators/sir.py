@@ -40,6 +40,31 @@ The two presets are complete configs: ``SIRConfig()`` is ``default`` and
 ``preset=paper`` starts from it, and any field can still be overridden on top. Weights,
 moments and KLD-sampling come from the particle toolkit :mod:`slacbench.estimators.particles`.
 
+Faults (all off by default, so a run without them is the paper's filter bit for bit):
+
+- ``associate`` (on): where the rig has a blob table (people in view), each camera's
+  likelihood is :func:`models.blob_log_likelihood` over every blob of that camera and frame,
+  with the clutter weight ``outlier_probability`` (0 keeps the plain Gaussian); without a blob
+  table nothing changes.
+- ``change_detection``: per camera, a detection is an outlier when its normalized innovation
+  squared against the cloud's predictive (the weighted mean and spread of the particles'
+  predicted pixels plus the pixel covariance; the nearest of the camera's blobs) exceeds
+  ``change_chi2``; ``change_count`` outliers among the camera's last ``change_window``
+  detections mean the camera has moved, and its parameters in every particle are re-spread by
+  the prior's covariance around their current values (:func:`respread_camera`).
+- ``calibrate_odometry``: two columns ``[s_t, s_r]`` after the joint state, drawn from
+  N(1, ``Prior.odometry_scale_std``^2); each particle moves by
+  :func:`models.calibrate_increments` of the noisy increment (:func:`predict_calibrated`).
+- ``estimate_time_offset``: one clock offset per camera (s) after those, drawn from
+  N(0, ``Prior.camera_time_offset_std``^2); a camera sees the robot at
+  :func:`models.shift_pose` of the particle's pose by the odometry's body velocity
+  (:func:`models.body_velocity`).
+
+Those columns (:class:`FaultColumns`) go through resampling and the shrinkage move with the
+rest of the state. The weighted means are ``Estimate.odometry_scale`` and
+``Estimate.camera_time_offset``; ``diagnostics["camera_changes"]`` counts the re-spread cameras
+so far.
+
 ``cloud_updates`` selects updates at which a weighted subsample of ``cloud_size`` particles is
 kept; they come back in ``Estimate.diagnostics["clouds"]`` ``(C, cloud_size, D)`` with
 ``diagnostics["cloud_updates"]`` ``(C,)``. Per-update diagnostics: ``particles`` (count after
@@ -87,10 +112,14 @@ SHRINKAGE_SCOPES = ("static", "joint")
 #: ``numba``: compiled loops of :mod:`slacbench.estimators._sir_kernels`; ``numpy``: models.py directly.
 KERNELS = ("numba", "numpy")
 
-_INT_FIELDS = ("particles_min", "particles_max", "max_tempering_stages", "cloud_size", "threads")
+_INT_FIELDS = ("particles_min", "particles_max", "max_tempering_stages", "cloud_size", "threads",
+               "change_window", "change_count")
 _FLOAT_FIELDS = ("resample_threshold", "walk_xy", "walk_yaw_deg", "walk_scale", "walk_offset",
                  "shrinkage_discount", "tempering_ess", "robot_roughening", "kld_epsilon",
-                 "kld_delta", "kld_bin_xy", "kld_bin_yaw_deg")
+                 "kld_delta", "kld_bin_xy", "kld_bin_yaw_deg", "outlier_probability",
+                 "change_chi2")
+_BOOL_FIELDS = ("associate", "change_detection", "calibrate_odometry",
+                "estimate_time_offset")
 
 
 @dataclass(frozen=True)
@@ -122,6 +151,13 @@ class SIRConfig(EstimatorConfig):
     the same for any count.
     use_range_initializer: with range data, draw the beacons from the range-only initializer
     (:func:`slacbench.estimators.range_init.initialize_beacons`) instead of the recording's broad prior.
+    associate: where the rig has a blob table, weigh every blob of a camera
+    (:func:`models.blob_log_likelihood`); outlier_probability: its clutter weight w in [0, 1).
+    change_detection, change_window, change_count, change_chi2: a camera with at least
+    change_count of its last change_window detections above change_chi2 (normalized innovation
+    squared, 2 dof) has moved and is re-spread. calibrate_odometry: wheel scale columns
+    ``[s_t, s_r]``; estimate_time_offset: one clock offset column per camera (s). Their priors
+    are the recording's (``Prior.odometry_scale_std``, ``Prior.camera_time_offset_std``).
     """
 
     # Ours, from the 10-seed runs documented in the README: gentle tempering (every stage keeps
@@ -153,6 +189,14 @@ class SIRConfig(EstimatorConfig):
     # threads waiting on each other than a second thread gains (measured on 2 shared cores).
     threads: int = 1
     use_range_initializer: bool = True
+    associate: bool = True
+    outlier_probability: float = 0.0
+    change_detection: bool = False
+    change_window: int = 10
+    change_count: int = 6
+    change_chi2: float = 13.8
+    calibrate_odometry: bool = False
+    estimate_time_offset: bool = False
 
     @classmethod
     def presets(cls) -> Mapping[str, SIRConfig]:
@@ -171,6 +215,10 @@ class SIRConfig(EstimatorConfig):
         except (TypeError, ValueError, OverflowError):
             raise ConfigError("sir particle counts, stage counts and cloud_size must be integers, "
                               "the other numeric settings numbers") from None
+        for name in _BOOL_FIELDS:
+            if not isinstance(getattr(self, name), bool | np.bool_):
+                raise ConfigError(f"{name} must be true or false, not {getattr(self, name)!r}")
+            object.__setattr__(self, name, bool(getattr(self, name)))
         try:
             object.__setattr__(self, "cloud_updates", tuple(int(k) for k in self.cloud_updates))
         except (TypeError, ValueError, OverflowError):
@@ -210,6 +258,14 @@ class SIRConfig(EstimatorConfig):
             raise ConfigError("kld_epsilon and kld_delta must be in (0, 1)")
         if not (self.kld_bin_xy > 0 and self.kld_bin_yaw_deg > 0):
             raise ConfigError("kld_bin_xy and kld_bin_yaw_deg must be positive")
+        if not 0.0 <= self.outlier_probability < 1.0:
+            raise ConfigError(f"outlier_probability must be in [0, 1), not "
+                              f"{self.outlier_probability:g}")
+        if not 1 <= self.change_count <= self.change_window:
+            raise ConfigError("change_window and change_count need 1 <= change_count <= "
+                              "change_window")
+        if not (math.isfinite(self.change_chi2) and self.change_chi2 > 0):
+            raise ConfigError("change_chi2 must be finite and positive")
 
 
 #: The presets as complete configs. ``paper``: 20k..200k adaptive particles, resampling after
@@ -224,10 +280,50 @@ PRESETS: Mapping[str, SIRConfig] = MappingProxyType({
 })
 
 
+@dataclass(frozen=True)
+class FaultColumns:
+    """Where the fault states sit in a particle row, after the joint SLAC state's ``slac``
+    columns: ``scale`` the wheel scale ``[s_t, s_r]`` (measured over true translation and
+    rotation), ``offsets`` one clock offset per camera (s, camera minus odometry); None when
+    not estimated."""
+
+    slac: int
+    scale: slice | None = None
+    offsets: slice | None = None
+
+    @classmethod
+    def of(cls, layout: models.StateLayout, calibrate_odometry: bool,
+           estimate_time_offset: bool) -> FaultColumns:
+        stop = layout.dim
+        scale = offsets = None
+        if calibrate_odometry:
+            scale, stop = slice(stop, stop + 2), stop + 2
+        if estimate_time_offset and layout.n_cameras:
+            offsets, stop = slice(stop, stop + layout.n_cameras), stop + layout.n_cameras
+        return cls(layout.dim, scale, offsets)
+
+    @property
+    def dim(self) -> int:
+        """Columns of a particle row."""
+        ends = [self.slac] + [sl.stop for sl in (self.scale, self.offsets) if sl is not None]
+        return max(ends)
+
+
+@dataclass(frozen=True)
+class ChangeWatch:
+    """Change detection's memory: per camera, whether each of its last detections was an
+    outlier (oldest first, at most ``change_window``), and the cameras re-spread so far."""
+
+    recent: tuple[tuple[bool, ...], ...]
+    changes: int = 0
+
+
 @dataclass
 class SIRState:
     """Particles ``(N, D)`` and normalized log-weights ``(N,)`` (logsumexp 0), plus what the
-    last update did and the clouds kept so far."""
+    last update did and the clouds kept so far. columns: where the fault states sit (D is
+    ``columns.dim``); velocity ``(T, 3)``: the odometry's body velocity (m/s, rad/s) where
+    clock offsets are estimated; watch: change detection's memory, where it is on."""
 
     particles: FloatArray
     log_weights: FloatArray
@@ -236,6 +332,9 @@ class SIRState:
     resampled: bool = False
     stages: int = 0
     clouds: dict[int, FloatArray] = field(default_factory=dict)
+    columns: FaultColumns | None = None
+    velocity: FloatArray | None = None
+    watch: ChangeWatch | None = None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -325,11 +424,16 @@ def fold_pitch(particles: FloatArray, layout: models.StateLayout,
 
 
 def sample_prior(recording: Recording, n: int, rng: np.random.Generator,
-                 beacon_prior: tuple[FloatArray, FloatArray] | None = None) -> FloatArray:
+                 beacon_prior: tuple[FloatArray, FloatArray] | None = None,
+                 columns: FaultColumns | None = None) -> FloatArray:
     """Draw n joint states ``(n, D)`` from the recording's Gaussian priors.
 
     beacon_prior: beacon means ``(m, 2)`` (m) and covariances ``(m, 2, 2)`` (m^2) replacing the
     recording's beacon prior, e.g. from :func:`slacbench.estimators.range_init.range_initial_guess`.
+    columns: fault states to append (D = ``columns.dim``): the wheel scale from
+    N(1, ``Prior.odometry_scale_std``^2), the clock offsets from
+    N(0, ``Prior.camera_time_offset_std``^2) s, drawn after the joint state so that its draws
+    are those of a run without them.
     """
     layout = recording.layout
     p = recording.prior
@@ -349,7 +453,17 @@ def sample_prior(recording: Recording, n: int, rng: np.random.Generator,
     for sl, mean, cov in blocks:
         chol = np.linalg.cholesky(cov)
         out[:, sl] = mean + np.einsum("nj,ij->ni", z[:, sl], chol)
-    return wrap_state(out, layout)
+    out = wrap_state(out, layout)
+    if columns is None or columns.dim == layout.dim:
+        return out
+    extra = np.empty((n, columns.dim - layout.dim))
+    if columns.scale is not None:
+        extra[:, columns.scale.start - layout.dim: columns.scale.stop - layout.dim] = \
+            1.0 + rng.standard_normal((n, 2)) * p.odometry_scale_std
+    if columns.offsets is not None:
+        extra[:, columns.offsets.start - layout.dim: columns.offsets.stop - layout.dim] = \
+            rng.standard_normal((n, layout.n_cameras)) * p.camera_time_offset_std
+    return np.concatenate([out, extra], axis=1)
 
 
 def frame_log_likelihood(particles: FloatArray, k: int, recording: Recording,
@@ -449,41 +563,158 @@ def _increment_std(increment: FloatArray, noise: models.OdometryNoise) -> FloatA
     return np.sqrt(np.diagonal(models.odometry_covariance(increment, noise)))
 
 
+# ----------------------------------------------------------------------------------------------
+# Faults: blobs, clock offsets and a moved camera
+# ----------------------------------------------------------------------------------------------
+
+
+def camera_measurements(recording: Recording, k: int,
+                        associate: bool) -> tuple[FloatArray, ...]:
+    """What each camera measured at frame k: n arrays ``(B_c, 2)`` px. Every blob of the rig's
+    blob table when ``associate`` (:meth:`CameraRig.frame_blobs`), else the one detection (or
+    none)."""
+    rig = recording.cameras
+    if rig is None:
+        return ()
+    if associate:
+        return rig.frame_blobs(k)
+    return tuple(rig.detections[k, c][None] if rig.detected[k, c] else np.zeros((0, 2))
+                 for c in range(rig.n))
+
+
+def camera_pixels(particles: FloatArray, k: int, c: int, recording: Recording,
+                  columns: FaultColumns, velocity: FloatArray | None
+                  ) -> tuple[FloatArray, FloatArray]:
+    """Each particle's pixel of the robot in camera c at frame k ``(N, 2)`` px, and the depth
+    ``(N,)`` m to score it with (<= ``models.MIN_DEPTH`` where the camera does not image the
+    point: behind it, or a 6-DOF lens's direction beyond its fold, whose pixel is a ghost).
+    With clock offsets (``columns.offsets`` and the body velocity ``(T, 3)``) the camera sees
+    the robot at :func:`models.shift_pose` of the particle's pose by its offset."""
+    rig = recording.cameras
+    assert rig is not None
+    layout = recording.layout
+    robot = particles[:, :3]
+    if columns.offsets is not None:
+        assert velocity is not None
+        robot = models.shift_pose(robot, velocity[k], particles[:, columns.offsets.start + c])
+    camera = particles[:, layout.camera(c)]
+    if rig.camera_dim == 6:
+        assert rig.point_height is not None  # a validated 6-DOF rig has it
+        lens = rig.lenses[c]
+        px, depth, in_view = models.project6(robot, camera[:, None, :], (lens,), rig.point_height)
+        px, depth, in_view = px[:, 0], depth[:, 0], in_view[:, 0]
+        # In front and inside the image but not in view: beyond the fold (a ghost pixel).
+        inside = ((px[:, 0] >= 0) & (px[:, 0] < lens.width) & (px[:, 1] >= 0)
+                  & (px[:, 1] < lens.height))
+        return px, np.where(inside & ~in_view, 0.0, depth)
+    px, depth, _ = models.project(robot, camera, rig.intrinsics[c], rig.heights[c])
+    return px, depth
+
+
+def fault_frame_log_likelihood(particles: FloatArray, k: int, recording: Recording,
+                               columns: FaultColumns, velocity: FloatArray | None,
+                               associate: bool, outlier_probability: float
+                               ) -> FloatArray | None:
+    """:func:`frame_log_likelihood` with the faults' camera models: each camera's measurements
+    (:func:`camera_measurements`) scored by :func:`models.blob_log_likelihood` with clutter
+    weight ``outlier_probability`` over its image, at the pixels of :func:`camera_pixels`
+    (clock offsets included). One detection and no clutter is the plain Gaussian of eq. 16."""
+    rig = recording.cameras
+    total: FloatArray | None = None
+    if rig is not None:
+        images = rig.lenses if rig.camera_dim == 6 else rig.intrinsics
+        for c, blobs in enumerate(camera_measurements(recording, k, associate)):
+            if not blobs.shape[0]:
+                continue
+            px, depth = camera_pixels(particles, k, c, recording, columns, velocity)
+            image = images[c]
+            ll = models.blob_log_likelihood(px, blobs, rig.pixel_cov[c], outlier_probability,
+                                            float(image.width * image.height), depth=depth,
+                                            intrinsics=image)
+            total = ll if total is None else total + ll
+    return _plus_ranges_log_likelihood(total, particles, k, recording)
+
+
+def innovation_nis(particles: FloatArray, weights: FloatArray, k: int, c: int,
+                   blobs: FloatArray, recording: Recording, columns: FaultColumns,
+                   velocity: FloatArray | None) -> float:
+    """Normalized innovation squared of camera c's measurement at frame k under the cloud's
+    predictive: the weighted mean and covariance of the particles' predicted pixels (those the
+    camera images) plus the pixel covariance, against the nearest of ``blobs`` ``(B, 2)`` px;
+    inf when no particle predicts an imaged pixel."""
+    rig = recording.cameras
+    assert rig is not None
+    px, depth = camera_pixels(particles, k, c, recording, columns, velocity)
+    w = np.where(depth > models.MIN_DEPTH, weights, 0.0)
+    if not w.sum() > 0:
+        return math.inf
+    w = w / w.sum()
+    mean = weighted_mean(px, w, ())
+    cov = weighted_covariance(deviations(px, mean, ()), w) + rig.pixel_cov[c]
+    r = blobs - mean
+    return float(np.min(np.einsum("bi,ij,bj->b", r, np.linalg.inv(cov), r)))
+
+
+def respread_camera(particles: FloatArray, layout: models.StateLayout, c: int,
+                    prior_cov: FloatArray, rng: np.random.Generator) -> FloatArray:
+    """Particles ``(N, D)`` whose camera c is re-spread: each particle's camera parameters plus
+    a draw of the prior's covariance ``(d, d)`` (m, rad), around the values they hold, as the
+    prior spread the cameras at the start (angles wrapped, a 6-DOF pitch folded)."""
+    out = particles.copy()
+    sl = layout.camera(c)
+    chol = np.linalg.cholesky(prior_cov)
+    out[:, sl] += np.einsum("nj,ij->ni", rng.standard_normal((out.shape[0], chol.shape[0])), chol)
+    return wrap_state(out, layout)
+
+
 def predict_particles(particles: FloatArray, increment: FloatArray, noise: models.OdometryNoise,
                       layout: models.StateLayout, walk: FloatArray | None,
                       rng: np.random.Generator, kernel: str = "numpy",
-                      threads: int = 1) -> FloatArray:
+                      threads: int = 1, scale: slice | None = None) -> FloatArray:
     """Sampling step (eq. 12-13): ``(N, D)`` -> ``(N, D)``. The robot moves by the odometry
-    model; if ``walk`` ``(D - 3,)`` is given, static columns get a random walk of that std."""
-    if kernel == "numba" and noise.kind == "increment":
+    model; if ``walk`` ``(D - 3,)`` is given, static columns get a random walk of that std.
+    scale: the columns of each particle's wheel scale ``[s_t, s_r]``: the measured increment
+    with its noise is then turned into the true one by :func:`models.calibrate_increments`."""
+    d = particles.shape[1]
+    if kernel == "numba" and noise.kind == "increment" and scale is None:
         from slacbench.estimators import _sir_kernels as kernels
 
         moved = kernels.predict(np.ascontiguousarray(particles),
                                 np.asarray(increment, dtype=float),
                                 _increment_std(increment, noise),
-                                walk if walk is not None else np.zeros(layout.dim - 3),
-                                walk is not None, angle_mask(layout), rng, threads)
+                                walk if walk is not None else np.zeros(d - 3),
+                                walk is not None, angle_mask(layout, d), rng, threads)
         # the kernel wraps the walked angles; a walked 6-DOF pitch is folded here
         return fold_pitch(moved, layout, wrapped=True) if walk is not None else moved
     out = particles.copy()
-    out[:, :3] = models.sample_motion(particles[:, :3], increment, noise, rng)
+    if scale is None:
+        out[:, :3] = models.sample_motion(particles[:, :3], increment, noise, rng)
+    else:
+        # The noise is the measured increment's: sampled from the origin it is the noisy
+        # measured increment itself, which each particle's wheel scale then calibrates.
+        noisy = models.sample_motion(np.zeros((particles.shape[0], 3)), increment, noise, rng)
+        out[:, :3] = models.motion_predict(particles[:, :3],
+                                           models.calibrate_increments(noisy, particles[:, scale]))
     if walk is None:
         return out
-    out[:, 3:] += rng.standard_normal((particles.shape[0], layout.dim - 3)) * walk
+    out[:, 3:] += rng.standard_normal((particles.shape[0], d - 3)) * walk
     return wrap_state(out, layout)
 
 
-def angle_mask(layout: models.StateLayout) -> NDArray[np.bool_]:
-    """``(D,)`` True at the angle columns."""
-    mask = np.zeros(layout.dim, dtype=bool)
+def angle_mask(layout: models.StateLayout, dim: int | None = None) -> NDArray[np.bool_]:
+    """``(D,)`` True at the angle columns (D: ``dim``, default the joint state's size; fault
+    columns after it are no angles)."""
+    mask = np.zeros(layout.dim if dim is None else dim, dtype=bool)
     mask[list(layout.angle_indices)] = True
     return mask
 
 
-def block_ends(layout: models.StateLayout) -> NDArray[np.int64]:
+def block_ends(layout: models.StateLayout,
+               columns: FaultColumns | None = None) -> NDArray[np.int64]:
     """``(D,)`` end column of each column's block: robot, each camera, each beacon, each
-    calibration group (the blocks whose covariances a snapshot reports)."""
-    ends = np.empty(layout.dim, dtype=np.int64)
+    calibration group (the blocks whose covariances a snapshot reports), and the wheel scale
+    and the clock offsets of ``columns`` (D its ``dim``)."""
+    ends = np.empty(layout.dim if columns is None else columns.dim, dtype=np.int64)
     ends[:3] = 3
     for k in range(layout.n_cameras):
         ends[layout.camera(k)] = layout.camera(k).stop
@@ -492,6 +723,9 @@ def block_ends(layout: models.StateLayout) -> NDArray[np.int64]:
     start = layout.beacons.stop
     for g in range(layout.range_calibration_groups):
         ends[start + 2 * g: start + 2 * g + 2] = start + 2 * g + 2
+    for sl in (() if columns is None else (columns.scale, columns.offsets)):
+        if sl is not None:
+            ends[sl] = sl.stop
     return ends
 
 
@@ -512,7 +746,7 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         """Adds the particle arrays: sampling from the prior and the shrinkage move hold
         about six ``(N, D)`` float64 arrays at once, plus the kept clouds."""
         cfg = self.config
-        d = recording.layout.dim
+        d = self._columns(recording).dim
         needs = super().memory_needs(recording)
         needs[f"particles_max={cfg.particles_max} particles x {d} states"] = \
             8.0 * d * (6.0 * cfg.particles_max + len(cfg.cloud_updates) * cfg.cloud_size)
@@ -520,38 +754,113 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
 
     # -- the public online interface ---------------------------------------------------------
 
+    def _columns(self, recording: Recording) -> FaultColumns:
+        return FaultColumns.of(recording.layout, self.config.calibrate_odometry,
+                               self.config.estimate_time_offset)
+
     def initialize(self, recording: Recording, rng: np.random.Generator) -> SIRState:
-        n = self.config.particles_max
+        cfg = self.config
+        n = cfg.particles_max
         # A beacon heard from a wide prior is multimodal in range-only data; a particle cloud
         # that size cannot cover it, so start from the range-only initializer's fit.
-        guess = range_initial_guess(recording) if self.config.use_range_initializer else None
-        particles = sample_prior(recording, n, rng, guess)
-        state = SIRState(particles, np.full(n, -math.log(n)), recording.layout, ess=float(n))
+        guess = range_initial_guess(recording) if cfg.use_range_initializer else None
+        columns = self._columns(recording)
+        particles = sample_prior(recording, n, rng, guess, columns)
+        velocity = (models.body_velocity(recording.odometry, recording.timestamps)
+                    if columns.offsets is not None else None)
+        watch = (ChangeWatch(tuple(() for _ in range(recording.n_cameras)))
+                 if cfg.change_detection else None)
+        state = SIRState(particles, np.full(n, -math.log(n)), recording.layout, ess=float(n),
+                         columns=columns, velocity=velocity, watch=watch)
         return self._update(state, 0, recording, rng,
-                            frame_log_likelihood(particles, 0, recording, self.config.kernel,
-                                                 self.config.threads))
+                            self._frame_log_likelihood(state, particles, 0, recording))
 
     def step(self, state: SIRState, k: int, recording: Recording,
              rng: np.random.Generator) -> SIRState:
         cfg = self.config
         layout = state.layout
-        walk = (walk_std(layout, cfg) if cfg.static_noise == "random-walk" and layout.dim > 3
-                else None)
-        particles, ll = predict_and_weigh(state.particles, k, recording, walk, rng, cfg.kernel,
-                                          cfg.threads)
+        columns = state.columns or self._columns(recording)
+        walk = None
+        if cfg.static_noise == "random-walk" and columns.dim > 3:
+            # the fault columns take no walk: their spread is the prior's, kept by resampling
+            walk = np.r_[walk_std(layout, cfg), np.zeros(columns.dim - layout.dim)]
+        ll: FloatArray | None
+        if columns.scale is None and not self._fault_likelihood(state, recording):
+            particles, ll = predict_and_weigh(state.particles, k, recording, walk, rng,
+                                              cfg.kernel, cfg.threads)
+        else:
+            particles = predict_particles(state.particles, recording.odometry[k],
+                                          recording.odometry_noise, layout, walk, rng,
+                                          cfg.kernel, cfg.threads, scale=columns.scale)
+            ll = self._frame_log_likelihood(state, particles, k, recording)
+        watch = state.watch
+        if watch is not None:
+            moved_before = watch.changes
+            particles, watch = self._watch_cameras(state, particles, k, recording, rng)
+            if watch.changes != moved_before:
+                ll = self._frame_log_likelihood(state, particles, k, recording)
         moved = SIRState(particles, state.log_weights, layout, ess=state.ess,
-                         clouds=state.clouds)
+                         clouds=state.clouds, columns=state.columns, velocity=state.velocity,
+                         watch=watch)
         return self._update(moved, k, recording, rng, ll)
+
+    def _fault_likelihood(self, state: SIRState, recording: Recording) -> bool:
+        """Whether frames are scored by :func:`fault_frame_log_likelihood`: blobs to associate
+        or clock offsets to apply."""
+        rig = recording.cameras
+        return rig is not None and (
+            (self.config.associate and rig.blobs is not None)
+            or (state.columns is not None and state.columns.offsets is not None))
+
+    def _frame_log_likelihood(self, state: SIRState, particles: FloatArray, k: int,
+                              recording: Recording) -> FloatArray | None:
+        cfg = self.config
+        if self._fault_likelihood(state, recording):
+            assert state.columns is not None
+            return fault_frame_log_likelihood(particles, k, recording, state.columns,
+                                              state.velocity, cfg.associate,
+                                              cfg.outlier_probability)
+        return frame_log_likelihood(particles, k, recording, cfg.kernel, cfg.threads)
+
+    def _watch_cameras(self, state: SIRState, particles: FloatArray, k: int,
+                       recording: Recording, rng: np.random.Generator
+                       ) -> tuple[FloatArray, ChangeWatch]:
+        """Change detection at frame k on the predicted particles: each camera's measurement
+        is an outlier when :func:`innovation_nis` exceeds ``change_chi2``; a camera with
+        ``change_count`` of its last ``change_window`` measurements outliers is re-spread
+        (:func:`respread_camera`) and its window restarts."""
+        cfg = self.config
+        watch = state.watch
+        assert watch is not None and state.columns is not None
+        weights = normalized_weights(state.log_weights)
+        recent = list(watch.recent)
+        changes = watch.changes
+        for c, blobs in enumerate(camera_measurements(recording, k, cfg.associate)):
+            if not blobs.shape[0]:
+                continue
+            nis = innovation_nis(particles, weights, k, c, blobs, recording, state.columns,
+                                 state.velocity)
+            flags = (*recent[c], nis > cfg.change_chi2)[-cfg.change_window:]
+            if sum(flags) >= cfg.change_count:
+                particles = respread_camera(particles, state.layout, c,
+                                            recording.prior.camera_cov[c], rng)
+                changes += 1
+                flags = ()
+            recent[c] = flags
+        return particles, ChangeWatch(tuple(recent), changes)
 
     def snapshot(self, state: SIRState) -> Snapshot:
         layout = state.layout
         w = normalized_weights(state.log_weights)
         angles = layout.angle_indices
+        columns = state.columns
         if self.config.kernel == "numba":
             from slacbench.estimators import _sir_kernels as kernels
 
+            dim = state.particles.shape[1]
             mean, full_cov = kernels.weighted_moments(np.ascontiguousarray(state.particles), w,
-                                                      angle_mask(layout), block_ends(layout),
+                                                      angle_mask(layout, dim),
+                                                      block_ends(layout, columns),
                                                       self.config.threads)
 
             def block_cov(sl: slice) -> FloatArray:
@@ -574,13 +883,21 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         if g:
             start = layout.beacons.stop
             calibration = mean[start:start + 2 * g].reshape(g, 2)
+        diagnostics = {"particles": float(state.particles.shape[0]), "ess": state.ess,
+                       "resampled": float(state.resampled),
+                       "tempering_stages": float(state.stages)}
+        if state.watch is not None:
+            diagnostics["camera_changes"] = float(state.watch.changes)
+        scale = offsets = None
+        if columns is not None and columns.scale is not None:
+            scale = np.array(mean[columns.scale])
+        if columns is not None and columns.offsets is not None:
+            offsets = np.array(mean[columns.offsets])
         return Snapshot(
             robot=mean[:3], robot_cov=block_cov(layout.robot), cameras=cameras,
             cameras_cov=cameras_cov, beacons=beacons, beacons_cov=beacons_cov,
-            range_calibration=calibration,
-            diagnostics={"particles": float(state.particles.shape[0]), "ess": state.ess,
-                         "resampled": float(state.resampled),
-                         "tempering_stages": float(state.stages)})
+            range_calibration=calibration, odometry_scale=scale, camera_time_offset=offsets,
+            diagnostics=diagnostics)
 
     def finalize(self, state: SIRState, estimate: Estimate, recording: Recording) -> Estimate:
         """Adds the kept particle clouds (``cloud_updates``) to the diagnostics."""
@@ -590,7 +907,8 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         diagnostics = dict(estimate.diagnostics)
         diagnostics["cloud_updates"] = np.array(kept, dtype=float)
         diagnostics["clouds"] = (np.stack([state.clouds[u] for u in kept]) if kept
-                                 else np.zeros((0, self.config.cloud_size, recording.layout.dim)))
+                                 else np.zeros((0, self.config.cloud_size,
+                                                self._columns(recording).dim)))
         return dataclasses.replace(estimate, diagnostics=diagnostics)
 
     # -- one measurement update --------------------------------------------------------------
@@ -605,7 +923,7 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         n = particles.shape[0]
 
         def loglik(p: FloatArray) -> FloatArray | None:
-            return frame_log_likelihood(p, k, recording, cfg.kernel, cfg.threads)
+            return self._frame_log_likelihood(state, p, k, recording)
 
         stages = 0
         resampled = False
@@ -643,7 +961,8 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
             clouds = dict(clouds)
             clouds[k] = _cloud(particles, log_w, cfg.cloud_size, k)
         return SIRState(particles, log_w, state.layout, ess=ess, resampled=resampled,
-                        stages=stages, clouds=clouds)
+                        stages=stages, clouds=clouds, columns=state.columns,
+                        velocity=state.velocity, watch=state.watch)
 
     def _resample(self, particles: FloatArray, log_w: FloatArray, layout: models.StateLayout,
                   rng: np.random.Generator, adapt: bool) -> tuple[FloatArray, FloatArray]:
@@ -656,7 +975,8 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
             candidates = resample(w, cfg.particles_max, rng)
             # Candidates in random order so every prefix is a fair sample of the posterior.
             candidates = candidates[rng.permutation(candidates.shape[0])]
-            bins = state_bins(particles[candidates], layout, cfg.kld_bin_xy,
+            # bins over the joint SLAC state only: the fault columns do not raise the count
+            bins = state_bins(particles[candidates, :layout.dim], layout, cfg.kld_bin_xy,
                               math.radians(cfg.kld_bin_yaw_deg))
             m = kld_count(bins, cfg.particles_min, cfg.particles_max, cfg.kld_epsilon,
                           cfg.kld_delta)
@@ -669,7 +989,7 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
             new = kernels.gather(particles, idx, cfg.threads)
         else:
             new = particles[idx]
-        if cfg.static_noise == "shrinkage" and layout.dim > 3:
+        if cfg.static_noise == "shrinkage" and new.shape[1] > 3:
             new = _shrink_static(new, layout, cfg.shrinkage_discount, rng,
                                  first_column=0 if cfg.shrinkage_scope == "joint" else 3)
         if cfg.robot_roughening > 0:
@@ -695,12 +1015,12 @@ def _tempering_step(log_w: FloatArray, ll: FloatArray, remaining: float, target:
 
 def _shrink_static(particles: FloatArray, layout: models.StateLayout, discount: float,
                    rng: np.random.Generator, first_column: int = 3) -> FloatArray:
-    """Liu-West move on columns ``first_column..D-1`` (3: the static sensor columns; 0: the
-    whole state) of equally weighted particles ``(N, D)``:
+    """Liu-West move on columns ``first_column..D-1`` (3: the static sensor columns and the
+    fault columns; 0: the whole state) of equally weighted particles ``(N, D)``:
     ``theta <- a theta + (1 - a) mean + sqrt(1 - a^2) L e``, L the Cholesky factor of their
     covariance; the spread is kept, the particles are made distinct."""
     a = (3.0 * discount - 1.0) / (2.0 * discount)
-    cols = slice(first_column, layout.dim)
+    cols = slice(first_column, particles.shape[1])
     theta = particles[:, cols]
     n = theta.shape[0]
     w = np.full(n, 1.0 / n)
