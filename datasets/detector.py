@@ -4,7 +4,12 @@ Each camera's frames go through OpenCV's adaptive Gaussian-mixture background su
 (``cv2.createBackgroundSubtractorMOG2``, the descendant of Stauffer-Grimson), a morphological
 opening and closing, and then the centroid of either all foreground pixels (the paper's choice)
 or the largest connected component. A blob smaller than ``min_area`` or larger than
-``max_area`` (a lighting flicker floods the mask) gives no detection.
+``max_area`` (a lighting flicker floods the mask) gives no detection. Every frame also reports
+each foreground blob on its own (the 8-connected components of the cleaned mask within those
+areas and, with ``reject_cut``, not cut by the border) with its centroid and area: people in
+view make blobs of their own, and an estimator that associates data chooses among them
+(:attr:`DetectionTrack.blobs`, the recording's
+:class:`~slacbench.core.recording.BlobDetections`).
 
 The background model starts from an image of the empty scene (:meth:`ForegroundCentroidDetector.prime`):
 a warm-up frame of the empty room, or, when every frame may show the robot,
@@ -20,7 +25,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import cv2
@@ -29,6 +34,7 @@ from numpy.typing import NDArray
 
 from slacbench.core.config import build_section
 from slacbench.core.errors import InputError
+from slacbench.core.recording import BlobDetections
 from slacbench.datasets.render import Image
 from slacbench.datasets.scenario import Scenario
 
@@ -100,12 +106,15 @@ class DetectorConfig:
 
 @dataclass(frozen=True)
 class BlobMeasurement:
-    """One frame's result: centroid (u, v) px (NaN if not detected) and blob area (px)."""
+    """One frame's result: the detection's centroid (u, v) px (NaN if not detected) and blob
+    area (px), and every accepted blob ``(B, 3)``: centroid u, v (px) and area (px), largest
+    first."""
 
     detected: bool
     u: float
     v: float
     area: int
+    blobs: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
 
 
 def _kernel(size: int) -> NDArray[np.uint8] | None:
@@ -156,7 +165,8 @@ class ForegroundCentroidDetector:
         self._subtractor.apply(self._prepare(frame), learningRate=self._rate)
 
     def measure(self, frame: Image) -> BlobMeasurement:
-        """Update the background model with ``frame`` ``(H, W[, 3])`` uint8 and measure the blob."""
+        """Update the background model with ``frame`` ``(H, W[, 3])`` uint8 and measure the
+        detection and every blob."""
         c = self.config
         raw = self._subtractor.apply(self._prepare(frame), learningRate=self._rate)
         # MOG2 marks shadows 127 and foreground 255: keep only the foreground.
@@ -167,23 +177,43 @@ class ForegroundCentroidDetector:
             mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self._close)
         fg: NDArray[np.uint8] = np.asarray(mask, dtype=np.uint8)
         self.foreground = fg
+        area, centroids, accepted = self._components(fg)
+        keep = np.flatnonzero(accepted)
+        keep = keep[np.argsort(-area[keep], kind="stable")]
+        blobs = np.column_stack([centroids[keep], area[keep]]).astype(float)
         if c.blob == "all":
             m = cv2.moments(fg, binaryImage=True)
-            area = int(round(m["m00"]))
-            if not c.min_area <= area <= c.max_area or (c.reject_cut and _touches_border(fg)):
-                return BlobMeasurement(False, math.nan, math.nan, area)
-            return BlobMeasurement(True, m["m10"] / m["m00"], m["m01"] / m["m00"], area)
-        n, _, stats, centroids = cv2.connectedComponentsWithStats(fg, connectivity=8)
-        if n <= 1:
-            return BlobMeasurement(False, math.nan, math.nan, 0)
-        best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-        area = int(stats[best, cv2.CC_STAT_AREA])
-        x, y, w, h = (int(stats[best, i]) for i in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP,
-                                                     cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT))
-        cut = x == 0 or y == 0 or x + w == fg.shape[1] or y + h == fg.shape[0]
-        if not c.min_area <= area <= c.max_area or (c.reject_cut and cut):
-            return BlobMeasurement(False, math.nan, math.nan, area)
-        return BlobMeasurement(True, float(centroids[best, 0]), float(centroids[best, 1]), area)
+            total = int(round(m["m00"]))
+            if not c.min_area <= total <= c.max_area or (c.reject_cut and _touches_border(fg)):
+                return BlobMeasurement(False, math.nan, math.nan, total, blobs)
+            return BlobMeasurement(True, m["m10"] / m["m00"], m["m01"] / m["m00"], total, blobs)
+        if not area.size:
+            return BlobMeasurement(False, math.nan, math.nan, 0, blobs)
+        best = int(np.argmax(area))
+        if not accepted[best]:
+            return BlobMeasurement(False, math.nan, math.nan, int(area[best]), blobs)
+        return BlobMeasurement(True, float(centroids[best, 0]), float(centroids[best, 1]),
+                               int(area[best]), blobs)
+
+    def _components(self, fg: NDArray[np.uint8]
+                    ) -> tuple[NDArray[np.int32], NDArray[np.float64], NDArray[np.bool_]]:
+        """The 8-connected components of the mask ``(H, W)``: areas ``(C,)`` px, centroids
+        ``(C, 2)`` px and which are accepted as blobs ``(C,)`` (within the areas and, with
+        ``reject_cut``, not touching the border)."""
+        c = self.config
+        # Only the foreground's bounding box is labelled: the mask is mostly empty.
+        bx, by, bw, bh = cv2.boundingRect(fg)
+        if bw == 0 or bh == 0:
+            return np.zeros(0, dtype=np.int32), np.zeros((0, 2)), np.zeros(0, dtype=bool)
+        _, _, stats, centroids = cv2.connectedComponentsWithStats(
+            np.ascontiguousarray(fg[by:by + bh, bx:bx + bw]), connectivity=8)
+        area = stats[1:, cv2.CC_STAT_AREA]
+        x, y = stats[1:, cv2.CC_STAT_LEFT] + bx, stats[1:, cv2.CC_STAT_TOP] + by
+        cut = ((x == 0) | (y == 0) | (x + stats[1:, cv2.CC_STAT_WIDTH] == fg.shape[1])
+               | (y + stats[1:, cv2.CC_STAT_HEIGHT] == fg.shape[0]))
+        accepted = (c.min_area <= area) & (area <= c.max_area) & ~(c.reject_cut & cut)
+        return (np.asarray(area, dtype=np.int32), np.asarray(centroids[1:] + [bx, by], dtype=float),
+                np.asarray(accepted, dtype=bool))
 
 
 def median_background(frames: Sequence[Image]) -> Image:
@@ -214,22 +244,28 @@ def _touches_border(mask: NDArray[np.uint8]) -> bool:
 @dataclass(frozen=True)
 class DetectionTrack:
     """Per-frame detections of several cameras: pixels ``(T, n, 2)`` px (NaN where none),
-    detected ``(T, n)`` bool, area ``(T, n)`` px."""
+    detected ``(T, n)`` bool, area ``(T, n)`` px; blobs: every accepted blob of every camera
+    frame (sorted by frame, then camera, largest first), where the detector reported them."""
 
     pixels: NDArray[np.float64]
     detected: NDArray[np.bool_]
     area: NDArray[np.int64]
+    blobs: BlobDetections | None = None
 
 
 def detect_streams(
     frames: Iterable[tuple[Image, ...]], n_cameras: int, config: DetectorConfig | None = None,
-    warmup: Iterable[tuple[Image, ...]] = (),
+    warmup: Iterable[tuple[Image, ...]] = (), lost: NDArray[np.bool_] | None = None,
 ) -> DetectionTrack:
     """Run one detector per camera over a stream of frame tuples (one frame per camera).
 
     warmup: frame tuples of the empty scene fed to the background models before the measured
-    stream; the first primes them (see :meth:`ForegroundCentroidDetector.prime`).
+    stream; the first primes them (see :meth:`ForegroundCentroidDetector.prime`). lost:
+    ``(T, n)`` camera frames that never arrived (dropped): not measured (no detection, no
+    blob) and not learned by that camera's background model.
     """
+    if lost is not None and (lost.ndim != 2 or lost.shape[1] != n_cameras):
+        raise DetectionError(f"lost frames must be (T, {n_cameras}), got {lost.shape}")
     detectors = [ForegroundCentroidDetector(config) for _ in range(n_cameras)]
     for i, group in enumerate(warmup):
         for det, frame in zip(detectors, group, strict=True):
@@ -237,14 +273,27 @@ def detect_streams(
                 det.prime(frame)
             else:
                 det.update(frame)
+    missing = BlobMeasurement(False, math.nan, math.nan, 0)
     pix: list[list[tuple[float, float]]] = []
     seen: list[list[bool]] = []
     area: list[list[int]] = []
-    for group in frames:
-        results = [det.measure(frame) for det, frame in zip(detectors, group, strict=True)]
+    blobs: list[tuple[int, int, NDArray[np.float64]]] = []
+    for i, group in enumerate(frames):
+        if lost is not None and i >= lost.shape[0]:
+            raise DetectionError(f"the stream has more frames than the {lost.shape[0]} of the "
+                                 "lost-frame mask")
+        results = [missing if lost is not None and lost[i, k] else det.measure(frame)
+                   for k, (det, frame) in enumerate(zip(detectors, group, strict=True))]
         pix.append([(r.u, r.v) for r in results])
         seen.append([r.detected for r in results])
         area.append([r.area for r in results])
+        blobs.extend((i, k, r.blobs) for k, r in enumerate(results) if r.blobs.shape[0])
+    table = np.concatenate([b for _, _, b in blobs]) if blobs else np.zeros((0, 3))
+    counts = [b.shape[0] for _, _, b in blobs]
     return DetectionTrack(pixels=np.array(pix, dtype=float).reshape(-1, n_cameras, 2),
                           detected=np.array(seen, dtype=bool).reshape(-1, n_cameras),
-                          area=np.array(area, dtype=np.int64).reshape(-1, n_cameras))
+                          area=np.array(area, dtype=np.int64).reshape(-1, n_cameras),
+                          blobs=BlobDetections(
+                              frame=np.repeat([f for f, _, _ in blobs], counts).astype(np.int64),
+                              camera=np.repeat([k for _, k, _ in blobs], counts).astype(np.int64),
+                              pixel=table[:, :2], area=table[:, 2]))

@@ -1,7 +1,10 @@
 """Rendered camera frames of the simulated intelligent space, streamed one frame at a time.
 
-Each environmental camera sees a textured floor and walls, the room's furniture and the robot,
-a shaded cylinder of the scenario's radius and body height. Every 3-D point goes through the
+Each environmental camera sees a textured floor and walls, the room's furniture, the robot, a
+shaded cylinder of the scenario's radius and body height, and the scenario's people
+(``[people]``), upright cylinders in their clothes' colours, drawn far to near so whoever is
+nearer the camera hides what stands behind (:class:`SceneMotion` says where everything is at
+each frame as each camera saw it, and where a bumped camera moved to). Every 3-D point goes through the
 shared camera model (:func:`slacbench.core.models.world_points_to_camera` and
 :func:`slacbench.core.models.project_camera_points` for the paper's planar cameras,
 :func:`slacbench.core.models.camera6_frame` and :func:`slacbench.core.models.project_lens_points`
@@ -24,10 +27,11 @@ Images are BGR ``uint8`` arrays of shape ``(height, width, 3)`` px.
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
-from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -93,8 +97,10 @@ class RenderConfig:
     sensor_noise: std of the per-frame Gaussian pixel noise; light_amplitude and light_period:
     relative amplitude and period of the slow sinusoidal lighting change; flicker_probability:
     chance per frame of a flicker that scales the brightness by ``1 +- flicker_amplitude``;
-    robot_sides: facets of the robot cylinder; shadow_strength: fraction of light the robot's
-    shadow removes (0 = no shadow), within ``shadow_scale`` times the robot radius.
+    robot_sides: facets of the robot cylinder (and of each person's); shadow_strength: fraction
+    of light a body's shadow removes (0 = no shadow), within ``shadow_scale`` times its radius;
+    person_colors: the people's clothes, person j wearing colour ``j % len(person_colors)``;
+    person_top_color: the top of their heads.
     """
 
     floor_tile: float = 0.5
@@ -116,6 +122,8 @@ class RenderConfig:
     robot_sides: int = 24
     shadow_strength: float = 0.3
     shadow_scale: float = 1.25
+    person_colors: tuple[Color, ...] = ((140, 80, 40), (50, 110, 60), (90, 60, 130))
+    person_top_color: Color = (30, 35, 45)
 
     def __post_init__(self) -> None:
         for name in ("floor_colors", "wall_colors"):
@@ -123,8 +131,12 @@ class RenderConfig:
             if len(pair) != 2:
                 raise RenderError(f"{name} must hold two colours")
             object.__setattr__(self, name, (_color(name, pair[0]), _color(name, pair[1])))
+        if not self.person_colors:
+            raise RenderError("person_colors must hold at least one colour")
+        object.__setattr__(self, "person_colors",
+                           tuple(_color("person_colors", c) for c in self.person_colors))
         for name in ("baseboard_color", "ceiling_color", "furniture_color", "robot_color",
-                     "robot_top_color"):
+                     "robot_top_color", "person_top_color"):
             object.__setattr__(self, name, _color(name, getattr(self, name)))
         for name in ("floor_tile", "wall_panel", "light_period", "shadow_scale"):
             v = getattr(self, name)
@@ -148,7 +160,8 @@ class RenderConfig:
     def from_mapping(cls, table: dict[str, Any]) -> RenderConfig:
         """Settings from a TOML table; unknown keys raise :class:`RenderError`."""
         return build_section(cls, table, "render", RenderError,
-                             {"floor_colors": _color_list, "wall_colors": _color_list})
+                             {"floor_colors": _color_list, "wall_colors": _color_list,
+                              "person_colors": _color_list})
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> RenderConfig:
@@ -222,6 +235,85 @@ class RenderScene:
                    mount_heights=np.array([m.mount_height for m in scenario.cameras.mounts]),
                    intrinsics=camera_intrinsics_of(scenario),
                    robot_radius=scenario.robot.radius, robot_height=scenario.robot.body_height)
+
+
+@dataclass(frozen=True)
+class SceneMotion:
+    """What moves in the cameras' views at each of T frames, as each of the n cameras saw it
+    (a camera whose clock is off sees the robot and the people of another instant).
+
+    robot: ``(T, n, 2)`` m, the robot's floor position each camera saw (NaN: the robot is not
+    in the room, e.g. warm-up frames of the empty room); camera_track: ``(T, n, d)`` (m, rad;
+    d the scene's camera_dim), each camera's pose at each frame (a bumped camera moves), or
+    None for the scene's fixed cameras; people: ``(P, T, n, 2)`` m, each person's floor
+    position each camera saw; present: ``(P, T)`` whether each person is in the room;
+    person_radius and person_height: their cylinder (m).
+    """
+
+    robot: NDArray[np.float64]
+    camera_track: NDArray[np.float64] | None = None
+    people: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0, 0, 2)))
+    present: NDArray[np.bool_] = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))
+    person_radius: float = 0.25
+    person_height: float = 1.7
+
+    def __post_init__(self) -> None:
+        robot = np.array(self.robot, dtype=float)
+        if robot.ndim != 3 or robot.shape[2] != 2:
+            raise RenderError(f"robot positions must be (T, n, 2) m, got {robot.shape}")
+        t, n = robot.shape[:2]
+        people = np.array(self.people, dtype=float)
+        present = np.array(self.present, dtype=bool)
+        if people.shape[0] == 0:
+            people, present = np.zeros((0, t, n, 2)), np.zeros((0, t), dtype=bool)
+        if people.shape[1:] != (t, n, 2) or present.shape != (people.shape[0], t):
+            raise RenderError(f"people must be (P, T, n, 2) m = (P, {t}, {n}, 2) with presence "
+                              f"(P, {t}), got {people.shape} and {present.shape}")
+        if not np.all(np.isfinite(people[present])):
+            raise RenderError("positions of people in the room must be finite")
+        for name in ("person_radius", "person_height"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise RenderError(f"{name} must be positive (m), got {v}")
+        arrays: list[tuple[str, NDArray[Any]]] = [("robot", robot), ("people", people),
+                                                   ("present", present)]
+        if self.camera_track is not None:
+            track = np.array(self.camera_track, dtype=float)
+            if track.ndim != 3 or track.shape[:2] != (t, n) or track.shape[2] not in (3, 6):
+                raise RenderError(f"camera_track must be (T, n, 3) or (T, n, 6) = ({t}, {n}, d), "
+                                  f"got {track.shape}")
+            if not np.all(np.isfinite(track)):
+                raise RenderError("camera_track must be finite")
+            arrays.append(("camera_track", track))
+        for name, a in arrays:
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.robot.shape[0])
+
+    @property
+    def n_people(self) -> int:
+        return int(self.people.shape[0])
+
+    @classmethod
+    def of_poses(cls, poses: NDArray[np.float64], n_cameras: int) -> SceneMotion:
+        """The robot at poses ``(T, 3)`` (m, rad) seen alike by ``n_cameras`` fixed cameras."""
+        p = np.asarray(poses, dtype=float)
+        return cls(robot=np.repeat(p[:, None, :2], n_cameras, axis=1))
+
+
+@dataclass(frozen=True)
+class Body:
+    """An upright cylinder in view: floor centre ``(2,)`` m, radius and height m, the colours
+    of its facets (one per side, shaded) and of its top."""
+
+    center: NDArray[np.float64]
+    radius: float
+    height: float
+    facet_colors: tuple[Color, ...]
+    top_color: Color
 
 
 # ----------------------------------------------------------------------------------------------
@@ -429,8 +521,8 @@ class CameraRenderer:
         self._ring = np.column_stack([np.cos(angles), np.sin(angles)])
         mid = angles + np.pi / config.robot_sides
         self._facet_normals = np.column_stack([np.cos(mid), np.sin(mid)])
-        self._facet_colors = [_shade(config.robot_color, _side_factor(n))
-                              for n in self._facet_normals]
+        self._facet_colors = self._facets(config.robot_color)
+        self._person_facets = [self._facets(c) for c in config.person_colors]
 
     # -- projection ----------------------------------------------------------------------------
 
@@ -453,7 +545,7 @@ class CameraRenderer:
         px = np.clip(px, -1e6, 1e6)
         return np.round(px * _SCALE).astype(np.int32)
 
-    def _fill(self, image: Image, corners: NDArray[np.float64], color: Color) -> None:
+    def _fill(self, image: Image, corners: NDArray[np.float64], color: Color | int) -> None:
         poly = self.project_polygon(corners)
         if poly is not None:
             cv2.fillPoly(image, [poly], color, lineType=cv2.LINE_8, shift=_SHIFT)
@@ -522,20 +614,52 @@ class CameraRenderer:
         """The empty room as this camera sees it, without noise or lighting change (read-only)."""
         return self._background
 
-    # -- the robot -----------------------------------------------------------------------------
+    # -- the robot and the people ------------------------------------------------------------
 
-    def draw_robot(self, image: Image, pose: NDArray[np.float64]) -> None:
-        """Draw the robot at planar pose ``(3,)`` (m, rad) into the canvas ``image`` in place,
-        with its shadow and the furniture that stands between it and the camera."""
+    def _facets(self, color: Color) -> tuple[Color, ...]:
+        return tuple(_shade(color, _side_factor(n)) for n in self._facet_normals)
+
+    def bodies(self, pose: NDArray[np.float64] | None,
+               people: NDArray[np.float64] | None = None, person_radius: float = 0.25,
+               person_height: float = 1.7) -> list[Body]:
+        """The robot at ``pose`` (``(2,)`` or ``(3,)`` m, rad; None or NaN: not in view) and the
+        people at ``people`` ``(P, 2)`` m (a NaN row: that person is away) as bodies."""
+        out = []
+        if pose is not None and np.all(np.isfinite(pose)):
+            out.append(Body(np.asarray(pose[:2], dtype=float), self.scene.robot_radius,
+                            self.scene.robot_height, self._facet_colors,
+                            self.config.robot_top_color))
+        if people is not None:
+            for j, xy in enumerate(np.asarray(people, dtype=float).reshape(-1, 2)):
+                if np.all(np.isfinite(xy)):
+                    out.append(Body(xy, person_radius, person_height,
+                                    self._person_facets[j % len(self._person_facets)],
+                                    self.config.person_top_color))
+        return out
+
+    def _distance(self, body: Body) -> float:
+        """Horizontal distance (m) from the camera to the body's axis: upright cylinders standing
+        apart hide one another in this order."""
+        return math.hypot(float(body.center[0] - self.position[0]),
+                          float(body.center[1] - self.position[1]))
+
+    def draw_bodies(self, image: Image, bodies: list[Body]) -> None:
+        """Draw the bodies into the canvas ``image`` in place: every shadow first (on the floor,
+        under any body), then the bodies far to near, each followed by the furniture that
+        stands between it and the camera."""
         cfg = self.config
-        r, h = self.scene.robot_radius, self.scene.robot_height
-        center = np.asarray(pose[:2], dtype=float)
         if cfg.shadow_strength > 0:
-            ring = center + cfg.shadow_scale * r * self._ring
-            self._darken(image, np.column_stack([ring, np.zeros(len(ring))]),
-                         1.0 - cfg.shadow_strength)
-        ring = center + r * self._ring
+            for body in bodies:
+                ring = body.center + cfg.shadow_scale * body.radius * self._ring
+                self._darken(image, np.column_stack([ring, np.zeros(len(ring))]),
+                             1.0 - cfg.shadow_strength)
+        for body in sorted(bodies, key=self._distance, reverse=True):
+            self._draw_body(image, body)
+
+    def _draw_body(self, image: Image, body: Body) -> None:
+        ring = body.center + body.radius * self._ring
         n = ring.shape[0]
+        h = body.height
         for i in range(n):
             normal = self._facet_normals[i]
             mid = 0.5 * (ring[i] + ring[(i + 1) % n])
@@ -543,11 +667,11 @@ class CameraRenderer:
                 continue
             a, b = ring[i], ring[(i + 1) % n]
             quad = np.array([[a[0], a[1], 0.0], [b[0], b[1], 0.0], [b[0], b[1], h], [a[0], a[1], h]])
-            self._fill(image, quad, self._facet_colors[i])
+            self._fill(image, quad, body.facet_colors[i])
         if self.position[2] > h:
-            self._fill(image, np.column_stack([ring, np.full(n, h)]), cfg.robot_top_color)
+            self._fill(image, np.column_stack([ring, np.full(n, h)]), body.top_color)
         for box, polys in self._furniture:
-            if _ray_enters_box(self.position[:2], center, box):
+            if _ray_enters_box(self.position[:2], body.center, box):
                 for poly, color in polys:
                     cv2.fillPoly(image, [poly], color, lineType=cv2.LINE_8, shift=_SHIFT)
 
@@ -567,43 +691,62 @@ class CameraRenderer:
         inside = mask > 0
         roi[inside] = (roi[inside] * factor).astype(np.uint8)
 
-    def robot_mask(self, pose: NDArray[np.float64]) -> NDArray[np.bool_]:
-        """Pixels ``(height, width)`` where the robot at pose ``(3,)`` is visible: its whole
-        silhouette (no shadow), minus what occluding furniture hides."""
+    def body_mask(self, body: Body, hiding: Sequence[Body] = ()) -> NDArray[np.bool_]:
+        """Pixels ``(height, width)`` of the image where ``body`` is visible: its whole
+        silhouette (no shadow), minus what occluding furniture and the nearer of the bodies
+        ``hiding`` cover."""
         marked = np.zeros(self._canvas_shape[:2], dtype=np.uint8)
-        r, h = self.scene.robot_radius, self.scene.robot_height
-        center = np.asarray(pose[:2], dtype=float)
-        ring = center + r * self._ring
-        n = ring.shape[0]
-        for i in range(n):
-            a, b = ring[i], ring[(i + 1) % n]
-            self._fill_mask(marked, np.array([[a[0], a[1], 0.0], [b[0], b[1], 0.0],
-                                              [b[0], b[1], h], [a[0], a[1], h]]))
-        self._fill_mask(marked, np.column_stack([ring, np.full(n, h)]))
+        self._mark_silhouette(marked, body, 255)
         for box, polys in self._furniture:
-            if _ray_enters_box(self.position[:2], center, box):
+            if _ray_enters_box(self.position[:2], body.center, box):
                 cv2.fillPoly(marked, [p for p, _ in polys], 0, lineType=cv2.LINE_8, shift=_SHIFT)
+        near = self._distance(body)
+        for other in hiding:
+            if other is not body and self._distance(other) < near:
+                self._mark_silhouette(marked, other, 0)
         if self._canvas is not None:
             marked = through_lens(marked, self._canvas, cv2.INTER_NEAREST)
         return marked > 0
 
-    def _fill_mask(self, mask: Image, corners: NDArray[np.float64]) -> None:
-        poly = self.project_polygon(corners)
-        if poly is not None:
-            cv2.fillPoly(mask, [poly], 255, lineType=cv2.LINE_8, shift=_SHIFT)
+    def robot_mask(self, pose: NDArray[np.float64],
+                   people: NDArray[np.float64] | None = None, person_radius: float = 0.25,
+                   person_height: float = 1.7) -> NDArray[np.bool_]:
+        """Pixels ``(height, width)`` where the robot at pose ``(3,)`` is visible: its whole
+        silhouette (no shadow), minus what occluding furniture and the people at ``people``
+        ``(P, 2)`` m standing nearer the camera hide."""
+        if not np.all(np.isfinite(pose)):
+            return np.zeros(self.shape[:2], dtype=bool)
+        robot, *others = self.bodies(pose, people, person_radius, person_height)
+        return self.body_mask(robot, others)
 
-    def clean_frame(self, pose: NDArray[np.float64] | None) -> Image:
-        """Background plus the robot at ``pose`` ``(3,)`` (None or NaN: empty room), noise-free."""
-        if pose is None or not np.all(np.isfinite(pose)):
+    def _mark_silhouette(self, mask: Image, body: Body, value: int) -> None:
+        ring = body.center + body.radius * self._ring
+        n = ring.shape[0]
+        h = body.height
+        for i in range(n):
+            a, b = ring[i], ring[(i + 1) % n]
+            self._fill(mask, np.array([[a[0], a[1], 0.0], [b[0], b[1], 0.0],
+                                       [b[0], b[1], h], [a[0], a[1], h]]), value)
+        self._fill(mask, np.column_stack([ring, np.full(n, h)]), value)
+
+    def clean_frame(self, pose: NDArray[np.float64] | None,
+                    people: NDArray[np.float64] | None = None, person_radius: float = 0.25,
+                    person_height: float = 1.7) -> Image:
+        """Background plus the robot at ``pose`` ``(3,)`` or ``(2,)`` (None or NaN: not in the
+        room) and the people at ``people`` ``(P, 2)`` m (NaN rows: away), noise-free."""
+        bodies = self.bodies(pose, people, person_radius, person_height)
+        if not bodies:
             return self._background.copy()
         img = self._canvas_background.copy()
-        self.draw_robot(img, np.asarray(pose, dtype=float))
+        self.draw_bodies(img, bodies)
         return img if self._canvas is None else through_lens(img, self._canvas)
 
     def frame(self, pose: NDArray[np.float64] | None, gain: float,
-              rng: np.random.Generator) -> Image:
-        """One camera frame: the clean frame scaled by the lighting ``gain`` plus sensor noise."""
-        img = self.clean_frame(pose)
+              rng: np.random.Generator, people: NDArray[np.float64] | None = None,
+              person_radius: float = 0.25, person_height: float = 1.7) -> Image:
+        """One camera frame: the clean frame (:meth:`clean_frame`) scaled by the lighting
+        ``gain`` plus sensor noise."""
+        img = self.clean_frame(pose, people, person_radius, person_height)
         if self.config.sensor_noise <= 0:
             return np.asarray(cv2.convertScaleAbs(img, alpha=gain), dtype=np.uint8)
         uniform = np.frombuffer(rng.bytes(img.size), dtype=np.uint8).reshape(img.shape)
@@ -658,14 +801,55 @@ def render_frames(
     t = np.asarray(timestamps, dtype=float)
     if p.ndim != 2 or p.shape[1] != 3 or t.shape != (p.shape[0],):
         raise RenderError(f"poses must be (T, 3) and timestamps (T,), got {p.shape} and {t.shape}")
-    chosen = list(range(scene.n_cameras)) if cameras is None else list(cameras)
+    yield from render_motion(scene, SceneMotion.of_poses(p, scene.n_cameras), t, config, rng,
+                             cameras)
+
+
+def render_motion(
+    scene: RenderScene,
+    motion: SceneMotion,
+    timestamps: NDArray[np.float64],
+    config: RenderConfig,
+    rng: np.random.Generator,
+    cameras: Iterable[int] | None = None,
+) -> Iterator[tuple[Image, ...]]:
+    """Stream a run whose robot, people and cameras move as ``motion`` says: one tuple of
+    frames (one per selected camera) per time step ``timestamps`` ``(T,)`` s.
+
+    A camera whose pose in ``motion.camera_track`` changes (a bump) renders from its new pose
+    from that frame on, with the same texture grain (fixed in its image). Draws from ``rng``
+    exactly as :func:`render_frames` does, so a motion of the robot alone gives its frames.
+    """
+    t = np.asarray(timestamps, dtype=float)
+    n = scene.n_cameras
+    if motion.robot.shape[:2] != (t.shape[0], n) or t.ndim != 1:
+        raise RenderError(f"motion of {motion.robot.shape[:2]} (frames, cameras) does not match "
+                          f"{t.shape} timestamps and {n} cameras")
+    track = motion.camera_track
+    if track is not None and track.shape[2] != scene.camera_dim:
+        raise RenderError(f"camera_track has {track.shape[2]} pose numbers per camera, the "
+                          f"scene's cameras {scene.camera_dim}")
+    chosen = list(range(n)) if cameras is None else list(cameras)
     texture_rngs = rng.spawn(len(chosen))
+    # A moved camera draws its grain again from the same start, so only the geometry moves.
+    unused = [copy.deepcopy(g) for g in texture_rngs] if track is not None else []
     renderers = [CameraRenderer(scene, k, config, g) for k, g in zip(chosen, texture_rngs, strict=True)]
     gains = lighting_gains(t, config, rng)
     noise_rngs = rng.spawn(len(chosen))
-    for i in range(p.shape[0]):
-        yield tuple(r.frame(p[i], float(gains[i]), g)
-                    for r, g in zip(renderers, noise_rngs, strict=True))
+    away = np.full(2, np.nan)
+    for i in range(t.shape[0]):
+        group = []
+        for j, k in enumerate(chosen):
+            if track is not None and not np.array_equal(track[i, k], renderers[j].camera):
+                moved = np.array(scene.cameras)
+                moved[k] = track[i, k]
+                renderers[j] = CameraRenderer(replace(scene, cameras=moved), k, config,
+                                              copy.deepcopy(unused[j]))
+            people = np.where(motion.present[:, i, None], motion.people[:, i, k], away)
+            group.append(renderers[j].frame(motion.robot[i, k], float(gains[i]), noise_rngs[j],
+                                            people, motion.person_radius,
+                                            motion.person_height))
+        yield tuple(group)
 
 
 def write_video(path: str | Path, frames: Iterable[Image], fps: float) -> int:
