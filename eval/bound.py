@@ -45,6 +45,19 @@ What is computed (all covariances in additive world coordinates):
   ``M - I`` has rank 3, so its per-sensor blocks need only the diagonal blocks of Sigma and
   three combinations of its columns. For the robot the same projection over all T positions
   gives the aligned ATE bound.
+- Calibration states (:class:`BoundStates`, off by default: the bound is then exactly the one
+  without them). ``odometry_scale`` adds the wheels' scale ``[s_t, s_r]`` (measured over true
+  translation and rotation, prior N(1, diag(``Prior.odometry_scale_std``^2)), linearized at
+  the truth's ``odometry_scale`` or 1): pose k follows ``x_{k-1} (+) calibrate_increments(u_k,
+  s)``, so the odometry rows gain ``d x_k / d s`` = the composition's increment Jacobian @
+  :func:`~slacbench.core.models.calibrate_increments_jacobian`. ``time_offsets`` adds one
+  clock offset per camera (s, prior N(0, ``Prior.camera_time_offset_std``^2), linearized at
+  the truth's ``camera_time_offset`` or 0): camera j sees at frame k the robot at
+  :func:`~slacbench.core.models.shift_pose` ``(x_k, v_k, delta_j)`` with ``v_k`` the true
+  :func:`~slacbench.core.models.body_velocity`, so its rows are projected from that pose and
+  gain the column ``J_robot @ J_offset`` (:func:`~slacbench.core.models.shift_pose_jacobians`).
+  Both are static states behind the sensors; the SE(2) gauge does not move them, so their
+  aligned bound is their bound, and the aligned camera bounds are formed as without them.
 - Filtering bound after every update: the information of frames ``0..k`` only, marginalized
   onto ``[robot pose k, sensors]``, by the covariance form of the information recursion (a
   Kalman filter at the truth: odometry propagates the robot, frame k's measurements are a
@@ -78,12 +91,44 @@ from slacbench.core.models import relative_increments
 
 if TYPE_CHECKING:
     from slacbench.core.recording import CameraRig, Recording
+    from slacbench.estimators.base import Estimate
 
 FloatArray = NDArray[np.float64]
 
 
 class BoundError(InputError):
     """The bound cannot be computed for this recording (e.g. no ground truth)."""
+
+
+@dataclass(frozen=True)
+class BoundStates:
+    """The calibration states a bound includes beside the robot and the sensors (see the
+    module docstring): the odometry scale ``[s_t, s_r]`` and one clock offset per camera.
+
+    An estimate is scored against the bound with the states it estimates (:meth:`of`), so its
+    error / bound ratios compare it with the best estimator of the same unknowns.
+    """
+
+    odometry_scale: bool = False
+    time_offsets: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("odometry_scale", "time_offsets"):
+            if not isinstance(getattr(self, name), bool):
+                raise BoundError(f"bound state {name} must be true or false, got "
+                                 f"{getattr(self, name)!r}")
+
+    @classmethod
+    def of(cls, estimate: Estimate) -> BoundStates:
+        """The states ``estimate`` estimates: the scale when it has ``odometry_scale``, the
+        clock offsets when it has ``camera_time_offset``."""
+        return cls(odometry_scale=estimate.odometry_scale is not None,
+                   time_offsets=estimate.camera_time_offset is not None)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The included states' names, e.g. ``("odometry_scale",)``; empty for none."""
+        return tuple(name for name in ("odometry_scale", "time_offsets") if getattr(self, name))
 
 
 class _CameraBound:
@@ -128,7 +173,9 @@ class CramerRaoBound:
     Euler-rate matrix ``W`` at each true camera pose (rotation tangent ``w = W d[roll, pitch,
     yaw]``) that the rotation bounds need; ``(0, 3, 3)`` for planar cameras.
     ``linearized_at_prior`` names the parts without ground truth that were linearized at their
-    prior mean instead.
+    prior mean instead. ``odometry_scale_cov`` ``(2, 2)`` (fraction^2) and
+    ``camera_time_offset_cov`` ``(n, n)`` (s^2) are the smoothing covariances of the
+    calibration states (:class:`BoundStates`) where the bound includes them, else ``(0, 0)``.
     """
 
     robot_cov: FloatArray  # (T, 3, 3) smoothing
@@ -146,6 +193,8 @@ class CramerRaoBound:
     robot_heading_rad: float
     linearized_at_prior: tuple[str, ...] = field(default=())
     camera_euler_rate: FloatArray = field(default_factory=lambda: np.zeros((0, 3, 3)))
+    odometry_scale_cov: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
+    camera_time_offset_cov: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
 
     def __post_init__(self) -> None:
         shape = np.shape(self.camera_cov)
@@ -160,6 +209,32 @@ class CramerRaoBound:
             if np.shape(getattr(self, name)) != want:
                 raise ValueError(f"{name} must have shape {want} for {n} cameras of "
                                  f"dimension {d}, got {np.shape(getattr(self, name))}")
+        for name, size in (("odometry_scale_cov", 2), ("camera_time_offset_cov", n)):
+            if np.shape(getattr(self, name)) not in ((0, 0), (size, size)):
+                raise ValueError(f"{name} must have shape (0, 0) or ({size}, {size}) for {n} "
+                                 f"cameras, got {np.shape(getattr(self, name))}")
+
+    @property
+    def states(self) -> BoundStates:
+        """The calibration states this bound includes."""
+        return BoundStates(odometry_scale=self.odometry_scale_cov.size > 0,
+                           time_offsets=self.camera_time_offset_cov.size > 0)
+
+    @property
+    def odometry_scale_std(self) -> FloatArray:
+        """``(2,)`` std of the odometry scale ``[s_t, s_r]`` (fraction); NaN when the bound
+        does not include it."""
+        if not self.odometry_scale_cov.size:
+            return np.full(2, np.nan)
+        return _std(self.odometry_scale_cov)
+
+    @property
+    def camera_time_offset_std(self) -> FloatArray:
+        """``(n,)`` std of each camera's clock offset (s); NaN when the bound does not include
+        them."""
+        if not self.camera_time_offset_cov.size:
+            return np.full(self.camera_cov.shape[0], np.nan)
+        return _std(self.camera_time_offset_cov)
 
     @property
     def camera_dim(self) -> int:
@@ -425,18 +500,31 @@ def centred_recording(recording: Recording) -> tuple[Recording, tuple[str, ...]]
 class _StaticLayout:
     """Offsets inside the static state: cameras (``camera_dim`` entries each: ``[x, y, yaw]``
     or ``[x, y, z, roll, pitch, yaw]``), then beacons ``[x, y]``, then range calibration groups
-    ``[scale, offset]``."""
+    ``[scale, offset]``, then the calibration states of :class:`BoundStates`: the odometry
+    scale ``[s_t, s_r]`` (n_scale 2, or 0) and one clock offset per camera (n_offsets n, or
+    0)."""
 
     n_cameras: int
     n_beacons: int
     n_groups: int
     camera_dim: int = 3
+    n_scale: int = 0
+    n_offsets: int = 0
 
     def __post_init__(self) -> None:
         if min(self.n_cameras, self.n_beacons, self.n_groups) < 0:
             raise ValueError("sensor counts must be non-negative")
         if self.camera_dim not in _CAMERA_AXES:
             raise ValueError(f"camera_dim must be 3 or 6, got {self.camera_dim!r}")
+        if self.n_scale not in (0, 2) or self.n_offsets not in (0, self.n_cameras):
+            raise ValueError("the odometry scale has 2 entries and the offsets one per camera")
+
+    @classmethod
+    def of(cls, recording: Recording, states: BoundStates) -> _StaticLayout:
+        n = recording.n_cameras
+        return cls(n, recording.n_beacons, recording.prior.range_calibration_mean.shape[0],
+                   recording.camera_dim, 2 if states.odometry_scale else 0,
+                   n if states.time_offsets else 0)
 
     @property
     def beacon0(self) -> int:
@@ -447,14 +535,22 @@ class _StaticLayout:
         return self.beacon0 + 2 * self.n_beacons
 
     @property
-    def dim(self) -> int:
+    def scale0(self) -> int:
         return self.calibration0 + 2 * self.n_groups
 
     @property
+    def offset0(self) -> int:
+        return self.scale0 + self.n_scale
+
+    @property
+    def dim(self) -> int:
+        return self.offset0 + self.n_offsets
+
+    @property
     def row_width(self) -> int:
-        """Static entries a measurement row can touch: a camera's block, or a beacon and its
-        calibration group (4)."""
-        return max(self.camera_dim, 4)
+        """Static entries a measurement row can touch: a camera's block (and its clock offset),
+        or a beacon and its calibration group (4)."""
+        return max(self.camera_dim + (1 if self.n_offsets else 0), 4)
 
     def split(self, static: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Diagonal blocks of ``(..., s, s)``: cameras ``(..., n, d, d)``, beacons
@@ -482,7 +578,9 @@ class _LinearModel:
     Measurements (pixels and ranges): whitened Jacobian rows, sorted by frame; row i involves
     the robot at ``row_frame[i]`` through ``row_robot[i] (3,)`` and static entries
     ``row_cols[i] (w,)`` with values ``row_vals[i] (w,)`` (unused slots hold value 0), ``w``
-    the layout's :attr:`~_StaticLayout.row_width`.
+    the layout's :attr:`~_StaticLayout.row_width`. With the odometry scale in the state,
+    ``dx_k = transition[k-1] dx_{k-1} + scale_map[k-1] ds + w`` (``scale_map`` ``(T-1, 3,
+    n_scale)``, empty without it).
     """
 
     layout: _StaticLayout
@@ -494,12 +592,14 @@ class _LinearModel:
     row_robot: FloatArray  # (R, 3)
     row_cols: NDArray[np.intp]  # (R, w)
     row_vals: FloatArray  # (R, w)
+    scale_map: FloatArray  # (T-1, 3, n_scale)
 
     def __post_init__(self) -> None:
         t1, r, s = self.transition.shape[0], self.row_frame.shape[0], self.layout.dim
         w = self.layout.row_width
         if (self.robot_prior_cov.shape != (3, 3) or self.static_prior_cov.shape != (s, s)
                 or self.transition.shape != (t1, 3, 3) or self.process_cov.shape != (t1, 3, 3)
+                or self.scale_map.shape != (t1, 3, self.layout.n_scale)
                 or self.row_robot.shape != (r, 3) or self.row_cols.shape != (r, w)
                 or self.row_vals.shape != (r, w)):
             raise ValueError("inconsistent shapes in the linearized model")
@@ -522,21 +622,28 @@ def _whitener(cov: FloatArray) -> FloatArray:
     return np.linalg.solve(chol, np.broadcast_to(np.eye(cov.shape[-1]), cov.shape))
 
 
-def _linearize(recording: Recording) -> _LinearModel:
+def _linearize(recording: Recording, states: BoundStates) -> _LinearModel:
     """Linearize a centred recording (:func:`centred_recording`) at its truth, from the shared
-    model's Jacobians (:mod:`slacbench.core.models`)."""
+    model's Jacobians (:mod:`slacbench.core.models`), with the calibration states ``states``."""
     gt = recording.ground_truth
     assert gt is not None and gt.robot is not None
     robot = np.asarray(gt.robot, dtype=float)
     p = recording.prior
-    layout = _StaticLayout(recording.n_cameras, recording.n_beacons,
-                           p.range_calibration_mean.shape[0], recording.camera_dim)
+    layout = _StaticLayout.of(recording, states)
     width = layout.row_width
     # x_k = x_{k-1} (+) (u_k + w_k): the composition's Jacobians carry state and noise.
     u = np.asarray(recording.odometry, dtype=float)[1:]
     transition, noise_map = models.se2_compose_jacobians(robot[:-1], u)
     q = models.odometry_covariance(u, recording.odometry_noise)
     process = noise_map @ q @ np.swapaxes(noise_map, -1, -2)
+    scale_map = np.zeros((u.shape[0], 3, layout.n_scale))
+    if layout.n_scale:
+        # The wheels read u_meas = [s_t ux, s_t uy, s_r uyaw] of the true increment u, and the
+        # motion model applies calibrate_increments(u_meas, s) = u.
+        s_true = (np.ones(2) if gt.odometry_scale is None
+                  else np.asarray(gt.odometry_scale, dtype=float))
+        measured = u * s_true[[0, 0, 1]]
+        scale_map = noise_map @ models.calibrate_increments_jacobian(measured, s_true)
 
     static_prior = np.zeros((layout.dim, layout.dim))
     for start, covs in ((0, p.camera_cov), (layout.beacon0, p.beacon_cov),
@@ -544,24 +651,45 @@ def _linearize(recording: Recording) -> _LinearModel:
         for j, c in enumerate(np.asarray(covs, dtype=float)):
             d = c.shape[0]
             static_prior[start + d * j:start + d * j + d, start + d * j:start + d * j + d] = c
+    if layout.n_scale:
+        i_scale = layout.scale0 + np.arange(2)
+        static_prior[i_scale, i_scale] = np.asarray(p.odometry_scale_std, dtype=float) ** 2
+    i_offset = layout.offset0 + np.arange(layout.n_offsets)
+    static_prior[i_offset, i_offset] = p.camera_time_offset_std ** 2
 
     frames, robot_rows, cols, vals = [], [], [], []
     rig = recording.cameras
     if rig is not None:
         cams = np.asarray(gt.cameras, dtype=float)
         d = layout.camera_dim
+        offsets = np.zeros(recording.n_cameras)
+        if layout.n_offsets:
+            velocity = models.body_velocity(recording.odometry, recording.timestamps)
+            if gt.camera_time_offset is not None:
+                offsets = np.asarray(gt.camera_time_offset, dtype=float)
         for j in range(recording.n_cameras):
             seen = np.flatnonzero(rig.detected[:, j])
             if not seen.size:
                 continue
-            j_r, j_c = _camera_jacobians(robot[seen], cams[j], rig, j)
             w = _whitener(np.asarray(rig.pixel_cov[j], dtype=float))
             frames.append(np.repeat(seen, 2))
-            robot_rows.append((w @ j_r).reshape(-1, 3))
-            # A planar camera's rows pad their fourth slot with a repeat of its first column.
-            col = d * j + np.arange(width) % d
-            cols.append(np.broadcast_to(col, (2 * seen.size, width)))
             val = np.zeros((2 * seen.size, width))
+            if layout.n_offsets:
+                # The camera saw the robot at shift_pose(x_k, v_k, delta_j): project that pose
+                # and chain its Jacobians onto the pose at k and the offset.
+                delta = np.full(seen.size, offsets[j])
+                shifted = models.shift_pose(robot[seen], velocity[seen], delta)
+                j_shift, j_offset = models.shift_pose_jacobians(robot[seen], velocity[seen], delta)
+                j_r, j_c = _camera_jacobians(shifted, cams[j], rig, j)
+                robot_rows.append((w @ j_r @ j_shift).reshape(-1, 3))
+                col = np.r_[d * j + np.arange(d), layout.offset0 + j]
+                val[:, d] = (w @ (j_r @ j_offset[..., None])).reshape(-1)
+            else:
+                j_r, j_c = _camera_jacobians(robot[seen], cams[j], rig, j)
+                robot_rows.append((w @ j_r).reshape(-1, 3))
+                # A planar camera's rows pad their fourth slot with a repeat of its first column.
+                col = d * j + np.arange(width) % d
+            cols.append(np.broadcast_to(col, (2 * seen.size, width)))
             val[:, :d] = (w @ j_c).reshape(-1, d)
             vals.append(val)
     r = recording.ranges
@@ -593,7 +721,8 @@ def _linearize(recording: Recording) -> _LinearModel:
         layout=layout, robot_prior_cov=np.asarray(p.robot_cov, dtype=float),
         static_prior_cov=static_prior, transition=transition, process_cov=process,
         row_frame=frame[order].astype(np.intp), row_robot=stacked(robot_rows, 3, float),
-        row_cols=stacked(cols, width, np.intp), row_vals=stacked(vals, width, float))
+        row_cols=stacked(cols, width, np.intp), row_vals=stacked(vals, width, float),
+        scale_map=scale_map)
 
 
 def _camera_jacobians(robot: FloatArray, camera: FloatArray, rig: CameraRig, j: int
@@ -680,10 +809,11 @@ def _factor_chain(diag: FloatArray, sub: FloatArray) -> _ChainCholesky:
 # ----------------------------------------------------------------------------------------------
 
 
-def compute_bound(recording: Recording) -> CramerRaoBound:
-    """The Cramér-Rao bound of ``recording`` at its ground truth (see the module docstring)."""
+def compute_bound(recording: Recording, states: BoundStates = BoundStates()) -> CramerRaoBound:
+    """The Cramér-Rao bound of ``recording`` at its ground truth (see the module docstring),
+    with the calibration states ``states`` (none by default)."""
     recording, at_prior = centred_recording(recording)
-    model = _linearize(recording)
+    model = _linearize(recording, states)
     gt = recording.ground_truth
     assert gt is not None and gt.robot is not None
     truth_robot = np.asarray(gt.robot)
@@ -720,7 +850,15 @@ def compute_bound(recording: Recording) -> CramerRaoBound:
         robot_heading_rad=float(np.sqrt(np.mean(smooth.robot_cov[:, 2, 2]))),
         linearized_at_prior=at_prior,
         camera_euler_rate=euler_rate,
+        odometry_scale_cov=_block(smooth.static_cov, layout.scale0, layout.n_scale),
+        camera_time_offset_cov=_block(smooth.static_cov, layout.offset0, layout.n_offsets),
     )
+
+
+def _block(cov: FloatArray, start: int, size: int) -> FloatArray:
+    """The ``(size, size)`` diagonal block of ``cov`` from ``start`` (a copy; ``(0, 0)`` for
+    size 0)."""
+    return cov[start:start + size, start:start + size].copy()
 
 
 def _information(model: _LinearModel) -> sp.csr_matrix:
@@ -758,6 +896,8 @@ def _information(model: _LinearModel) -> sp.csr_matrix:
         k = np.arange(1, t)
         block(-w @ model.transition, 3 * (k - 1))
         block(w, 3 * k)
+        if model.layout.n_scale:
+            block(-w @ model.scale_map, np.full(t - 1, 3 * t + model.layout.scale0))
         advance(3 * (t - 1))
     # Measurements: one whitened row each.
     r = model.row_frame.shape[0]
@@ -866,12 +1006,18 @@ def _filter(model: _LinearModel, cam_align: _Alignment
     p[:3, :3] = model.robot_prior_cov
     p[3:, 3:] = model.static_prior_cov
     bounds = model.frame_rows()
+    scale = 3 + layout.scale0 + np.arange(layout.n_scale)  # the scale's rows in the state
     for k in range(t):
         if k:
             a = model.transition[k - 1]
-            p[:3] = a @ p[:3]
+            if scale.size:
+                b = model.scale_map[k - 1]
+                p[:3] = a @ p[:3] + b @ p[scale]
+                corner = p[:3, :3] @ a.T + p[:3, scale] @ b.T
+            else:
+                p[:3] = a @ p[:3]
+                corner = p[:3, :3] @ a.T
             p[3:, :3] = p[:3, 3:].T  # written from the rows, so P stays exactly symmetric
-            corner = p[:3, :3] @ a.T
             p[:3, :3] = 0.5 * (corner + corner.T) + model.process_cov[k - 1]
         lo, hi = bounds[k], bounds[k + 1]
         if hi > lo:
@@ -912,12 +1058,15 @@ def _measurement_update(p: FloatArray, robot: FloatArray, cols: NDArray[np.intp]
 # ----------------------------------------------------------------------------------------------
 
 
-def bound_fingerprint(recording: Recording) -> str:
-    """Hex digest of everything the bound depends on, for keying a cache of bounds.
+def bound_fingerprint(recording: Recording, states: BoundStates = BoundStates()) -> str:
+    """Hex digest of everything the bound with the calibration states ``states`` depends on,
+    for keying a cache of bounds.
 
     The truth, which detections and ranges exist (not their values), intrinsics and heights
     (6-DOF cameras: lenses and the detected point's height), pixel covariances, odometry noise,
-    range sigma and antenna, and the prior covariances.
+    range sigma and antenna, and the prior covariances; with calibration states, which ones,
+    their priors and truths, and (clock offsets) the timestamps the robot's velocity is taken
+    over. Without them the digest is the one it always was.
     """
     import hashlib
     from dataclasses import astuple
@@ -955,13 +1104,24 @@ def bound_fingerprint(recording: Recording) -> str:
         feed(r.beacon)
         feed(r.antenna)
         h.update(repr((r.sigma, r.calibration_groups)).encode())
+    if states.names:
+        h.update(repr(states.names).encode())
+        scale = None if gt is None else gt.odometry_scale
+        offsets = None if gt is None else gt.camera_time_offset
+        if states.odometry_scale:
+            feed(p.odometry_scale_std)
+            feed(np.zeros(0) if scale is None else scale)
+        if states.time_offsets:
+            feed(p.camera_time_offset_std)
+            feed(np.zeros(0) if offsets is None else offsets)
+            feed(recording.timestamps)
     return h.hexdigest()
 
 
 _ARRAY_FIELDS = ("robot_cov", "robot_filter_cov", "camera_cov", "camera_cov_aligned",
                  "camera_cov_per_update", "camera_cov_aligned_per_update", "beacon_cov",
                  "beacon_cov_aligned", "beacon_cov_per_update", "calibration_cov",
-                 "camera_euler_rate")
+                 "camera_euler_rate", "odometry_scale_cov", "camera_time_offset_cov")
 _SCALAR_FIELDS = ("robot_ate_m", "robot_ate_aligned_m", "robot_heading_rad")
 
 
