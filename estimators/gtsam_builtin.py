@@ -24,6 +24,7 @@ the Python projection per detection per linearization (one trivial callback per 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import gtsam
@@ -39,8 +40,10 @@ from slacbench.core.models import (
 )
 from slacbench.core.recording import Recording
 from slacbench.estimators.gtsam_factors import (
+    CameraObservation,
     FactorGraphError,
     camera_key,
+    detections_of,
     measured_pixel,
     noise_model,
     pose_array,
@@ -100,6 +103,30 @@ def bearing_range_factor(
     br, jac = pixel_to_bearing_range(z, intrinsics, height)
     c = jac[0] @ np.asarray(cov, dtype=float) @ jac[0].T
     return _factor(robot, camera, br[0], c, robust, robust_k)
+
+
+def _no_offsets(observations: Sequence[CameraObservation]) -> None:
+    if any(obs.offset_key is not None for obs in observations):
+        raise FactorGraphError("formulation=builtin has no clock offset; use formulation=custom")
+
+
+def camera_factors(recording: Recording, k: int, observations: Sequence[CameraObservation],
+                   robust: str | None = None,
+                   robust_k: float | None = None) -> list[gtsam.NonlinearFactor]:
+    """Frame k's chosen pixels (planar cameras) as built-in bearing-range factors on each
+    observation's camera variable, as :func:`slacbench.estimators.gtsam_factors.camera_factors`
+    (a pixel at or above the principal row, which has no depth, gives no factor)."""
+    _no_offsets(observations)
+    rig = recording.cameras
+    out: list[gtsam.NonlinearFactor] = []
+    for obs in observations:
+        assert rig is not None  # an observation comes from a camera
+        j = obs.camera
+        if obs.pixel[1] > rig.intrinsics[j].cy:
+            out.append(bearing_range_factor(robot_key(k), obs.key, obs.pixel, rig.pixel_cov[j],
+                                            rig.intrinsics[j], float(rig.heights[j]), robust,
+                                            robust_k))
+    return out
 
 
 def _factor(robot: int, camera: int, bearing_range: FloatArray, cov: FloatArray,
@@ -293,13 +320,27 @@ class BuiltinCamera6Factors:
         :func:`slacbench.estimators.gtsam_factors.measurement_factors`: the point's tie to the
         robot pose and one built-in projection factor per detection (ranges stay the shared
         range factor). ``recording`` must be the one these factors were made of."""
-        out: list[gtsam.NonlinearFactor] = []
+        return (self.tie_factors(k)
+                + self.camera_factors(recording, k, detections_of(recording, k), robust,
+                                      robust_k)
+                + range_factors(recording, k, robust, robust_k))
+
+    def tie_factors(self, k: int) -> list[gtsam.NonlinearFactor]:
+        """Frame k's point tie to the robot pose (none for a frame without a point)."""
+        if not self.frames[k]:
+            return []
+        return [point_factor(robot_key(k), point_key(k), self.point_height)]
+
+    def camera_factors(self, recording: Recording, k: int,
+                       observations: Sequence[CameraObservation], robust: str | None = None,
+                       robust_k: float | None = None) -> list[gtsam.NonlinearFactor]:
+        """Built-in projection factors of frame k's observations on their camera variables,
+        as :func:`slacbench.estimators.gtsam_factors.camera_factors`; none at a frame without a
+        point variable (without detections)."""
+        _no_offsets(observations)
         rig = recording.cameras
-        if rig is not None and self.frames[k]:
-            out.append(point_factor(robot_key(k), point_key(k), self.point_height))
-            for j in np.flatnonzero(rig.detected[k]).tolist():
-                out.append(projection6_factor(point_key(k), camera_key(j), rig.detections[k, j],
-                                              rig.pixel_cov[j], self.calibrations[j], robust,
-                                              robust_k))
-        out.extend(range_factors(recording, k, robust, robust_k))
-        return out
+        if rig is None or not self.frames[k]:
+            return []
+        return [projection6_factor(point_key(k), obs.key, obs.pixel, rig.pixel_cov[obs.camera],
+                                   self.calibrations[obs.camera], robust, robust_k)
+                for obs in observations]

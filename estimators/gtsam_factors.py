@@ -6,7 +6,12 @@ Variables and their GTSAM types:
 - camera j's planar extrinsics: ``gtsam.Pose2`` under :func:`camera_key` ``(j)`` (symbol ``c``),
   or, for a 6-DOF camera, its world-from-body pose as a ``gtsam.Pose3`` under the same key;
 - beacon j's position: ``Point2`` (a ``(2,)`` array) under :func:`beacon_key` ``(j)`` (``b``);
-- range calibration group g, (scale, offset m): ``Point2`` under :func:`calibration_key` (``s``).
+- range calibration group g, (scale, offset m): ``Point2`` under :func:`calibration_key` (``s``);
+- the wheels' scale ``[s_t, s_r]`` (measured over true odometry translation and rotation):
+  a ``(2,)`` vector under :func:`odometry_scale_key` (``w``);
+- camera j's clock offset (s, camera clock minus odometry clock): a ``(1,)`` vector under
+  :func:`time_offset_key` ``(j)`` (``t``);
+- camera j after its s-th detected move (change detection): :func:`camera_key` ``(j, s)``.
 
 Pixel and range factors are ``gtsam.CustomFactor`` objects whose error and Jacobians come from
 :func:`slacbench.core.models.project` / :func:`~slacbench.core.models.project_jacobians` (6-DOF:
@@ -30,6 +35,7 @@ Error sign: every factor's error is ``prediction - measurement``, whitened by it
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import gtsam
@@ -40,6 +46,8 @@ from slacbench.core.errors import InputError
 from slacbench.core.models import (
     CameraIntrinsics,
     LensIntrinsics,
+    calibrate_increments,
+    calibrate_increments_jacobian,
     camera6_params_to_tangent,
     camera6_rotations,
     euler_from_rotation,
@@ -52,6 +60,8 @@ from slacbench.core.models import (
     project6_jacobians,
     project_jacobians,
     range_jacobians,
+    shift_pose,
+    shift_pose_jacobians,
     world_cov_to_tangent,
 )
 
@@ -79,9 +89,24 @@ def robot_key(k: int) -> int:
     return int(gtsam.symbol("x", int(k)))
 
 
-def camera_key(j: int) -> int:
-    """GTSAM key of camera j's extrinsics (``Pose2`` planar, ``Pose3`` 6-DOF)."""
-    return int(gtsam.symbol("c", int(j)))
+#: Key-index stride between a camera's successive variables (change detection splits them).
+CAMERA_SEGMENT_STRIDE = 1 << 20
+
+
+def camera_key(j: int, segment: int = 0) -> int:
+    """GTSAM key of camera j's extrinsics (``Pose2`` planar, ``Pose3`` 6-DOF); segment s > 0:
+    its variable after its s-th detected move."""
+    return int(gtsam.symbol("c", int(j) + CAMERA_SEGMENT_STRIDE * int(segment)))
+
+
+def odometry_scale_key() -> int:
+    """GTSAM key of the wheels' scale ``[s_t, s_r]`` (a ``(2,)`` vector)."""
+    return int(gtsam.symbol("w", 0))
+
+
+def time_offset_key(j: int) -> int:
+    """GTSAM key of camera j's clock offset (s; a ``(1,)`` vector)."""
+    return int(gtsam.symbol("t", int(j)))
 
 
 def beacon_key(j: int) -> int:
@@ -185,6 +210,35 @@ def measured_pixel(measured: ArrayLike) -> FloatArray:
     return z
 
 
+def _seen_pose(robot: FloatArray, values: gtsam.Values, keys: Sequence[int],
+               velocity: FloatArray | None) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+    """The robot pose ``(3,)`` a camera sees, ``d seen / d robot`` ``(3, 3)`` (world frame) and
+    ``d seen / d offset`` ``(3,)``: the pose itself without a clock offset (``keys`` of length
+    2); with one (the third key), :func:`~slacbench.core.models.shift_pose` by the offset at
+    the frame's body ``velocity`` ``(3,)``."""
+    if len(keys) < 3 or velocity is None:
+        return robot, np.eye(3), None
+    delta = np.asarray(values.atVector(keys[2]), dtype=float)[0]
+    seen = shift_pose(robot, velocity, np.float64(delta))
+    j_pose, j_offset = shift_pose_jacobians(robot, velocity, np.float64(delta))
+    return np.asarray(seen), np.asarray(j_pose), np.asarray(j_offset)
+
+
+def _pixel_keys(robot: int, camera: int, offset_key: int | None) -> list[int]:
+    return [int(robot), int(camera)] + ([] if offset_key is None else [int(offset_key)])
+
+
+def _frame_velocity(velocity: ArrayLike | None, offset_key: int | None) -> FloatArray | None:
+    if offset_key is None:
+        return None
+    if velocity is None:
+        raise FactorGraphError("a pixel factor with a clock offset needs the robot's velocity")
+    v = np.asarray(velocity, dtype=float).reshape(3)
+    if not np.all(np.isfinite(v)):
+        raise FactorGraphError("robot velocity must be finite")
+    return v
+
+
 def pixel_factor(
     robot: int,
     camera: int,
@@ -194,28 +248,39 @@ def pixel_factor(
     height: float,
     robust: str | None = None,
     robust_k: float | None = None,
+    offset_key: int | None = None,
+    velocity: ArrayLike | None = None,
 ) -> gtsam.CustomFactor:
-    """Factor on (robot ``Pose2``, camera ``Pose2``) for one detection (eq. 4-6, 16).
+    """Factor on (robot ``Pose2``, camera ``Pose2`` [, clock offset]) for one detection
+    (eq. 4-6, 16).
 
     measured: ``(2,)`` px; cov: ``(2, 2)`` px^2; height: camera above the detected point (m).
-    Error ``(2,)`` px = ``project(robot, camera) - measured``.
+    Error ``(2,)`` px = ``project(robot, camera) - measured``. offset_key: the camera's clock
+    offset (s, a ``(1,)`` vector), with velocity ``(3,)`` the robot's body velocity at the frame
+    (m/s, m/s, rad/s): the camera then sees the robot at
+    :func:`~slacbench.core.models.shift_pose` ``(robot, velocity, offset)``.
     """
     z = measured_pixel(measured)
     h = float(height)
+    v = _frame_velocity(velocity, offset_key)
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values,
               jacobians: list[FloatArray] | None) -> FloatArray:
-        r = values.atPose2(this.keys()[0])
-        c = values.atPose2(this.keys()[1])
-        rp, cp = pose_array(r), pose_array(c)
-        px, _, _ = project(rp[None], cp[None], intrinsics, h)
+        keys = this.keys()
+        rp = pose_array(values.atPose2(keys[0]))
+        cp = pose_array(values.atPose2(keys[1]))
+        seen, j_seen, j_offset = _seen_pose(rp, values, keys, v)
+        px, _, _ = project(seen[None], cp[None], intrinsics, h)
         if jacobians is not None:
-            j_r, j_c = project_jacobians(rp[None], cp[None], intrinsics, h)
-            jacobians[0] = j_r[0] @ pose_tangent_to_world(rp[2])
+            j_r, j_c = project_jacobians(seen[None], cp[None], intrinsics, h)
+            jacobians[0] = j_r[0] @ j_seen @ pose_tangent_to_world(rp[2])
             jacobians[1] = j_c[0] @ pose_tangent_to_world(cp[2])
+            if j_offset is not None:
+                jacobians[2] = (j_r[0] @ j_offset)[:, None]
         return np.asarray(px[0] - z)
 
-    return gtsam.CustomFactor(noise_model(cov, robust, robust_k), [int(robot), int(camera)], error)
+    return gtsam.CustomFactor(noise_model(cov, robust, robust_k),
+                              _pixel_keys(robot, camera, offset_key), error)
 
 
 def pixel6_factor(
@@ -227,29 +292,39 @@ def pixel6_factor(
     point_height: float,
     robust: str | None = None,
     robust_k: float | None = None,
+    offset_key: int | None = None,
+    velocity: ArrayLike | None = None,
 ) -> gtsam.CustomFactor:
-    """Factor on (robot ``Pose2``, camera ``Pose3``) for one detection by a 6-DOF camera.
+    """Factor on (robot ``Pose2``, camera ``Pose3`` [, clock offset]) for one detection by a
+    6-DOF camera.
 
     measured: ``(2,)`` px; cov: ``(2, 2)`` px^2; lens: the camera's intrinsics and distortion;
     point_height: the robot's detected point above the floor (m). Error ``(2,)`` px =
     ``project6(robot, camera) - measured``; the camera Jacobian of
     :func:`~slacbench.core.models.project6_jacobians` is taken in ``Pose3``'s own tangent.
+    offset_key, velocity: as in :func:`pixel_factor`.
     """
     z = measured_pixel(measured)
     h = float(point_height)
+    v = _frame_velocity(velocity, offset_key)
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values,
               jacobians: list[FloatArray] | None) -> FloatArray:
-        rp = pose_array(values.atPose2(this.keys()[0]))
-        cp = pose3_array(values.atPose3(this.keys()[1]))
-        px, _, _ = project6(rp, cp, lens, h)
+        keys = this.keys()
+        rp = pose_array(values.atPose2(keys[0]))
+        cp = pose3_array(values.atPose3(keys[1]))
+        seen, j_seen, j_offset = _seen_pose(rp, values, keys, v)
+        px, _, _ = project6(seen, cp, lens, h)
         if jacobians is not None:
-            j_r, j_c = project6_jacobians(rp, cp, lens, h)
-            jacobians[0] = j_r[0, 0] @ pose_tangent_to_world(rp[2])
+            j_r, j_c = project6_jacobians(seen, cp, lens, h)
+            jacobians[0] = j_r[0, 0] @ j_seen @ pose_tangent_to_world(rp[2])
             jacobians[1] = j_c[0, 0]
+            if j_offset is not None:
+                jacobians[2] = (j_r[0, 0] @ j_offset)[:, None]
         return np.asarray(px[0, 0] - z)
 
-    return gtsam.CustomFactor(noise_model(cov, robust, robust_k), [int(robot), int(camera)], error)
+    return gtsam.CustomFactor(noise_model(cov, robust, robust_k),
+                              _pixel_keys(robot, camera, offset_key), error)
 
 
 def range_factor(
@@ -295,8 +370,8 @@ def range_factor(
     return gtsam.CustomFactor(noise_model([[float(sigma) ** 2]], robust, robust_k), keys, error)
 
 
-def odometry_factor(recording: Recording, k: int) -> gtsam.BetweenFactorPose2:
-    """Between factor from frame k-1 to frame k (k >= 1) with the increment's covariance.
+def _odometry_increment(recording: Recording, k: int) -> tuple[FloatArray, gtsam.noiseModel.Base]:
+    """Frame k's measured increment ``(3,)`` and its noise model in the between error's tangent.
 
     :func:`slacbench.core.models.odometry_covariance` is a covariance of additive noise on the
     increment ``[dx, dy, dphi]``; GTSAM's between error lives in the tangent at the measured
@@ -306,8 +381,77 @@ def odometry_factor(recording: Recording, k: int) -> gtsam.BetweenFactorPose2:
         raise FactorGraphError(f"odometry factor needs 1 <= k < {recording.n_frames}, got {k}")
     u = np.asarray(recording.odometry[k], dtype=float)
     cov = odometry_covariance(u, recording.odometry_noise)
-    return gtsam.BetweenFactorPose2(robot_key(k - 1), robot_key(k), pose2(u),
-                                    noise_model(world_cov_to_tangent(u, cov)))
+    return u, noise_model(world_cov_to_tangent(u, cov))
+
+
+def odometry_factor(recording: Recording, k: int) -> gtsam.BetweenFactorPose2:
+    """Between factor from frame k-1 to frame k (k >= 1) with the increment's covariance."""
+    u, noise = _odometry_increment(recording, k)
+    return gtsam.BetweenFactorPose2(robot_key(k - 1), robot_key(k), pose2(u), noise)
+
+
+def _jacobian_buffers(n: int) -> list[FloatArray]:
+    return [np.zeros((3, 3), order="F") for _ in range(n)]
+
+
+def calibrated_odometry_factor(recording: Recording, k: int,
+                               scale: int | None = None) -> gtsam.CustomFactor:
+    """Factor on (pose k-1, pose k, wheel scale ``[s_t, s_r]``) for frame k's odometry (k >= 1).
+
+    Its error ``(3,)`` is :func:`odometry_factor`'s between error with the measured increment
+    replaced by the true one of the current scale,
+    :func:`~slacbench.core.models.calibrate_increments` ``(u, s)``, under the same noise model.
+    scale: the scale variable's key (default :func:`odometry_scale_key`).
+    """
+    u, noise = _odometry_increment(recording, k)
+    scale_key = odometry_scale_key() if scale is None else int(scale)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values,
+              jacobians: list[FloatArray] | None) -> FloatArray:
+        keys = this.keys()
+        s = np.asarray(values.atVector(keys[2]), dtype=float)
+        increment = np.asarray(calibrate_increments(u, s), dtype=float)
+        h1, h2, h_measured, h_between, h_log = _jacobian_buffers(5)
+        between = values.atPose2(keys[0]).between(values.atPose2(keys[1]), h1, h2)
+        mismatch = pose2(increment).between(between, h_measured, h_between)
+        e = np.asarray(gtsam.Pose2.Logmap(mismatch, h_log), dtype=float)
+        if jacobians is not None:
+            jacobians[0] = h_log @ h_between @ h1
+            jacobians[1] = h_log @ h_between @ h2
+            # An additive change of the increment [dx, dy, dphi] is the right perturbation
+            # blkdiag(R(dphi)^T, 1) of its Pose2.
+            to_tangent = pose_tangent_to_world(increment[2]).T
+            jacobians[2] = (h_log @ h_measured @ to_tangent
+                            @ np.asarray(calibrate_increments_jacobian(u, s), dtype=float))
+        return e
+
+    return gtsam.CustomFactor(noise, [robot_key(k - 1), robot_key(k), scale_key], error)
+
+
+def odometry_scale_prior(recording: Recording) -> gtsam.PriorFactorVector:
+    """The wheel scale's prior N(1, ``recording.prior.odometry_scale_std``^2) per component."""
+    std = np.asarray(recording.prior.odometry_scale_std, dtype=float).reshape(2)
+    return gtsam.PriorFactorVector(odometry_scale_key(), np.ones(2),
+                                   gtsam.noiseModel.Diagonal.Sigmas(std))
+
+
+def time_offset_priors(recording: Recording) -> list[gtsam.PriorFactorVector]:
+    """Each camera's clock offset prior N(0, ``recording.prior.camera_time_offset_std``^2) (s)."""
+    std = float(recording.prior.camera_time_offset_std)
+    noise = gtsam.noiseModel.Isotropic.Sigma(1, std)
+    return [gtsam.PriorFactorVector(time_offset_key(j), np.zeros(1), noise)
+            for j in range(recording.n_cameras)]
+
+
+def camera_prior_factor(recording: Recording, j: int, mean: ArrayLike,
+                        segment: int = 0) -> gtsam.NonlinearFactor:
+    """Camera j's prior: the recording's covariance for it around ``mean`` ``(d,)``, on the
+    variable of ``segment`` (a moved camera's new variable is as loose as the original)."""
+    m = np.asarray(mean, dtype=float)
+    noise = noise_model(camera_tangent_cov(m, recording.prior.camera_cov[j]))
+    if m.shape[-1] == 6:
+        return gtsam.PriorFactorPose3(camera_key(j, segment), pose3(m), noise)
+    return gtsam.PriorFactorPose2(camera_key(j, segment), pose2(m), noise)
 
 
 def prior_factors(recording: Recording) -> list[gtsam.NonlinearFactor]:
@@ -317,12 +461,7 @@ def prior_factors(recording: Recording) -> list[gtsam.NonlinearFactor]:
         robot_key(0), pose2(p.robot_mean), noise_model(world_cov_to_tangent(p.robot_mean,
                                                                             p.robot_cov)))]
     for j in range(p.camera_mean.shape[0]):
-        mean = p.camera_mean[j]
-        noise = noise_model(camera_tangent_cov(mean, p.camera_cov[j]))
-        if mean.shape[-1] == 6:
-            out.append(gtsam.PriorFactorPose3(camera_key(j), pose3(mean), noise))
-        else:
-            out.append(gtsam.PriorFactorPose2(camera_key(j), pose2(mean), noise))
+        out.append(camera_prior_factor(recording, j, p.camera_mean[j]))
     for j in range(p.beacon_mean.shape[0]):
         out.append(gtsam.PriorFactorPoint2(beacon_key(j), np.array(p.beacon_mean[j]),
                                            noise_model(p.beacon_cov[j])))
@@ -340,24 +479,61 @@ def _calibration_of(recording: Recording, beacon: int) -> int | None:
     return calibration_key(0 if r.calibration_groups == 1 else beacon)
 
 
+@dataclass(frozen=True)
+class CameraObservation:
+    """One camera's pixel at one frame as a factor uses it.
+
+    camera: the camera's index; pixel: ``(2,)`` px (its detection, or the blob association
+    chose); key: the camera variable it constrains (:func:`camera_key`, by segment);
+    offset_key: the camera's clock offset variable (:func:`time_offset_key`) or None;
+    velocity: ``(3,)`` the robot's body velocity at the frame (m/s, m/s, rad/s), with an
+    offset.
+    """
+
+    camera: int
+    pixel: FloatArray
+    key: int
+    offset_key: int | None = None
+    velocity: FloatArray | None = None
+
+
+def detections_of(recording: Recording, k: int) -> list[CameraObservation]:
+    """Frame k's detections as observations of each camera's first variable, no clock offset."""
+    rig = recording.cameras
+    if rig is None:
+        return []
+    return [CameraObservation(j, np.asarray(rig.detections[k, j], dtype=float), camera_key(j))
+            for j in np.flatnonzero(rig.detected[k]).tolist()]
+
+
+def camera_factor(recording: Recording, k: int, obs: CameraObservation,
+                  robust: str | None = None,
+                  robust_k: float | None = None) -> gtsam.CustomFactor:
+    """The pixel factor (planar or 6-DOF, as the rig) of one observation at frame k."""
+    rig = recording.cameras
+    if rig is None:
+        raise FactorGraphError("a camera observation needs a recording with cameras")
+    j = obs.camera
+    if rig.camera_dim == 6:
+        assert rig.point_height is not None  # a validated 6-DOF rig has it
+        return pixel6_factor(robot_key(k), obs.key, obs.pixel, rig.pixel_cov[j], rig.lenses[j],
+                             rig.point_height, robust, robust_k, obs.offset_key, obs.velocity)
+    return pixel_factor(robot_key(k), obs.key, obs.pixel, rig.pixel_cov[j], rig.intrinsics[j],
+                        float(rig.heights[j]), robust, robust_k, obs.offset_key, obs.velocity)
+
+
+def camera_factors(recording: Recording, k: int, observations: Sequence[CameraObservation],
+                   robust: str | None = None,
+                   robust_k: float | None = None) -> list[gtsam.NonlinearFactor]:
+    """The pixel factors of ``observations`` (frame k's), one per observation."""
+    return [camera_factor(recording, k, obs, robust, robust_k) for obs in observations]
+
+
 def measurement_factors(recording: Recording, k: int, robust: str | None = None,
                         robust_k: float | None = None) -> list[gtsam.NonlinearFactor]:
     """Pixel factors for every detection and range factors for every range taken at frame k."""
-    out: list[gtsam.NonlinearFactor] = []
-    rig = recording.cameras
-    if rig is not None and rig.camera_dim == 6:
-        assert rig.point_height is not None  # a validated 6-DOF rig has it
-        for cam in np.flatnonzero(rig.detected[k]).tolist():
-            out.append(pixel6_factor(robot_key(k), camera_key(cam), rig.detections[k, cam],
-                                     rig.pixel_cov[cam], rig.lenses[cam], rig.point_height,
-                                     robust, robust_k))
-    elif rig is not None:
-        for j in np.flatnonzero(rig.detected[k]):
-            out.append(pixel_factor(robot_key(k), camera_key(int(j)), rig.detections[k, j],
-                                    rig.pixel_cov[j], rig.intrinsics[j], float(rig.heights[j]),
-                                    robust, robust_k))
-    out.extend(range_factors(recording, k, robust, robust_k))
-    return out
+    return (camera_factors(recording, k, detections_of(recording, k), robust, robust_k)
+            + range_factors(recording, k, robust, robust_k))
 
 
 def range_factors(recording: Recording, k: int, robust: str | None = None,
@@ -375,6 +551,11 @@ def range_factors(recording: Recording, k: int, robust: str | None = None,
 #: Builds frame k's measurement factors: ``(recording, k, robust, robust_k) -> factors``.
 MeasurementFactors = Callable[["Recording", int, str | None, float | None],
                               list[gtsam.NonlinearFactor]]
+
+#: Builds the pixel factors of frame k's chosen observations, one per observation (or none
+#: where the formulation cannot use it): ``(recording, k, observations, robust, robust_k)``.
+CameraFactors = Callable[["Recording", int, Sequence[CameraObservation], str | None,
+                          float | None], list[gtsam.NonlinearFactor]]
 
 
 def frame_factors(recording: Recording, k: int, robust: str | None = None,
@@ -464,10 +645,13 @@ def _truth_part(arr: FloatArray | None, count: int, label: str, dim: int = 3) ->
 
 
 def camera_arrays(recording: Recording, pose2_of: Callable[[int], gtsam.Pose2],
-                  pose3_of: Callable[[int], gtsam.Pose3]) -> FloatArray:
+                  pose3_of: Callable[[int], gtsam.Pose3],
+                  segments: Sequence[int] | None = None) -> FloatArray:
     """Cameras ``(n, d)`` (d = ``recording.camera_dim``) read through ``pose2_of(key)`` (planar)
-    or ``pose3_of(key)`` (6-DOF), e.g. ``values.atPose2`` / ``values.atPose3``."""
-    keys = [camera_key(j) for j in range(recording.n_cameras)]
+    or ``pose3_of(key)`` (6-DOF), e.g. ``values.atPose2`` / ``values.atPose3``; segments
+    ``(n,)``: each camera's variable to read (:func:`camera_key`; default the first)."""
+    segs = [0] * recording.n_cameras if segments is None else list(segments)
+    keys = [camera_key(j, segs[j]) for j in range(recording.n_cameras)]
     if recording.camera_dim == 6:
         return np.array([pose3_array(pose3_of(key)) for key in keys]).reshape(-1, 6)
     return np.array([pose_array(pose2_of(key)) for key in keys]).reshape(-1, 3)
