@@ -70,6 +70,25 @@ def test_all_pixels_versus_largest_component():
     assert all_px.area == pytest.approx(500, rel=0.05)
 
 
+def test_every_blob_is_reported_with_its_area_largest_first():
+    rng = np.random.default_rng(4)
+    bg = _background(rng)
+    frame = _noisy(bg, rng)
+    frame[80:90, 120:130] = 250  # 100 px
+    frame[20:40, 20:40] = 250  # 400 px
+    frame[60:63, 60:63] = 250  # 9 px: under min_area
+    frame[100:120, 140:160] = 250  # cut by the bottom and right borders
+    for blob in ("all", "largest"):
+        m = _primed(DetectorConfig(blob=blob, min_area=40), bg, rng).measure(frame)
+        assert m.blobs.shape == (2, 3)
+        np.testing.assert_allclose(m.blobs[:, :2], [[29.5, 29.5], [124.5, 84.5]], atol=0.3)
+        np.testing.assert_allclose(m.blobs[:, 2], [400, 100], rtol=0.05)
+    kept = _primed(DetectorConfig(reject_cut=False), bg, rng).measure(frame)
+    assert kept.blobs.shape[0] == 3 and kept.blobs[0, 2] == pytest.approx(400, rel=0.05)
+    empty = _primed(DetectorConfig(), bg, rng).measure(_noisy(bg, rng))
+    assert empty.blobs.shape == (0, 3) and not empty.detected
+
+
 def test_blob_cut_by_the_border_is_rejected():
     rng = np.random.default_rng(3)
     bg = _background(rng)
