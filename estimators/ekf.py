@@ -49,6 +49,10 @@ from numpy.typing import NDArray
 from slacbench.core.models import (
     MIN_DEPTH,
     StateLayout,
+    associate_blobs,
+    body_velocity,
+    calibrate_increments,
+    calibrate_increments_jacobian,
     camera6_local,
     camera6_params_to_tangent,
     camera6_retract,
@@ -63,6 +67,8 @@ from slacbench.core.models import (
     project6_jacobians,
     project_jacobians,
     range_jacobians,
+    shift_pose,
+    shift_pose_jacobians,
     wrap_angle,
 )
 from slacbench.core.recording import Recording
@@ -88,6 +94,13 @@ class EKFConfig(EstimatorConfig):
     ``change_count`` with a normalized innovation squared above ``change_chi2`` (2 dof; a
     detection the gate rejected counts as one) has moved: its covariance goes back to its
     prior's around its current mean, its cross-covariances to zero, and its window restarts.
+    calibrate_odometry: the wheels' scale ``[s_t, s_r]`` (measured over true translation and
+    rotation) in the state, prior N(1, ``Prior.odometry_scale_std``^2); the motion model moves
+    the robot by the calibrated increment (:func:`~slacbench.core.models.calibrate_increments`).
+    estimate_time_offset: each camera's clock offset (s, camera minus odometry) in the state,
+    prior N(0, ``Prior.camera_time_offset_std``^2); a detection is the projection of the robot
+    as it was at the camera's time (:func:`~slacbench.core.models.shift_pose`, with the body
+    velocity from the odometry).
     """
 
     iterations: int = 1
@@ -100,6 +113,8 @@ class EKFConfig(EstimatorConfig):
     change_window: int = 10
     change_count: int = 6
     change_chi2: float = 13.8
+    calibrate_odometry: bool = False
+    estimate_time_offset: bool = False
 
     def __post_init__(self) -> None:
         if not 1 <= self.iterations <= 50:
@@ -127,6 +142,9 @@ class _Measurements:
     R: FloatArray
     cameras: tuple[int, ...]  # camera index of each 2-row block, in order
     ranges: tuple[tuple[int, float], ...] = field(default=())  # (beacon, value) per range row
+    #: The robot's body velocity ``(3,)`` (m/s, m/s, rad/s) at the frame, where clock offsets
+    #: are estimated (a camera then sees the robot shifted back by its offset).
+    velocity: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -152,10 +170,24 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
 
     def __init__(self, recording: Recording, config: EKFConfig) -> None:
         self.layout: StateLayout = recording.layout
-        super().__init__(dim_x=self.layout.dim, dim_z=2)
+        # The wheels' scale and the cameras' clock offsets follow the layout's states.
+        end = self.layout.dim
+        self.scale_slice: slice | None = None
+        self.offset_slice: slice | None = None
+        if config.calibrate_odometry:
+            self.scale_slice = slice(end, end + 2)
+            end += 2
+        if config.estimate_time_offset:
+            self.offset_slice = slice(end, end + self.layout.n_cameras)
+            end += self.layout.n_cameras
+        self.dim = end
+        super().__init__(dim_x=self.dim, dim_z=2)
         self.recording = recording
         self.config = config
-        self.x = np.zeros(self.layout.dim)
+        self.x = np.zeros(self.dim)
+        #: ``(T, 3)`` body velocity at each frame (m/s, m/s, rad/s), where offsets are estimated.
+        self.velocity = (body_velocity(recording.odometry, recording.timestamps)
+                         if config.estimate_time_offset else None)
         self._angle_idx = np.array(self.layout.angle_indices, dtype=int)
         self._static_q = self._static_process_noise()
         #: 6-DOF cameras: the covariance is over their tangent, the mean moves by retraction.
@@ -166,7 +198,7 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
         self.camera_changes = 0
 
     def _static_process_noise(self) -> FloatArray:
-        q = np.zeros(self.layout.dim)
+        q = np.zeros(self.dim)
         lay = self.layout
         if lay.n_cameras:
             q[lay.cameras] = self.config.camera_process_std**2
@@ -177,17 +209,27 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
     # -- prediction -------------------------------------------------------------------------
 
     def predict(self, u: FloatArray | None = None) -> None:
-        """Propagate the robot through one odometry increment ``u (3,)``; sensors stay put."""
+        """Propagate the robot through one odometry increment ``u (3,)``; sensors stay put.
+        With the wheels' scale in the state the robot moves by the calibrated increment, and
+        the measured increment's noise is carried through the calibration."""
         if u is None:
             raise ValueError("the SLAC EKF prediction needs an odometry increment")
         inc = np.asarray(u, dtype=float)
         robot = self.x[:3]
-        j_x, j_u = motion_jacobians(robot[None], inc[None])
         q = odometry_covariance(inc, self.recording.odometry_noise)
+        moved = inc
+        if self.scale_slice is not None:
+            scale = self.x[self.scale_slice]
+            moved = calibrate_increments(inc, scale)
+            # The calibration is linear in the increment: D q D^T, D = diag(1/s_t, 1/s_t, 1/s_r).
+            q = calibrate_increments(calibrate_increments(q, scale).T, scale)
+        j_x, j_u = motion_jacobians(robot[None], moved[None])
         x = self.x.copy()
-        x[:3] = motion_predict(robot[None], inc)[0]
-        F = np.eye(self.layout.dim)
+        x[:3] = motion_predict(robot[None], moved)[0]
+        F = np.eye(self.dim)
         F[:3, :3] = j_x[0]
+        if self.scale_slice is not None:
+            F[:3, self.scale_slice] = j_u[0] @ calibrate_increments_jacobian(inc, scale)
         P = F @ self.P @ F.T
         P[:3, :3] += j_u[0] @ q @ j_u[0].T
         P[np.diag_indices_from(P)] += self._static_q
@@ -207,30 +249,48 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
         """Predicted measurements ``(M,)`` (px, m) at state ``x`` for the frame's blocks."""
         out = np.empty(meas.z.shape[0])
         row = 2 * len(meas.cameras)
-        out[:row] = self.camera_predictions(x, meas.cameras)[0].ravel()
+        out[:row] = self.camera_predictions(x, meas.cameras, meas.velocity)[0].ravel()
         for j, _ in meas.ranges:
             out[row] = self._range_prediction(x, j)
             row += 1
         return out
 
-    def camera_predictions(self, x: FloatArray, cameras: tuple[int, ...]
-                           ) -> tuple[FloatArray, FloatArray]:
+    def seen_poses(self, x: FloatArray, cameras: tuple[int, ...],
+                   velocity: FloatArray | None) -> FloatArray:
+        """``(C, 3)``: the robot pose each camera saw at state ``x`` -- the robot's, or with
+        clock offsets in the state the pose at the camera's time (:func:`shift_pose`)."""
+        robot = np.broadcast_to(x[:3], (len(cameras), 3))
+        if self.offset_slice is None:
+            return robot
+        assert velocity is not None
+        offsets = x[self.offset_slice][list(cameras)]
+        return shift_pose(robot, velocity, offsets)
+
+    def camera_predictions(self, x: FloatArray, cameras: tuple[int, ...],
+                           velocity: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
         """The robot's predicted pixels ``(C, 2)`` in the given cameras at state ``x``, and
-        its depths ``(C,)`` (m) along their optical axes."""
+        its depths ``(C,)`` (m) along their optical axes; velocity ``(3,)``: the robot's body
+        velocity at the frame (needed with clock offsets in the state)."""
         rig = self.recording.cameras
         if not cameras:
             return np.zeros((0, 2)), np.zeros(0)
         assert rig is not None
+        poses = self.seen_poses(x, cameras, velocity)
         if self.six_dof:
             # One call for the frame's cameras: a 6-DOF projection's setup costs more than it.
             assert rig.point_height is not None
             cams = np.stack([x[self.layout.camera(k)] for k in cameras])
-            px6, depth6, _ = project6(x[None, :3], cams, tuple(rig.lenses[k] for k in cameras),
-                                      rig.point_height)
-            return px6[0], depth6[0]
+            lenses = tuple(rig.lenses[k] for k in cameras)
+            if self.offset_slice is None:
+                px6, depth6, _ = project6(poses[:1], cams, lenses, rig.point_height)
+                return px6[0], depth6[0]
+            # A pose per camera: each camera's own pose projected through it (the diagonal).
+            px6, depth6, _ = project6(poses, cams, lenses, rig.point_height)
+            idx = np.arange(len(cameras))
+            return px6[idx, idx], depth6[idx, idx]
         pixels, depths = np.empty((len(cameras), 2)), np.empty(len(cameras))
         for i, k in enumerate(cameras):
-            px, depth, _ = project(x[None, :3], x[None, self.layout.camera(k)],
+            px, depth, _ = project(poses[i][None], x[None, self.layout.camera(k)],
                                    rig.intrinsics[k], rig.heights[k])
             pixels[i], depths[i] = px[0], depth[0]
         return pixels, depths
@@ -245,26 +305,26 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
         """Jacobian ``(M, dim)`` of :meth:`measurement_function` at ``x`` (a 6-DOF camera's
         columns with respect to its tangent ``[w, v]``)."""
         rig = self.recording.cameras
-        H = np.zeros((meas.z.shape[0], self.layout.dim))
+        H = np.zeros((meas.z.shape[0], self.dim))
         row = 0
-        if self.six_dof and meas.cameras:
-            assert rig is not None and rig.point_height is not None
-            cams = np.stack([x[self.layout.camera(k)] for k in meas.cameras])
-            j_r6, j_c6 = project6_jacobians(x[None, :3], cams,
-                                            tuple(rig.lenses[k] for k in meas.cameras),
-                                            rig.point_height)
+        if meas.cameras:
+            assert rig is not None
+            j_robot, j_camera = self._camera_jacobians(x, meas.cameras, meas.velocity)
             for i, k in enumerate(meas.cameras):
-                H[row:row + 2, :3] = j_r6[0, i]
-                H[row:row + 2, self.layout.camera(k)] = j_c6[0, i]
+                H[row:row + 2, :3] = j_robot[i]
+                H[row:row + 2, self.layout.camera(k)] = j_camera[i]
                 row += 2
-        elif not self.six_dof:
-            for k in meas.cameras:
-                assert rig is not None
-                j_r, j_c = project_jacobians(x[None, :3], x[None, self.layout.camera(k)],
-                                             rig.intrinsics[k], rig.heights[k])
-                H[row:row + 2, :3] = j_r[0]
-                H[row:row + 2, self.layout.camera(k)] = j_c[0]
-                row += 2
+            if self.offset_slice is not None:
+                # Through the seen pose: d pixel / d pose (+) d pose / d (robot, offset).
+                assert meas.velocity is not None
+                cams = list(meas.cameras)
+                offsets = x[self.offset_slice][cams]
+                j_pose, j_offset = shift_pose_jacobians(np.broadcast_to(x[:3], (len(cams), 3)),
+                                                        meas.velocity, offsets)
+                for i, k in enumerate(meas.cameras):
+                    rows = slice(2 * i, 2 * i + 2)
+                    H[rows, self.offset_slice.start + k] = j_robot[i] @ j_offset[i]
+                    H[rows, :3] = j_robot[i] @ j_pose[i]
         ranges = self.recording.ranges
         for j, _ in meas.ranges:
             assert ranges is not None
@@ -276,6 +336,31 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
                 H[row, self.layout.range_calibration(j)] = j_cal[0]
             row += 1
         return H
+
+    def _camera_jacobians(self, x: FloatArray, cameras: tuple[int, ...],
+                          velocity: FloatArray | None) -> tuple[FloatArray, FloatArray]:
+        """Jacobians of :meth:`camera_predictions` w.r.t. the pose each camera saw ``(C, 2, 3)``
+        and w.r.t. the camera ``(C, 2, d)`` (a 6-DOF camera's tangent ``[w, v]``)."""
+        rig = self.recording.cameras
+        assert rig is not None
+        poses = self.seen_poses(x, cameras, velocity)
+        if self.six_dof:
+            assert rig.point_height is not None
+            cams = np.stack([x[self.layout.camera(k)] for k in cameras])
+            lenses = tuple(rig.lenses[k] for k in cameras)
+            if self.offset_slice is None:
+                j_r6, j_c6 = project6_jacobians(poses[:1], cams, lenses, rig.point_height)
+                return j_r6[0], j_c6[0]
+            j_r6, j_c6 = project6_jacobians(poses, cams, lenses, rig.point_height)
+            idx = np.arange(len(cameras))
+            return j_r6[idx, idx], j_c6[idx, idx]
+        j_robot = np.empty((len(cameras), 2, 3))
+        j_camera = np.empty((len(cameras), 2, 3))
+        for i, k in enumerate(cameras):
+            j_r, j_c = project_jacobians(poses[i][None], x[None, self.layout.camera(k)],
+                                         rig.intrinsics[k], rig.heights[k])
+            j_robot[i], j_camera[i] = j_r[0], j_c[0]
+        return j_robot, j_camera
 
     def state_difference(self, a: FloatArray, b: FloatArray) -> FloatArray:
         """``a (-) b`` ``(dim,)`` in the error state at ``b``: ``a - b`` with the angle entries
@@ -302,13 +387,15 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
 
     # -- measurement selection --------------------------------------------------------------
 
-    def innovation_covariances(self, cameras: tuple[int, ...]) -> FloatArray:
+    def innovation_covariances(self, cameras: tuple[int, ...],
+                               velocity: FloatArray | None = None) -> FloatArray:
         """``(C, 2, 2)`` px^2: each camera's innovation covariance ``H P H^T + R`` alone at
         the current state (the 2x2 diagonal blocks of the stacked one)."""
         rig = self.recording.cameras
         assert rig is not None
         c = len(cameras)
-        stacked = _Measurements(z=np.zeros(2 * c), R=np.zeros((2 * c, 2 * c)), cameras=cameras)
+        stacked = _Measurements(z=np.zeros(2 * c), R=np.zeros((2 * c, 2 * c)), cameras=cameras,
+                                velocity=velocity)
         H = self.measurement_jacobian(self.x, stacked).reshape(c, 2, -1)
         return np.einsum("cid,de,cje->cij", H, self.P, H) + rig.pixel_cov[list(cameras)]
 
@@ -321,14 +408,19 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
         if rig is None:
             return []
         cfg = self.config
-        seen = tuple(int(i) for i in np.flatnonzero(rig.detected[k]))
-        predicted, depths = self.camera_predictions(self.x, seen)
+        velocity = self.frame_velocity(k)
+        blobs = rig.frame_blobs(k) if cfg.associate and rig.blobs is not None else None
+        seen = tuple(int(i) for i in (np.flatnonzero(rig.detected[k]) if blobs is None else
+                                      [c for c, b in enumerate(blobs) if b.shape[0]]))
+        predicted, depths = self.camera_predictions(self.x, seen, velocity)
         front = tuple(c for c, d in zip(seen, depths, strict=True) if d > MIN_DEPTH)
         predicted = predicted[[i for i, d in enumerate(depths) if d > MIN_DEPTH]]
-        if not (cfg.gate_chi2 > 0 or cfg.change_detection):
+        if blobs is None and not (cfg.gate_chi2 > 0 or cfg.change_detection):
             # No gate and no change detection: the NIS is not needed.
             return [_CameraLook(c, rig.detections[k, c], np.nan) for c in front]
-        S = self.innovation_covariances(front) if front else np.zeros((0, 2, 2))
+        S = self.innovation_covariances(front, velocity) if front else np.zeros((0, 2, 2))
+        if blobs is not None:
+            return self._associate(front, predicted, S, [blobs[c] for c in front])
         looks = []
         for i, c in enumerate(front):
             innovation = rig.detections[k, c] - predicted[i]
@@ -336,6 +428,30 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
             rejected = cfg.gate_chi2 > 0 and nis > cfg.gate_chi2
             looks.append(_CameraLook(c, None if rejected else rig.detections[k, c], nis))
         return looks
+
+    def _associate(self, cameras: tuple[int, ...], predicted: FloatArray, S: FloatArray,
+                   blobs: list[FloatArray]) -> list[_CameraLook]:
+        """Each camera's blob ``blobs[i]`` ``(B_i, 2)`` px nearest its predicted pixel
+        ``predicted[i]`` in the metric of its innovation covariance ``S[i]``, within the gate
+        (:func:`associate_blobs`; without a gate, the nearest)."""
+        if not cameras:
+            return []
+        pixels = np.concatenate(blobs)
+        owner = np.repeat(np.arange(len(cameras)), [b.shape[0] for b in blobs])
+        chosen = associate_blobs(predicted, S, pixels, owner, self.config.gate_chi2)
+        looks = []
+        for i, c in enumerate(cameras):
+            if chosen[i] < 0:
+                looks.append(_CameraLook(c, None, np.inf))
+                continue
+            innovation = pixels[chosen[i]] - predicted[i]
+            nis = float(innovation @ np.linalg.solve(S[i], innovation))
+            looks.append(_CameraLook(c, pixels[chosen[i]], nis))
+        return looks
+
+    def frame_velocity(self, k: int) -> FloatArray | None:
+        """The robot's body velocity ``(3,)`` at frame k where clock offsets are estimated."""
+        return None if self.velocity is None else self.velocity[k]
 
     def frame_measurements(self, k: int, looks: list[_CameraLook] | None = None
                            ) -> _Measurements | None:
@@ -378,7 +494,7 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
             R[i:i + b.shape[0], i:i + b.shape[0]] = b
             i += b.shape[0]
         return _Measurements(z=np.concatenate(z_parts), R=R, cameras=tuple(cams),
-                             ranges=tuple(ranges))
+                             ranges=tuple(ranges), velocity=self.frame_velocity(k))
 
     def _nis(self, meas: _Measurements, innovation: FloatArray) -> float:
         H = self.measurement_jacobian(self.x, meas)
@@ -463,7 +579,7 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
         x0 = self.x.copy()
         P0 = self.P
         xi = x0.copy()
-        e = np.zeros(self.layout.dim)  # x_i (-) x_0, in the tangent at x_0
+        e = np.zeros(self.dim)  # x_i (-) x_0, in the tangent at x_0
         H: FloatArray = np.zeros((0, 0))
         K: FloatArray = H
         S: FloatArray = H
@@ -485,7 +601,7 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
             if np.max(np.abs(step)) < 1e-9:
                 break
         # The covariance uses the last linearization, so one iteration is exactly the EKF.
-        I_KH = np.eye(self.layout.dim) - K @ H
+        I_KH = np.eye(self.dim) - K @ H
         P = I_KH @ P0 @ I_KH.T + K @ meas.R @ K.T
         if self.six_dof:
             D = self.chart_jacobian(e)
@@ -496,13 +612,32 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
         self.y = meas.z - self.measurement_function(xi, meas)
         self.z = meas.z.copy()
 
+    def with_calibration_prior(self, x: FloatArray, P: FloatArray
+                               ) -> tuple[FloatArray, FloatArray]:
+        """The layout's mean ``x`` and covariance ``P`` (:func:`initial_state`) with the
+        wheels' scale N(1, ``Prior.odometry_scale_std``^2) and the clock offsets
+        N(0, ``Prior.camera_time_offset_std``^2) appended where they are estimated."""
+        prior = self.recording.prior
+        means, variances = [x], [np.diag(P)]
+        if self.scale_slice is not None:
+            means.append(np.ones(2))
+            variances.append(np.asarray(prior.odometry_scale_std, dtype=float) ** 2)
+        if self.offset_slice is not None:
+            means.append(np.zeros(self.layout.n_cameras))
+            variances.append(np.full(self.layout.n_cameras, prior.camera_time_offset_std**2))
+        if len(means) == 1:
+            return x, P
+        full = np.diag(np.concatenate(variances))
+        full[:P.shape[0], :P.shape[0]] = P
+        return np.concatenate(means), full
+
     def gauge_basis(self, x: FloatArray) -> FloatArray:
         """``(dim, 3)``: how the planar gauge -- a world translation ``[tx, ty]`` (m) and a turn
         ``theta`` (rad) about the vertical through the origin, which no measurement sees --
         moves the error state at ``x``: robot and beacons as planar points and poses, a 6-DOF
         camera's x, y and yaw carried into its tangent (:func:`camera6_params_to_tangent`)."""
         lay = self.layout
-        G = np.zeros((lay.dim, 3))
+        G = np.zeros((self.dim, 3))  # wheel scale and clock offsets: gauge-free
         G[0, 0] = G[1, 1] = G[2, 2] = 1.0
         G[0, 2], G[1, 2] = -x[1], x[0]
         for k in range(lay.n_cameras):
@@ -527,7 +662,7 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
         (ceiling-4cam with priors at the truth: the cameras' yaw 1.5 deg off on average over 8
         seeds, all the same way, against -0.2 deg with the constraint)."""
         G = self.gauge_basis(x)
-        return np.asarray(np.eye(self.layout.dim) - G @ np.linalg.solve(G.T @ G, G.T),
+        return np.asarray(np.eye(self.dim) - G @ np.linalg.solve(G.T @ G, G.T),
                           dtype=float)
 
     def chart_jacobian(self, e: FloatArray) -> FloatArray:
@@ -535,7 +670,7 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
         ``x (+) e`` that ``x (+) (e + d)`` is, to first order in ``d`` -- the identity but for
         the 6-DOF cameras' blocks, SE(3)'s right Jacobian at their part of ``e (dim,)``
         (:func:`camera6_retract_jacobian`)."""
-        D = np.eye(self.layout.dim)
+        D = np.eye(self.dim)
         if self.six_dof:
             n = self.layout.n_cameras
             blocks = camera6_retract_jacobian(e[self.layout.cameras].reshape(n, 6))
@@ -561,8 +696,8 @@ class SLACExtendedKalmanFilter(OnlineEstimator[EKFConfig, _EKFState]):
 
     def initialize(self, recording: Recording, rng: np.random.Generator) -> _EKFState:
         kf = SLACKalmanFilter(recording, self.config)
-        x, P = initial_state(recording, self.config.use_range_initializer)
-        kf.x, kf.P = x, P
+        kf.x, kf.P = kf.with_calibration_prior(
+            *initial_state(recording, self.config.use_range_initializer))
         used = kf.update_frame(0)
         return _EKFState(kf, used)
 
@@ -592,12 +727,15 @@ class SLACExtendedKalmanFilter(OnlineEstimator[EKFConfig, _EKFState]):
             # Group g is the one beacon g uses (beacon 0 for a single shared group).
             cal = np.stack([x[lay.range_calibration(g)]
                             for g in range(lay.range_calibration_groups)])
+        scale = None if kf.scale_slice is None else x[kf.scale_slice].copy()
+        offsets = None if kf.offset_slice is None else x[kf.offset_slice].copy()
         diagnostics = {"measurements_used": float(state.used)}
         if kf.config.change_detection:
             diagnostics["camera_changes"] = float(kf.camera_changes)
         return Snapshot(robot=x[:3].copy(), robot_cov=P[:3, :3].copy(), cameras=cams,
                         cameras_cov=cams_cov, beacons=beacons, beacons_cov=beacons_cov,
-                        range_calibration=cal, diagnostics=diagnostics)
+                        range_calibration=cal, odometry_scale=scale,
+                        camera_time_offset=offsets, diagnostics=diagnostics)
 
 
 def _copy_filter(kf: SLACKalmanFilter) -> SLACKalmanFilter:
