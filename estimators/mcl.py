@@ -23,7 +23,10 @@ this is that reference. It follows AMCL (``nav2_amcl``: ``pf.c``, ``amcl_laser.c
   as it is (0.99), not as the normal quantile it is documented to be.
 - Recovery (augmented MCL): ``w_slow`` and ``w_fast`` track the average weight with rates
   ``recovery_alpha_slow`` / ``recovery_alpha_fast``; resampling replaces each particle with a
-  uniform free-space pose with probability ``max(0, 1 - w_fast / w_slow)``. Off by default.
+  uniform free-space pose (a free cell of the map, drawn from the run's Generator) with
+  probability ``max(0, 1 - w_fast / w_slow)``, and zeroes both averages when it injected any,
+  as AMCL. Off by default (nav2's alphas are 0); the ``recovery`` preset turns it on with the
+  values ROS amcl documents, alpha_slow 0.001 and alpha_fast 0.1.
 - The estimate is the weighted mean of the heaviest cluster of particles (bins connected in
   x, y and yaw), as AMCL publishes; the covariance is that cluster's.
 
@@ -42,7 +45,9 @@ covariance), or uniformly over free space with ``global_localization``.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
+from types import MappingProxyType
 
 import numba
 import numpy as np
@@ -79,7 +84,8 @@ class MCLConfig(EstimatorConfig):
     """AMCL's parameters, under nav2's names, with nav2's defaults (see the module docstring).
 
     Particle counts are ints; distances m; angles rad; alphas are variance coefficients.
-    map_file: a map_server YAML to localize on instead of the recording's own map.
+    map_file: a map_server YAML to localize on instead of the recording's own map. The
+    defaults are the ``default`` preset; :meth:`presets` also holds ``recovery``.
     """
 
     min_particles: int = 500
@@ -104,6 +110,13 @@ class MCLConfig(EstimatorConfig):
     laser_min_range: float = -1.0
     global_localization: bool = False
     map_file: str = ""
+
+    @classmethod
+    def presets(cls) -> Mapping[str, MCLConfig]:
+        """``default`` (nav2's defaults, recovery off) and ``recovery`` (the same with ROS
+        amcl's recovery_alpha_slow 0.001 and recovery_alpha_fast 0.1, for a robot that may be
+        kidnapped)."""
+        return PRESETS
 
     def __post_init__(self) -> None:
         if not 1 <= self.min_particles <= self.max_particles:
@@ -135,6 +148,12 @@ class MCLConfig(EstimatorConfig):
         """The differential motion model's noise, for :func:`slacbench.core.models.sample_motion`."""
         return OdometryNoise(kind="alpha", alphas=(self.alpha1, self.alpha2, self.alpha3,
                                                    self.alpha4))
+
+
+PRESETS: Mapping[str, MCLConfig] = MappingProxyType({
+    "default": MCLConfig(),
+    "recovery": MCLConfig(recovery_alpha_slow=0.001, recovery_alpha_fast=0.1),
+})
 
 
 # ----------------------------------------------------------------------------------------------
@@ -368,6 +387,7 @@ class _MCLState:
     estimate_cov: FloatArray
     n_clusters: int
     updated: bool
+    injection: float  # probability of a free-space pose in the last resampling (0: none)
     field: LikelihoodField
     free_space: FreeSpaceSampler
     beams: NDArray[np.int64]
@@ -381,7 +401,8 @@ class MonteCarloLocalizer(OnlineEstimator[MCLConfig, _MCLState]):
 
     Uses the map, the laser and the odometry only (no cameras, no ranges); estimates the robot
     trajectory. Diagnostics: ``particles`` (count), ``filter_update`` (1 where the filter
-    updated), ``clusters``.
+    updated), ``clusters``, ``injection`` (the probability with which that frame's resampling
+    drew each particle from free space: the recovery's ``1 - w_fast / w_slow``, 0 without).
     """
 
     name = "mcl"
@@ -436,7 +457,7 @@ class MonteCarloLocalizer(OnlineEstimator[MCLConfig, _MCLState]):
             resample_count=0, odom=np.zeros(3), odom_at_update=np.zeros(3),
             estimate=np.array(recording.prior.robot_mean, dtype=float),
             estimate_cov=np.array(recording.prior.robot_cov, dtype=float), n_clusters=1,
-            updated=False, field=field, free_space=free_space,
+            updated=False, injection=0.0, field=field, free_space=free_space,
             beams=np.arange(0, n_beams, step), range_min=max(cfg.laser_min_range, 0.0),
             range_max=range_max, recording=recording)
         # AMCL always updates on the first scan.
@@ -448,7 +469,7 @@ class MonteCarloLocalizer(OnlineEstimator[MCLConfig, _MCLState]):
         delta = odom - state.odom_at_update
         moved = (abs(delta[0]) > self.config.update_min_d or abs(delta[1]) > self.config.update_min_d
                  or abs(float(wrap_angle(delta[2]))) > self.config.update_min_a)
-        nxt = replace(state, odom=odom, updated=False)
+        nxt = replace(state, odom=odom, updated=False, injection=0.0)
         if not moved:
             return nxt
         increment = se2_between(state.odom_at_update, odom)
@@ -478,6 +499,7 @@ class MonteCarloLocalizer(OnlineEstimator[MCLConfig, _MCLState]):
             weights = np.full(weights.shape[0], 1.0 / weights.shape[0])
         particles = state.particles
         count = state.resample_count + 1
+        w_diff = 0.0
         if count % cfg.resample_interval == 0:
             w_diff = max(0.0, 1.0 - w_fast / w_slow) if w_slow > 0 else 0.0
             particles = kld_resample(particles, weights, w_diff, cfg, state.free_space, rng)
@@ -487,7 +509,8 @@ class MonteCarloLocalizer(OnlineEstimator[MCLConfig, _MCLState]):
         mean, cov, n_clusters = best_cluster_estimate(particles, weights)
         return replace(state, particles=particles, weights=weights, w_slow=w_slow,
                               w_fast=w_fast, resample_count=count, estimate=mean,
-                              estimate_cov=cov, n_clusters=n_clusters, updated=True)
+                              estimate_cov=cov, n_clusters=n_clusters, updated=True,
+                              injection=w_diff)
 
     def snapshot(self, state: _MCLState) -> Snapshot:
         since = se2_between(state.odom_at_update, state.odom)
@@ -495,4 +518,5 @@ class MonteCarloLocalizer(OnlineEstimator[MCLConfig, _MCLState]):
         return Snapshot(robot=np.asarray(pose, dtype=float), robot_cov=state.estimate_cov.copy(),
                         diagnostics={"particles": float(state.particles.shape[0]),
                                      "filter_update": float(state.updated),
-                                     "clusters": float(state.n_clusters)})
+                                     "clusters": float(state.n_clusters),
+                                     "injection": state.injection})
