@@ -44,8 +44,8 @@ Group = Literal["robot", "cameras", "convergence", "beacons", "calibration", "co
                 "divergence", "timing", "memory", "faults"]
 Need = Literal["truth", "cameras", "beacons", "calibration", "covariance", "bound", "two sensors",
                "measurements", "planar cameras", "6-DOF cameras", "fault truth", "camera track",
-               "odometry scale truth", "clock offset truth", "odometry scale",
-               "clock offsets"]
+               "odometry scale truth", "clock offset truth", "blob table", "kidnap",
+               "odometry scale", "clock offsets"]
 
 #: What each :data:`Need` means; without it the metric is NaN.
 NEEDS: Mapping[Need, str] = {
@@ -62,26 +62,37 @@ NEEDS: Mapping[Need, str] = {
                       "recording does not report the metric",
     "6-DOF cameras": "a recording of 6-DOF cameras ``[x, y, z, roll, pitch, yaw]`` (camera_dim "
                      "6); a planar recording does not report the metric",
-    "fault truth": "a recording whose ground truth knows a fault (any of camera track, odometry "
-                   "scale truth, clock offset truth); a recording without one does not report "
-                   "the metric",
+    "fault truth": "a recording that knows a fault (any of camera track, odometry scale truth, "
+                   "clock offset truth, blob table, kidnap); a recording without one does not "
+                   "report the metric",
     "camera track": "the ground truth's ``camera_track`` (every camera's pose at every frame, "
                     "as a bumped camera has); a recording without it does not report the metric",
     "odometry scale truth": "the ground truth's ``odometry_scale``; a recording without it does "
                             "not report the metric",
     "clock offset truth": "the ground truth's ``camera_time_offset``; a recording without it "
                           "does not report the metric",
+    "blob table": "cameras reporting every blob their detector found (``CameraRig.blobs``, as "
+                  "people in view give: the detection may not be the robot); a recording "
+                  "without it does not report the metric",
+    "kidnap": "a kidnapped robot: a frame where the true pose moves further than the "
+              "odometry's increment by more than 0.5 m and ten median steps, or turns by more "
+              "than 45 deg (``score.kidnap_frames``); a recording without one does not report "
+              "the metric",
     "odometry scale": "an estimator that estimates the odometry scale (``Estimate.odometry_scale``)",
     "clock offsets": "an estimator that estimates the cameras' clock offsets "
                      "(``Estimate.camera_time_offset``)",
 }
 
-#: The needs naming a kind of fault truth, by the ``GroundTruth`` field that holds it: a metric
-#: needing one exists only for recordings whose ground truth has it (absent, not NaN, without).
-#: ``fault truth`` is any of them.
-FAULT_TRUTH_NEEDS: Mapping[Need, str] = {"camera track": "camera_track",
-                                         "odometry scale truth": "odometry_scale",
-                                         "clock offset truth": "camera_time_offset"}
+#: The needs naming a kind of fault a recording knows of, by what in the recording says so
+#: (:func:`slacbench.eval.score.fault_truths` reads them): a metric needing one exists only for
+#: recordings that have it (absent, not NaN, without). ``fault truth`` is any of them.
+FAULT_TRUTH_NEEDS: Mapping[Need, str] = {
+    "camera track": "GroundTruth.camera_track",
+    "odometry scale truth": "GroundTruth.odometry_scale",
+    "clock offset truth": "GroundTruth.camera_time_offset",
+    "blob table": "CameraRig.blobs",
+    "kidnap": "a jump of GroundTruth.robot that the odometry does not explain",
+}
 
 #: The needs naming a camera model, by the ``camera_dim`` that model has: a metric needing one
 #: exists only for recordings of that model (it is absent, not NaN, for the other).
@@ -93,7 +104,7 @@ INDEX_PLACEHOLDERS: Mapping[str, str] = {"k": "camera", "j": "beacon", "g": "cal
 #: Ends every ratio name; the error's name is ``<stem><unit suffix>`` with the same stem.
 RATIO_SUFFIX = "_over_bound"
 #: How the unit of an error that has a bound ends its name (``camera0_trans_err_m``).
-UNIT_SUFFIX: Mapping[Unit, str] = {"m": "_m", "deg": "_deg", "1": ""}
+UNIT_SUFFIX: Mapping[Unit, str] = {"m": "_m", "deg": "_deg", "1": "", "ms": "_ms"}
 
 
 class MetricCatalogueError(InputError):
@@ -362,6 +373,25 @@ CATALOGUE: tuple[MetricSpec, ...] = (
 )
 
 _TRACK: tuple[Need, ...] = ("truth", "cameras", "bound", "camera track")
+_SCALE: tuple[Need, ...] = ("truth", "odometry scale", "odometry scale truth")
+_OFFSET: tuple[Need, ...] = ("truth", "cameras", "clock offsets", "clock offset truth")
+
+
+def _signed_with_bound(name: str, bound: str, unit: Unit, needs: tuple[Need, ...],
+                       definition: str, bound_definition: str
+                       ) -> tuple[MetricSpec, MetricSpec, MetricSpec]:
+    """A signed error (ideal 0), its bound and the ratio of its magnitude to the bound (the
+    names follow :data:`RATIO_SUFFIX` and :data:`UNIT_SUFFIX` as every error's do)."""
+    ratio = name.removesuffix(UNIT_SUFFIX[unit]) + RATIO_SUFFIX
+    return (
+        MetricSpec(name, unit, "faults", "error", definition, needs, better="ideal", ideal=0.0,
+                   bound=bound, ratio=ratio),
+        MetricSpec(bound, unit, "faults", "bound", bound_definition,
+                   ("bound", *needs[1:]), better=None),
+        MetricSpec(ratio, "1", "faults", "ratio", f"the magnitude of ``{name}`` / ``{bound}``",
+                   (*needs, "bound")),
+    )
+
 
 #: The metrics of recordings whose ground truth knows a fault (:data:`FAULT_TRUTH_NEEDS`),
 #: after :data:`CATALOGUE` in the README's table. A recording without that truth does not
@@ -405,21 +435,38 @@ FAULT_CATALOGUE: tuple[MetricSpec, ...] = (
                "``camera_worst_err_over_bound`` of the aligned ratios "
                "(``camera{k}_trans_err_aligned_over_bound`` with the aligned yaw or rotation one)",
                ("truth", "cameras", "bound", "two sensors", "fault truth")),
-    MetricSpec("odometry_trans_scale_err", "1", "faults", "error",
-               "final estimated minus true odometry translation scale (measured / true "
-               "distance), as a fraction (0.002 is 0.2 %)",
-               ("truth", "odometry scale", "odometry scale truth"), better="ideal", ideal=0.0),
-    MetricSpec("odometry_rot_scale_err", "1", "faults", "error",
-               "final estimated minus true odometry rotation scale (measured / true turn), as "
-               "a fraction", ("truth", "odometry scale", "odometry scale truth"), better="ideal",
-               ideal=0.0),
-    MetricSpec("camera{k}_time_offset_err_ms", "ms", "faults", "error",
-               "final estimated minus true clock offset of camera k (camera minus odometry clock)",
-               ("truth", "cameras", "clock offsets", "clock offset truth"), better="ideal",
-               ideal=0.0),
+    *_signed_with_bound(
+        "odometry_trans_scale_err", "odometry_trans_scale_bound", "1", _SCALE,
+        "final estimated minus true odometry translation scale (measured / true distance), as "
+        "a fraction (0.002 is 0.2 %)",
+        "standard deviation of the translation scale in the bound with the odometry scale "
+        "states (the bound of a run whose estimate has ``odometry_scale``)"),
+    *_signed_with_bound(
+        "odometry_rot_scale_err", "odometry_rot_scale_bound", "1", _SCALE,
+        "final estimated minus true odometry rotation scale (measured / true turn), as a "
+        "fraction",
+        "standard deviation of the rotation scale in the bound with the odometry scale states"),
+    *_signed_with_bound(
+        "camera{k}_time_offset_err_ms", "camera{k}_time_offset_bound_ms", "ms", _OFFSET,
+        "final estimated minus true clock offset of camera k (camera minus odometry clock)",
+        "standard deviation of camera k's clock offset in the bound with the clock offset "
+        "states (the bound of a run whose estimate has ``camera_time_offset``)"),
     MetricSpec("camera_time_offset_err_ms", "ms", "faults", "error",
-               "RMS over the cameras of ``camera{k}_time_offset_err_ms``",
-               ("truth", "cameras", "clock offsets", "clock offset truth")),
+               "RMS over the cameras of ``camera{k}_time_offset_err_ms``", _OFFSET,
+               bound="camera_time_offset_bound_ms", ratio="camera_time_offset_err_over_bound"),
+    MetricSpec("camera_time_offset_bound_ms", "ms", "faults", "bound",
+               "RMS over the cameras of ``camera{k}_time_offset_bound_ms``",
+               ("bound", *_OFFSET[1:]), better=None),
+    MetricSpec("camera_time_offset_err_over_bound", "1", "faults", "ratio",
+               "``camera_time_offset_err_ms`` / ``camera_time_offset_bound_ms``",
+               (*_OFFSET, "bound")),
+    MetricSpec("robot_recovery_updates", "update", "faults", "convergence",
+               "for a kidnapped robot (its last kidnap at frame b): the updates from b until "
+               "its position error is back at or below 0.5 m and stays there; NaN when it "
+               "never recovers", ("truth", "kidnap")),
+    MetricSpec("robot_recovered", "1", "faults", "convergence",
+               "1 when the kidnapped robot recovered (``robot_recovery_updates`` finite), else "
+               "0", ("truth", "kidnap"), better="higher"),
 )
 
 #: Every catalogued metric: :data:`CATALOGUE` then :data:`FAULT_CATALOGUE`.

@@ -21,7 +21,7 @@ import numpy as np
 from slacbench.core.errors import InputError
 from slacbench.core.recording import Recording
 from slacbench.datasets.sources import SourceSpec
-from slacbench.estimators.base import Estimator, OnlineEstimator
+from slacbench.estimators.base import Estimate, Estimator, OnlineEstimator
 from slacbench.eval.memory import PeakMemory
 from slacbench.eval.run_record import BoundStd, RunRecord, Scene
 from slacbench.eval.trajectory import SE2, Alignment
@@ -81,6 +81,15 @@ def _compute_bound(recording: Recording) -> CramerRaoBound:
     return compute_bound(recording)
 
 
+def _calibrated_bound(recording: Recording, estimate: Estimate) -> CramerRaoBound | None:
+    """The bound with the calibration states ``estimate`` estimates; None when it estimates
+    none (:class:`~slacbench.eval.bound.BoundStates`)."""
+    from slacbench.eval.bound import BoundStates, compute_bound
+
+    states = BoundStates.of(estimate)
+    return compute_bound(recording, states) if states.names else None
+
+
 def _error_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}".strip().replace("\n", " ")[:500]
 
@@ -100,8 +109,13 @@ def run_estimator(
 
     source: the spec the recording was loaded from (kept in the record). with_bound: compute
     the Cramér-Rao bound where it applies (ground truth known, :func:`bound_applies`);
-    bound_of: how to get it (a sweep passes a cached one). A bound that cannot be computed is
-    recorded as ``bound_error`` and the metrics stand without it. progress(done, total) is
+    bound_of: how to get the bound without calibration states (a sweep passes one cached per
+    recording). An estimate that calibrates the wheels or the cameras' clocks (it has
+    ``odometry_scale`` or ``camera_time_offset``) is scored against the bound with those
+    states (:class:`~slacbench.eval.bound.BoundStates`), so its ratios compare it with an
+    estimator of the same unknowns: that bound is computed here, never taken from
+    ``bound_of`` (whose caches are keyed by the recording alone). A bound that cannot be
+    computed is recorded as ``bound_error`` and the metrics stand without it. progress(done, total) is
     called after each update of an online estimator. alignment: the robot trajectory alignment
     of the ``robot_*_aligned_*`` metrics (:class:`~slacbench.eval.trajectory.Alignment`).
     The rise of resident memory during ``estimator.run`` is measured
@@ -135,7 +149,9 @@ def run_estimator(
     if with_bound and applies and recording.ground_truth is not None:
         t0 = time.perf_counter()
         try:
-            bound = bound_of(recording)
+            bound = _calibrated_bound(recording, estimate)
+            if bound is None:
+                bound = bound_of(recording)
         except (InputError, RuntimeError, np.linalg.LinAlgError) as exc:
             # the data leave the information singular (GTSAM raises RuntimeError for an
             # indeterminant system): the run's metrics stand without the bound; a bug propagates

@@ -11,13 +11,18 @@ errors, plus the rotation (geodesic angle), roll and pitch errors of every camer
 bounds and ratios, and ``nees_cameras6`` (dimension 6) in place of ``nees_cameras``; a planar
 recording gets exactly the planar set (the catalogue's camera-model needs say which is which).
 
-A recording whose ground truth knows a fault (``camera_track`` of a bumped camera,
-``odometry_scale`` of lying wheels, ``camera_time_offset`` of disagreeing clocks) adds the
-catalogue's fault metrics (:data:`slacbench.eval.metric_catalogue.FAULT_CATALOGUE`): the worst
-camera's error / bound, the bumped cameras' recovery, and the errors of the estimated odometry
-scale and clock offsets (NaN for an estimator that does not estimate them). With a camera track,
+A recording that knows a fault (:func:`fault_truths`: ``camera_track`` of a bumped camera,
+``odometry_scale`` of lying wheels, ``camera_time_offset`` of disagreeing clocks in its ground
+truth, a blob table of people in view, a kidnap: a jump of the true pose the odometry does not
+explain) adds the catalogue's fault metrics
+(:data:`slacbench.eval.metric_catalogue.FAULT_CATALOGUE`): the worst camera's error / bound,
+the bumped cameras' recovery, the kidnapped robot's recovery, and the errors of the estimated
+odometry scale and clock offsets (NaN for an estimator that does not estimate them) with their
+bounds and ratios (NaN unless the bound has those states:
+:class:`slacbench.eval.bound.BoundStates`; :func:`slacbench.eval.pipeline.run_estimator`
+scores an estimate against the bound with the states it estimates). With a camera track,
 errors over time (convergence, recovery) are against each camera's truth at that frame. A
-recording without fault truth gets exactly the metrics it got before faults existed.
+recording without a fault gets exactly the metrics it got before faults existed.
 
 Every name :func:`score` returns, with its unit, what it needs, its bound and ratio, which
 direction is better and its definition, is declared in :mod:`slacbench.eval.metric_catalogue`
@@ -30,13 +35,14 @@ looked up there, not derived from the error's name.
 from __future__ import annotations
 
 import math
-from collections.abc import Collection, Iterable, Mapping
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from slacbench.core.errors import InputError
+from slacbench.core.models import relative_increments, wrap_angle
 from slacbench.eval import cameras as cm
 from slacbench.eval import consistency as cs
 from slacbench.eval import divergence as dv
@@ -297,13 +303,49 @@ def _convergence(recording: Recording, cams: FloatArray, truth: FloatArray,
 
 
 def fault_truths(recording: Recording) -> frozenset[catalogue.Need]:
-    """The fault truths the recording's ground truth holds (keys of
-    :data:`slacbench.eval.metric_catalogue.FAULT_TRUTH_NEEDS`); empty for a still, clean world."""
+    """The faults the recording knows of (keys of
+    :data:`slacbench.eval.metric_catalogue.FAULT_TRUTH_NEEDS`): the ground truth's camera
+    track, odometry scale and clock offsets, a blob table (people in view: the detection may
+    not be the robot) and a kidnap (:func:`kidnap_frames`); empty for a still, clean world."""
     gt = recording.ground_truth
     if gt is None:
         return frozenset()
-    return frozenset(need for need, field in catalogue.FAULT_TRUTH_NEEDS.items()
-                     if getattr(gt, field) is not None)
+    truths: tuple[tuple[catalogue.Need, object], ...] = (
+        ("camera track", gt.camera_track), ("odometry scale truth", gt.odometry_scale),
+        ("clock offset truth", gt.camera_time_offset))
+    found = {need for need, value in truths if value is not None}
+    if recording.cameras is not None and recording.cameras.blobs is not None:
+        found.add("blob table")
+    if kidnap_frames(recording).size:
+        found.add("kidnap")
+    return frozenset(found)
+
+
+#: A kidnap: in one frame the true pose moves further than the odometry says by at least this
+#: (m) and :data:`KIDNAP_STEPS` of the robot's median true step, or turns by this (rad). Far
+#: beyond any wheel error or slip (a slip loses at most the frame's own step) and beyond the
+#: odometry glitches of real data (Plaza1: up to 1.1 m against a median step of 0.2 m).
+KIDNAP_JUMP_M = 0.5
+KIDNAP_STEPS = 10.0
+KIDNAP_JUMP_RAD = math.radians(45.0)
+#: A kidnapped robot has recovered when its position error is back at or below this (m).
+ROBOT_RECOVERY_M = 0.5
+
+
+def kidnap_frames(recording: Recording) -> NDArray[np.int_]:
+    """Frames ``(K,)`` at which the true robot pose jumps where the odometry does not (a robot
+    carried away): the true increment into the frame differs from the measured one by more
+    than :data:`KIDNAP_JUMP_M` and :data:`KIDNAP_STEPS` median true steps in position, or by
+    more than :data:`KIDNAP_JUMP_RAD` in heading; empty without a ground-truth trajectory."""
+    gt = recording.ground_truth
+    if gt is None or gt.robot is None or recording.n_frames < 2:
+        return np.zeros(0, dtype=int)
+    true_step = relative_increments(np.asarray(gt.robot, dtype=float))
+    diff = true_step - np.asarray(recording.odometry, dtype=float)
+    typical = float(np.median(np.hypot(true_step[1:, 0], true_step[1:, 1])))
+    jump = ((np.hypot(diff[:, 0], diff[:, 1]) > max(KIDNAP_JUMP_M, KIDNAP_STEPS * typical))
+            | (np.abs(wrap_angle(diff[:, 2])) > KIDNAP_JUMP_RAD))
+    return np.flatnonzero(jump)
 
 
 def _fault_metrics(recording: Recording, estimate: Estimate, bound: CramerRaoBound | None,
@@ -330,18 +372,45 @@ def _fault_metrics(recording: Recording, estimate: Estimate, bound: CramerRaoBou
         err = np.full(2, np.nan)
         if estimate.odometry_scale is not None:
             err = np.asarray(estimate.odometry_scale, dtype=float)[-1] - gt.odometry_scale
-        out["odometry_trans_scale_err"] = float(err[0])
-        out["odometry_rot_scale_err"] = float(err[1])
+        # NaN unless the bound has the scale states (a bound without them knows the scale).
+        std = np.full(2, np.nan) if bound is None else bound.odometry_scale_std
+        for i, key in enumerate(("odometry_trans_scale_err", "odometry_rot_scale_err")):
+            out[key] = float(err[i])
+            out[bound_key(key)] = float(std[i])
+            out[ratio_key(key)] = _ratio(abs(out[key]), out[bound_key(key)])
     if "clock offset truth" in faults and n:
         assert gt.camera_time_offset is not None
         err_ms = np.full(n, np.nan)
         if estimate.camera_time_offset is not None:
             err_ms = 1000.0 * (np.asarray(estimate.camera_time_offset, dtype=float)[-1]
                                - gt.camera_time_offset)
+        std_ms = np.full(n, np.nan) if bound is None else 1000.0 * bound.camera_time_offset_std
         for k in range(n):
-            out[f"camera{k}_time_offset_err_ms"] = float(err_ms[k])
-        out["camera_time_offset_err_ms"] = _rms(err_ms)
+            key = f"camera{k}_time_offset_err_ms"
+            out[key] = float(err_ms[k])
+            out[bound_key(key)] = float(std_ms[k])
+            out[ratio_key(key)] = _ratio(abs(out[key]), out[bound_key(key)])
+        key = "camera_time_offset_err_ms"
+        out[key] = _rms(err_ms)
+        out[bound_key(key)] = _rms(std_ms)
+        out[ratio_key(key)] = _ratio(out[key], out[bound_key(key)])
+    if "kidnap" in faults:
+        out.update(_robot_recovery(recording, estimate))
     return out
+
+
+def _robot_recovery(recording: Recording, estimate: Estimate) -> dict[str, float]:
+    """Updates from the last kidnap until the robot's position error stays at or below
+    :data:`ROBOT_RECOVERY_M` (the bound is no threshold here: it was linearized as if the
+    odometry had measured the jump), and whether it got there."""
+    gt = recording.ground_truth
+    assert gt is not None and gt.robot is not None
+    b = int(kidnap_frames(recording)[-1])
+    est = np.asarray(estimate.robot, dtype=float)
+    err = np.hypot(*(est[b:, :2] - np.asarray(gt.robot, dtype=float)[b:, :2]).T)
+    back = cm.convergence_update(err[:, None], ROBOT_RECOVERY_M)  # NaN errors count as lost
+    return {"robot_recovery_updates": NAN if back is None else float(back),
+            "robot_recovered": 0.0 if back is None else 1.0}
 
 
 def worst_ratio(ratios: Iterable[float]) -> float:
@@ -476,7 +545,7 @@ def _timing(recording: Recording, estimate: Estimate) -> dict[str, float]:
 # ----------------------------------------------------------------------------------------------
 
 
-def aggregate(rows: list[Mapping[str, float]]) -> dict[str, float]:
+def aggregate(rows: Sequence[Mapping[str, float]]) -> dict[str, float]:
     """Summary of several runs (e.g. seeds) of one estimator on one source.
 
     For every metric key: ``<key>_mean`` and ``<key>_median`` over the runs where it is finite.
