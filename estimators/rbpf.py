@@ -56,6 +56,7 @@ Gaussians).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Callable, Mapping
@@ -100,6 +101,27 @@ class RBPFConfig(EstimatorConfig):
     predictive Gaussian (1.0: no gate), taking the density at the gate as its likelihood.
     use_range_initializer: with range data, start the beacons from the range-only initializer
     (:func:`slacbench.estimators.range_init.range_initial_guess`) instead of the broad prior.
+
+    Faults (the settings every camera estimator shares; the defaults change no run without a
+    blob table):
+    associate: where the rig has a blob table, a camera's measurement at a frame is the blob
+    nearest the cloud's predicted pixel (:func:`models.associate_blobs`) and each particle
+    weighs every blob of the camera (:func:`models.blob_log_likelihood`).
+    outlier_probability: w of :func:`models.blob_log_likelihood`, the chance that what a camera
+    detected is clutter (0: none; above 0 also applies to the single detection of a rig
+    without a blob table).
+    change_detection, change_window, change_count, change_chi2: a camera with at least
+    ``change_count`` of its last ``change_window`` detections outliers (the particles' weighted
+    majority has a normalized innovation squared above ``change_chi2``, 2 dof, or gates it out)
+    has moved: every particle's Gaussian of it goes back to the prior's covariance around the
+    particle's current mean.
+    calibrate_odometry: each particle carries a wheel scale ``[s_t, s_r]``, drawn from the prior
+    N(1, ``Prior.odometry_scale_std``^2) and moved by a Liu-West kernel at each resampling
+    (:func:`shrink_scales`); its motion is the calibrated increment
+    (:func:`models.calibrate_increments`).
+    estimate_time_offset: each camera's Gaussian gains its clock offset (s; prior N(0,
+    ``Prior.camera_time_offset_std``^2)); a detection is projected from the robot pose at the
+    camera's time (:func:`models.shift_pose`).
     """
 
     particles: int = 1000
@@ -109,6 +131,14 @@ class RBPFConfig(EstimatorConfig):
     proposal_iterations: int = 2
     use_range_initializer: bool = True
     gate_probability: float = 0.9997
+    associate: bool = True
+    outlier_probability: float = 0.0
+    change_detection: bool = False
+    change_window: int = 10
+    change_count: int = 6
+    change_chi2: float = 13.8
+    calibrate_odometry: bool = False
+    estimate_time_offset: bool = False
 
     @classmethod
     def presets(cls) -> Mapping[str, RBPFConfig]:
@@ -116,7 +146,8 @@ class RBPFConfig(EstimatorConfig):
         return PRESETS
 
     def __post_init__(self) -> None:
-        for name in ("particles", "iterations", "proposal_iterations"):
+        for name in ("particles", "iterations", "proposal_iterations", "change_window",
+                     "change_count"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
                 raise ConfigError(f"rbpf {name} must be an integer, not {v!r}")
@@ -135,6 +166,16 @@ class RBPFConfig(EstimatorConfig):
         if not (isinstance(self.resample_threshold, (int, float))
                 and 0.0 < self.resample_threshold <= 1.0):
             raise ConfigError("rbpf resample_threshold must be in (0, 1]")
+        if not (isinstance(self.outlier_probability, (int, float))
+                and 0.0 <= self.outlier_probability < 1.0):
+            raise ConfigError("rbpf outlier_probability must be in [0, 1)")
+        if not 1 <= self.change_window <= 1000:
+            raise ConfigError("rbpf change_window must be between 1 and 1000")
+        if not 1 <= self.change_count <= self.change_window:
+            raise ConfigError("rbpf change_count must be between 1 and change_window")
+        if not (isinstance(self.change_chi2, (int, float)) and math.isfinite(self.change_chi2)
+                and self.change_chi2 > 0.0):
+            raise ConfigError("rbpf change_chi2 must be a positive number")
 
 
 PRESETS: Mapping[str, RBPFConfig] = MappingProxyType({
@@ -249,49 +290,95 @@ class SensorMeasurement:
     #: True for a 6-DOF camera: its Gaussians' covariances are over the Pose3 tangent at the
     #: mean, and the model's sensor Jacobian is with respect to that tangent.
     pose3: bool = False
+    #: A camera's candidate pixels ``(B, 2)`` when the particles weigh a blob mixture
+    #: (:func:`models.blob_log_likelihood`); ``z`` is then the blob they update with.
+    blobs: FloatArray | None = None
+    #: The mixture's pixel covariance ``(2, 2)`` px^2 (the cloud's innovation covariance).
+    blob_cov: FloatArray | None = None
+    image_area: float = 1.0
 
 
-def camera_measurement(recording: Recording, k: int, c: int) -> SensorMeasurement:
+def _clock_shift(velocity: FloatArray | None, d: int
+                 ) -> Callable[[FloatArray, FloatArray], tuple[FloatArray, FloatArray | None,
+                                                               FloatArray | None]]:
+    """For a camera state ``[camera (d), offset]`` (offset s), the robot pose at the camera's
+    time ``(n, 3)`` and its Jacobians w.r.t. the pose ``(n, 3, 3)`` and the offset ``(n, 3)``
+    (:func:`models.shift_pose`); without a velocity ``(3,)`` the pose itself and None."""
+
+    def shifted(poses: FloatArray, cams: FloatArray
+                ) -> tuple[FloatArray, FloatArray | None, FloatArray | None]:
+        if velocity is None:
+            return poses, None, None
+        offset = cams[:, d]
+        j_pose, j_offset = models.shift_pose_jacobians(poses, velocity, offset)
+        return models.shift_pose(poses, velocity, offset), j_pose, j_offset
+
+    return shifted
+
+
+def _chain_clock(j_robot: FloatArray, j_cam: FloatArray, j_pose: FloatArray | None,
+                 j_offset: FloatArray | None) -> tuple[FloatArray, FloatArray]:
+    """Pixel Jacobians ``(n, 2, 3)`` w.r.t. the shifted pose and ``(n, 2, d)`` w.r.t. the camera
+    carried to the pose at frame k and the camera state with its offset column appended."""
+    if j_pose is None or j_offset is None:
+        return j_robot, j_cam
+    j_off = np.einsum("nkj,nj->nk", j_robot, j_offset)[:, :, None]
+    return j_robot @ j_pose, np.concatenate([j_cam, j_off], axis=2)
+
+
+def camera_measurement(recording: Recording, k: int, c: int,
+                       velocity: FloatArray | None = None) -> SensorMeasurement:
     """Camera c's detection at frame k through :func:`models.project` (or, for 6-DOF cameras,
-    :func:`models.project6`) and its Jacobians."""
+    :func:`models.project6`) and its Jacobians. velocity ``(3,)`` (m/s, m/s, rad/s): the
+    robot's body velocity at frame k, for a camera state that ends in its clock offset."""
     rig = recording.cameras
     assert rig is not None
     if rig.camera_dim == 6:
-        return _camera6_measurement(recording, k, c)
+        return _camera6_measurement(recording, k, c, velocity)
     intr, height, cov = rig.intrinsics[c], float(rig.heights[c]), rig.pixel_cov[c]
     z = np.array(rig.detections[k, c], dtype=float)
+    shifted = _clock_shift(velocity, 3)
 
     def predict(poses: FloatArray, cams: FloatArray) -> Prediction:
-        pixels, depth, _ = models.project(poses, cams, intr, height)
-        j_robot, j_cam = models.project_jacobians(poses, cams, intr, height)
+        at, j_pose, j_offset = shifted(poses, cams)
+        pixels, depth, _ = models.project(at, cams[:, :3], intr, height)
+        j_robot, j_cam = models.project_jacobians(at, cams[:, :3], intr, height)
+        j_robot, j_cam = _chain_clock(j_robot, j_cam, j_pose, j_offset)
         return pixels, j_robot, j_cam, depth > models.MIN_DEPTH
 
     def behind(poses: FloatArray, cams: FloatArray) -> FloatArray:
-        pixels, depth, _ = models.project(poses, cams, intr, height)
+        pixels, depth, _ = models.project(shifted(poses, cams)[0], cams[:, :3], intr, height)
         return models.pixel_log_likelihood(pixels, depth, z, cov, intr)
 
-    return SensorMeasurement("cameras", c, z, np.array(cov, dtype=float), predict, behind)
+    return SensorMeasurement("cameras", c, z, np.array(cov, dtype=float), predict, behind,
+                             image_area=float(intr.width * intr.height))
 
 
-def _camera6_measurement(recording: Recording, k: int, c: int) -> SensorMeasurement:
-    """6-DOF camera c's detection at frame k: predictions for particles' cameras ``(n, 6)``."""
+def _camera6_measurement(recording: Recording, k: int, c: int,
+                         velocity: FloatArray | None) -> SensorMeasurement:
+    """6-DOF camera c's detection at frame k: predictions for particles' cameras ``(n, 6)``
+    (``(n, 7)`` with the clock offset)."""
     rig = recording.cameras
     assert rig is not None and rig.point_height is not None
     lens, height, cov = rig.lenses[c], float(rig.point_height), rig.pixel_cov[c]
     z = np.array(rig.detections[k, c], dtype=float)
+    shifted = _clock_shift(velocity, 6)
 
     def predict(poses: FloatArray, cams: FloatArray) -> Prediction:
         # One camera per particle: cameras (n, 1, 6).
-        pixels, depth, _ = models.project6(poses, cams[:, None], lens, height)
-        j_robot, j_cam = models.project6_jacobians(poses, cams[:, None], lens, height)
-        return pixels[:, 0], j_robot[:, 0], j_cam[:, 0], depth[:, 0] > models.MIN_DEPTH
+        at, j_pose, j_offset = shifted(poses, cams)
+        pixels, depth, _ = models.project6(at, cams[:, None, :6], lens, height)
+        j_robot, j_cam = models.project6_jacobians(at, cams[:, None, :6], lens, height)
+        j_r, j_c = _chain_clock(j_robot[:, 0], j_cam[:, 0], j_pose, j_offset)
+        return pixels[:, 0], j_r, j_c, depth[:, 0] > models.MIN_DEPTH
 
     def behind(poses: FloatArray, cams: FloatArray) -> FloatArray:
-        return models.cameras6_log_likelihood(poses, cams[:, None], z[None], np.ones(1, bool),
-                                              (lens,), height, np.asarray(cov)[None])
+        return models.cameras6_log_likelihood(shifted(poses, cams)[0], cams[:, None, :6],
+                                              z[None], np.ones(1, bool), (lens,), height,
+                                              np.asarray(cov)[None])
 
     return SensorMeasurement("cameras", c, z, np.array(cov, dtype=float), predict, behind,
-                             pose3=True)
+                             pose3=True, image_area=float(lens.width * lens.height))
 
 
 def range_measurement(recording: Recording, k: int) -> SensorMeasurement | None:
@@ -339,16 +426,84 @@ def beacon_block_dim(layout: models.StateLayout) -> int:
     return 2 * layout.n_beacons + 2 * layout.range_calibration_groups
 
 
-def frame_measurements(recording: Recording, k: int) -> list[SensorMeasurement]:
-    """Every camera detection and the ranges of frame k."""
+def frame_measurements(recording: Recording, k: int, candidates: str | None = None,
+                       velocity: FloatArray | None = None) -> list[SensorMeasurement]:
+    """Every camera detection and the ranges of frame k.
+
+    candidates: ``"blobs"``: each camera measurement carries every blob of the camera
+    (:meth:`CameraRig.frame_blobs`; a camera measures when it has a blob); ``"detection"``:
+    its detection as its one blob; then ``z`` is the first of them until :func:`choose_blobs`
+    picks. None: the detections alone. velocity ``(T, 3)``: the robot's body velocity per
+    frame, for camera states that end in their clock offset."""
     out: list[SensorMeasurement] = []
     rig = recording.cameras
     if rig is not None:
-        out.extend(camera_measurement(recording, k, int(c))
-                   for c in np.flatnonzero(rig.detected[k]))
+        v = None if velocity is None else velocity[k]
+        if candidates is not None:
+            per_camera = rig.frame_blobs(k) if candidates == "blobs" else tuple(
+                rig.detections[k, c][None] if rig.detected[k, c] else np.zeros((0, 2))
+                for c in range(rig.n))
+            for c, pixels in enumerate(per_camera):
+                if pixels.shape[0]:
+                    meas = camera_measurement(recording, k, c, v)
+                    cands = np.array(pixels, dtype=float)
+                    out.append(dataclasses.replace(meas, z=cands[0].copy(), blobs=cands))
+        else:
+            out.extend(camera_measurement(recording, k, int(c), v)
+                       for c in np.flatnonzero(rig.detected[k]))
     ranges = range_measurement(recording, k)
     if ranges is not None:
         out.append(ranges)
+    return out
+
+
+def choose_blobs(sensors: list[tuple[SensorMeasurement, FloatArray, FloatArray]],
+                 prior_mean: FloatArray, prior_cov: FloatArray, weights: FloatArray
+                 ) -> list[tuple[SensorMeasurement, FloatArray, FloatArray]]:
+    """The blob each camera measurement with candidates updates with, and its mixture
+    covariance.
+
+    sensors as :func:`propose` takes them; prior_mean ``(N, 3)``, prior_cov ``(N, 3, 3)``, the
+    particles' pose Gaussians; weights ``(N,)`` normalized. Per camera the cloud's predicted
+    pixel (weighted mean) and innovation covariance (the particles' weighted predictive
+    covariance plus their predictions' spread) pick the nearest blob through
+    :func:`models.associate_blobs` without a gate (each particle gates it in :func:`propose`):
+    the particles' predictions agree to a pixel or so, and one call per frame costs what one
+    per particle would cost per camera. The mixture covariance ``(2, 2)`` is the weighted
+    predictive covariance.
+    """
+    picked = [i for i, (meas, _, _) in enumerate(sensors) if meas.blobs is not None]
+    if not picked:
+        return sensors
+    predicted = np.zeros((len(picked), 2))
+    cloud_cov = np.zeros((len(picked), 2, 2))
+    mixture_cov: list[FloatArray] = []
+    for row, i in enumerate(picked):
+        meas, means, covs = sensors[i]
+        h, a, jac, ok = meas.predict(prior_mean, means)
+        if not ok.any():  # every particle has the robot behind this camera: nothing to pick
+            predicted[row] = np.nan
+            mixture_cov.append(np.array(meas.R))
+            continue
+        w = weights[ok] / weights[ok].sum()
+        a_r, j_r = a[ok], jac[ok]
+        s_cov = _sym(j_r @ covs[ok] @ np.swapaxes(j_r, 1, 2) + meas.R
+                     + a_r @ prior_cov[ok] @ np.swapaxes(a_r, 1, 2))
+        mean_cov = np.einsum("n,nij->ij", w, s_cov)
+        predicted[row] = w @ h[ok]
+        spread = h[ok] - predicted[row]
+        cloud_cov[row] = mean_cov + weighted_covariance(spread, w)
+        mixture_cov.append(_sym(mean_cov))
+    blob_pixels = np.concatenate([sensors[i][0].blobs for i in picked])  # type: ignore[misc]
+    blob_rows = np.concatenate([np.full(sensors[i][0].blobs.shape[0], row)  # type: ignore[union-attr]
+                                for row, i in enumerate(picked)])
+    chosen = models.associate_blobs(predicted, cloud_cov, blob_pixels, blob_rows, 0.0)
+    out = list(sensors)
+    for row, i in enumerate(picked):
+        meas, means, covs = sensors[i]
+        z = blob_pixels[chosen[row]] if chosen[row] >= 0 else meas.z
+        out[i] = (dataclasses.replace(meas, z=np.array(z, dtype=float),
+                                      blob_cov=mixture_cov[row]), means, covs)
     return out
 
 
@@ -450,16 +605,77 @@ def _iterated_pose3_update(poses: FloatArray, means: FloatArray, covs: FloatArra
         h, _, jac_x, ok = meas.predict(poses, x)
         if it == 0:
             applies = ok
-        jac = jac_x if it == 0 else jac_x @ models.camera6_retract_jacobian(e)
+        jac = jac_x if it == 0 else jac_x @ _camera6_state_retract_jacobian(e)
         s = _sym(jac @ covs @ np.swapaxes(jac, 1, 2) + meas.R)
         gain = np.swapaxes(inverse_and_logdet(s)[0] @ (jac @ covs), 1, 2)
         lin = meas.z - h + np.einsum("nkd,nd->nk", jac, e)
         e = np.einsum("ndk,nk->nd", gain, lin)
-        x = models.camera6_retract(means, e)
+        x = _camera6_state_retract(means, e)
     i_kh = np.eye(d) - gain @ jac
     cov = i_kh @ covs @ np.swapaxes(i_kh, 1, 2) + gain @ meas.R @ np.swapaxes(gain, 1, 2)
-    carry = models.camera6_retract_jacobian(e)
+    carry = _camera6_state_retract_jacobian(e)
     return x, _sym(carry @ cov @ np.swapaxes(carry, 1, 2)), applies
+
+
+def _camera6_state_retract(means: FloatArray, e: FloatArray) -> FloatArray:
+    """6-DOF camera states ``(n, 6 + j)`` (the camera, then j additive entries: a clock offset)
+    moved by ``e (n, 6 + j)``: :func:`models.camera6_retract` on the camera, sums on the rest."""
+    if means.shape[1] == 6:
+        return models.camera6_retract(means, e)
+    return np.concatenate([models.camera6_retract(means[:, :6], e[:, :6]),
+                           means[:, 6:] + e[:, 6:]], axis=1)
+
+
+def _camera6_state_retract_jacobian(e: FloatArray) -> FloatArray:
+    """``(n, 6 + j, 6 + j)``: SE(3)'s right Jacobian on the camera block, identity on the rest."""
+    if e.shape[1] == 6:
+        return models.camera6_retract_jacobian(e)
+    out = np.zeros((e.shape[0], e.shape[1], e.shape[1]))
+    out[:, :6, :6] = models.camera6_retract_jacobian(e[:, :6])
+    out[:, 6:, 6:] = np.eye(e.shape[1] - 6)
+    return out
+
+
+def _camera6_state_to_params(means: FloatArray) -> FloatArray:
+    """``(n, 6 + j, 6 + j)``: :func:`models.camera6_tangent_to_params` on the camera block of
+    states ``(n, 6 + j)``, identity on the additive rest."""
+    if means.shape[1] == 6:
+        return models.camera6_tangent_to_params(means)
+    out = np.zeros((means.shape[0], means.shape[1], means.shape[1]))
+    out[:, :6, :6] = models.camera6_tangent_to_params(means[:, :6])
+    out[:, 6:, 6:] = np.eye(means.shape[1] - 6)
+    return out
+
+
+@dataclass(frozen=True)
+class ChangeMonitor:
+    """Each camera's last detections as outliers or not, for change detection.
+
+    flags ``(n, W)``: 1 an outlier, 0 an inlier, -1 no detection yet, the newest at the column
+    ``filled % W``... kept as a ring per camera: ``cursor (n,)`` the next column to write;
+    changes: the moves detected so far (every camera).
+    """
+
+    flags: NDArray[np.int8]
+    cursor: IntArray
+    changes: int = 0
+
+    @classmethod
+    def empty(cls, n_cameras: int, window: int) -> ChangeMonitor:
+        return cls(np.full((n_cameras, window), -1, dtype=np.int8),
+                   np.zeros(n_cameras, dtype=np.int64))
+
+    def record(self, camera: int, outlier: bool, count: int) -> tuple[ChangeMonitor, bool]:
+        """The monitor after camera's next detection, and whether the camera has moved (at
+        least ``count`` outliers in the window); a move restarts the camera's window."""
+        flags, cursor = self.flags.copy(), self.cursor.copy()
+        flags[camera, cursor[camera] % flags.shape[1]] = 1 if outlier else 0
+        cursor[camera] += 1
+        moved = int(np.count_nonzero(flags[camera] == 1)) >= count
+        if moved:
+            flags[camera] = -1
+            cursor[camera] = 0
+        return ChangeMonitor(flags, cursor, self.changes + int(moved)), moved
 
 
 # ----------------------------------------------------------------------------------------------
@@ -485,15 +701,24 @@ class RBPFState:
     shared: dict[str, BoolArray]
     resampled: bool = False
     used: int = 0
+    #: with odometry calibration, each particle's wheel scale ``[s_t, s_r]`` ``(N, 2)``
+    scale: FloatArray | None = None
+    #: with change detection, each camera's recent outliers
+    monitor: ChangeMonitor | None = None
+    #: with clock offsets, the robot's body velocity at every frame ``(T, 3)``
+    velocity: FloatArray | None = None
 
     def moved(self, poses: FloatArray, log_weights: FloatArray, tables: dict[str, IntArray],
               ess: float, starts: FloatArray | None = None,
               shared: dict[str, BoolArray] | None = None, resampled: bool = False,
-              used: int = 0) -> RBPFState:
+              used: int = 0, scale: FloatArray | None = None,
+              monitor: ChangeMonitor | None = None) -> RBPFState:
         """The state after an update, handed this state's pools (see :class:`GaussianPool`)."""
         return RBPFState(poses, log_weights, self.pools, tables, self.layout, ess,
                          self.starts if starts is None else starts, self.gauge,
-                         self.shared if shared is None else shared, resampled, used)
+                         self.shared if shared is None else shared, resampled, used,
+                         self.scale if scale is None else scale,
+                         self.monitor if monitor is None else monitor, self.velocity)
 
 
 class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
@@ -517,12 +742,12 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
         slots an update writes before it frees the old ones, growing by doubling: twice
         that), the index tables and their resampled copies, and the per-update mixture
         moments, which gather every particle's camera Gaussians ``(N, n, d + d^2)``, d the
-        camera's dimension (3 or 6)."""
+        camera state's dimension (3 or 6, plus one with a clock offset)."""
         needs = super().memory_needs(recording)
         n = self.config.particles
         layout = recording.layout
         cams = layout.n_cameras
-        d = layout.camera_dim
+        d = self._camera_state_dim(layout)
         db = beacon_block_dim(layout)
         slot_bytes = 8.0 * (d + d * d + 2)
         pools = 2.0 * (n * (cams + 1) + cams) * slot_bytes
@@ -533,39 +758,65 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
             8.0 * n * (3 * (cams + 1) + 3 * (d + d * d) * cams + 3 * db * (db + 1) + 40)
         return needs
 
+    def _camera_state_dim(self, layout: models.StateLayout) -> int:
+        """A camera Gaussian's dimension: the camera's (3 or 6), plus its clock offset."""
+        return layout.camera_dim + int(self.config.estimate_time_offset)
+
+    def _camera_prior(self, recording: Recording) -> tuple[FloatArray, FloatArray]:
+        """Every camera's prior Gaussian in the pool's form: means ``(n, D)``, covariances
+        ``(n, D, D)`` (a 6-DOF camera's over the tangent at the mean; the clock offset last,
+        prior N(0, ``Prior.camera_time_offset_std``^2))."""
+        prior = recording.prior
+        d = recording.layout.camera_dim
+        mean = np.array(prior.camera_mean, dtype=float)
+        cov = _camera_cov_at(recording, np.arange(mean.shape[0]), mean)
+        if not self.config.estimate_time_offset:
+            return mean, cov
+        full = np.zeros((cov.shape[0], d + 1, d + 1))
+        full[:, :d, :d] = cov
+        full[:, d, d] = prior.camera_time_offset_std ** 2
+        return np.concatenate([mean, np.zeros((mean.shape[0], 1))], axis=1), full
+
     # -- the online interface ----------------------------------------------------------------
 
     def initialize(self, recording: Recording, rng: np.random.Generator) -> RBPFState:
-        n = self.config.particles
+        cfg = self.config
+        n = cfg.particles
         layout = recording.layout
         prior = recording.prior
         pools: dict[str, GaussianPool] = {}
         tables: dict[str, IntArray] = {}
         if layout.n_cameras:
-            d = layout.camera_dim
-            camera_mean = np.array(prior.camera_mean, dtype=float)
-            camera_cov = np.array(prior.camera_cov, dtype=float)
-            if d == 6:  # the error state: covariances over the tangent at the mean
-                to_tangent = models.camera6_params_to_tangent(camera_mean)
-                camera_cov = _sym(to_tangent @ camera_cov @ np.swapaxes(to_tangent, 1, 2))
-            pool = GaussianPool(d, 2 * layout.n_cameras + 2 * n)
+            camera_mean, camera_cov = self._camera_prior(recording)
+            pool = GaussianPool(camera_mean.shape[1], 2 * layout.n_cameras + 2 * n)
             slots = pool.add(camera_mean, camera_cov)
             pool.refs[slots] = n  # every particle starts on the prior's one Gaussian per camera
             pools["cameras"] = pool
             tables["cameras"] = np.tile(slots, (n, 1))
         if layout.n_beacons:
-            mean, cov = _beacon_block_prior(recording, self.config.use_range_initializer)
+            mean, cov = _beacon_block_prior(recording, cfg.use_range_initializer)
             pool = GaussianPool(mean.size, 2 * n + 2)
             slots = pool.add(mean[None], cov[None])
             pool.refs[slots] = n
             pools["beacons"] = pool
             tables["beacons"] = np.tile(slots, (n, 1))
+        scale = None
+        if cfg.calibrate_odometry:
+            std = np.asarray(prior.odometry_scale_std, dtype=float)
+            scale = 1.0 + std * rng.standard_normal((n, 2))
+        monitor = None
+        if cfg.change_detection and layout.n_cameras:
+            monitor = ChangeMonitor.empty(layout.n_cameras, cfg.change_window)
+        velocity = None
+        if cfg.estimate_time_offset and layout.n_cameras:
+            velocity = models.body_velocity(recording.odometry, recording.timestamps)
         # Frame 0: the proposal's prior is the robot prior itself, the same for every particle.
         mean0 = np.broadcast_to(np.asarray(prior.robot_mean, dtype=float), (n, 3)).copy()
         cov0 = np.broadcast_to(np.asarray(prior.robot_cov, dtype=float), (n, 3, 3)).copy()
         shared = {name: np.all(t == t[:1], axis=0) for name, t in tables.items()}
         state = RBPFState(mean0, np.full(n, -math.log(n)), pools, tables, layout, float(n),
-                          mean0, GaugePrior.of(recording), shared)
+                          mean0, GaugePrior.of(recording), shared, scale=scale,
+                          monitor=monitor, velocity=velocity)
         first = self._update(state, mean0, cov0, 0, recording, rng)
         return first.moved(first.poses, first.log_weights, first.tables, first.ess,
                            starts=first.poses, resampled=first.resampled, used=first.used)
@@ -574,9 +825,15 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
              rng: np.random.Generator) -> RBPFState:
         u = np.asarray(recording.odometry[k], dtype=float)
         noise = recording.odometry_noise
-        predicted = models.motion_predict(state.poses, u)
-        _, j_u = models.motion_jacobians(state.poses, u[None])
-        q = models.odometry_covariance(u, noise)
+        if state.scale is None:
+            predicted = models.motion_predict(state.poses, u)
+            _, j_u = models.motion_jacobians(state.poses, u[None])
+            q = models.odometry_covariance(u, noise)
+        else:  # each particle's calibrated increment
+            true_u = models.calibrate_increments(u, state.scale)
+            predicted = models.motion_predict(state.poses, true_u)
+            _, j_u = models.motion_jacobians(state.poses, true_u)
+            q = models.odometry_covariance(true_u, noise)
         motion_cov = _sym(j_u @ q @ np.swapaxes(j_u, 1, 2))
         return self._update(state, predicted, motion_cov, k, recording, rng,
                             previous=state.poses, increment=u)
@@ -587,13 +844,16 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
         robot, robot_cov = weighted_moments(state.poses, w, (2,))
         start, start_cov = weighted_moments(state.starts, w, (2,))
         layout = state.layout
-        cameras = cameras_cov = beacons = beacons_cov = calibration = None
+        cameras = cameras_cov = beacons = beacons_cov = calibration = offsets = None
         if layout.n_cameras:
             pool, table = state.pools["cameras"], state.tables["cameras"]
-            six = layout.camera_dim == 6
+            d = layout.camera_dim
             cameras, cameras_cov = mixture_moments(
-                pool.means, pool.covs, table, w, sensor_angle_columns("cameras", layout.camera_dim),
-                state.shared["cameras"], models.camera6_tangent_to_params if six else None)
+                pool.means, pool.covs, table, w, sensor_angle_columns("cameras", d),
+                state.shared["cameras"], _camera6_state_to_params if d == 6 else None)
+            if cameras.shape[1] > d:  # the clock offsets, after the cameras
+                offsets = cameras[:, d].copy()
+                cameras, cameras_cov = cameras[:, :d].copy(), cameras_cov[:, :d, :d].copy()
         if layout.n_beacons:
             pool, table = state.pools["beacons"], state.tables["beacons"]
             mean, cov = mixture_moments(pool.means, pool.covs, table, w, (),
@@ -611,16 +871,31 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
         if beacons is not None and beacons_cov is not None:
             beacons, beacons_cov = gauge.apply(beacons, beacons_cov, shift, missing)
         live = sum(p.live for p in state.pools.values())
+        diagnostics = {"ess": state.ess, "resampled": float(state.resampled),
+                       "measurements_used": float(state.used), "pool_slots": float(live),
+                       "gauge_shift_m": float(np.hypot(shift[0], shift[1])),
+                       "gauge_shift_deg": float(np.degrees(shift[2]))}
+        if state.monitor is not None:
+            diagnostics["camera_changes"] = float(state.monitor.changes)
+        scale = None if state.scale is None else w @ state.scale
         return Snapshot(robot=robot[0], robot_cov=robot_cov[0], cameras=cameras,
                         cameras_cov=cameras_cov, beacons=beacons, beacons_cov=beacons_cov,
-                        range_calibration=calibration,
-                        diagnostics={"ess": state.ess, "resampled": float(state.resampled),
-                                     "measurements_used": float(state.used),
-                                     "pool_slots": float(live),
-                                     "gauge_shift_m": float(np.hypot(shift[0], shift[1])),
-                                     "gauge_shift_deg": float(np.degrees(shift[2]))})
+                        range_calibration=calibration, odometry_scale=scale,
+                        camera_time_offset=offsets, diagnostics=diagnostics)
 
     # -- one update ---------------------------------------------------------------------------
+
+    def _candidates(self, recording: Recording) -> str | None:
+        """What a camera measurement weighs: ``blobs`` (every blob of a rig with a blob table),
+        ``detection`` (its one detection, with an outlier mixture), or None (the plain
+        Gaussian)."""
+        cfg = self.config
+        rig = recording.cameras
+        if rig is None:
+            return None
+        if cfg.associate and rig.blobs is not None:
+            return "blobs"
+        return "detection" if cfg.outlier_probability > 0.0 else None
 
     def _update(self, state: RBPFState, prior_mean: FloatArray, prior_cov: FloatArray, k: int,
                 recording: Recording, rng: np.random.Generator,
@@ -629,11 +904,14 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
         """Propose, weight, update the observed sensors and resample for frame k, from the
         per-particle Gaussian ``prior_mean (N, 3)``, ``prior_cov (N, 3, 3)`` of the pose."""
         cfg = self.config
-        measurements = frame_measurements(recording, k)
+        measurements = frame_measurements(recording, k, self._candidates(recording),
+                                          state.velocity)
         pools, tables, shared = state.pools, state.tables, dict(state.shared)
         log_w = state.log_weights
         if not measurements:
             if previous is None:  # frame 0 without measurements: a draw from the prior
+                poses = _draw(prior_mean, prior_cov, rng)
+            elif state.scale is not None:  # the calibrated motion differs per particle
                 poses = _draw(prior_mean, prior_cov, rng)
             else:
                 assert increment is not None
@@ -642,9 +920,12 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
             return state.moved(poses, log_w, tables, ess)
         sensors = [(m, pools[m.pool].means[tables[m.pool][:, m.column]],
                     pools[m.pool].covs[tables[m.pool][:, m.column]]) for m in measurements]
-        poses, log_lik, valid = propose(prior_mean, prior_cov, sensors, cfg.proposal_iterations,
-                                        rng, cfg.gate_probability)
-        for (meas, means, covs), ok in zip(sensors, valid, strict=True):
+        sensors = choose_blobs(sensors, prior_mean, prior_cov, normalized_weights(log_w))
+        proposal = propose(prior_mean, prior_cov, sensors, cfg.proposal_iterations, rng,
+                           cfg.gate_probability, cfg.outlier_probability,
+                           want_nis=state.monitor is not None)
+        poses = proposal.poses
+        for (meas, means, covs), ok in zip(sensors, proposal.valid, strict=True):
             rows = np.flatnonzero(ok)
             if rows.size == 0:
                 continue
@@ -663,7 +944,12 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
             if shared[meas.pool][meas.column]:
                 shared[meas.pool] = shared[meas.pool].copy()
                 shared[meas.pool][meas.column] = False
-        log_w, ess = normalize_log_weights(log_w + log_lik)
+        monitor = state.monitor
+        if monitor is not None:
+            monitor = self._watch(monitor, sensors, proposal, normalized_weights(log_w),
+                                  recording, pools["cameras"], tables["cameras"])
+        scale = state.scale
+        log_w, ess = normalize_log_weights(log_w + proposal.log_likelihood)
         resampled = ess < cfg.resample_threshold * poses.shape[0] or cfg.resample_threshold >= 1.0
         starts = state.starts
         if resampled:
@@ -676,8 +962,78 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
                 pool.recount([tables[name]])
             shared = {name: np.all(t == t[:1], axis=0) for name, t in tables.items()}
             log_w = np.full(n, -math.log(n))
+            if scale is not None:
+                scale = shrink_scales(scale[idx], rng)
         return state.moved(poses, log_w, tables, ess, starts, shared, resampled,
-                           len(measurements))
+                           len(measurements), scale, monitor)
+
+    def _watch(self, monitor: ChangeMonitor,
+               sensors: list[tuple[SensorMeasurement, FloatArray, FloatArray]],
+               proposal: Proposal, weights: FloatArray, recording: Recording,
+               pool: GaussianPool, table: IntArray) -> ChangeMonitor:
+        """Record each camera detection of the frame as an outlier or not (the particles'
+        weighted majority, ``weights (N,)`` before the frame, has its normalized innovation
+        squared above ``change_chi2`` or gated it out) and re-open every camera that moved."""
+        cfg = self.config
+        for (meas, _, _), ok, nis in zip(sensors, proposal.valid, proposal.nis, strict=True):
+            if meas.pool != "cameras":
+                continue
+            applies = np.isfinite(nis)
+            if not applies.any():  # the robot behind the camera for every particle
+                continue
+            far = applies & ((nis > cfg.change_chi2) | ~ok)
+            share = float(weights[far].sum() / weights[applies].sum())
+            monitor, moved = monitor.record(meas.column, share > 0.5, cfg.change_count)
+            if moved:
+                self._reopen(pool, table, meas.column, recording)
+        return monitor
+
+    def _reopen(self, pool: GaussianPool, table: IntArray, camera: int,
+                recording: Recording) -> None:
+        """Every particle's Gaussian of ``camera`` back to the prior's covariance around its
+        current mean (a clock offset keeps its variance; the cross-covariances go), in new
+        slots; in place, like an update."""
+        slots, inverse = np.unique(table[:, camera], return_inverse=True)
+        means = pool.means[slots].copy()
+        covs = pool.covs[slots].copy()
+        d = recording.layout.camera_dim
+        reopened = np.zeros_like(covs)
+        reopened[:, :d, :d] = _camera_cov_at(recording, np.full(slots.size, camera), means)
+        reopened[:, d:, d:] = covs[:, d:, d:]
+        pool.release(table[:, camera])
+        fresh = pool.add(means, reopened)
+        pool.refs[fresh] = np.bincount(inverse, minlength=slots.size)
+        table[:, camera] = fresh[inverse]
+
+
+def _camera_cov_at(recording: Recording, cameras: IntArray, means: FloatArray) -> FloatArray:
+    """The prior covariances ``(k, d, d)`` of cameras ``(k,)`` in the pool's form at camera
+    states ``(k, D)``: a 6-DOF camera's carried to the tangent at that state's camera."""
+    cov = np.array(recording.prior.camera_cov, dtype=float)[cameras]
+    if recording.layout.camera_dim != 6:
+        return cov
+    to_tangent = models.camera6_params_to_tangent(means[:, :6])
+    return _sym(to_tangent @ cov @ np.swapaxes(to_tangent, 1, 2))
+
+
+#: Liu-West shrinkage of the wheel scales at each resampling: every particle's scale moves
+#: this fraction of the way towards the cloud's mean and gains a jitter that keeps the cloud's
+#: variance (0.99: the jitter's std is 14 % of the cloud's), so resampling does not reduce
+#: the scales to a few values that no later measurement can refine.
+SCALE_SHRINKAGE = 0.99
+
+
+def shrink_scales(scales: FloatArray, rng: np.random.Generator) -> FloatArray:
+    """The Liu-West kernel on resampled, equally weighted wheel scales ``(N, 2)``:
+    ``a s + (1 - a) mean + sqrt(1 - a^2) L e`` with ``a`` :data:`SCALE_SHRINKAGE`, ``L L^T``
+    the cloud's covariance and ``e`` standard normal; the mean and covariance are kept."""
+    a = SCALE_SHRINKAGE
+    mean = scales.mean(axis=0)
+    dev = scales - mean
+    cov = dev.T @ dev / scales.shape[0] + 1e-18 * np.eye(2)  # a collapsed cloud stays finite
+    jitter = rng.standard_normal(scales.shape) @ np.linalg.cholesky(cov).T
+    return np.asarray(a * scales + (1.0 - a) * mean + math.sqrt(1.0 - a * a) * jitter,
+                      dtype=np.float64)
 
 
 @dataclass(frozen=True)
@@ -800,10 +1156,23 @@ def _chi2_limit(probability: float, dof: int) -> float:
     return float(stats.chi2.ppf(probability, dof))
 
 
+@dataclass(frozen=True)
+class Proposal:
+    """What :func:`propose` gives for N particles: the sampled poses ``(N, 3)``, their
+    log-likelihoods ``(N,)`` and, per measurement, the particles ``(N,)`` whose sensor takes
+    it (the robot in front of the sensor's mean, inside the gate) and the normalized
+    innovation squared ``(N,)`` of each particle (NaN where the model does not apply)."""
+
+    poses: FloatArray
+    log_likelihood: FloatArray
+    valid: list[BoolArray]
+    nis: list[FloatArray]
+
+
 def propose(prior_mean: FloatArray, prior_cov: FloatArray,
             sensors: list[tuple[SensorMeasurement, FloatArray, FloatArray]], iterations: int,
-            rng: np.random.Generator, gate_probability: float = 1.0
-            ) -> tuple[FloatArray, FloatArray, list[BoolArray]]:
+            rng: np.random.Generator, gate_probability: float = 1.0,
+            outlier_probability: float = 0.0, want_nis: bool = False) -> Proposal:
     """FastSLAM 2.0 proposal and weight for N particles.
 
     prior_mean ``(N, 3)``, prior_cov ``(N, 3, 3)``: each particle's Gaussian over its pose
@@ -820,8 +1189,12 @@ def propose(prior_mean: FloatArray, prior_cov: FloatArray,
     gate_probability < 1: a measurement whose innovation lies outside this probability of its
     predictive Gaussian is not used for that particle, which gets the density at the gate.
 
-    Returns the sampled poses ``(N, 3)``, log-likelihoods ``(N,)`` and, per measurement, the
-    particles ``(N,)`` whose sensor mean has the robot in front of it at the linearization pose.
+    A camera measurement with blobs (``meas.blobs``) is weighed as the mixture of
+    :func:`models.blob_log_likelihood` (``outlier_probability`` w): the Gaussian term of the
+    blob the particle updates with is exchanged for the mixture over every blob at the
+    mixture's covariance, and a particle that gates that blob out takes the mixture (w > 0) or
+    the density at the gate (w = 0). want_nis: compute every particle's normalized
+    innovation squared even without a gate (change detection).
     """
     n = prior_mean.shape[0]
     prior_info, prior_logdet = inverse_and_logdet(prior_cov)
@@ -832,6 +1205,7 @@ def propose(prior_mean: FloatArray, prior_cov: FloatArray,
     logdet_z = np.zeros(n)
     outside = np.zeros(n)
     valid: list[BoolArray] = []
+    nis_all: list[FloatArray] = []
     for it in range(iterations):
         info = prior_info.copy()
         b = np.zeros((n, 3))
@@ -839,6 +1213,7 @@ def propose(prior_mean: FloatArray, prior_cov: FloatArray,
         logdet_z = np.zeros(n)
         outside = np.zeros(n)
         valid = []
+        nis_all = []
         offset = _wrapped(prior_mean - lin, (2,))
         for meas, means, covs in sensors:
             h, a, jac, ok = meas.predict(lin, means)
@@ -848,7 +1223,17 @@ def propose(prior_mean: FloatArray, prior_cov: FloatArray,
                 away = np.flatnonzero(~ok)
                 outside[away] += meas.outside_log_likelihood(lin[away], means[away])
             k = meas.z.size
-            if rows.size and gate_probability < 1.0:
+            nis_meas = np.full(n, np.nan)
+            mixture = gaussian = None
+            if rows.size and meas.blobs is not None and meas.blob_cov is not None:
+                # The mixture over every blob, at the predicted pixel of the prior mean, and
+                # the Gaussian term of the blob the particle updates with, which it replaces.
+                pixel = h[rows] + np.einsum("nkj,nj->nk", a[rows], offset[rows])
+                mixture = models.blob_log_likelihood(pixel, meas.blobs, meas.blob_cov,
+                                                     outlier_probability, meas.image_area)
+                gaussian = models.blob_log_likelihood(pixel, meas.z[None], meas.blob_cov, 0.0,
+                                                      meas.image_area)
+            if rows.size and (gate_probability < 1.0 or want_nis):
                 # The innovation under the whole predictive covariance (pose, sensor, noise):
                 # beyond the gate the linearization is not to be trusted, and the particle
                 # gets the likelihood at the gate instead (continuous, the same for all).
@@ -858,15 +1243,25 @@ def propose(prior_mean: FloatArray, prior_cov: FloatArray,
                 s_info, s_logdet = inverse_and_logdet(s_cov)
                 innov = meas.z - h[rows] - np.einsum("nkj,nj->nk", a_r, offset[rows])
                 nis = np.einsum("nk,nkl,nl->n", innov, s_info, innov)
-                limit = _chi2_limit(gate_probability, k)
-                far = nis > limit
-                if far.any():
-                    outside[rows[far]] += -0.5 * (limit + s_logdet[far] + k * models.LOG_2PI)
-                    ok[rows[far]] = False
-                    rows = rows[~far]
+                nis_meas[rows] = nis
+                if gate_probability < 1.0:
+                    limit = _chi2_limit(gate_probability, k)
+                    far = nis > limit
+                    if far.any():
+                        at_gate = -0.5 * (limit + s_logdet[far] + k * models.LOG_2PI)
+                        if mixture is not None and outlier_probability > 0.0:
+                            at_gate = mixture[far]  # the mixture's clutter term holds them
+                        outside[rows[far]] += at_gate
+                        ok[rows[far]] = False
+                        if mixture is not None and gaussian is not None:
+                            mixture, gaussian = mixture[~far], gaussian[~far]
+                        rows = rows[~far]
             valid.append(ok)
+            nis_all.append(nis_meas)
             if rows.size == 0:
                 continue
+            if mixture is not None and gaussian is not None:
+                outside[rows] += mixture - gaussian
             a_r, j_r, p_r = a[rows], jac[rows], covs[rows]
             z_cov = _sym(j_r @ p_r @ np.swapaxes(j_r, 1, 2) + meas.R)
             z_info, z_logdet = inverse_and_logdet(z_cov)
@@ -887,7 +1282,7 @@ def propose(prior_mean: FloatArray, prior_cov: FloatArray,
     log_lik = (-0.5 * (quad - np.einsum("ni,nij,nj->n", b, cov, b) + logdet_z
                        + info_logdet + prior_logdet)
                + outside)
-    return poses, log_lik, valid
+    return Proposal(poses, log_lik, valid, nis_all)
 
 
 def _draw(mean: FloatArray, cov: FloatArray, rng: np.random.Generator) -> FloatArray:
