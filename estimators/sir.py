@@ -467,30 +467,35 @@ def sample_prior(recording: Recording, n: int, rng: np.random.Generator,
 
 
 def frame_log_likelihood(particles: FloatArray, k: int, recording: Recording,
-                         kernel: str = "numpy", threads: int = 1) -> FloatArray | None:
+                         kernel: str = "numpy", threads: int = 1,
+                         ignored: frozenset[int] = frozenset()) -> FloatArray | None:
     """Log-likelihood ``(N,)`` of frame k's measurements at each joint state, or None if the
     frame has none. Cameras through :func:`models.cameras_log_likelihood` (eq. 15-16) or its
     compiled loop (on up to ``threads`` threads, see :class:`SIRConfig`), ranges through
-    :func:`models.predict_range` and :func:`models.range_log_likelihood`."""
+    :func:`models.predict_range` and :func:`models.range_log_likelihood`. ignored: cameras
+    whose detections are left out (outliers of change detection)."""
     layout = recording.layout
     total: FloatArray | None = None
     rig = recording.cameras
-    if rig is not None and bool(rig.detected[k].any()) and rig.camera_dim == 6:
+    seen = rig.detected[k] if rig is not None else np.zeros(0, dtype=bool)
+    if ignored:
+        seen = seen & ~np.isin(np.arange(seen.shape[0]), sorted(ignored))
+    if rig is not None and bool(seen.any()) and rig.camera_dim == 6:
         cams6 = particles[:, layout.cameras].reshape(particles.shape[0], layout.n_cameras, 6)
         assert rig.point_height is not None  # a validated 6-DOF rig has it
         total = models.cameras6_log_likelihood(particles[:, :3], cams6, rig.detections[k],
-                                               rig.detected[k], rig.lenses, rig.point_height,
+                                               seen, rig.lenses, rig.point_height,
                                                rig.pixel_cov)
-    elif rig is not None and bool(rig.detected[k].any()):
+    elif rig is not None and bool(seen.any()):
         if kernel == "numba":
             from slacbench.estimators import _sir_kernels as kernels
 
-            total = kernels.cameras_log_likelihood(particles, *_camera_table(k, recording),
-                                                   threads)
+            total = kernels.cameras_log_likelihood(particles,
+                                                   *_camera_table(k, recording, seen), threads)
         else:
             cams = particles[:, layout.cameras].reshape(particles.shape[0], layout.n_cameras, 3)
             total = models.cameras_log_likelihood(
-                particles[:, :3], cams, rig.detections[k], rig.detected[k], rig.intrinsics,
+                particles[:, :3], cams, rig.detections[k], seen, rig.intrinsics,
                 rig.heights, rig.pixel_cov)
     return _plus_ranges_log_likelihood(total, particles, k, recording)
 
@@ -513,15 +518,17 @@ def _plus_ranges_log_likelihood(total: FloatArray | None, particles: FloatArray,
     return total
 
 
-def _camera_table(k: int, recording: Recording) -> tuple[NDArray[np.int64], FloatArray]:
+def _camera_table(k: int, recording: Recording, detected: NDArray[np.bool_] | None = None
+                  ) -> tuple[NDArray[np.int64], FloatArray]:
     """State offsets ``(c,)`` and the compiled likelihood's camera table ``(c, 13)`` of the
-    cameras that saw the robot at frame k (c = 0 when none did)."""
+    cameras that saw the robot at frame k (c = 0 when none did), or of those of ``detected``
+    ``(n,)``."""
     from slacbench.estimators import _sir_kernels as kernels
 
     rig = recording.cameras
     if rig is None:
         return np.zeros(0, dtype=np.int64), np.zeros((0, 13))
-    seen = np.flatnonzero(rig.detected[k])
+    seen = np.flatnonzero(rig.detected[k] if detected is None else detected)
     intr = [rig.intrinsics[j] for j in seen]
 
     def col(name: str) -> FloatArray:
@@ -613,18 +620,19 @@ def camera_pixels(particles: FloatArray, k: int, c: int, recording: Recording,
 
 def fault_frame_log_likelihood(particles: FloatArray, k: int, recording: Recording,
                                columns: FaultColumns, velocity: FloatArray | None,
-                               associate: bool, outlier_probability: float
-                               ) -> FloatArray | None:
+                               associate: bool, outlier_probability: float,
+                               ignored: frozenset[int] = frozenset()) -> FloatArray | None:
     """:func:`frame_log_likelihood` with the faults' camera models: each camera's measurements
     (:func:`camera_measurements`) scored by :func:`models.blob_log_likelihood` with clutter
     weight ``outlier_probability`` over its image, at the pixels of :func:`camera_pixels`
-    (clock offsets included). One detection and no clutter is the plain Gaussian of eq. 16."""
+    (clock offsets included). One detection and no clutter is the plain Gaussian of eq. 16.
+    ignored: cameras whose measurements are left out."""
     rig = recording.cameras
     total: FloatArray | None = None
     if rig is not None:
         images = rig.lenses if rig.camera_dim == 6 else rig.intrinsics
         for c, blobs in enumerate(camera_measurements(recording, k, associate)):
-            if not blobs.shape[0]:
+            if not blobs.shape[0] or c in ignored:
                 continue
             px, depth = camera_pixels(particles, k, c, recording, columns, velocity)
             image = images[c]
@@ -794,15 +802,16 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
                                           cfg.kernel, cfg.threads, scale=columns.scale)
             ll = self._frame_log_likelihood(state, particles, k, recording)
         watch = state.watch
+        ignored: frozenset[int] = frozenset()
         if watch is not None:
             moved_before = watch.changes
-            particles, watch = self._watch_cameras(state, particles, k, recording, rng)
-            if watch.changes != moved_before:
-                ll = self._frame_log_likelihood(state, particles, k, recording)
+            particles, watch, ignored = self._watch_cameras(state, particles, k, recording, rng)
+            if watch.changes != moved_before or ignored:
+                ll = self._frame_log_likelihood(state, particles, k, recording, ignored)
         moved = SIRState(particles, state.log_weights, layout, ess=state.ess,
                          clouds=state.clouds, columns=state.columns, velocity=state.velocity,
                          watch=watch)
-        return self._update(moved, k, recording, rng, ll)
+        return self._update(moved, k, recording, rng, ll, ignored)
 
     def _fault_likelihood(self, state: SIRState, recording: Recording) -> bool:
         """Whether frames are scored by :func:`fault_frame_log_likelihood`: blobs to associate
@@ -813,41 +822,51 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
             or (state.columns is not None and state.columns.offsets is not None))
 
     def _frame_log_likelihood(self, state: SIRState, particles: FloatArray, k: int,
-                              recording: Recording) -> FloatArray | None:
+                              recording: Recording, ignored: frozenset[int] = frozenset()
+                              ) -> FloatArray | None:
+        """Frame k's log-likelihood ``(N,)`` of ``particles`` without the cameras
+        ``ignored`` (None: nothing measured)."""
         cfg = self.config
         if self._fault_likelihood(state, recording):
             assert state.columns is not None
             return fault_frame_log_likelihood(particles, k, recording, state.columns,
                                               state.velocity, cfg.associate,
-                                              cfg.outlier_probability)
-        return frame_log_likelihood(particles, k, recording, cfg.kernel, cfg.threads)
+                                              cfg.outlier_probability, ignored)
+        return frame_log_likelihood(particles, k, recording, cfg.kernel, cfg.threads, ignored)
 
     def _watch_cameras(self, state: SIRState, particles: FloatArray, k: int,
                        recording: Recording, rng: np.random.Generator
-                       ) -> tuple[FloatArray, ChangeWatch]:
+                       ) -> tuple[FloatArray, ChangeWatch, frozenset[int]]:
         """Change detection at frame k on the predicted particles: each camera's measurement
         is an outlier when :func:`innovation_nis` exceeds ``change_chi2``; a camera with
         ``change_count`` of its last ``change_window`` measurements outliers is re-spread
-        (:func:`respread_camera`) and its window restarts."""
+        (:func:`respread_camera`) and its window restarts. Returns the particles, the new
+        memory and the cameras whose outlier is left out of this frame's weighting: as an
+        EKF's gate drops it, so that a moved camera does not pull the robot and the other
+        cameras toward its new pose before it is re-spread."""
         cfg = self.config
         watch = state.watch
         assert watch is not None and state.columns is not None
         weights = normalized_weights(state.log_weights)
         recent = list(watch.recent)
         changes = watch.changes
+        ignored = set()
         for c, blobs in enumerate(camera_measurements(recording, k, cfg.associate)):
             if not blobs.shape[0]:
                 continue
             nis = innovation_nis(particles, weights, k, c, blobs, recording, state.columns,
                                  state.velocity)
-            flags = (*recent[c], nis > cfg.change_chi2)[-cfg.change_window:]
+            outlier = nis > cfg.change_chi2
+            flags = (*recent[c], outlier)[-cfg.change_window:]
             if sum(flags) >= cfg.change_count:
                 particles = respread_camera(particles, state.layout, c,
                                             recording.prior.camera_cov[c], rng)
                 changes += 1
                 flags = ()
+            elif outlier:
+                ignored.add(c)
             recent[c] = flags
-        return particles, ChangeWatch(tuple(recent), changes)
+        return particles, ChangeWatch(tuple(recent), changes), frozenset(ignored)
 
     def snapshot(self, state: SIRState) -> Snapshot:
         layout = state.layout
@@ -914,16 +933,16 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
     # -- one measurement update --------------------------------------------------------------
 
     def _update(self, state: SIRState, k: int, recording: Recording, rng: np.random.Generator,
-                ll: FloatArray | None) -> SIRState:
+                ll: FloatArray | None, ignored: frozenset[int] = frozenset()) -> SIRState:
         """Weight by frame k's log-likelihood ``ll`` ``(N,)`` of the state's particles (None:
-        no measurement), tempered if needed; resample when the ESS is low; keep a cloud if
-        asked."""
+        no measurement; the cameras ``ignored`` left out), tempered if needed; resample when
+        the ESS is low; keep a cloud if asked."""
         cfg = self.config
         particles, log_w = state.particles, state.log_weights
         n = particles.shape[0]
 
         def loglik(p: FloatArray) -> FloatArray | None:
-            return self._frame_log_likelihood(state, p, k, recording)
+            return self._frame_log_likelihood(state, p, k, recording, ignored)
 
         stages = 0
         resampled = False
