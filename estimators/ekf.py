@@ -209,34 +209,39 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
     # -- prediction -------------------------------------------------------------------------
 
     def predict(self, u: FloatArray | None = None) -> None:
-        """Propagate the robot through one odometry increment ``u (3,)``; sensors stay put.
-        With the wheels' scale in the state the robot moves by the calibrated increment, and
-        the measured increment's noise is carried through the calibration."""
+        """Propagate the robot through one odometry increment ``u (3,)``; sensors stay put."""
         if u is None:
             raise ValueError("the SLAC EKF prediction needs an odometry increment")
-        inc = np.asarray(u, dtype=float)
-        robot = self.x[:3]
-        q = odometry_covariance(inc, self.recording.odometry_noise)
-        moved = inc
-        if self.scale_slice is not None:
-            scale = self.x[self.scale_slice]
-            moved = calibrate_increments(inc, scale)
-            # The calibration is linear in the increment: D q D^T, D = diag(1/s_t, 1/s_t, 1/s_r).
-            q = calibrate_increments(calibrate_increments(q, scale).T, scale)
-        j_x, j_u = motion_jacobians(robot[None], moved[None])
-        x = self.x.copy()
-        x[:3] = motion_predict(robot[None], moved)[0]
-        F = np.eye(self.dim)
-        F[:3, :3] = j_x[0]
-        if self.scale_slice is not None:
-            F[:3, self.scale_slice] = j_u[0] @ calibrate_increments_jacobian(inc, scale)
-        P = F @ self.P @ F.T
-        P[:3, :3] += j_u[0] @ q @ j_u[0].T
-        P[np.diag_indices_from(P)] += self._static_q
+        x, F, Q = self.motion(self.x, np.asarray(u, dtype=float))
+        P = F @ self.P @ F.T + Q
         self.x = x
         self.P = 0.5 * (P + P.T)
         self.x_prior = self.x.copy()
         self.P_prior = self.P.copy()
+
+    def motion(self, x: FloatArray, inc: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The state ``(dim,)`` after the odometry increment ``inc (3,)`` from ``x``, the
+        transition's Jacobian ``F (dim, dim)`` and its process noise ``Q (dim, dim)``. With
+        the wheels' scale in the state the robot moves by the calibrated increment, and the
+        measured increment's noise is carried through the calibration."""
+        robot = x[:3]
+        q = odometry_covariance(inc, self.recording.odometry_noise)
+        moved = inc
+        if self.scale_slice is not None:
+            scale = x[self.scale_slice]
+            moved = calibrate_increments(inc, scale)
+            # The calibration is linear in the increment: D q D^T, D = diag(1/s_t, 1/s_t, 1/s_r).
+            q = calibrate_increments(calibrate_increments(q, scale).T, scale)
+        j_x, j_u = motion_jacobians(robot[None], moved[None])
+        out = x.copy()
+        out[:3] = motion_predict(robot[None], moved)[0]
+        F = np.eye(self.dim)
+        F[:3, :3] = j_x[0]
+        if self.scale_slice is not None:
+            F[:3, self.scale_slice] = j_u[0] @ calibrate_increments_jacobian(inc, scale)
+        Q = np.diag(self._static_q)
+        Q[:3, :3] += j_u[0] @ q @ j_u[0].T
+        return out, F, Q
 
     # -- measurement model ------------------------------------------------------------------
 
