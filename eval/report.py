@@ -44,15 +44,19 @@ and a list of sections, each drawing one study::
     rows = "label"                        # a results column: the source label naming the fault
     cols = "estimator"                    # another: estimator, variant or a param:<name>
     order = ["clean", "people", "bumped"] # rows first in this order, the rest sorted
-    metric = "camera_worst_err_over_bound"
-    format = ".2f"
-    beside = "camera_recovered"           # optional second metric, shown in brackets
-    beside_label = "recovered"
-    beside_format = "k/n"                 # runs where it is 1 / runs where it is known, or a spec
+    metric = "camera_worst_err_aligned_over_bound"
+    format = ".3g"
+    beside = ["camera_recovered_aligned", "robot_recovered"]  # optional 0/1 metrics (or one)
+    beside_label = ["camera", "robot"]    # their names in the cells
+    beside_format = "mark"                # ✓ / ✗ / k/n✓; or "k/n" in brackets, or a spec
 
 A matrix cell is the metric's mean over the seeds that finished and did not diverge, as in the
-comparison tables (:func:`diverged_runs`), with the number of diverged runs beside it; a cell of
-only diverged runs says so; a combination without runs is "-".
+comparison tables (:func:`diverged_runs`), then the ``beside`` metrics known in its runs, then
+``†k/n`` when k of its n finished runs diverged (left out of the mean); a cell of only diverged
+runs is ``†n/n``; a combination without runs is "-". With ``beside_format = "mark"`` a 0/1
+metric (a recovery) is ``✓`` when it is 1 in every run that knows it, ``✗`` in none, ``k/n✓``
+in k of n, and nothing where no run knows it (a fault that moves no camera), e.g. ``0.95 ✓``,
+``22.5 ✗``, ``17.1 ✗ †1/2``. A legend under the table says so.
 
 A section's ``title`` and ``text`` may say ``{seeds}`` ("5 seeds"), ``{seed_list}`` ("0, 1, 2")
 and ``{duration}`` ("60 s", the recordings' length), filled in from the plan actually rendered
@@ -138,12 +142,13 @@ class Section:
     rows: str = "label"
     cols: str = "estimator"
     order: tuple[str, ...] = ()
-    #: a matrix section: the metric of its cells, its format, and an optional second metric
-    #: shown beside it (``beside_format`` "k/n": runs where it is 1 / runs where it is known)
+    #: a matrix section: the metric of its cells, its format, and further metrics shown beside
+    #: it with their labels (``beside_format`` "mark": a 0/1 metric as ✓ / ✗ / k/n✓; "k/n":
+    #: runs where it is 1 / runs where it is known, in brackets; else a format spec)
     metric: str = ""
     format: str = ".2f"
-    beside: str = ""
-    beside_label: str = ""
+    beside: tuple[str, ...] = ()
+    beside_label: tuple[str, ...] = ()
     beside_format: str = "k/n"
 
 
@@ -188,9 +193,16 @@ def report_settings(plan: SweepPlan, quick: bool = False) -> ReportSettings:
         if unknown:
             raise ReportError(f"report section {i}: unknown key(s) {', '.join(sorted(unknown))}")
         kw: dict[str, Any] = {**s, "kind": kind}  # kind defaults to a comparison
-        for key in ("panels", "references", "box_metrics", "logy", "also", "order"):
+        for key in ("beside", "beside_label"):  # one name, or a list of them
+            if isinstance(kw.get(key), str):
+                kw[key] = [kw[key]] if kw[key] else []
+        for key in ("panels", "references", "box_metrics", "logy", "also", "order", "beside",
+                    "beside_label"):
             if key in kw:
                 kw[key] = tuple(str(v) for v in kw[key])
+        if kw.get("beside_label") and len(kw["beside_label"]) != len(kw.get("beside", ())):
+            raise ReportError(f"report section {i}: beside_label needs one label per beside "
+                              "metric")
         if "columns" in kw:
             kw["columns"] = _columns(kw["columns"], f"report section {i}")
         for name in (str(kw["study"]), *kw.get("also", ())):
@@ -199,8 +211,8 @@ def report_settings(plan: SweepPlan, quick: bool = False) -> ReportSettings:
                                   f"lacks")
         if kind == "matrix" and not kw.get("metric"):
             raise ReportError(f"report section {i}: a matrix section needs a 'metric'")
-        for key in ("metric", "beside"):
-            name = str(kw.get(key, ""))
+        for key, name in [("metric", str(kw.get("metric", ""))),
+                          *(("beside", b) for b in kw.get("beside", ()))]:
             if name and not metric_catalogue.is_metric(name):
                 raise ReportError(f"report section {i}: {key} {name!r} is not a metric of the "
                                   "catalogue (slacbench.eval.metric_catalogue)")
@@ -301,20 +313,38 @@ def comparison_table(df: Any, columns: Sequence[Column], rows: str = "variant") 
     return "\n".join(lines)
 
 
-def _beside_text(values: np.ndarray, spec: str) -> str:
+#: A matrix cell's marks: a 0/1 metric that held in every run, in none; diverged runs.
+MARK_YES, MARK_NO, MARK_DIVERGED = "✓", "✗", "†"
+
+
+def _mark(values: np.ndarray) -> str:
+    """A 0/1 metric over a cell's runs as a mark: ✓ all, ✗ none, k/n✓ some; "" when no run
+    knows it."""
     v = values[np.isfinite(values)]
     if v.size == 0:
-        return "-"
-    if spec == "k/n":
-        return f"{int(np.sum(v > 0.5))}/{v.size}"
-    return _fmt(float(v.mean()), spec)
+        return ""
+    k = int(np.sum(v > 0.5))
+    return MARK_YES if k == v.size else MARK_NO if k == 0 else f"{k}/{v.size}{MARK_YES}"
+
+
+def _beside_text(values: np.ndarray, spec: str, label: str) -> str:
+    """One beside metric of a cell, with its label: a mark (``spec`` "mark"), or in brackets
+    ``k/n`` (runs where it is 1 / runs where it is known) or its mean in format ``spec``."""
+    if spec == "mark":
+        mark = _mark(values)
+        return f" {mark}{f' {label}' if label else ''}" if mark else ""
+    v = values[np.isfinite(values)]
+    text = ("-" if v.size == 0 else f"{int(np.sum(v > 0.5))}/{v.size}" if spec == "k/n"
+            else _fmt(float(v.mean()), spec))
+    return f" ({text} {label})"
 
 
 def matrix_table(df: Any, sec: Section) -> str:
     """Markdown: one row per value of ``sec.rows`` (those of ``sec.order`` first, in that order),
     one column per value of ``sec.cols``; each cell the mean over the finished, not diverged runs
-    of ``sec.metric`` (format ``sec.format``), ``sec.beside`` in brackets when given, and the
-    diverged runs counted; "-" where the combination has no finished run."""
+    of ``sec.metric`` (format ``sec.format``), each of ``sec.beside`` after it (see the module
+    docstring), and ``†k/n`` for k diverged of n finished runs; "-" where the combination has no
+    finished run."""
     for name in (sec.rows, sec.cols):
         if name not in df.columns:
             raise ReportError(f"matrix section of study {sec.study!r}: {name!r} is not a column "
@@ -335,30 +365,54 @@ def matrix_table(df: Any, sec: Section) -> str:
             if ok.empty:
                 cells.append("-")
                 continue
+            diverged = f"{MARK_DIVERGED}{int(bad.sum())}/{len(ok)}"
             if good.empty:
-                cells.append(f"diverged ({len(ok)}/{len(ok)})")
+                cells.append(diverged)
                 continue
-            values = (good[sec.metric].to_numpy(float) if sec.metric in good.columns
-                      else np.full(len(good), np.nan))
-            v = values[np.isfinite(values)]
+            v = _column(good, sec.metric)
+            v = v[np.isfinite(v)]
             text = _fmt(float(v.mean()), fmt.format) if v.size else "-"
-            if sec.beside:
-                extra = (good[sec.beside].to_numpy(float) if sec.beside in good.columns
-                         else np.full(len(good), np.nan))
-                label = f" {sec.beside_label}" if sec.beside_label else f" `{sec.beside}`"
-                text += f" ({_beside_text(extra, sec.beside_format)}{label})"
+            labels = sec.beside_label or tuple(f"`{b}`" for b in sec.beside)
+            # One beside metric needs no name beside its mark; the legend gives it.
+            named = len(sec.beside) > 1 or sec.beside_format != "mark"
+            for name, label in zip(sec.beside, labels, strict=True):
+                text += _beside_text(_column(good, name), sec.beside_format,
+                                     label if named else "")
             if bad.any():
-                text += f" [{int(bad.sum())}/{len(ok)} diverged]"
+                text += f" {diverged}"
             cells.append(text)
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
+def _column(df: Any, name: str) -> np.ndarray:
+    """A metric's values over the rows of ``df``; NaN where the results lack the column."""
+    return df[name].to_numpy(float) if name in df.columns else np.full(len(df), np.nan)
+
+
+def matrix_legend(sec: Section) -> str:
+    """The line under a matrix table saying what its cells hold."""
+    labels = sec.beside_label or sec.beside
+    parts = [f"Cells: `{sec.metric}`, the mean over the seeds that finished and did not diverge"]
+    if sec.beside and sec.beside_format == "mark":
+        what = ", ".join(f"{label} (`{name}`)" if label != name else f"`{name}`"
+                         for name, label in zip(sec.beside, labels, strict=True))
+        parts.append(f"then {what}: {MARK_YES} in every run that knows it, {MARK_NO} in none, "
+                     f"k/n{MARK_YES} in k of n, no mark where no run knows it")
+    elif sec.beside:
+        what = ", ".join(f"{label} (`{name}`)" for name, label in zip(sec.beside, labels,
+                                                                      strict=True))
+        kind = ("runs where it is 1 / runs where it is known" if sec.beside_format == "k/n"
+                else "its mean")
+        parts.append(f"then in brackets {what}: {kind}")
+    parts.append(f"{MARK_DIVERGED}k/n: k of the n finished runs diverged (`diverged`) and are "
+                 f"left out of the mean; {MARK_DIVERGED}n/n alone: every run diverged; -: no "
+                 "finished run (or no value)")
+    return "; ".join(parts) + "."
+
+
 def _matrix(doc: _Doc, sec: Section, rows: Any) -> None:
-    beside = f", {sec.beside_label or sec.beside} (`{sec.beside}`) beside it" if sec.beside else ""
-    doc.add(matrix_table(rows, sec), "",
-            f"Cells: `{sec.metric}`, mean over the seeds that finished and did not diverge"
-            f"{beside}; [k/n diverged]: runs left out as diverged; -: no finished run.", "")
+    doc.add(matrix_table(rows, sec), "", matrix_legend(sec), "")
     bullets = problems(rows)
     if bullets:
         doc.add("Not in the table:", "", *bullets, "")
