@@ -30,6 +30,7 @@ from slacbench.datasets.render import (
     render_motion,
 )
 from slacbench.datasets.scenario import (
+    SCENARIO_DIR,
     BumpConfig,
     ClocksConfig,
     PeopleConfig,
@@ -38,33 +39,16 @@ from slacbench.datasets.scenario import (
 )
 from slacbench.datasets.simulator import point_pixels, simulate
 
-SMALL_ROOM = """name = "small-2cam"
-description = "tiny-2cam at 320x240: quick rendered runs."
-[room]
-width = 6.0
-depth = 5.0
-[robot]
-path = "loop"
-duration = 8.0
-margin = 1.5
-[cameras]
-f = 200.0
-cx = 160.0
-cy = 120.0
-width = 320
-height = 240
-pixel_sigma = 2.0
-miss_probability = 0.0
-mounts = [
-  { x = 0.0, y = 2.5, yaw_deg = 0.0, mount_height = 1.6 },
-  { x = 6.0, y = 1.0, yaw_deg = 160.0, mount_height = 1.6 },
-]
-"""
-
 
 @pytest.fixture(scope="module")
 def small():
-    return scenario_from_dict(tomllib.loads(SMALL_ROOM))
+    """tiny-2cam at 320x240 for 8 s, its cameras 1.6 m up: quick rendered runs."""
+    data = tomllib.loads((SCENARIO_DIR / "tiny-2cam.toml").read_text())
+    data["robot"]["duration"] = 8.0
+    data["cameras"].update(f=200.0, cx=160.0, cy=120.0, width=320, height=240)
+    for mount in data["cameras"]["mounts"]:
+        mount["mount_height"] = 1.6
+    return scenario_from_dict(data)
 
 
 def _still(scene: RenderScene, robot_xy, people_xy, frames: int = 4, warmup: int = 4):
