@@ -63,7 +63,8 @@ Faults (all off by default, so a run without them is the paper's filter bit for 
 Those columns (:class:`FaultColumns`) go through resampling and the shrinkage move with the
 rest of the state. The weighted means are ``Estimate.odometry_scale`` and
 ``Estimate.camera_time_offset``; ``diagnostics["camera_changes"]`` counts the re-spread cameras
-so far.
+so far and ``diagnostics["camera_outliers"]`` the outlier detections (left out of the
+weighting).
 
 ``cloud_updates`` selects updates at which a weighted subsample of ``cloud_size`` particles is
 kept; they come back in ``Estimate.diagnostics["clouds"]`` ``(C, cloud_size, D)`` with
@@ -312,10 +313,12 @@ class FaultColumns:
 @dataclass(frozen=True)
 class ChangeWatch:
     """Change detection's memory: per camera, whether each of its last detections was an
-    outlier (oldest first, at most ``change_window``), and the cameras re-spread so far."""
+    outlier (oldest first, at most ``change_window``); the cameras re-spread and the outlier
+    detections so far."""
 
     recent: tuple[tuple[bool, ...], ...]
     changes: int = 0
+    outliers: int = 0
 
 
 @dataclass
@@ -849,7 +852,7 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         assert watch is not None and state.columns is not None
         weights = normalized_weights(state.log_weights)
         recent = list(watch.recent)
-        changes = watch.changes
+        changes, outliers = watch.changes, watch.outliers
         ignored = set()
         for c, blobs in enumerate(camera_measurements(recording, k, cfg.associate)):
             if not blobs.shape[0]:
@@ -857,6 +860,7 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
             nis = innovation_nis(particles, weights, k, c, blobs, recording, state.columns,
                                  state.velocity)
             outlier = nis > cfg.change_chi2
+            outliers += int(outlier)
             flags = (*recent[c], outlier)[-cfg.change_window:]
             if sum(flags) >= cfg.change_count:
                 particles = respread_camera(particles, state.layout, c,
@@ -866,7 +870,7 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
             elif outlier:
                 ignored.add(c)
             recent[c] = flags
-        return particles, ChangeWatch(tuple(recent), changes), frozenset(ignored)
+        return particles, ChangeWatch(tuple(recent), changes, outliers), frozenset(ignored)
 
     def snapshot(self, state: SIRState) -> Snapshot:
         layout = state.layout
@@ -907,6 +911,7 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
                        "tempering_stages": float(state.stages)}
         if state.watch is not None:
             diagnostics["camera_changes"] = float(state.watch.changes)
+            diagnostics["camera_outliers"] = float(state.watch.outliers)
         scale = offsets = None
         if columns is not None and columns.scale is not None:
             scale = np.array(mean[columns.scale])
