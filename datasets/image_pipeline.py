@@ -167,8 +167,8 @@ def off_robot_rate(track: DetectionTrack, pixels: NDArray[np.float64],
     """Fraction of detected camera frames of ``track`` whose detection lies more than
     ``tolerance_px`` from the robot's noise-free pixel ``pixels`` ``(T, n, 2)`` px (NaN where
     it is not in view): the image counterpart of the simulator's
-    :func:`~slacbench.datasets.simulator.false_detection_rate` (the clean MOG2 centroid is
-    within 4 px of the robot's point, see README)."""
+    :func:`~slacbench.datasets.simulator.false_detection_rate` (10 px is about twice the
+    clean MOG2 centroid's largest offset from the robot's point, +5.3 px at 2 m)."""
     off = ~(np.linalg.norm(track.pixels - pixels, axis=-1) <= tolerance_px)
     total = int(track.detected.sum())
     return float((track.detected & off).sum() / total) if total else 0.0
