@@ -32,6 +32,20 @@ update's Jacobians have the planar gauge at ``x_0`` projected out
 (:meth:`SLACKalmanFilter.gauge_projection`), so that relinearizing elsewhere does not let a frame
 inform the gauge; at one iteration the Jacobian already annihilates it.
 
+Faults (issue 14's settings, every one off or without effect on a clean recording): with a
+blob table (people in view) each camera's blob nearest its predicted pixel, in the metric of its
+innovation covariance and within ``gate_chi2``, is taken as the robot
+(:func:`~slacbench.core.models.associate_blobs`); change detection re-opens a camera whose
+recent detections are mostly outliers (:meth:`SLACKalmanFilter.reopen_camera`); the wheels'
+scale ``[s_t, s_r]`` and one clock offset per camera can join the state after the layout's
+entries (their priors from :class:`~slacbench.core.recording.Prior`), through
+:func:`~slacbench.core.models.calibrate_increments` in the prediction and
+:func:`~slacbench.core.models.shift_pose` in the measurement. Neither moves with the planar
+gauge. Known limits: gating cannot tell a person from the robot while a camera still has its
+hand-measured prior (a person alone in its view in the first frames is taken for the robot);
+a clock offset common to every camera is nearly a shift of the robot along its path, seen only
+where the odometry turns or changes speed, and the filter shrinks it toward zero.
+
 Known weakness: with a poor camera prior the pixel column u is far from linear in the camera
 yaw (it goes through a tangent), and one linearization per frame can lock the filter onto a
 wrong yaw. ``iterations > 1`` turns the update into an iterated EKF (Gauss-Newton on the
