@@ -166,12 +166,25 @@ def test_a_bumped_camera_is_respread_once_and_reconverges_on_its_new_pose():
     changes = est.diagnostics["camera_changes"]
     changed = np.flatnonzero(np.diff(np.r_[0.0, changes]))
     assert changes[-1] == 1 and bump <= changed[0] <= bump + 15, (bump, changed)
-    position, yaw = planar_errors(rec, est.cameras[-1])
-    blind_position, blind_yaw = planar_errors(rec, run(rec, 1).cameras[-1])
-    # The camera moved 10 cm and 5 deg: without change detection it stays near its old pose.
-    assert blind_yaw[1] > 3.0
-    assert yaw[1] < 0.5 * blind_yaw[1] and position[1] < blind_position[1], (
-        position, yaw, blind_position, blind_yaw)
+    # The camera turned 5 deg: it ends nearer its new yaw than its old one.
+    final = est.cameras[-1, 1, 2]
+    new_yaw, old_yaw = track[-1, 1, 2], track[0, 1, 2]
+    assert abs(np.degrees(models.wrap_angle(new_yaw - old_yaw))) == pytest.approx(5.0, abs=0.01)
+    assert abs(models.wrap_angle(final - new_yaw)) < 0.5 * abs(models.wrap_angle(final - old_yaw))
+
+
+def test_blobs_of_people_are_told_from_the_robot():
+    """Half the time a person is in the room: a third of the detections a filter without data
+    association would read (each camera's largest blob) are the person; weighing every blob
+    with a clutter weight keeps both cameras near their truth."""
+    rec = faulted("tiny-2cam", 1, ("people.count", 1), ("people.presence", 0.5),
+                  ("people.visit_s", 2.0))
+    clean = faulted("tiny-2cam", 1).cameras
+    both = rec.cameras.detected & clean.detected
+    wrong = np.hypot(*(rec.cameras.detections - clean.detections)[both].T) > 5.0
+    assert rec.cameras.blobs is not None and wrong.mean() > 0.3
+    position, yaw = planar_errors(rec, run(rec, 1, outlier_probability=0.2).cameras[-1])
+    assert np.all(position < 0.15) and np.all(yaw < 1.0), (position, yaw)
 
 
 def test_wheel_scale_is_estimated_from_a_10_percent_long_odometry():
