@@ -115,10 +115,10 @@ class RBPFConfig(EstimatorConfig):
     majority has a normalized innovation squared above ``change_chi2``, 2 dof, or gates it out)
     has moved: every particle's Gaussian of it goes back to the prior's covariance around the
     particle's current mean.
-    calibrate_odometry: each particle carries a wheel scale ``[s_t, s_r]``, drawn from the prior
-    N(1, ``Prior.odometry_scale_std``^2) and moved by a Liu-West kernel at each resampling
-    (:func:`shrink_scales`); its motion is the calibrated increment
-    (:func:`models.calibrate_increments`).
+    calibrate_odometry: each particle carries a Gaussian over the wheels' scale ``[s_t, s_r]``
+    (prior N(1, ``Prior.odometry_scale_std``^2)), updated from its sampled path
+    (:func:`update_scale`); its motion is the calibrated increment
+    (:func:`models.calibrate_increments`) with the scale's uncertainty added to the noise.
     estimate_time_offset: each camera's Gaussian gains its clock offset (s; prior N(0,
     ``Prior.camera_time_offset_std``^2)); a detection is projected from the robot pose at the
     camera's time (:func:`models.shift_pose`).
@@ -701,8 +701,9 @@ class RBPFState:
     shared: dict[str, BoolArray]
     resampled: bool = False
     used: int = 0
-    #: with odometry calibration, each particle's wheel scale ``[s_t, s_r]`` ``(N, 2)``
-    scale: FloatArray | None = None
+    #: with odometry calibration, each particle's Gaussian over the wheels' scale
+    #: ``[s_t, s_r]``: means ``(N, 2)`` and covariances ``(N, 2, 2)``
+    scale: tuple[FloatArray, FloatArray] | None = None
     #: with change detection, each camera's recent outliers
     monitor: ChangeMonitor | None = None
     #: with clock offsets, the robot's body velocity at every frame ``(T, 3)``
@@ -711,7 +712,7 @@ class RBPFState:
     def moved(self, poses: FloatArray, log_weights: FloatArray, tables: dict[str, IntArray],
               ess: float, starts: FloatArray | None = None,
               shared: dict[str, BoolArray] | None = None, resampled: bool = False,
-              used: int = 0, scale: FloatArray | None = None,
+              used: int = 0, scale: tuple[FloatArray, FloatArray] | None = None,
               monitor: ChangeMonitor | None = None) -> RBPFState:
         """The state after an update, handed this state's pools (see :class:`GaussianPool`)."""
         return RBPFState(poses, log_weights, self.pools, tables, self.layout, ess,
@@ -803,7 +804,7 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
         scale = None
         if cfg.calibrate_odometry:
             std = np.asarray(prior.odometry_scale_std, dtype=float)
-            scale = 1.0 + std * rng.standard_normal((n, 2))
+            scale = (np.ones((n, 2)), np.broadcast_to(np.diag(std ** 2), (n, 2, 2)).copy())
         monitor = None
         if cfg.change_detection and layout.n_cameras:
             monitor = ChangeMonitor.empty(layout.n_cameras, cfg.change_window)
@@ -829,11 +830,15 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
             predicted = models.motion_predict(state.poses, u)
             _, j_u = models.motion_jacobians(state.poses, u[None])
             q = models.odometry_covariance(u, noise)
-        else:  # each particle's calibrated increment
-            true_u = models.calibrate_increments(u, state.scale)
+        else:
+            # Each particle's calibrated increment; its scale's uncertainty joins the noise.
+            scale_mean, scale_cov = state.scale
+            true_u = models.calibrate_increments(u, scale_mean)
+            j_s = models.calibrate_increments_jacobian(u, scale_mean)
             predicted = models.motion_predict(state.poses, true_u)
             _, j_u = models.motion_jacobians(state.poses, true_u)
-            q = models.odometry_covariance(true_u, noise)
+            q = (models.odometry_covariance(true_u, noise)
+                 + j_s @ scale_cov @ np.swapaxes(j_s, 1, 2))
         motion_cov = _sym(j_u @ q @ np.swapaxes(j_u, 1, 2))
         return self._update(state, predicted, motion_cov, k, recording, rng,
                             previous=state.poses, increment=u)
@@ -877,7 +882,7 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
                        "gauge_shift_deg": float(np.degrees(shift[2]))}
         if state.monitor is not None:
             diagnostics["camera_changes"] = float(state.monitor.changes)
-        scale = None if state.scale is None else w @ state.scale
+        scale = None if state.scale is None else w @ state.scale[0]
         return Snapshot(robot=robot[0], robot_cov=robot_cov[0], cameras=cameras,
                         cameras_cov=cameras_cov, beacons=beacons, beacons_cov=beacons_cov,
                         range_calibration=calibration, odometry_scale=scale,
@@ -917,7 +922,9 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
                 assert increment is not None
                 poses = models.sample_motion(previous, increment, recording.odometry_noise, rng)
             _, ess = normalize_log_weights(log_w)
-            return state.moved(poses, log_w, tables, ess)
+            return state.moved(poses, log_w, tables, ess,
+                               scale=self._calibrated(state, previous, poses, increment,
+                                                      recording))
         sensors = [(m, pools[m.pool].means[tables[m.pool][:, m.column]],
                     pools[m.pool].covs[tables[m.pool][:, m.column]]) for m in measurements]
         sensors = choose_blobs(sensors, prior_mean, prior_cov, normalized_weights(log_w))
@@ -948,7 +955,7 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
         if monitor is not None:
             monitor = self._watch(monitor, sensors, proposal, normalized_weights(log_w),
                                   recording, pools["cameras"], tables["cameras"])
-        scale = state.scale
+        scale = self._calibrated(state, previous, poses, increment, recording)
         log_w, ess = normalize_log_weights(log_w + proposal.log_likelihood)
         resampled = ess < cfg.resample_threshold * poses.shape[0] or cfg.resample_threshold >= 1.0
         starts = state.starts
@@ -963,9 +970,19 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
             shared = {name: np.all(t == t[:1], axis=0) for name, t in tables.items()}
             log_w = np.full(n, -math.log(n))
             if scale is not None:
-                scale = shrink_scales(scale[idx], rng)
+                scale = (scale[0][idx], scale[1][idx])
         return state.moved(poses, log_w, tables, ess, starts, shared, resampled,
                            len(measurements), scale, monitor)
+
+    def _calibrated(self, state: RBPFState, previous: FloatArray | None, poses: FloatArray,
+                    increment: FloatArray | None, recording: Recording
+                    ) -> tuple[FloatArray, FloatArray] | None:
+        """Each particle's wheel-scale Gaussian after its sampled step ``previous -> poses``
+        (:func:`update_scale`); unchanged at frame 0 and without calibration."""
+        if state.scale is None or previous is None or increment is None:
+            return state.scale
+        return update_scale(state.scale[0], state.scale[1], increment,
+                            models.se2_between(previous, poses), recording.odometry_noise)
 
     def _watch(self, monitor: ChangeMonitor,
                sensors: list[tuple[SensorMeasurement, FloatArray, FloatArray]],
@@ -1016,24 +1033,28 @@ def _camera_cov_at(recording: Recording, cameras: IntArray, means: FloatArray) -
     return _sym(to_tangent @ cov @ np.swapaxes(to_tangent, 1, 2))
 
 
-#: Liu-West shrinkage of the wheel scales at each resampling: every particle's scale moves
-#: this fraction of the way towards the cloud's mean and gains a jitter that keeps the cloud's
-#: variance (0.99: the jitter's std is 14 % of the cloud's), so resampling does not reduce
-#: the scales to a few values that no later measurement can refine.
-SCALE_SHRINKAGE = 0.99
+def update_scale(mean: FloatArray, cov: FloatArray, measured: FloatArray, sampled: FloatArray,
+                 noise: models.OdometryNoise) -> tuple[FloatArray, FloatArray]:
+    """The particles' wheel-scale Gaussians after one step (an EKF update each).
 
-
-def shrink_scales(scales: FloatArray, rng: np.random.Generator) -> FloatArray:
-    """The Liu-West kernel on resampled, equally weighted wheel scales ``(N, 2)``:
-    ``a s + (1 - a) mean + sqrt(1 - a^2) L e`` with ``a`` :data:`SCALE_SHRINKAGE`, ``L L^T``
-    the cloud's covariance and ``e`` standard normal; the mean and covariance are kept."""
-    a = SCALE_SHRINKAGE
-    mean = scales.mean(axis=0)
-    dev = scales - mean
-    cov = dev.T @ dev / scales.shape[0] + 1e-18 * np.eye(2)  # a collapsed cloud stays finite
-    jitter = rng.standard_normal(scales.shape) @ np.linalg.cholesky(cov).T
-    return np.asarray(a * scales + (1.0 - a) * mean + math.sqrt(1.0 - a * a) * jitter,
-                      dtype=np.float64)
+    mean ``(N, 2)``, cov ``(N, 2, 2)`` over ``[s_t, s_r]``; measured ``(3,)``: the odometry
+    increment (m, m, rad); sampled ``(N, 3)``: each particle's step between its last two poses.
+    Given its path, a particle's step is the calibrated increment plus the odometry noise,
+    ``sampled = calibrate_increments(measured, s) + e``, ``e ~ N(0, odometry_covariance)``:
+    a measurement of s, linearized at the mean (the scale is conditionally Gaussian given the
+    path, as a landmark is in FastSLAM).
+    """
+    predicted = models.calibrate_increments(measured, mean)
+    h = models.calibrate_increments_jacobian(measured, mean)
+    r = sampled - predicted
+    r[:, 2] = models.wrap_angle(r[:, 2])
+    s = _sym(h @ cov @ np.swapaxes(h, 1, 2) + models.odometry_covariance(predicted, noise))
+    gain = cov @ np.swapaxes(h, 1, 2) @ inverse_and_logdet(s)[0]
+    new_mean = mean + np.einsum("nij,nj->ni", gain, r)
+    i_kh = np.eye(2) - gain @ h
+    new_cov = (i_kh @ cov @ np.swapaxes(i_kh, 1, 2)
+               + gain @ models.odometry_covariance(predicted, noise) @ np.swapaxes(gain, 1, 2))
+    return new_mean, _sym(new_cov)
 
 
 @dataclass(frozen=True)
@@ -1225,15 +1246,14 @@ def propose(prior_mean: FloatArray, prior_cov: FloatArray,
             k = meas.z.size
             nis_meas = np.full(n, np.nan)
             mixture = gaussian = None
-            if rows.size and meas.blobs is not None and meas.blob_cov is not None:
-                # The mixture over every blob, at the predicted pixel of the prior mean, and
-                # the Gaussian term of the blob the particle updates with, which it replaces.
+            if (rows.size and meas.blobs is not None and meas.blob_cov is not None
+                    and (meas.blobs.shape[0] > 1 or outlier_probability > 0.0)):
+                # The mixture over every blob at the predicted pixel of the prior mean (one
+                # blob and no clutter: the Gaussian itself, left as it is).
                 pixel = h[rows] + np.einsum("nkj,nj->nk", a[rows], offset[rows])
                 mixture = models.blob_log_likelihood(pixel, meas.blobs, meas.blob_cov,
                                                      outlier_probability, meas.image_area)
-                gaussian = models.blob_log_likelihood(pixel, meas.z[None], meas.blob_cov, 0.0,
-                                                      meas.image_area)
-            if rows.size and (gate_probability < 1.0 or want_nis):
+            if rows.size and (gate_probability < 1.0 or want_nis or mixture is not None):
                 # The innovation under the whole predictive covariance (pose, sensor, noise):
                 # beyond the gate the linearization is not to be trusted, and the particle
                 # gets the likelihood at the gate instead (continuous, the same for all).
@@ -1244,6 +1264,10 @@ def propose(prior_mean: FloatArray, prior_cov: FloatArray,
                 innov = meas.z - h[rows] - np.einsum("nkj,nj->nk", a_r, offset[rows])
                 nis = np.einsum("nk,nkl,nl->n", innov, s_info, innov)
                 nis_meas[rows] = nis
+                if mixture is not None:
+                    # The Gaussian term of the blob the particle updates with, which the
+                    # mixture replaces in its weight.
+                    gaussian = -0.5 * (nis + s_logdet + k * models.LOG_2PI)
                 if gate_probability < 1.0:
                     limit = _chi2_limit(gate_probability, k)
                     far = nis > limit
