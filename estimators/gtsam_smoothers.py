@@ -51,6 +51,7 @@ from slacbench.core.models import (
     associate_blobs,
     body_velocity,
     calibrate_increments,
+    camera6_retract,
     camera6_tangent_to_params,
     motion_predict,
     odometry_covariance,
@@ -635,6 +636,133 @@ class FaultTracker:
         return {k: [obs[j] for j in sorted(obs)] for k, obs in self.observations.items()}
 
 
+def _camera_projection(recording: Recording, j: int, seen: FloatArray, camera: FloatArray
+                       ) -> tuple[FloatArray, FloatArray]:
+    """Camera j's pixels ``(N, 2)`` of robot poses ``seen`` ``(N, 3)`` and their Jacobians
+    ``(N, 2, d)`` w.r.t. the camera (world ``[x, y, yaw]`` planar, ``Pose3`` tangent 6-DOF)."""
+    rig = recording.cameras
+    assert rig is not None
+    if rig.camera_dim == 6:
+        assert rig.point_height is not None
+        px, _, _ = project6(seen, camera, rig.lenses[j], rig.point_height)
+        _, j_c = project6_jacobians(seen, camera, rig.lenses[j], rig.point_height)
+        return px[:, 0], j_c[:, 0]
+    px, _, _ = project(seen, camera, rig.intrinsics[j], float(rig.heights[j]))
+    _, j_c = project_jacobians(seen, camera, rig.intrinsics[j], float(rig.heights[j]))
+    return px, j_c
+
+
+def fit_camera(recording: Recording, j: int, seen: FloatArray, pixels: FloatArray,
+               camera: FloatArray, cap: float, iterations: int = 5) -> tuple[FloatArray, float]:
+    """Camera j's pose ``(d,)`` fitted to its pixels ``(N, 2)`` of fixed robot poses ``seen``
+    ``(N, 3)`` from ``camera`` by reweighted Gauss-Newton, and the fit's chi-square with each
+    detection's normalized residual capped at ``cap`` (an outlier counts as at most that)."""
+    rig = recording.cameras
+    assert rig is not None
+    omega = np.linalg.inv(np.asarray(rig.pixel_cov[j], dtype=float))
+    c = np.asarray(camera, dtype=float)
+    six = c.shape[0] == 6
+    for _ in range(iterations):
+        px, jac = _camera_projection(recording, j, seen, c)
+        r = pixels - px
+        nis = np.einsum("ni,ij,nj->n", r, omega, r)
+        w = np.where(nis > cap, cap / np.maximum(nis, 1e-300), 1.0)
+        h = np.einsum("n,nia,ij,njb->ab", w, jac, omega, jac)
+        g = np.einsum("n,nia,ij,nj->a", w, jac, omega, r)
+        step = np.linalg.solve(h + 1e-9 * np.eye(h.shape[0]), g)
+        c = camera6_retract(c, step) if six else c + step
+    px, _ = _camera_projection(recording, j, seen, c)
+    r = pixels - px
+    nis = np.einsum("ni,ij,nj->n", r, omega, r)
+    return c, float(np.minimum(nis, cap).sum())
+
+
+def change_points(recording: Recording, config: SmootherConfig, j: int, seen: FloatArray,
+                  pixels: FloatArray, camera: FloatArray, count: int = 6
+                  ) -> list[tuple[int, FloatArray]]:
+    """Likelihood-ratio splits of camera j's detections (in frame order, ``seen`` ``(N, 3)``
+    the robot poses they see, held fixed; ``pixels`` ``(N, 2)``): up to ``count`` indices i,
+    best first and at least ``change_count`` apart, whose split (one pose for the detections
+    before i, another from i on) lowers the capped chi-square by more than ``change_count *
+    change_chi2`` (the evidence of a full run of outliers), each with the pose after it. Each
+    side keeps at least ``change_count`` detections."""
+    cap = config.change_chi2
+    n, least = pixels.shape[0], config.change_count
+    if n < 2 * least:
+        return []
+    _, whole = fit_camera(recording, j, seen, pixels, camera, cap)
+    scored: list[tuple[float, int, FloatArray]] = []
+    for i in range(least, n - least + 1):
+        _, before = fit_camera(recording, j, seen[:i], pixels[:i], camera, cap)
+        after_pose, after = fit_camera(recording, j, seen[i:], pixels[i:], camera, cap)
+        scored.append((whole - before - after, i, after_pose))
+    out: list[tuple[int, FloatArray]] = []
+    for drop, i, pose in sorted(scored, key=lambda item: -item[0]):
+        if drop <= config.change_count * config.change_chi2 or len(out) == count:
+            break
+        if all(abs(i - other) >= least for other, _ in out):
+            out.append((i, pose))
+    return out
+
+
+def _camera_detections(recording: Recording, values: gtsam.Values, key: int, j: int,
+                       observations: Mapping[int, Sequence[CameraObservation]]
+                       ) -> tuple[list[tuple[int, CameraObservation]], FloatArray]:
+    """Camera j's observations on variable ``key`` in frame order and the robot poses
+    ``(N, 3)`` they see at ``values`` (shifted by the camera's clock offset where estimated)."""
+    mine = [(k, obs) for k in sorted(observations) for obs in observations[k]
+            if obs.camera == j and obs.key == key]
+    seen = []
+    for k, obs in mine:
+        robot = pose_array(values.atPose2(robot_key(k)))
+        if obs.offset_key is not None and obs.velocity is not None:
+            delta = np.float64(values.atVector(obs.offset_key)[0])
+            robot = np.asarray(shift_pose(robot, obs.velocity, delta))
+        seen.append(robot)
+    return mine, np.array(seen).reshape(-1, 3)
+
+
+def merge_unchanged(recording: Recording, config: SmootherConfig, values: gtsam.Values,
+                    timeline: CameraTimeline,
+                    observations: Mapping[int, Sequence[CameraObservation]]
+                    ) -> tuple[gtsam.Values, dict[int, list[CameraObservation]]] | None:
+    """Undo the incremental pass's splits the solution ``values`` does not support: a camera's
+    last variable whose detections and the previous variable's fit one pose to within
+    ``change_count * change_chi2`` of two (capped chi-square, robot poses held fixed; a
+    moved camera elsewhere can push an unmoved one's innovations past the run test) is
+    merged back into the previous one (``timeline`` shortened). Returns the values without
+    the merged variables and the observations re-keyed, or None when nothing merged."""
+    out = {k: list(obs) for k, obs in observations.items()}
+    kept = gtsam.Values(values)
+    merged = False
+    for j in range(recording.n_cameras):
+        while timeline.splits[j]:
+            segment = len(timeline.splits[j])
+            old_key, key = camera_key(j, segment - 1), camera_key(j, segment)
+            before, seen_before = _camera_detections(recording, kept, old_key, j, out)
+            after, seen_after = _camera_detections(recording, kept, key, j, out)
+            if not before or not after:
+                break
+            pixels = np.array([obs.pixel for _, obs in before + after])
+            seen = np.concatenate([seen_before, seen_after])
+            camera = (pose3_array(kept.atPose3(old_key)) if recording.camera_dim == 6
+                      else pose_array(kept.atPose2(old_key)))
+            cap = config.change_chi2
+            _, whole = fit_camera(recording, j, seen, pixels, camera, cap)
+            _, first = fit_camera(recording, j, seen_before, pixels[:len(before)], camera, cap)
+            _, second = fit_camera(recording, j, seen_after, pixels[len(before):], camera, cap)
+            if whole - first - second > config.change_count * config.change_chi2:
+                break
+            moved = {id(obs) for _, obs in after}
+            out = {k: [dataclasses.replace(o, key=old_key) if id(o) in moved else o
+                       for o in obs] for k, obs in out.items()}
+            timeline.splits[j].pop()
+            timeline.means[j].pop()
+            kept.erase(key)
+            merged = True
+    return (kept, out) if merged else None
+
+
 def reassociate(recording: Recording, config: SmootherConfig, graph: gtsam.NonlinearFactorGraph,
                 values: gtsam.Values, timeline: CameraTimeline,
                 observations: Mapping[int, Sequence[CameraObservation]]
@@ -782,6 +910,7 @@ class GtsamBatchSmoother(Estimator[BatchSmootherConfig]):
         blobs again against its solution and solves again if any choice changed."""
         cfg = self.config
         t0 = time.perf_counter()
+        n_frames, n_cams = recording.n_frames, recording.n_cameras
         points = _points(recording, cfg)
         session = start_session(recording, cfg)
         tracker = session.faults
@@ -791,9 +920,26 @@ class GtsamBatchSmoother(Estimator[BatchSmootherConfig]):
         observations = tracker.observations_by_frame()
         graph = fault_graph(recording, cfg, observations, timeline, points)
         dims = fault_dims(recording, cfg, timeline, points)
+        initial_error = float(graph.error(values))
         t_init = time.perf_counter() - t0
         result, iterations = levenberg_marquardt(graph, values, dims, cfg.max_iterations,
                                                  cfg.relative_tolerance, cfg.absolute_tolerance)
+        if cfg.change_detection:
+            for j in range(n_cams):
+                split = self._split_camera(recording, j, result, timeline, observations, points)
+                if split is not None:
+                    result, observations, more = split
+                    iterations += more
+            merged = merge_unchanged(recording, cfg, result, timeline, observations)
+            if merged is not None:
+                result, observations = merged
+            graph = fault_graph(recording, cfg, observations, timeline, points)
+            dims = fault_dims(recording, cfg, timeline, points)
+            if merged is not None:
+                result, more = levenberg_marquardt(graph, result, dims, cfg.max_iterations,
+                                                   cfg.relative_tolerance,
+                                                   cfg.absolute_tolerance)
+                iterations += more
         resolved = 0.0
         if cfg.chooses_blobs(recording):
             again = reassociate(recording, cfg, graph, result, timeline, observations)
@@ -805,7 +951,6 @@ class GtsamBatchSmoother(Estimator[BatchSmootherConfig]):
                                                    cfg.absolute_tolerance)
                 iterations += more
         t_opt = time.perf_counter() - t0
-        n_frames, n_cams = recording.n_frames, recording.n_cameras
         robot = np.array([pose_array(result.atPose2(robot_key(k))) for k in range(n_frames)])
         marginals = gtsam.Marginals(graph, result) if cfg.covariances else None
         cams = cams_cov = None
@@ -829,7 +974,7 @@ class GtsamBatchSmoother(Estimator[BatchSmootherConfig]):
         diagnostics = {
             "lm_iterations": np.full(n_frames, float(iterations)),
             "final_error": np.full(n_frames, float(graph.error(result))),
-            "initial_error": np.full(n_frames, float(graph.error(values))),
+            "initial_error": np.full(n_frames, initial_error),
             "initialize_seconds": np.full(n_frames, t_init),
             "optimize_seconds": np.full(n_frames, t_opt - t_init),
             "camera_changes": np.array([float(timeline.changes_by(k))
@@ -861,8 +1006,56 @@ class GtsamBatchSmoother(Estimator[BatchSmootherConfig]):
                         odometry_scale=_tile(scale, n_frames),
                         camera_time_offset=_tile(offsets, n_frames), diagnostics=diagnostics)
 
+    def _split_camera(self, recording: Recording, j: int, values: gtsam.Values,
+                      timeline: CameraTimeline,
+                      observations: Mapping[int, Sequence[CameraObservation]],
+                      points: BuiltinCamera6Factors | None
+                      ) -> tuple[gtsam.Values, dict[int, list[CameraObservation]], int] | None:
+        """The batch's change test of camera j's last variable at the solution ``values``:
+        each candidate split of :func:`change_points` solved in full and the one of the
+        lowest graph error kept (``timeline`` extended); returns the new solution, the
+        observations re-keyed and the iterations, or None when camera j did not change. The
+        candidates are ranked with the robot poses held fixed, which an averaged camera
+        biases, so full solves choose among them."""
+        cfg = self.config
+        segment = len(timeline.splits[j])
+        key, new_key = camera_key(j, segment), camera_key(j, segment + 1)
+        mine, seen = _camera_detections(recording, values, key, j, observations)
+        if not mine:
+            return None
+        camera = (pose3_array(values.atPose3(key)) if recording.camera_dim == 6
+                  else pose_array(values.atPose2(key)))
+        best: tuple[float, gtsam.Values, dict[int, list[CameraObservation]], int, int,
+                    FloatArray] | None = None
+        for index, after in change_points(recording, cfg, j, seen,
+                                          np.array([obs.pixel for _, obs in mine]), camera):
+            moved = {id(obs) for _, obs in mine[index:]}
+            trial = {k: [dataclasses.replace(o, key=new_key) if id(o) in moved else o
+                         for o in obs] for k, obs in observations.items()}
+            start = mine[index][0]
+            trial_timeline = CameraTimeline([list(c) for c in timeline.splits],
+                                            [list(m) for m in timeline.means])
+            trial_timeline.splits[j].append(start)
+            trial_timeline.means[j].append(after)
+            graph = fault_graph(recording, cfg, trial, trial_timeline, points)
+            begin = gtsam.Values(values)
+            begin.insert(new_key, camera_value(after))
+            solved, iterations = levenberg_marquardt(
+                graph, begin, fault_dims(recording, cfg, trial_timeline, points),
+                cfg.max_iterations, cfg.relative_tolerance, cfg.absolute_tolerance)
+            error = float(graph.error(solved))
+            if best is None or error < best[0]:
+                best = (error, solved, trial, iterations, start, after)
+        if best is None:
+            return None
+        _, solved, trial, iterations, start, after = best
+        timeline.splits[j].append(start)
+        timeline.means[j].append(after)
+        return solved, trial, iterations
+
 
 def _tile(a: FloatArray | None, n_frames: int) -> FloatArray | None:
+
     """``a`` repeated for every frame ``(T, ...)`` (None stays None)."""
     return None if a is None else np.broadcast_to(a, (n_frames, *a.shape)).copy()
 
