@@ -49,9 +49,24 @@ from few ancestors after a while, so the cloud forgets the gauge (the rigid moti
 whole scene that only the priors fix); the reported poses take it from the priors instead
 (:class:`GaugePrior`).
 
+Faults (issue 14; every one off by default or without a blob table, so a clean run is the
+same bits as before):
+
+- Several blobs per camera (``associate``, ``outlier_probability``): the cloud's predicted
+  pixel picks each camera's blob (:func:`choose_blobs`), which the particles gate and update
+  with; a particle's weight exchanges that blob's Gaussian for the mixture over every blob
+  with clutter uniform over the image (:func:`models.blob_log_likelihood`).
+- A moved camera (``change_detection``): a camera whose recent detections are mostly NIS
+  outliers of the particles' predictions (:class:`ChangeMonitor`) goes back to its prior's
+  covariance around each particle's mean, so it re-converges instead of averaging two poses.
+- Wheels (``calibrate_odometry``): each particle's scale ``[s_t, s_r]`` is a Gaussian given its
+  path, as a landmark is (:func:`update_scale`); the motion prior marginalizes it.
+- Clocks (``estimate_time_offset``): each camera Gaussian ends in the camera's clock offset,
+  its detections projected from :func:`models.shift_pose` of the particle's pose.
+
 Per-update diagnostics: ``ess`` (after weighting, before resampling), ``resampled`` (0/1),
 ``measurements_used`` (camera detections and ranges of the frame), ``pool_slots`` (live
-Gaussians).
+Gaussians); with change detection ``camera_changes`` (moves detected so far, every camera).
 """
 
 from __future__ import annotations
@@ -494,9 +509,10 @@ def choose_blobs(sensors: list[tuple[SensorMeasurement, FloatArray, FloatArray]]
         spread = h[ok] - predicted[row]
         cloud_cov[row] = mean_cov + weighted_covariance(spread, w)
         mixture_cov.append(_sym(mean_cov))
-    blob_pixels = np.concatenate([sensors[i][0].blobs for i in picked])  # type: ignore[misc]
-    blob_rows = np.concatenate([np.full(sensors[i][0].blobs.shape[0], row)  # type: ignore[union-attr]
-                                for row, i in enumerate(picked)])
+    candidates = [sensors[i][0].blobs for i in picked]
+    blob_pixels = np.concatenate([c for c in candidates if c is not None])
+    blob_rows = np.concatenate([np.full(c.shape[0], row)
+                                for row, c in enumerate(candidates) if c is not None])
     chosen = models.associate_blobs(predicted, cloud_cov, blob_pixels, blob_rows, 0.0)
     out = list(sensors)
     for row, i in enumerate(picked):
@@ -1264,10 +1280,22 @@ def propose(prior_mean: FloatArray, prior_cov: FloatArray,
                 innov = meas.z - h[rows] - np.einsum("nkj,nj->nk", a_r, offset[rows])
                 nis = np.einsum("nk,nkl,nl->n", innov, s_info, innov)
                 nis_meas[rows] = nis
-                if mixture is not None:
+                if mixture is not None and meas.blobs is not None:
                     # The Gaussian term of the blob the particle updates with, which the
-                    # mixture replaces in its weight.
+                    # mixture replaces in its weight; a particle to which that blob is more
+                    # likely clutter or another blob than the robot leaves its camera as it is
+                    # (weighed by the mixture alone).
                     gaussian = -0.5 * (nis + s_logdet + k * models.LOG_2PI)
+                    robot_share = (math.log((1.0 - outlier_probability) / meas.blobs.shape[0])
+                                   + gaussian - mixture)
+                    unlikely = robot_share < math.log(0.5)
+                    if unlikely.any():
+                        outside[rows[unlikely]] += mixture[unlikely]
+                        ok[rows[unlikely]] = False
+                        keep = ~unlikely
+                        rows, nis, s_logdet = rows[keep], nis[keep], s_logdet[keep]
+                        mixture, gaussian = mixture[keep], gaussian[keep]
+                        a_r, j_r = a_r[keep], j_r[keep]
                 if gate_probability < 1.0:
                     limit = _chi2_limit(gate_probability, k)
                     far = nis > limit
