@@ -4,8 +4,8 @@ Each environmental camera sees a textured floor and walls, the room's furniture,
 shaded cylinder of the scenario's radius and body height, and the scenario's people
 (``[people]``), upright cylinders in their clothes' colours, drawn far to near so whoever is
 nearer the camera hides what stands behind (:class:`SceneMotion` says where everything is at
-each frame as each camera saw it, and where a bumped camera moved to). Every 3-D point goes through the
-shared camera model (:func:`slacbench.core.models.world_points_to_camera` and
+each frame as each camera saw it, and where a bumped camera moved to). Every 3-D point goes
+through the shared camera model (:func:`slacbench.core.models.world_points_to_camera` and
 :func:`slacbench.core.models.project_camera_points` for the paper's planar cameras,
 :func:`slacbench.core.models.camera6_frame` and :func:`slacbench.core.models.project_lens_points`
 for 6-DOF ones), so the rendered robot sits exactly where the estimators' projection puts it.
@@ -314,6 +314,16 @@ class Body:
     height: float
     facet_colors: tuple[Color, ...]
     top_color: Color
+
+    def __post_init__(self) -> None:
+        center = np.array(self.center, dtype=float)
+        if center.shape != (2,) or not np.all(np.isfinite(center)):
+            raise RenderError(f"a body's centre must be two finite numbers (m), got {center}")
+        if not (self.radius > 0 and self.height > 0):
+            raise RenderError(f"a body's radius and height must be positive (m), got "
+                              f"{self.radius} and {self.height}")
+        center.setflags(write=False)
+        object.__setattr__(self, "center", center)
 
 
 # ----------------------------------------------------------------------------------------------
