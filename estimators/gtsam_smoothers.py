@@ -26,6 +26,26 @@ the same minimum, about 7x less CPU; lenses with k3 != 0 refused). Camera estima
 covariances are over ``[x, y, z, roll, pitch, yaw]`` (marginals carried from the ``Pose3``
 tangent by :func:`slacbench.core.models.camera6_tangent_to_params`).
 
+Faults (issue 14; :class:`SmootherConfig`, every one off or inert by default). ``associate``:
+with a blob table each camera's pixel at a frame is the blob nearest the projection of the
+current estimate (:func:`~slacbench.core.models.associate_blobs` under the innovation
+covariance, gated by ``gate_chi2``); iSAM2 chooses when it adds the frame, the batch in its
+iSAM2 start pass and once more from its own solution (and solves again if a choice changed).
+``change_detection``: iSAM2 runs the run test of the config on each camera's normalized
+innovations and, when it fires, gives the camera a new variable (:func:`camera_key` with a
+segment, a prior as loose as the recording's around the current estimate, no factor to the
+old one) from the run's first frame, moving that run's factors onto it; the batch keeps the
+pass's splits its solution supports (:func:`merge_unchanged`), looks for further ones by a
+likelihood-ratio split of each camera's detections (:func:`change_points`, the candidates
+decided by full solves) and reports at each frame the variable each camera used then
+(diagnostic ``camera_changes``). ``calibrate_odometry``: a wheel scale ``[s_t, s_r]`` with the
+recording's prior, odometry through
+:func:`~slacbench.estimators.gtsam_factors.calibrated_odometry_factor`.
+``estimate_time_offset``: one clock offset per camera with the recording's prior, each pixel
+factor projecting the robot shifted by it at the odometry's body velocity (custom formulation
+only). A common offset of every camera is nearly a time shift of the whole path, which little
+but the start prior tells apart (the bound's offset std on paper-3cam is 30-40 ms).
+
 ``gtsam-batch`` returns the smoothed trajectory and the final calibration (repeated for every
 frame; its whole wall time is booked on the last frame). ``gtsam-isam2`` adds each frame's new
 factors and values only, and reports after every update the current robot pose and camera /
