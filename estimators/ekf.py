@@ -44,7 +44,9 @@ entries (their priors from :class:`~slacbench.core.recording.Prior`), through
 gauge. Known limits: gating cannot tell a person from the robot while a camera still has its
 hand-measured prior (a person alone in its view in the first frames is taken for the robot);
 a clock offset common to every camera is nearly a shift of the robot along its path, seen only
-where the odometry turns or changes speed, and the filter shrinks it toward zero.
+where the odometry turns or changes speed, and the filter shrinks it toward zero; with 6-DOF
+cameras the wheels' translation scale trades off against the cameras' heights, so
+``calibrate_odometry`` is refused for them (:meth:`SLACExtendedKalmanFilter.supports`).
 
 Known weakness: with a poor camera prior the pixel column u is far from linear in the camera
 yaw (it goes through a tangent), and one linearization per frame can lock the filter onto a
@@ -110,7 +112,8 @@ class EKFConfig(EstimatorConfig):
     prior's around its current mean, its cross-covariances to zero, and its window restarts.
     calibrate_odometry: the wheels' scale ``[s_t, s_r]`` (measured over true translation and
     rotation) in the state, prior N(1, ``Prior.odometry_scale_std``^2); the motion model moves
-    the robot by the calibrated increment (:func:`~slacbench.core.models.calibrate_increments`).
+    the robot by the calibrated increment (:func:`~slacbench.core.models.calibrate_increments`);
+    planar cameras only (with 6-DOF ones the translation scale is a gauge of their heights).
     estimate_time_offset: each camera's clock offset (s, camera minus odometry) in the state,
     prior N(0, ``Prior.camera_time_offset_std``^2); a detection is the projection of the robot
     as it was at the camera's time (:func:`~slacbench.core.models.shift_pose`, with the body
@@ -712,6 +715,17 @@ class SLACExtendedKalmanFilter(OnlineEstimator[EKFConfig, _EKFState]):
     config_type = EKFConfig
     uses = ("odometry", "cameras", "ranges")
     camera_dof = (3, 6)
+
+    def supports(self, recording: Recording) -> str | None:
+        reason = super().supports(recording)
+        if (reason is None and self.config.calibrate_odometry and recording.n_cameras
+                and recording.camera_dim == 6):
+            # Measured on ceiling-4cam (seeds 0-2): the scale went 4-5 % off and the cameras'
+            # aligned errors grew 2.5x on clean recordings.
+            return ("ekf's calibrate_odometry needs planar cameras: with 6-DOF cameras the "
+                    "wheels' translation scale trades off against the cameras' unknown heights "
+                    "(a gauge the data leave open), and the filter drifts along it")
+        return reason
 
     def initialize(self, recording: Recording, rng: np.random.Generator) -> _EKFState:
         kf = SLACKalmanFilter(recording, self.config)

@@ -228,14 +228,16 @@ def test_every_fault_setting_runs_on_6dof_cameras_with_every_fault() -> None:
                                       "bump.translation_m": 0.1, "bump.rotation_deg": 5.0,
                                       "clocks.offset_s": 0.1, "wheels.scale_error": 0.02})
     assert rec.camera_dim == 6 and rec.cameras is not None and rec.cameras.blobs is not None
-    est = _run(rec, change_detection=True, calibrate_odometry=True, estimate_time_offset=True,
-               iterations=3, gate_chi2=13.8)
+    settings = {"change_detection": True, "estimate_time_offset": True, "iterations": 3,
+                "gate_chi2": 13.8}
+    assert SLACExtendedKalmanFilter(EKFConfig(**settings)).supports(rec) is None
+    est = _run(rec, **settings)
     assert est.cameras is not None and est.cameras.shape == (rec.n_frames, 4, 6)
-    assert est.odometry_scale is not None and est.odometry_scale.shape == (rec.n_frames, 2)
     assert est.camera_time_offset is not None and est.camera_time_offset.shape == (rec.n_frames, 4)
-    for values in (est.robot, est.cameras, est.odometry_scale, est.camera_time_offset):
+    for values in (est.robot, est.cameras, est.camera_time_offset):
         assert np.all(np.isfinite(values))
     assert "camera_changes" in est.diagnostics
-    # the calibration states moved off their priors' means toward the truth
-    assert est.odometry_scale[-1, 0] > 1.0
+    # the wheels' translation scale is a gauge of 6-DOF cameras' heights: refused in one line
+    reason = SLACExtendedKalmanFilter(EKFConfig(calibrate_odometry=True)).supports(rec)
+    assert reason is not None and "planar cameras" in reason and "\n" not in reason
 
