@@ -376,7 +376,8 @@ def crowd_blobs(scenario: Scenario, det: NDArray[np.float64], detected: NDArray[
                 seen: NDArray[np.float64], track: NDArray[np.float64],
                 people: NDArray[np.float64], away: NDArray[np.bool_], lost: NDArray[np.bool_],
                 rng: np.random.Generator
-                ) -> tuple[NDArray[np.float64], NDArray[np.bool_], BlobDetections]:
+                ) -> tuple[NDArray[np.float64], NDArray[np.bool_], BlobDetections,
+                           NDArray[np.bool_]]:
     """Every blob ideal detection finds among the robot and the people: the robot's
     detections ``det`` ``(T, n, 2)`` px (``detected`` ``(T, n)``), seen at ``seen``
     ``(T, n, 2)`` m by cameras at ``track`` ``(T, n, d)``, lose the frames a person hides the
@@ -385,12 +386,14 @@ def crowd_blobs(scenario: Scenario, det: NDArray[np.float64], detected: NDArray[
     blob at their centroid (half their height, pixel noise added) where in view, not behind
     furniture and the camera frame not ``lost`` ``(T, n)`` (dropped). Areas are the bodies'
     silhouettes. Returns the detections the paper's front end takes (each camera frame's
-    largest blob) ``(T, n, 2)``, ``(T, n)`` and every blob."""
+    largest blob) ``(T, n, 2)``, ``(T, n)``, every blob, and which camera frames hold the
+    robot's own blob ``(T, n)``."""
     cfg, robot = scenario.people, scenario.robot
     n_frames, n = detected.shape
     sizes = image_sizes(scenario)
     per_cam: list[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64],
                         NDArray[np.float64]]] = []
+    robot_seen = np.zeros((n_frames, n), dtype=bool)
     for k in range(n):
         poses = track[:, k]
         cam_xy = poses[:, :2]
@@ -401,6 +404,7 @@ def crowd_blobs(scenario: Scenario, det: NDArray[np.float64], detected: NDArray[
                                                robot.detected_point_height, people[p, :, k],
                                                cfg.radius, cfg.height)
         robot_ok = detected[:, k] & ~hidden
+        robot_seen[:, k] = robot_ok
         frames = [np.flatnonzero(robot_ok)]
         pixels = [det[robot_ok, k]]
         areas = [body_area(seen[robot_ok, k], poses[robot_ok], k, robot.radius,
@@ -434,7 +438,7 @@ def crowd_blobs(scenario: Scenario, det: NDArray[np.float64], detected: NDArray[
         f, c = blobs.frame[i], blobs.camera[i]
         if blobs.area[i] > largest[f, c]:
             largest[f, c], taken[f, c] = blobs.area[i], blobs.pixel[i]
-    return taken, np.isfinite(largest), blobs
+    return taken, np.isfinite(largest), blobs, robot_seen
 
 
 def false_detection_rate(rec_detections: NDArray[np.float64], detected: NDArray[np.bool_],
@@ -619,7 +623,7 @@ def simulate(scenario: Scenario, seed: int) -> Recording:
     prior = scenario_prior(scenario, robot_prior, cam_prior.reshape(n, d), **beacon_prior)
 
     rig = None
-    track = offsets = None
+    track = offsets = robot_seen = None
     if n:
         seen = lost = times = None
         if scenario.bump.enabled:
@@ -643,7 +647,7 @@ def simulate(scenario: Scenario, seed: int) -> Recording:
             when = np.repeat(timestamps[:, None], n, 1) if times is None else times
             crowd = np.stack([positions_at(path, timestamps, when)[0] for path in paths])
             away = ~person_presence(scenario.people, n_frames, scenario.robot.rate, rng_people)
-            det, detected, blobs = crowd_blobs(
+            det, detected, blobs, robot_seen = crowd_blobs(
                 scenario, det, detected,
                 np.repeat(truth[:, None, :2], n, axis=1) if seen is None else seen,
                 np.repeat(cams.reshape(1, n, d), n_frames, axis=0) if track is None else track,
@@ -662,7 +666,8 @@ def simulate(scenario: Scenario, seed: int) -> Recording:
             beacons=beacon_truth, range_calibration=cal_truth, camera_track=track,
             camera_time_offset=offsets,
             odometry_scale=(wheel_factors(scenario.wheels, wheel_scale_error(scenario))
-                            if scenario.wheels.enabled or wheel_scale_error(scenario) else None)),
+                            if scenario.wheels.enabled or wheel_scale_error(scenario) else None),
+            robot_seen=robot_seen),
         metadata=(("source", "simulated"), ("scenario", scenario.name), ("seed", str(seed)),
                   ("room_width", str(scenario.room.width)),
                   ("room_depth", str(scenario.room.depth))))

@@ -667,8 +667,11 @@ def _linearize(recording: Recording, states: BoundStates) -> _LinearModel:
             velocity = models.body_velocity(recording.odometry, recording.timestamps)
             if gt.camera_time_offset is not None:
                 offsets = np.asarray(gt.camera_time_offset, dtype=float)
+        # With people in view a camera also detects them: only the frames that imaged the robot
+        # itself carry information about it.
+        robot_seen = rig.detected if gt.robot_seen is None else gt.robot_seen
         for j in range(recording.n_cameras):
-            seen = np.flatnonzero(rig.detected[:, j])
+            seen = np.flatnonzero(robot_seen[:, j])
             if not seen.size:
                 continue
             w = _whitener(np.asarray(rig.pixel_cov[j], dtype=float))
@@ -1092,6 +1095,8 @@ def bound_fingerprint(recording: Recording, states: BoundStates = BoundStates())
     rig = recording.cameras
     if rig is not None:
         feed(rig.detected)
+        if gt is not None and gt.robot_seen is not None:  # other digests stay as they were
+            feed(gt.robot_seen)
         feed(rig.heights)
         feed(rig.pixel_cov)
         h.update(repr([astuple(i) for i in rig.intrinsics]).encode())

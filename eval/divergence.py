@@ -88,7 +88,9 @@ def camera_residuals(recording: Recording, estimate: Estimate) -> FloatArray:
     the robot pose of its frame, through the planar model (:func:`slacbench.core.models.project`)
     or the 6-DOF one (:func:`slacbench.core.models.cameras6_log_likelihood` over ``project6``,
     lens distortion included) as the recording's cameras are. Empty without cameras in the
-    recording or in the estimate.
+    recording or in the estimate. Where the rig has a blob table (people in view), a camera
+    frame's residual is that of its blob nearest the estimate's prediction: the detection
+    (the largest blob) is often a person, which no estimate should explain.
     """
     rig = recording.cameras
     if rig is None or estimate.cameras is None or rig.n == 0:
@@ -97,10 +99,14 @@ def camera_residuals(recording: Recording, estimate: Estimate) -> FloatArray:
     final = np.asarray(estimate.cameras, dtype=float)[-1]
     out = []
     for i in range(rig.n):
-        frames = np.flatnonzero(rig.detected[:, i])
+        if rig.blobs is None:
+            frames = np.flatnonzero(rig.detected[:, i])
+            measured = rig.detections[frames, i]
+        else:
+            mine = rig.blobs.camera == i
+            frames, measured = rig.blobs.frame[mine], rig.blobs.pixel[mine]
         if frames.size == 0:
             continue
-        measured = rig.detections[frames, i]
         intrinsics: models.CameraIntrinsics | models.LensIntrinsics
         # measured is (M, 2): the likelihoods broadcast its residual row by row
         if rig.camera_dim == 6:
@@ -117,7 +123,11 @@ def camera_residuals(recording: Recording, estimate: Estimate) -> FloatArray:
         # the Mahalanobis distance is what the log-likelihood loses below its peak (residual 0)
         peak = models.pixel_log_likelihood(measured[:1], np.ones(1), measured[0],
                                            rig.pixel_cov[i], intrinsics)
-        out.append(np.sqrt(np.maximum(2.0 * (peak - loglik), 0.0)))
+        sigmas = np.sqrt(np.maximum(2.0 * (peak - loglik), 0.0))
+        if rig.blobs is not None:  # blobs are sorted by frame: the best of each frame's
+            starts = np.flatnonzero(np.r_[True, np.diff(frames) > 0])
+            sigmas = np.minimum.reduceat(sigmas, starts)
+        out.append(sigmas)
     return np.concatenate(out) if out else np.zeros(0)
 
 

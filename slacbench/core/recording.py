@@ -484,7 +484,9 @@ class GroundTruth:
     should be); camera_time_offset ``(n,)`` s, each camera's clock minus the odometry's (a
     detection filed under frame k by its camera's stamp shows the robot as it was at odometry
     time ``timestamps[k] - offset``); odometry_scale ``(2,)``, measured over true odometry
-    translation and rotation (1, 1 for exact wheels).
+    translation and rotation (1, 1 for exact wheels); robot_seen ``(T, n)`` bool, which camera
+    frames imaged the robot itself, where that differs from what was detected (people in view:
+    a camera may detect a person while the robot is hidden or out of its view).
     """
 
     robot: NDArray[np.float64] | None = None
@@ -494,11 +496,14 @@ class GroundTruth:
     camera_track: NDArray[np.float64] | None = None
     camera_time_offset: NDArray[np.float64] | None = None
     odometry_scale: NDArray[np.float64] | None = None
+    robot_seen: NDArray[np.bool_] | None = None
 
     def __post_init__(self) -> None:
+        if self.robot_seen is not None:
+            object.__setattr__(self, "robot_seen", _frozen(self.robot_seen, bool))
         for f in fields(self):
             v = getattr(self, f.name)
-            if v is not None:
+            if v is not None and f.name != "robot_seen":
                 arr = _frozen(v)
                 _check_finite(f"ground-truth {f.name}", arr)
                 object.__setattr__(self, f.name, arr)
@@ -587,6 +592,8 @@ class Recording:
                                          "reach)")
             if gt.camera_time_offset is not None:
                 _check_shape("ground-truth camera_time_offset", gt.camera_time_offset, (n_cam,))
+            if gt.robot_seen is not None:
+                _check_shape("ground-truth robot_seen", gt.robot_seen, (n_frames, n_cam))
             if gt.odometry_scale is not None:
                 _check_shape("ground-truth odometry_scale", gt.odometry_scale, (2,))
                 if np.any(gt.odometry_scale <= 0):
@@ -647,6 +654,8 @@ class Recording:
         if gt is not None and gt.camera_track is not None:
             # The window ends where its cameras are.
             gt = replace(gt, camera_track=gt.camera_track[sl], cameras=gt.camera_track[stop - 1])
+        if gt is not None and gt.robot_seen is not None:
+            gt = replace(gt, robot_seen=gt.robot_seen[sl])
         if gt is not None and gt.robot is not None:
             robot_truth = gt.robot[sl]
             gt = replace(gt, robot=robot_truth)
@@ -732,7 +741,7 @@ def save_recording(rec: Recording, directory: str | Path) -> Path:
 #: dtype kinds each stored array may have (numpy's ``dtype.kind``); any other array is real.
 _ARRAY_KINDS = {"cameras.detected": "b", "ranges.frame": "iu", "ranges.beacon": "iu",
                 "occupancy.cells": "iu", "cameras.blobs.frame": "iu",
-                "cameras.blobs.camera": "iu"}
+                "cameras.blobs.camera": "iu", "truth.robot_seen": "b"}
 _REAL_KINDS = "fiu"
 
 

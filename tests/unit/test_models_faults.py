@@ -184,3 +184,19 @@ def test_frame_blobs_splits_the_blob_table_by_camera(recording):
     np.testing.assert_array_equal(zero[0], [[30.0, 40.0]])
     np.testing.assert_array_equal(zero[1], [[10.0, 20.0], [50.0, 60.0]])
     assert rig.frame_blobs(2)[0].shape == (0, 2)
+
+
+def test_people_say_in_the_truth_where_the_robot_itself_was_seen(tmp_path):
+    scenario = load_scenario("tiny-2cam")
+    scenario = dataclasses.replace(scenario, people=dataclasses.replace(
+        scenario.people, count=2, visit_s=2.0, presence=0.6))
+    rec = simulate(scenario, 1).window(0, 60)
+    seen = rec.ground_truth.robot_seen
+    assert seen.shape == (60, rec.n_cameras) and seen.dtype == bool
+    # The robot's own blob is among each seen camera frame's blobs, and never where the camera
+    # detected nothing; people make detections where the robot was not seen.
+    assert not np.any(seen & ~rec.cameras.detected)
+    back = load_recording(save_recording(rec, tmp_path / "rec"))
+    np.testing.assert_array_equal(back.ground_truth.robot_seen, seen)
+    np.testing.assert_array_equal(rec.window(10, 20).ground_truth.robot_seen, seen[10:20])
+    assert simulate(load_scenario("tiny-2cam"), 1).ground_truth.robot_seen is None
