@@ -174,6 +174,22 @@ def off_robot_rate(track: DetectionTrack, pixels: NDArray[np.float64],
     return float((track.detected & off).sum() / total) if total else 0.0
 
 
+def robot_imaged(track: DetectionTrack, pixels: NDArray[np.float64],
+                 tolerance_px: float = 10.0) -> NDArray[np.bool_]:
+    """Which camera frames ``(T, n)`` of ``track`` have a blob (its detection, without a blob
+    table) within ``tolerance_px`` of the robot's noise-free pixel ``pixels`` ``(T, n, 2)`` px
+    (NaN where it is not in view): the frames that imaged the robot itself, as
+    :func:`off_robot_rate` tells a detection of the robot from one of anything else."""
+    if track.blobs is None:
+        return np.asarray(track.detected & (np.linalg.norm(track.pixels - pixels, axis=-1)
+                                            <= tolerance_px))
+    b = track.blobs
+    near = np.linalg.norm(b.pixel - pixels[b.frame, b.camera], axis=1) <= tolerance_px
+    seen = np.zeros(track.detected.shape, dtype=bool)
+    seen[b.frame[near], b.camera[near]] = True
+    return seen
+
+
 def _frames(recording: Recording, scenario: Scenario, motion: SceneMotion,
             rng: np.random.Generator, render: RenderConfig | None, warmup_frames: int,
             ) -> tuple[Iterator[tuple[Image, ...]], Iterator[tuple[Image, ...]]]:
@@ -277,9 +293,18 @@ def with_image_detections(
     render: RenderConfig | None = None, detector: DetectorConfig | None = None,
     warmup_frames: int = 20, pixel_sigma: float | None = None,
 ) -> Recording:
-    """:func:`image_detections` put into the recording (see :func:`with_detections`)."""
+    """:func:`image_detections` put into the recording (see :func:`with_detections`). Where
+    the truth says which camera frames imaged the robot itself (``GroundTruth.robot_seen``,
+    people in view), it says so of the images: the frames with a blob on the robot
+    (:func:`robot_imaged`)."""
     track = image_detections(recording, scenario, rng, render, detector, warmup_frames)
-    return with_detections(recording, track, pixel_sigma)
+    out = with_detections(recording, track, pixel_sigma)
+    gt = out.ground_truth
+    if gt is None or gt.robot_seen is None:
+        return out
+    pixels, in_view = robot_pixels(recording, scenario, simulated_motion(recording, scenario)[0])
+    seen = robot_imaged(track, np.where(in_view[..., None], pixels, np.nan))
+    return replace(out, ground_truth=replace(gt, robot_seen=seen))
 
 
 #: Second entry of the seed sequence of the rendering stream, apart from the simulator's.

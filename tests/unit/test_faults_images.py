@@ -20,6 +20,7 @@ from slacbench.datasets.image_pipeline import (
     simulated_frames,
     simulated_motion,
     with_detections,
+    with_image_detections,
 )
 from slacbench.datasets.render import (
     CameraRenderer,
@@ -163,6 +164,18 @@ def test_the_rendered_people_are_the_ideal_detections_people(small):
     rate = off_robot_rate(track, np.where(in_view[..., None], pixels, np.nan))
     clean = image_detections(simulate(small, 4), small, image_rng(4), warmup_frames=8)
     assert off_robot_rate(clean, np.where(in_view[..., None], pixels, np.nan)) < 0.05 < rate
+    # The truth's frames that imaged the robot are those with a blob on it in the images.
+    rendered = with_image_detections(rec, sc, image_rng(4), warmup_frames=8)
+    seen = rendered.ground_truth.robot_seen
+    np.testing.assert_array_equal(rendered.cameras.detections, track.pixels)
+    # frames where the ideal detections have the robot's blob too (which also counts a
+    # robot the border cuts or a person's silhouette merges with: 60 frames, 33 here)
+    assert seen.sum() > 20 and np.mean(rec.ground_truth.robot_seen[seen]) > 0.9
+    for f, k in zip(*np.nonzero(seen), strict=True):
+        sl = track.blobs.at_frame(int(f))
+        mine = track.blobs.pixel[sl][track.blobs.camera[sl] == k]
+        assert np.min(np.linalg.norm(mine - pixels[f, k], axis=1)) <= 10.0
+    assert not seen[~in_view].any()
 
 
 def test_a_clean_recording_gives_the_detections_and_no_blob_table(small):
