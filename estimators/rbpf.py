@@ -642,25 +642,26 @@ def _camera6_state_retract(means: FloatArray, e: FloatArray) -> FloatArray:
                            means[:, 6:] + e[:, 6:]], axis=1)
 
 
-def _camera6_state_retract_jacobian(e: FloatArray) -> FloatArray:
-    """``(n, 6 + j, 6 + j)``: SE(3)'s right Jacobian on the camera block, identity on the rest."""
-    if e.shape[1] == 6:
-        return models.camera6_retract_jacobian(e)
-    out = np.zeros((e.shape[0], e.shape[1], e.shape[1]))
-    out[:, :6, :6] = models.camera6_retract_jacobian(e[:, :6])
-    out[:, 6:, 6:] = np.eye(e.shape[1] - 6)
+def _camera6_block(block: Callable[[FloatArray], FloatArray], states: FloatArray) -> FloatArray:
+    """``(n, 6 + j, 6 + j)``: ``block`` (6-vectors ``(n, 6)`` to matrices ``(n, 6, 6)``) on the
+    camera part of states ``(n, 6 + j)``, the identity on their additive rest."""
+    if states.shape[1] == 6:
+        return block(states)
+    out = np.zeros((states.shape[0], states.shape[1], states.shape[1]))
+    out[:, :6, :6] = block(states[:, :6])
+    out[:, 6:, 6:] = np.eye(states.shape[1] - 6)
     return out
+
+
+def _camera6_state_retract_jacobian(e: FloatArray) -> FloatArray:
+    """SE(3)'s right Jacobian (:func:`models.camera6_retract_jacobian`) on the camera block of
+    corrections ``(n, 6 + j)``."""
+    return _camera6_block(models.camera6_retract_jacobian, e)
 
 
 def _camera6_state_to_params(means: FloatArray) -> FloatArray:
-    """``(n, 6 + j, 6 + j)``: :func:`models.camera6_tangent_to_params` on the camera block of
-    states ``(n, 6 + j)``, identity on the additive rest."""
-    if means.shape[1] == 6:
-        return models.camera6_tangent_to_params(means)
-    out = np.zeros((means.shape[0], means.shape[1], means.shape[1]))
-    out[:, :6, :6] = models.camera6_tangent_to_params(means[:, :6])
-    out[:, 6:, 6:] = np.eye(means.shape[1] - 6)
-    return out
+    """:func:`models.camera6_tangent_to_params` on the camera block of states ``(n, 6 + j)``."""
+    return _camera6_block(models.camera6_tangent_to_params, means)
 
 
 @dataclass(frozen=True)
