@@ -296,6 +296,15 @@ CATALOGUE: tuple[MetricSpec, ...] = (
                  "camera_pitch_err_aligned_over_bound", "deg", "cameras", _CAMERA6_ALIGNED,
                  "RMS over the cameras of ``camera{k}_pitch_err_aligned_deg``",
                  "RMS over the cameras of ``camera{k}_pitch_bound_aligned_deg``"),
+    MetricSpec("camera_worst_err_over_bound", "1", "cameras", "ratio",
+               "the worst camera's error / bound: the largest over the cameras of "
+               "``camera{k}_trans_err_over_bound`` and ``camera{k}_yaw_err_over_bound`` (planar) "
+               "or ``camera{k}_rot_err_over_bound`` (6-DOF); the faults table's cell",
+               ("truth", "cameras", "bound")),
+    MetricSpec("camera_worst_err_aligned_over_bound", "1", "cameras", "ratio",
+               "``camera_worst_err_over_bound`` of the aligned ratios "
+               "(``camera{k}_trans_err_aligned_over_bound`` with the aligned yaw or rotation one)",
+               ("truth", "cameras", "bound", "two sensors")),
     # convergence
     MetricSpec("convergence_update", "update", "convergence", "convergence",
                "first update after which every camera's position and rotation errors (the yaw "
@@ -426,15 +435,6 @@ FAULT_CATALOGUE: tuple[MetricSpec, ...] = (
     MetricSpec("camera_recovered_aligned", "1", "faults", "convergence",
                "1 when every camera that moved recovered (``camera{k}_recovered_aligned``), else "
                "0; NaN when none moved", (*_TRACK, "two sensors"), better="higher"),
-    MetricSpec("camera_worst_err_over_bound", "1", "faults", "ratio",
-               "the worst camera's error / bound: the largest over the cameras of "
-               "``camera{k}_trans_err_over_bound`` and ``camera{k}_yaw_err_over_bound`` (planar) "
-               "or ``camera{k}_rot_err_over_bound`` (6-DOF); the faults table's cell",
-               ("truth", "cameras", "bound", "fault truth")),
-    MetricSpec("camera_worst_err_aligned_over_bound", "1", "faults", "ratio",
-               "``camera_worst_err_over_bound`` of the aligned ratios "
-               "(``camera{k}_trans_err_aligned_over_bound`` with the aligned yaw or rotation one)",
-               ("truth", "cameras", "bound", "two sensors", "fault truth")),
     *_signed_with_bound(
         "odometry_trans_scale_err", "odometry_trans_scale_bound", "1", _SCALE,
         "final estimated minus true odometry translation scale (measured / true distance), as "

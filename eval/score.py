@@ -137,9 +137,16 @@ def score(
     out.update(_robot_metrics(estimate, gt.robot if gt is not None else None, bound, alignment))
     out.update(_camera_metrics(recording, estimate, gt.cameras if gt is not None else None, bound,
                                convergence_factor, convergence_trans_m, convergence_yaw_deg))
+    if recording.n_cameras:
+        rot_kind = "yaw" if recording.camera_dim == 3 else "rot"
+        for aligned, key in (("", "camera_worst_err_over_bound"),
+                             ("_aligned", "camera_worst_err_aligned_over_bound")):
+            out[key] = worst_ratio([out.get(f"camera{k}_{q}_err{aligned}_over_bound", NAN)
+                                    for k in range(recording.n_cameras)
+                                    for q in ("trans", rot_kind)])
     faults = fault_truths(recording)
     if faults:
-        out.update(_fault_metrics(recording, estimate, bound, convergence_factor, faults, out))
+        out.update(_fault_metrics(recording, estimate, bound, convergence_factor, faults))
     out.update(_beacon_metrics(recording, estimate, gt.beacons if gt is not None else None, bound))
     out.update(_calibration_metrics(recording, estimate,
                                     gt.range_calibration if gt is not None else None, bound))
@@ -349,20 +356,13 @@ def kidnap_frames(recording: Recording) -> NDArray[np.int_]:
 
 
 def _fault_metrics(recording: Recording, estimate: Estimate, bound: CramerRaoBound | None,
-                   factor: float, faults: Collection[catalogue.Need],
-                   scores: Mapping[str, float]) -> dict[str, float]:
+                   factor: float, faults: Collection[catalogue.Need]) -> dict[str, float]:
     """The fault metrics (:data:`slacbench.eval.metric_catalogue.FAULT_CATALOGUE`) of a recording
-    holding the fault truths ``faults``; ``scores`` the camera metrics already computed."""
+    holding the fault truths ``faults``."""
     out: dict[str, float] = {}
     gt = recording.ground_truth
     assert gt is not None
     n = recording.n_cameras
-    rot_kind = "yaw" if recording.camera_dim == 3 else "rot"
-    if n:
-        for aligned, key in (("", "camera_worst_err_over_bound"),
-                             ("_aligned", "camera_worst_err_aligned_over_bound")):
-            out[key] = worst_ratio([scores[f"camera{k}_{q}_err{aligned}_over_bound"]
-                                    for k in range(n) for q in ("trans", rot_kind)])
     if "camera track" in faults and n:
         assert gt.camera_track is not None
         out.update(_recovery(recording, estimate, np.asarray(gt.camera_track, dtype=float), bound,

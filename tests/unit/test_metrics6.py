@@ -246,6 +246,8 @@ def test_the_planar_metric_set_is_unchanged() -> None:
                   ("yaw_err_aligned_deg", "yaw_bound_aligned_deg", "yaw_err_aligned_over_bound")]
     expected = {f"{prefix}_{name}" for prefix in ("camera0", "camera1", "camera")
                 for triple in quantities for name in triple}
+    # and the worst camera's ratio, the faults table's cell, which every camera run reports
+    expected |= {"camera_worst_err_over_bound", "camera_worst_err_aligned_over_bound"}
     assert {k for k in s if k.startswith("camera")} == expected
     assert "nees_cameras" in s and "nees_cameras6" not in s
     # a 6-DOF recording of as many cameras adds exactly the 6-DOF-only names, nees_cameras6 in
