@@ -58,6 +58,17 @@ What is computed (all covariances in additive world coordinates):
   gain the column ``J_robot @ J_offset`` (:func:`~slacbench.core.models.shift_pose_jacobians`).
   Both are static states behind the sensors; the SE(2) gauge does not move them, so their
   aligned bound is their bound, and the aligned camera bounds are formed as without them.
+- A bumped camera (``GroundTruth.camera_track``: it moved at frame b, the last frame whose
+  pose differs from the one before, and kept its new pose) is two parameter blocks: its pose
+  before the bump (linearized at ``camera_track[0]``, measured by its frames < b) and after it
+  (``camera_track[-1]``, frames >= b), each with the recording's prior covariance of that
+  camera and no factor between them, as an estimator that splits the camera's variable at the
+  change has them: detections before a bump say nothing about the pose after it. The block
+  before is an extra static block behind the others; camera k of every field (smoothing,
+  aligned, per update) is the block after, where the final estimate should be, and the SE(2)
+  alignment is fitted over those blocks' true positions, as the aligned camera error is. The
+  SE(2) gauge moves the block before as any other sensor; the bound of a world where no camera
+  moved is exactly the one without this.
 - Filtering bound after every update: the information of frames ``0..k`` only, marginalized
   onto ``[robot pose k, sensors]``, by the covariance form of the information recursion (a
   Kalman filter at the truth: odometry propagates the robot, frame k's measurements are a
@@ -502,7 +513,9 @@ class _StaticLayout:
     or ``[x, y, z, roll, pitch, yaw]``), then beacons ``[x, y]``, then range calibration groups
     ``[scale, offset]``, then the calibration states of :class:`BoundStates`: the odometry
     scale ``[s_t, s_r]`` (n_scale 2, or 0) and one clock offset per camera (n_offsets n, or
-    0)."""
+    0), then one block per bumped camera for its pose before the bump (``camera_dim`` entries
+    each): camera ``split_cameras[i]`` moved at frame ``split_frames[i]``; its frames before
+    that measure the block from :attr:`split0` + d i, the later ones its usual block."""
 
     n_cameras: int
     n_beacons: int
@@ -510,6 +523,8 @@ class _StaticLayout:
     camera_dim: int = 3
     n_scale: int = 0
     n_offsets: int = 0
+    split_cameras: tuple[int, ...] = ()
+    split_frames: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if min(self.n_cameras, self.n_beacons, self.n_groups) < 0:
@@ -518,13 +533,21 @@ class _StaticLayout:
             raise ValueError(f"camera_dim must be 3 or 6, got {self.camera_dim!r}")
         if self.n_scale not in (0, 2) or self.n_offsets not in (0, self.n_cameras):
             raise ValueError("the odometry scale has 2 entries and the offsets one per camera")
+        if (len(self.split_cameras) != len(self.split_frames)
+                or len(set(self.split_cameras)) != len(self.split_cameras)
+                or any(not 0 <= j < self.n_cameras for j in self.split_cameras)
+                or any(b < 1 for b in self.split_frames)):
+            raise ValueError("split cameras must be distinct cameras, each with a bump frame "
+                             "after the first")
 
     @classmethod
     def of(cls, recording: Recording, states: BoundStates) -> _StaticLayout:
         n = recording.n_cameras
+        split = _bumps(recording)
         return cls(n, recording.n_beacons, recording.prior.range_calibration_mean.shape[0],
                    recording.camera_dim, 2 if states.odometry_scale else 0,
-                   n if states.time_offsets else 0)
+                   n if states.time_offsets else 0,
+                   tuple(int(j) for j in split), tuple(int(b) for b in split.values()))
 
     @property
     def beacon0(self) -> int:
@@ -543,8 +566,12 @@ class _StaticLayout:
         return self.scale0 + self.n_scale
 
     @property
-    def dim(self) -> int:
+    def split0(self) -> int:
         return self.offset0 + self.n_offsets
+
+    @property
+    def dim(self) -> int:
+        return self.split0 + self.camera_dim * len(self.split_cameras)
 
     @property
     def row_width(self) -> int:
@@ -558,6 +585,19 @@ class _StaticLayout:
         return (_diagonal_blocks(static, 0, self.n_cameras, self.camera_dim),
                 _diagonal_blocks(static, self.beacon0, self.n_beacons, 2),
                 _diagonal_blocks(static, self.calibration0, self.n_groups, 2))
+
+
+def _bumps(recording: Recording) -> dict[int, int]:
+    """The cameras whose true pose moved (a bump, ``GroundTruth.camera_track``), each with the
+    frame b it moved at (:func:`~slacbench.eval.score.bump_frames`: the last frame whose pose
+    differs from the one before); empty for a still world."""
+    from slacbench.eval.score import bump_frames  # score's recovery needs the bound's module
+
+    gt = recording.ground_truth
+    if gt is None or gt.camera_track is None or not recording.n_cameras:
+        return {}
+    frames = bump_frames(np.asarray(gt.camera_track, dtype=float))
+    return {int(j): int(frames[j]) for j in np.flatnonzero(frames >= 0)}
 
 
 def _diagonal_blocks(cov: FloatArray, start: int, count: int, d: int) -> FloatArray:
@@ -656,6 +696,10 @@ def _linearize(recording: Recording, states: BoundStates) -> _LinearModel:
         static_prior[i_scale, i_scale] = np.asarray(p.odometry_scale_std, dtype=float) ** 2
     i_offset = layout.offset0 + np.arange(layout.n_offsets)
     static_prior[i_offset, i_offset] = p.camera_time_offset_std ** 2
+    for i, j in enumerate(layout.split_cameras):
+        # The pose before a bump is a camera of its own, as loose as the recording's prior.
+        at = layout.split0 + layout.camera_dim * i + np.arange(layout.camera_dim)
+        static_prior[np.ix_(at, at)] = np.asarray(p.camera_cov[j], dtype=float)
 
     frames, robot_rows, cols, vals = [], [], [], []
     rig = recording.cameras
@@ -670,31 +714,44 @@ def _linearize(recording: Recording, states: BoundStates) -> _LinearModel:
         # With people in view a camera also detects them: only the frames that imaged the robot
         # itself carry information about it.
         robot_seen = rig.detected if gt.robot_seen is None else gt.robot_seen
+        split = dict(zip(layout.split_cameras, layout.split_frames, strict=True))
         for j in range(recording.n_cameras):
-            seen = np.flatnonzero(robot_seen[:, j])
-            if not seen.size:
-                continue
+            seen_all = np.flatnonzero(robot_seen[:, j])
+            # (frames, true camera pose, first column of its block): a bumped camera's frames
+            # before the bump measure its earlier pose, a parameter block of its own.
+            parts = [(seen_all, cams[j], d * j)]
+            if j in split:
+                assert gt.camera_track is not None
+                before = seen_all < split[j]
+                i = layout.split_cameras.index(j)
+                parts = [(seen_all[before], np.asarray(gt.camera_track[0, j], dtype=float),
+                          layout.split0 + d * i), (seen_all[~before], cams[j], d * j)]
             w = _whitener(np.asarray(rig.pixel_cov[j], dtype=float))
-            frames.append(np.repeat(seen, 2))
-            val = np.zeros((2 * seen.size, width))
-            if layout.n_offsets:
-                # The camera saw the robot at shift_pose(x_k, v_k, delta_j): project that pose
-                # and chain its Jacobians onto the pose at k and the offset.
-                delta = np.full(seen.size, offsets[j])
-                shifted = models.shift_pose(robot[seen], velocity[seen], delta)
-                j_shift, j_offset = models.shift_pose_jacobians(robot[seen], velocity[seen], delta)
-                j_r, j_c = _camera_jacobians(shifted, cams[j], rig, j)
-                robot_rows.append((w @ j_r @ j_shift).reshape(-1, 3))
-                col = np.r_[d * j + np.arange(d), layout.offset0 + j]
-                val[:, d] = (w @ (j_r @ j_offset[..., None])).reshape(-1)
-            else:
-                j_r, j_c = _camera_jacobians(robot[seen], cams[j], rig, j)
-                robot_rows.append((w @ j_r).reshape(-1, 3))
-                # A planar camera's rows pad their fourth slot with a repeat of its first column.
-                col = d * j + np.arange(width) % d
-            cols.append(np.broadcast_to(col, (2 * seen.size, width)))
-            val[:, :d] = (w @ j_c).reshape(-1, d)
-            vals.append(val)
+            for seen, cam, base in parts:
+                if not seen.size:
+                    continue
+                frames.append(np.repeat(seen, 2))
+                val = np.zeros((2 * seen.size, width))
+                if layout.n_offsets:
+                    # The camera saw the robot at shift_pose(x_k, v_k, delta_j): project that
+                    # pose and chain its Jacobians onto the pose at k and the offset.
+                    delta = np.full(seen.size, offsets[j])
+                    shifted = models.shift_pose(robot[seen], velocity[seen], delta)
+                    j_shift, j_offset = models.shift_pose_jacobians(robot[seen], velocity[seen],
+                                                                    delta)
+                    j_r, j_c = _camera_jacobians(shifted, cam, rig, j)
+                    robot_rows.append((w @ j_r @ j_shift).reshape(-1, 3))
+                    col = np.r_[base + np.arange(d), layout.offset0 + j]
+                    val[:, d] = (w @ (j_r @ j_offset[..., None])).reshape(-1)
+                else:
+                    j_r, j_c = _camera_jacobians(robot[seen], cam, rig, j)
+                    robot_rows.append((w @ j_r).reshape(-1, 3))
+                    # A planar camera's rows pad their fourth slot with a repeat of its first
+                    # column.
+                    col = base + np.arange(width) % d
+                cols.append(np.broadcast_to(col, (2 * seen.size, width)))
+                val[:, :d] = (w @ j_c).reshape(-1, d)
+                vals.append(val)
     r = recording.ranges
     if r is not None and r.frame.size:
         beacon = np.asarray(r.beacon, dtype=np.intp)
@@ -1109,6 +1166,11 @@ def bound_fingerprint(recording: Recording, states: BoundStates = BoundStates())
         feed(r.beacon)
         feed(r.antenna)
         h.update(repr((r.sigma, r.calibration_groups)).encode())
+    split = _bumps(recording)
+    if split:  # a still world keeps the digest it always had
+        assert gt is not None and gt.camera_track is not None
+        h.update(repr(sorted(split.items())).encode())
+        feed(np.asarray(gt.camera_track)[0, sorted(split)])
     if states.names:
         h.update(repr(states.names).encode())
         scale = None if gt is None else gt.odometry_scale
