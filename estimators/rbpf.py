@@ -126,10 +126,11 @@ class RBPFConfig(EstimatorConfig):
     detected is clutter (0: none; above 0 also applies to the single detection of a rig
     without a blob table).
     change_detection, change_window, change_count, change_chi2: a camera with at least
-    ``change_count`` of its last ``change_window`` detections outliers (the particles' weighted
-    majority has a normalized innovation squared above ``change_chi2``, 2 dof, or gates it out)
-    has moved: every particle's Gaussian of it goes back to the prior's covariance around the
-    particle's current mean.
+    ``change_count`` of its last ``change_window`` detections outliers (the weighted majority
+    of the particles that predict the robot inside the image has a normalized innovation
+    squared above ``change_chi2``, 2 dof, or gates it out; a detection no particle sees the
+    robot for is clutter, not counted) has moved: every particle's Gaussian of it goes back to
+    the prior's covariance around the particle's current mean.
     calibrate_odometry: each particle carries a Gaussian over the wheels' scale ``[s_t, s_r]``
     (prior N(1, ``Prior.odometry_scale_std``^2)), updated from its sampled path
     (:func:`update_scale`); its motion is the calibrated increment
@@ -310,7 +311,13 @@ class SensorMeasurement:
     blobs: FloatArray | None = None
     #: The mixture's pixel covariance ``(2, 2)`` px^2 (the cloud's innovation covariance).
     blob_cov: FloatArray | None = None
-    image_area: float = 1.0
+    #: A camera's image width and height (px); None for ranges.
+    image_size: tuple[float, float] | None = None
+
+    @property
+    def image_area(self) -> float:
+        """The image's area (px^2), over which clutter is uniform."""
+        return 1.0 if self.image_size is None else self.image_size[0] * self.image_size[1]
 
 
 def _clock_shift(velocity: FloatArray | None, d: int
@@ -366,7 +373,7 @@ def camera_measurement(recording: Recording, k: int, c: int,
         return models.pixel_log_likelihood(pixels, depth, z, cov, intr)
 
     return SensorMeasurement("cameras", c, z, np.array(cov, dtype=float), predict, behind,
-                             image_area=float(intr.width * intr.height))
+                             image_size=(float(intr.width), float(intr.height)))
 
 
 def _camera6_measurement(recording: Recording, k: int, c: int,
@@ -393,7 +400,7 @@ def _camera6_measurement(recording: Recording, k: int, c: int,
                                               np.asarray(cov)[None])
 
     return SensorMeasurement("cameras", c, z, np.array(cov, dtype=float), predict, behind,
-                             pose3=True, image_area=float(lens.width * lens.height))
+                             pose3=True, image_size=(float(lens.width), float(lens.height)))
 
 
 def range_measurement(recording: Recording, k: int) -> SensorMeasurement | None:
@@ -1009,11 +1016,14 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
         weighted majority, ``weights (N,)`` before the frame, has its normalized innovation
         squared above ``change_chi2`` or gated it out) and re-open every camera that moved."""
         cfg = self.config
-        for (meas, _, _), ok, nis in zip(sensors, proposal.valid, proposal.nis, strict=True):
+        for (meas, _, _), ok, nis, seen in zip(sensors, proposal.valid, proposal.nis,
+                                                proposal.in_view, strict=True):
             if meas.pool != "cameras":
                 continue
-            applies = np.isfinite(nis)
-            if not applies.any():  # the robot behind the camera for every particle
+            # A detection while the robot is out of view is clutter (a person), not a
+            # moved camera: only particles that see the robot in the image judge it.
+            applies = np.isfinite(nis) & seen
+            if not applies.any():
                 continue
             far = applies & ((nis > cfg.change_chi2) | ~ok)
             share = float(weights[far].sum() / weights[applies].sum())
@@ -1198,13 +1208,15 @@ def _chi2_limit(probability: float, dof: int) -> float:
 class Proposal:
     """What :func:`propose` gives for N particles: the sampled poses ``(N, 3)``, their
     log-likelihoods ``(N,)`` and, per measurement, the particles ``(N,)`` whose sensor takes
-    it (the robot in front of the sensor's mean, inside the gate) and the normalized
-    innovation squared ``(N,)`` of each particle (NaN where the model does not apply)."""
+    it (the robot in front of the sensor's mean, inside the gate), the normalized
+    innovation squared ``(N,)`` of each particle (NaN where the model does not apply) and, for
+    a camera, the particles ``(N,)`` that predict the robot inside its image."""
 
     poses: FloatArray
     log_likelihood: FloatArray
     valid: list[BoolArray]
     nis: list[FloatArray]
+    in_view: list[BoolArray]
 
 
 def propose(prior_mean: FloatArray, prior_cov: FloatArray,
@@ -1244,6 +1256,7 @@ def propose(prior_mean: FloatArray, prior_cov: FloatArray,
     outside = np.zeros(n)
     valid: list[BoolArray] = []
     nis_all: list[FloatArray] = []
+    in_view: list[BoolArray] = []
     for it in range(iterations):
         info = prior_info.copy()
         b = np.zeros((n, 3))
@@ -1252,6 +1265,7 @@ def propose(prior_mean: FloatArray, prior_cov: FloatArray,
         outside = np.zeros(n)
         valid = []
         nis_all = []
+        in_view = []
         offset = _wrapped(prior_mean - lin, (2,))
         for meas, means, covs in sensors:
             h, a, jac, ok = meas.predict(lin, means)
@@ -1311,6 +1325,13 @@ def propose(prior_mean: FloatArray, prior_cov: FloatArray,
                         rows = rows[~far]
             valid.append(ok)
             nis_all.append(nis_meas)
+            seen = np.zeros(n, dtype=bool)
+            if meas.image_size is not None:
+                pixel_at_prior = h + np.einsum("nkj,nj->nk", a, offset)
+                seen = (ok | np.isfinite(nis_meas)) & np.all(
+                    (pixel_at_prior >= 0.0) & (pixel_at_prior <= np.asarray(meas.image_size)),
+                    axis=1)
+            in_view.append(seen)
             if rows.size == 0:
                 continue
             if mixture is not None and gaussian is not None:
@@ -1335,7 +1356,7 @@ def propose(prior_mean: FloatArray, prior_cov: FloatArray,
     log_lik = (-0.5 * (quad - np.einsum("ni,nij,nj->n", b, cov, b) + logdet_z
                        + info_logdet + prior_logdet)
                + outside)
-    return Proposal(poses, log_lik, valid, nis_all)
+    return Proposal(poses, log_lik, valid, nis_all, in_view)
 
 
 def _draw(mean: FloatArray, cov: FloatArray, rng: np.random.Generator) -> FloatArray:
