@@ -199,3 +199,19 @@ def test_fault_settings_are_validated() -> None:
                 {"change_chi2": -1.0}):
         with pytest.raises(ConfigError):
             RBPFConfig(**bad)  # type: ignore[arg-type]
+
+
+def test_a_particle_predicting_the_robot_out_of_view_does_not_judge_a_change() -> None:
+    rec = _tiny()
+    k = int(np.flatnonzero(rec.cameras.detected[:, 0])[0])
+    meas = camera_measurement(rec, k, 0)
+    truth = np.asarray(rec.ground_truth.cameras)[0]
+    pose = np.asarray(rec.ground_truth.robot)[k]
+    # 2 m to the side the robot is still in front of camera 0 but beyond its image's edge.
+    poses = np.stack([pose, pose + np.array([0.0, -2.0, 0.0])])
+    cams = np.tile(truth, (2, 1))
+    small = np.tile(1e-6 * np.eye(3), (2, 1, 1))
+    out = propose(poses, small, [(meas, cams, small)], 1, np.random.default_rng(0), 0.9997,
+                  want_nis=True)
+    assert out.in_view[0].tolist() == [True, False]
+    assert np.isfinite(out.nis[0]).all() and out.valid[0].tolist() == [True, False]
