@@ -52,11 +52,23 @@ FAULTS: dict[str, dict[str, Any]] = {
 PEOPLE_PRESENCE = {"paper-3cam": 0.18, "hall-5cam": 0.25}
 
 #: The settings each estimator runs a fault with (README, Faults: what each setting does).
+_SMOOTHER = {"gate_chi2": "13.8", "robust": "cauchy"}
+_EKF = {"iterations": "5", "gate_chi2": "13.8"}
 FAULT_SETTINGS: dict[str, dict[str, dict[str, str]]] = {
-    "people": {},
-    "bump": {},
-    "wheels": {},
-    "clocks": {},
+    "people": {"gtsam-batch": _SMOOTHER, "gtsam-isam2": _SMOOTHER, "ekf": _EKF,
+               "rbpf": {"outlier_probability": "0.2"}, "sir": {"outlier_probability": "0.2"}},
+    "bump": {**{s: {**_SMOOTHER, "change_detection": "true"} for s in ("gtsam-batch",
+                                                                       "gtsam-isam2")},
+             "ekf": {**_EKF, "change_detection": "true"},
+             "rbpf": {"change_detection": "true"}, "sir": {"change_detection": "true"}},
+    "wheels": {"gtsam-batch": {"calibrate_odometry": "true"},
+               "gtsam-isam2": {"calibrate_odometry": "true"},
+               "ekf": {**_EKF, "calibrate_odometry": "true"},
+               "rbpf": {"calibrate_odometry": "true"}, "sir": {"calibrate_odometry": "true"}},
+    "clocks": {"gtsam-batch": {"estimate_time_offset": "true"},
+               "gtsam-isam2": {"estimate_time_offset": "true"},
+               "ekf": {**_EKF, "estimate_time_offset": "true"},
+               "rbpf": {"estimate_time_offset": "true"}, "sir": {"estimate_time_offset": "true"}},
 }
 
 #: Targets of the issue: (fault, quantity, limit, how it is compared).
