@@ -99,6 +99,7 @@ from numpy.typing import NDArray
 from slacbench.core import models
 from slacbench.core.errors import InputError
 from slacbench.core.models import relative_increments
+from slacbench.eval.score import bump_frames
 
 if TYPE_CHECKING:
     from slacbench.core.recording import CameraRig, Recording
@@ -591,8 +592,6 @@ def _bumps(recording: Recording) -> dict[int, int]:
     """The cameras whose true pose moved (a bump, ``GroundTruth.camera_track``), each with the
     frame b it moved at (:func:`~slacbench.eval.score.bump_frames`: the last frame whose pose
     differs from the one before); empty for a still world."""
-    from slacbench.eval.score import bump_frames  # score's recovery needs the bound's module
-
     gt = recording.ground_truth
     if gt is None or gt.camera_track is None or not recording.n_cameras:
         return {}
