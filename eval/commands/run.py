@@ -9,12 +9,14 @@ has a value (the camera group of a recording without cameras) is left out.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 import time
+import tomllib
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 from slacbench.core.errors import InputError
 from slacbench.datasets.sources import SourceSpec
@@ -25,6 +27,22 @@ from slacbench.eval.trajectory import Alignment
 if TYPE_CHECKING:
     from slacbench.core.recording import Recording
     from slacbench.eval.bound import CramerRaoBound
+
+
+def parse_scenario_edits(pairs: list[str]) -> dict[str, Any]:
+    """``["people.count=1", "clocks.offset_s=0.1"]`` -> ``{"people.count": 1, ...}``: each value
+    read as a TOML value (a number, boolean or list), else kept as text."""
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep or key.count(".") != 1 or not all(key.split(".")):
+            raise InputError(f"--scenario expects section.key=value, got {pair!r}")
+        try:
+            value: Any = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()
+        out[key.strip()] = value
+    return out
 
 
 def parse_settings(pairs: list[str]) -> dict[str, str]:
@@ -54,6 +72,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help="output directory: new, empty, or an earlier run's (replaced whole)")
     p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
                    help="override an estimator config field (repeatable)")
+    p.add_argument("--scenario", dest="scenario_edits", action="append", default=[],
+                   metavar="SECTION.KEY=VALUE",
+                   help="edit a simulated source's scenario, as a sweep study's set does, e.g. "
+                        "people.count=1, bump.translation_m=0.1, clocks.offset_s=0.1 "
+                        "(repeatable)")
     p.add_argument("--no-bound", action="store_true", help="skip the Cramér-Rao bound")
     p.add_argument("--alignment", default="se2", metavar="KIND",
                    help="robot trajectory alignment of the *_aligned metrics: se2 (default, least "
@@ -193,6 +216,10 @@ def run(args: argparse.Namespace) -> int:
     settings = parse_settings(args.settings)
     alignment = Alignment.parse(args.alignment)
     spec = SourceSpec.parse(args.source)
+    edits = parse_scenario_edits(args.scenario_edits)
+    if edits:
+        spec = dataclasses.replace(spec, label="", scenario_set=tuple(edits.items()))
+        spec.scenario()  # a bad key or value, or edits of a recording, fail in one line here
     estimator = registry.create(args.estimator, settings)  # a bad name fails before loading
     recording = spec.load(args.seed)
     progress: Callable[[int, int], None] | None = None
