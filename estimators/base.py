@@ -63,8 +63,9 @@ class EstimatorConfig:
 PRESET_KEY = "preset"
 
 
-def apply_overrides(config: Any, overrides: Mapping[str, str]) -> Any:
-    """A copy of a config dataclass with ``key=value`` strings converted to the field types.
+def apply_overrides(config: Any, overrides: Mapping[str, Any]) -> Any:
+    """A copy of a config dataclass with ``key=value`` strings (or Python values, read as their
+    text) converted to the field types.
 
     For a config type with :meth:`EstimatorConfig.presets`, ``preset=NAME`` (wherever it is in
     ``overrides``) replaces ``config`` by that preset first; the other keys then override its
@@ -77,7 +78,7 @@ def apply_overrides(config: Any, overrides: Mapping[str, str]) -> Any:
     presets = getattr(type(config), "presets", None)
     has_presets = PRESET_KEY not in names and callable(presets) and bool(presets())
     if has_presets and PRESET_KEY in remaining:
-        config = type(config).from_preset(remaining.pop(PRESET_KEY).strip())
+        config = type(config).from_preset(str(remaining.pop(PRESET_KEY)).strip())
     hints = get_type_hints(type(config))
     values: dict[str, Any] = {}
     for key, raw in remaining.items():
@@ -91,7 +92,12 @@ def apply_overrides(config: Any, overrides: Mapping[str, str]) -> Any:
         raise ConfigError(str(exc)) from None
 
 
-def _convert(key: str, raw: str, hint: Any, current: Any) -> Any:
+def _convert(key: str, raw: object, hint: Any, current: Any) -> Any:
+    if not isinstance(raw, str):
+        # A value given from Python: taken as its text, so a bool, number or tuple converts
+        # (and is checked) exactly as the command line's would.
+        raw = (("true" if raw else "false") if isinstance(raw, bool)
+               else ",".join(map(str, raw)) if isinstance(raw, (tuple, list)) else str(raw))
     target = type(current) if current is not None else hint
     target_name = getattr(target, "__name__", str(target))
     try:

@@ -47,3 +47,15 @@ def test_overrides_convert_types_and_reject_unknown_keys():
         apply_overrides(cfg, {"blend": "2.0"})
     est = registry.create("dead-reckoning", {"propagate_covariance": "false"})
     assert est.config.propagate_covariance is False
+
+
+def test_python_values_override_as_their_text_would():
+    from slacbench.estimators.ekf import EKFConfig
+
+    config = apply_overrides(EKFConfig(), {"change_detection": True, "iterations": 3,
+                                           "gate_chi2": 13.8})
+    assert config.change_detection is True and config.iterations == 3
+    assert config == apply_overrides(EKFConfig(), {"change_detection": "true",
+                                                   "iterations": "3", "gate_chi2": "13.8"})
+    with pytest.raises(ConfigError, match="iterations"):
+        apply_overrides(EKFConfig(), {"iterations": 1.5})
