@@ -36,7 +36,7 @@ from slacbench.core.errors import InputError
 from slacbench.datasets.sources import SourceSpec
 from slacbench.estimators.registry import create
 from slacbench.eval.pipeline import run_estimator
-from slacbench.eval.score import aggregate
+from slacbench.eval.score import aggregate, worst_ratio
 
 #: The scenario edits of each fault, as the issue states them.
 FAULTS: dict[str, dict[str, Any]] = {
@@ -104,15 +104,9 @@ class TargetRow:
 
 def _worst_ratio(agg: Mapping[str, float], n_cameras: int, skip: Sequence[int] = ()) -> float:
     """Largest over cameras of the aligned RMSE / RMS bound of position and yaw (or rotation)."""
-    vals = []
-    for k in range(n_cameras):
-        if k in skip:
-            continue
-        for q in ("trans", "yaw", "rot"):
-            v = agg.get(f"camera{k}_{q}_err_aligned_rms_over_bound", math.nan)
-            if np.isfinite(v):
-                vals.append(v)
-    return max(vals) if vals else math.nan
+    return worst_ratio(agg.get(f"camera{k}_{q}_err_aligned_rms_over_bound", math.nan)
+                       for k in range(n_cameras) if k not in skip
+                       for q in ("trans", "yaw", "rot"))
 
 
 def _camera_rmse(agg: Mapping[str, float], k: int) -> tuple[float, float]:
