@@ -6,6 +6,8 @@ subclass :class:`OnlineEstimator` and implement ``initialize``, ``step`` and ``s
 for work after the last frame, ``finalize``); the base class loops over the frames, times every
 update and assembles the :class:`Estimate`.
 
+A config's fields are declared once (:mod:`slacbench.core.settings`): type, unit, bounds or
+choices and doc, from which validation, ``--set`` parsing and the reference docs come.
 A config class may name complete configs as presets (:meth:`EstimatorConfig.presets`); the
 override ``preset=NAME`` then starts from that config (:func:`apply_overrides`).
 """
@@ -17,13 +19,14 @@ import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, ClassVar, Generic, Self, TypeVar, get_args, get_type_hints
+from typing import TYPE_CHECKING, Any, ClassVar, Generic, Self, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from slacbench.core.errors import InputError
 from slacbench.core.resources import check_memory
+from slacbench.core.settings import Settings, replace_from_text
 
 if TYPE_CHECKING:
     from slacbench.core.recording import Recording
@@ -38,8 +41,14 @@ class UnsupportedRecordingError(InputError):
 
 
 @dataclass(frozen=True)
-class EstimatorConfig:
-    """Base of all estimator configs: frozen, validated in ``__post_init__`` by subclasses."""
+class EstimatorConfig(Settings):
+    """Base of all estimator configs: frozen, each field declared once with
+    :func:`~slacbench.core.settings.setting` (or a plain annotated field). ``__post_init__``
+    validates every field from its declaration; a subclass writes only the rules between
+    fields, in ``_check``. Errors are :class:`ConfigError`.
+    """
+
+    settings_error: ClassVar[type[InputError]] = ConfigError
 
     @classmethod
     def presets(cls) -> Mapping[str, EstimatorConfig]:
@@ -65,11 +74,13 @@ PRESET_KEY = "preset"
 
 def apply_overrides(config: Any, overrides: Mapping[str, Any]) -> Any:
     """A copy of a config dataclass with ``key=value`` strings (or Python values, read as their
-    text) converted to the field types.
+    text) read as the fields' declared types (:func:`slacbench.core.settings.parse`).
 
     For a config type with :meth:`EstimatorConfig.presets`, ``preset=NAME`` (wherever it is in
     ``overrides``) replaces ``config`` by that preset first; the other keys then override its
-    fields. Unknown keys raise :class:`ConfigError` naming the key and the valid ones.
+    fields. Unknown keys raise :class:`ConfigError` naming the key and the valid ones; a value
+    that does not read as its field's type or breaks its declaration raises
+    :class:`ConfigError` naming the field.
     """
     if not overrides:
         return config
@@ -79,57 +90,8 @@ def apply_overrides(config: Any, overrides: Mapping[str, Any]) -> Any:
     has_presets = PRESET_KEY not in names and callable(presets) and bool(presets())
     if has_presets and PRESET_KEY in remaining:
         config = type(config).from_preset(str(remaining.pop(PRESET_KEY)).strip())
-    hints = get_type_hints(type(config))
-    values: dict[str, Any] = {}
-    for key, raw in remaining.items():
-        if key not in names:
-            valid = sorted(names | ({PRESET_KEY} if has_presets else set()))
-            raise ConfigError(f"unknown setting {key!r}; valid: {', '.join(valid)}")
-        values[key] = _convert(key, raw, hints.get(key, str), getattr(config, key))
-    try:
-        return dataclasses.replace(config, **values)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(str(exc)) from None
-
-
-def _convert(key: str, raw: object, hint: Any, current: Any) -> Any:
-    if not isinstance(raw, str):
-        # A value given from Python: taken as its text, so a bool, number or tuple converts
-        # (and is checked) exactly as the command line's would.
-        raw = (("true" if raw else "false") if isinstance(raw, bool)
-               else ",".join(map(str, raw)) if isinstance(raw, (tuple, list)) else str(raw))
-    target = type(current) if current is not None else hint
-    target_name = getattr(target, "__name__", str(target))
-    try:
-        if target is bool:
-            low = raw.strip().lower()
-            if low in ("1", "true", "yes", "on"):
-                return True
-            if low in ("0", "false", "no", "off"):
-                return False
-            raise ValueError(raw)
-        if target is int:
-            return int(raw)
-        if target is float:
-            return float(raw)
-        if target is tuple:
-            parts = [p for p in raw.split(",") if p.strip()]
-            # the annotation's element type, so "1.5" is no silent 1 for a tuple[int, ...]
-            kinds = [a for a in get_args(hint) if isinstance(a, type)]
-            kind = kinds[0] if kinds else type(current[0]) if current else float
-            target_name = f"a comma-separated list of {kind.__name__}"
-            return tuple(kind(p) for p in parts)
-        if current is None and raw.strip().lower() == "none":
-            return None
-        if current is None:
-            for kind in (int, float):
-                try:
-                    return kind(raw)
-                except ValueError:
-                    pass
-        return raw
-    except ValueError:
-        raise ConfigError(f"setting {key!r}: cannot read {raw!r} as {target_name}") from None
+    return replace_from_text(config, remaining, ConfigError,
+                             extra_keys=(PRESET_KEY,) if has_presets else ())
 
 
 FloatArray = NDArray[np.float64]
