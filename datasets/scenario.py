@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import functools
 import math
-import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -19,6 +18,7 @@ from slacbench.core.config import Config, build_section
 from slacbench.core.errors import InputError
 from slacbench.core.models import LensIntrinsics
 from slacbench.core.resources import check_memory
+from slacbench.core.tomlfile import read_toml
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 
@@ -887,8 +887,5 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     if not path.is_file():
         raise ScenarioError(
             f"no scenario {str(name_or_path)!r}; built-in: {', '.join(builtin_scenarios())}")
-    try:
-        data = tomllib.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ScenarioError(f"cannot parse scenario {path}: {exc}") from None
+    data = read_toml(path, "scenario", ScenarioError)
     return scenario_from_dict(data, default_name=path.stem)

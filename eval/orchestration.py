@@ -28,12 +28,14 @@ import importlib.metadata
 import json
 import multiprocessing
 import os
+import re
 import shutil
 import subprocess
 import sys
 import threading
 import time
 import traceback
+import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
@@ -206,6 +208,15 @@ def _exit_when_closed(lifeline: Connection) -> None:
     os._exit(1)
 
 
+def one_line_warning(message: Warning | str, category: type[Warning], filename: str,
+                     lineno: int, line: str | None = None) -> str:
+    """A warning as one line ``warning: <message> (<category>)``, for
+    :data:`warnings.formatwarning`: the default quotes the source line that warned, which
+    means nothing to a user of the command line."""
+    text = " ".join(str(message).split())
+    return f"warning: {text} ({category.__name__})\n"
+
+
 def _die_with_sweep(lifeline: Connection) -> None:
     """Worker initializer: the worker ends as soon as the sweep process that made it does.
 
@@ -213,9 +224,37 @@ def _die_with_sweep(lifeline: Connection) -> None:
     when the sweep exits in any way (SIGKILL included), the read blocked in this thread sees
     EOF and the worker exits. With its workers gone the fork server and the resource tracker
     see their pipes close and exit too, so a killed sweep leaves no process behind.
+    A warning in the worker is printed as one line (:func:`one_line_warning`).
     """
+    warnings.formatwarning = one_line_warning
     threading.Thread(target=_exit_when_closed, args=(lifeline,), daemon=True,
                      name="slacbench-lifeline").start()
+
+
+#: The schemes of a Dask scheduler's address that :func:`check_scheduler_address` accepts.
+SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
+
+_ADDRESS = re.compile(r"(?:(?P<scheme>[A-Za-z][A-Za-z0-9+.-]*)://)?"
+                      r"(?P<host>\[[0-9A-Fa-f:.]+\]|[^\s:/\[\]]+):(?P<port>[0-9]{1,5})")
+
+
+def check_scheduler_address(address: str) -> str:
+    """``address`` when it is a Dask scheduler's address ``[SCHEME://]HOST:PORT`` (scheme one
+    of :data:`SCHEDULER_SCHEMES`, tcp when left out; port 1-65535), else an
+    :class:`ExecutorError` saying what a valid one looks like. Nothing is connected to."""
+    shown = address if address.isprintable() else repr(address)
+    m = _ADDRESS.fullmatch(address.strip())
+    why = ""
+    if m is None:
+        why = "not of the form tcp://HOST:PORT"
+    elif m["scheme"] and m["scheme"].lower() not in SCHEDULER_SCHEMES:
+        why = f"scheme {m['scheme']!r} is none of {', '.join(SCHEDULER_SCHEMES)}"
+    elif not 1 <= int(m["port"]) <= 65535:
+        why = f"port {int(m['port'])} is outside 1-65535"
+    if why:
+        raise ExecutorError(f"--scheduler {shown!r}: {why} (the address a running `dask "
+                            "scheduler` prints, e.g. tcp://10.0.0.5:8786)")
+    return address.strip()
 
 
 @contextlib.contextmanager
@@ -227,15 +266,17 @@ def make_executor(workers: int = 1, scheduler: str | None = None,
     slacbench installed. timeout: seconds to wait for the scheduler. Local workers exit when
     the process that made the pool does (:func:`_die_with_sweep`).
     """
-    if scheduler:
+    if scheduler is not None:
+        scheduler = check_scheduler_address(scheduler)
         try:
             from distributed import Client
         except ImportError as exc:
             raise ExecutorError(f"--scheduler needs the 'distributed' package: {exc}") from None
         try:
             client = Client(scheduler, timeout=timeout)
-        except (OSError, TimeoutError) as exc:
-            raise ExecutorError(f"cannot connect to Dask scheduler {scheduler}: {exc}") from None
+        except (OSError, TimeoutError, ValueError, TypeError) as exc:
+            raise ExecutorError(f"cannot connect to Dask scheduler {scheduler}: "
+                                f"{_first_line(exc)}") from None
         try:
             yield client.get_executor()
         finally:
@@ -255,6 +296,11 @@ def make_executor(workers: int = 1, scheduler: str | None = None,
     finally:
         keep_alive.close()
         lifeline.close()
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
 
 
 @dataclass(frozen=True)

@@ -53,20 +53,75 @@ import hashlib
 import importlib.util
 import itertools
 import json
-import tomllib
-from collections.abc import Mapping, Sequence
+import math
+import sys
+import threading
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from slacbench.core.errors import InputError
 from slacbench.core.recording import load_recording
+from slacbench.core.tomlfile import read_toml
 from slacbench.datasets.sources import REAL_DATASETS, SourceError, SourceSpec
 from slacbench.eval.orchestration import code_version, git_commit
 
 
 class SweepError(InputError):
     """A sweep file is malformed, or names something that does not exist."""
+
+
+#: The most runs one plan may have. A plan is counted (sources x estimator settings x seeds per
+#: study) before its runs are listed, and a larger one is refused: at a second a run it would
+#: take more than a day on a whole cluster, and a typo (``seeds = 1000000000000``) would
+#: otherwise list runs forever.
+MAX_PLAN_RUNS = 100_000
+
+#: Seeds are stored as SQLite integers (signed 64 bit).
+_MAX_SEED = 2**63 - 1
+
+#: Seconds of planning after which the plan says on stderr what it is doing, and how often.
+PLANNING_NOTICE_S = 2.0
+
+
+def _check_keys(table: Mapping[str, Any], valid: Sequence[str], where: str) -> None:
+    """Refuse keys of the TOML table ``where`` that are not in ``valid``, in one line naming
+    them and listing the valid ones."""
+    unknown = set(table) - set(valid)
+    if unknown:
+        # a quoted TOML key may hold a line break: such keys are shown escaped, on one line
+        names = sorted(k if k.isprintable() else repr(k) for k in unknown)
+        raise SweepError(f"unknown key(s) in {where}: {', '.join(names)}; valid: "
+                         f"{', '.join(valid)}")
+
+
+def _text(value: Any, where: str) -> str:
+    if not isinstance(value, str):
+        raise SweepError(f"{where} must be a string, not {_kind(value)}")
+    return value
+
+
+def _flag(value: Any, where: str) -> bool:
+    if not isinstance(value, bool):
+        raise SweepError(f"{where} must be true or false, not {_kind(value)}")
+    return value
+
+
+def _kind(value: Any) -> str:
+    """What a TOML value is, for a message (never Python's type names)."""
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, (int, float)):
+        return f"the number {value!r}"
+    if isinstance(value, str):
+        return f"the string {value[:40]!r}"
+    if isinstance(value, dict):
+        return "a table"
+    if isinstance(value, list):
+        return "a list"
+    return "a date or time"
 
 
 @dataclass(frozen=True)
@@ -135,11 +190,17 @@ class Study:
 
     def estimator_names(self, available: Sequence[str]) -> list[str]:
         """Estimators this study runs, given the registered names ("*" expands to all)."""
-        names: list[str] = []
+        listed: list[str] = []
         for name in self.estimators:
             for n in (available if name == "*" else [name]):
-                if n not in names and n not in self.exclude:
-                    names.append(n)
+                if n not in listed:
+                    listed.append(n)
+        stray = [n for n in self.exclude if n not in listed]
+        if stray:
+            raise SweepError(f"study {self.name!r}: exclude names {', '.join(map(repr, stray))}, "
+                             f"which the study does not run; it runs: "
+                             f"{', '.join(listed) or 'none'}")
+        names = [n for n in listed if n not in self.exclude]
         unknown = [n for n in names if n not in available]
         if unknown:
             raise SweepError(f"study {self.name!r}: unknown estimator(s) {', '.join(unknown)}; "
@@ -162,6 +223,12 @@ class Study:
             out.append(tuple((name, value) for key, value in zip(keys, combo, strict=True)
                              for name in key.split("+")))
         return out
+
+    def run_count(self, available: Sequence[str]) -> int:
+        """How many runs :meth:`runs` gives, counted without listing them."""
+        settings = sum(math.prod(len(vals) for _, vals in dict(self.params).get(est, ()))
+                       for est in self.estimator_names(available))
+        return len(self.sources) * settings * len(self.seeds)
 
     def runs(self, available: Sequence[str]) -> list[RunSpec]:
         out = []
@@ -208,6 +275,7 @@ class SweepPlan:
             from slacbench.estimators import registry
 
             available = registry.available()
+        self.check_size(available)
         merged: dict[str, RunSpec] = {}
         for study in self.studies:
             for run in study.runs(available):
@@ -218,11 +286,37 @@ class SweepPlan:
                     merged[run.key] = dataclasses.replace(prev, save_estimate=True)
         return list(merged.values())
 
-    def validate(self, available: Sequence[str] | None = None) -> list[RunSpec]:
+    def run_count(self, available: Sequence[str]) -> int:
+        """How many runs the studies give (before duplicates across studies are merged),
+        counted without listing them."""
+        return sum(s.run_count(available) for s in self.studies)
+
+    def check_size(self, available: Sequence[str]) -> None:
+        """Refuse a plan of more than :data:`MAX_PLAN_RUNS` runs, naming its largest study."""
+        counts = {s.name: s.run_count(available) for s in self.studies}
+        total = sum(counts.values())
+        if total <= MAX_PLAN_RUNS:
+            return
+        big = max(self.studies, key=lambda s: counts[s.name])
+        settings = counts[big.name] // (len(big.sources) * len(big.seeds))
+        raise SweepError(
+            f"sweep {self.name!r} plans {total:,} runs, more than the {MAX_PLAN_RUNS:,} a plan "
+            f"may have; study {big.name!r} alone has {counts[big.name]:,} ("
+            f"{_count(len(big.sources), 'source')} x {_count(settings, 'estimator setting')} "
+            f"x {_count(len(big.seeds), 'seed')})")
+
+    def validate(self, available: Sequence[str] | None = None,
+                 notice: Callable[[str], None] | None = None) -> list[RunSpec]:
         """:meth:`runs`, each checked to be able to start (:func:`validate_runs`); raises
-        :class:`SweepError` naming the first bad study, source, estimator or key."""
-        runs = self.runs(available)
-        validate_runs(runs)
+        :class:`SweepError` naming the first bad study, source, estimator or key.
+
+        notice: where a line saying what the planning is doing goes when it takes more than
+        :data:`PLANNING_NOTICE_S` (default: stderr).
+        """
+        with _planning_notices(f"planning sweep {self.name!r}", notice) as doing:
+            doing("counting and listing its runs")
+            runs = self.runs(available)
+            validate_runs(runs, doing)
         return runs
 
     def quick_plan(self) -> SweepPlan:
@@ -249,17 +343,52 @@ class SweepPlan:
                                    skipped=tuple(s.name for s in self.studies if s.name in q.skip))
 
 
-def validate_runs(runs: Sequence[RunSpec]) -> None:
+def _count(n: int, what: str) -> str:
+    return f"{n:,} {what}" + ("" if n == 1 else "s")
+
+
+@contextmanager
+def _planning_notices(what: str, notice: Callable[[str], None] | None
+                      ) -> Iterator[Callable[[str], None]]:
+    """Yield ``doing(step)``, to be called as planning moves on; while the planning lasts
+    longer than :data:`PLANNING_NOTICE_S`, a line ``<what>: <step>`` goes to ``notice`` (stderr
+    by default) then, and every 5 times that after, from a timer thread (so one slow step,
+    a scenario that takes long to build, is said too)."""
+    say = notice or (lambda line: print(line, file=sys.stderr, flush=True))
+    step = [""]
+    stop = threading.Event()
+
+    def watch() -> None:
+        wait = PLANNING_NOTICE_S
+        while not stop.wait(wait):
+            say(f"{what}: {step[0]}")
+            wait = 5 * PLANNING_NOTICE_S
+
+    timer = threading.Thread(target=watch, daemon=True, name="slacbench-planning")
+    timer.start()
+    try:
+        yield lambda text: step.__setitem__(0, text)
+    finally:
+        stop.set()
+        timer.join()
+
+
+def validate_runs(runs: Sequence[RunSpec], doing: Callable[[str], None] | None = None) -> None:
     """Check that every run can start, running nothing (module docstring): each estimator
     config builds from its parameters, each source resolves. Raises :class:`SweepError` (one
-    line naming the study and what is wrong)."""
+    line naming the study and what is wrong). doing: told each step (a source or estimator
+    setting being checked)."""
     from slacbench.estimators import registry
 
     configs: set[tuple[str, tuple[tuple[str, str], ...]]] = set()
     sources: set[SourceSpec] = set()
+    n_sources = len({r.source for r in runs})
+    n_configs = len({(r.estimator, r.params) for r in runs})
     for run in runs:
         if run.source not in sources:
             sources.add(run.source)
+            if doing is not None:
+                doing(f"checking source {run.source.label!r} ({len(sources)} of {n_sources})")
             try:
                 check_source(run.source)
             except InputError as exc:
@@ -267,6 +396,9 @@ def validate_runs(runs: Sequence[RunSpec]) -> None:
                                  f"{_one_line(exc)}") from None
         if (run.estimator, run.params) not in configs:
             configs.add((run.estimator, run.params))
+            if doing is not None:
+                doing(f"checking estimator {run.estimator!r} settings ({len(configs)} of "
+                      f"{n_configs})")
             try:
                 registry.create(run.estimator, dict(run.params))
             except InputError as exc:
@@ -347,11 +479,17 @@ def _seeds(value: Any, where: str) -> tuple[int, ...]:
     if isinstance(value, int):
         if value < 1:
             raise SweepError(f"{where}: seed count must be >= 1")
+        if value > MAX_PLAN_RUNS:  # refused before a range of a trillion is listed
+            raise SweepError(f"{where}: seeds = {value:,} is more runs than the "
+                             f"{MAX_PLAN_RUNS:,} a plan may have")
         return tuple(range(value))
     if isinstance(value, list) and value and all(isinstance(s, int) and not isinstance(s, bool)
-                                                 and s >= 0 for s in value):
+                                                 and 0 <= s <= _MAX_SEED for s in value):
+        if len(set(value)) != len(value):
+            raise SweepError(f"{where}: seeds lists a seed twice")
         return tuple(value)
-    raise SweepError(f"{where}: seeds must be a count or a list of non-negative integers")
+    raise SweepError(f"{where}: seeds must be a count or a list of non-negative integers "
+                     "(below 2**63)")
 
 
 def _scenario_set(value: Any, where: str) -> tuple[tuple[str, Any], ...]:
@@ -377,11 +515,9 @@ def _source_specs(item: Any, where: str) -> list[SourceSpec]:
         return [SourceSpec.parse(item)]
     if not isinstance(item, dict) or "source" not in item:
         raise SweepError(f"{where}: each source is a name or a table with 'source'")
-    unknown = set(item) - {"source", "label", "n_cameras", "set", "detections", "window"}
-    if unknown:
-        raise SweepError(f"{where}: unknown source key(s) {', '.join(sorted(unknown))}")
-    named = SourceSpec.parse(str(item["source"]))
-    detections = str(item.get("detections", named.detections))
+    _check_keys(item, _SOURCE_KEYS, f"a source table of {where}")
+    named = SourceSpec.parse(_text(item["source"], f"{where}: source"))
+    detections = _text(item.get("detections", named.detections), f"{where}: detections")
     if named.detections != "ideal" and detections != named.detections:
         raise SweepError(f"{where}: source {item['source']!r} means detections = "
                          f"{named.detections!r}, its table says {detections!r}")
@@ -396,7 +532,7 @@ def _source_specs(item: Any, where: str) -> list[SourceSpec]:
     for n in count_list:
         if n is not None and (not isinstance(n, int) or isinstance(n, bool)):
             raise SweepError(f"{where}: n_cameras must be integers")
-        label = str(item.get("label", ""))
+        label = _text(item.get("label", ""), f"{where}: label")
         if label and len(count_list) > 1:
             label = f"{label}[{n}cam]"
         out.append(SourceSpec(named.source, label, n, sset, detections,
@@ -412,18 +548,19 @@ def _names(value: Any, where: str) -> tuple[str, ...]:
     raise SweepError(f"{where} must be a name or a list of names")
 
 
-_STUDY_KEYS = {"name", "sources", "estimators", "exclude", "seeds", "params", "save_estimates",
-               "bound"}
+_SOURCE_KEYS = ("source", "label", "n_cameras", "set", "detections", "window")
+_STUDY_KEYS = ("name", "sources", "estimators", "exclude", "seeds", "params", "save_estimates",
+               "bound")
+_TOP_KEYS = ("name", "description", "results", "seeds", "study", "quick", "report")
+_QUICK_KEYS = ("seeds", "skip", "set", "results", "output")
 
 
 def _study(table: Any, default_seeds: tuple[int, ...], index: int) -> Study:
     if not isinstance(table, dict):
         raise SweepError(f"study {index} must be a table")
-    name = str(table.get("name", f"study{index}"))
+    name = _text(table.get("name", f"study{index}"), f"the name of study {index}")
     where = f"study {name!r}"
-    unknown = set(table) - _STUDY_KEYS
-    if unknown:
-        raise SweepError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}")
+    _check_keys(table, _STUDY_KEYS, f"[[study]] {name!r}")
     seeds = _seeds(table["seeds"], where) if "seeds" in table else default_seeds
     save = table.get("save_estimates", False)
     if save is True:
@@ -432,6 +569,11 @@ def _study(table: Any, default_seeds: tuple[int, ...], index: int) -> Study:
         save_seeds = ()
     else:
         save_seeds = _seeds(save, f"{where} save_estimates")
+        stray = [x for x in save_seeds if x not in seeds]
+        if stray:
+            raise SweepError(f"{where}: save_estimates names seed(s) "
+                             f"{', '.join(map(str, stray))}, which the study does not run; "
+                             f"its seeds: {_seed_text(seeds)}")
     params_raw = table.get("params", {})
     if not isinstance(params_raw, dict):
         raise SweepError(f"{where}: params must be a table of estimator tables")
@@ -451,15 +593,18 @@ def _study(table: Any, default_seeds: tuple[int, ...], index: int) -> Study:
                  estimators=_names(table.get("estimators", "*"), f"{where} estimators"),
                  exclude=_names(table.get("exclude", []), f"{where} exclude"),
                  seeds=seeds, params=tuple(params), save_seeds=save_seeds,
-                 bound=bool(table.get("bound", True)))
+                 bound=_flag(table.get("bound", True), f"{where}: bound"))
+
+
+def _seed_text(seeds: Sequence[int]) -> str:
+    return ", ".join(map(str, seeds)) if len(seeds) <= 10 else f"{seeds[0]}-{seeds[-1]}"
 
 
 def parse_sweep(data: Mapping[str, Any], base_dir: Path, default_name: str = "sweep") -> SweepPlan:
     """A :class:`SweepPlan` from a parsed sweep TOML document."""
-    unknown = set(data) - {"name", "results", "seeds", "study", "quick", "report", "description"}
-    if unknown:
-        raise SweepError(f"unknown top-level key(s) in sweep: {', '.join(sorted(unknown))}")
-    name = str(data.get("name", default_name))
+    _check_keys(data, _TOP_KEYS, "the sweep file's top-level table")
+    name = _text(data.get("name", default_name), "the sweep's name")
+    _text(data.get("description", ""), "the sweep's description")
     seeds = _seeds(data.get("seeds", 1), "sweep")
     raw_studies = data.get("study", [])
     if not isinstance(raw_studies, list) or not raw_studies:
@@ -468,16 +613,9 @@ def parse_sweep(data: Mapping[str, Any], base_dir: Path, default_name: str = "sw
     names = [s.name for s in studies]
     if len(set(names)) != len(names):
         raise SweepError("study names must be unique")
-    q = data.get("quick", {})
-    if not isinstance(q, dict):
-        raise SweepError("[quick] must be a table")
-    unknown_q = set(q) - {"seeds", "skip", "set", "results", "output"}
-    if unknown_q:
-        raise SweepError(f"unknown key(s) in [quick]: {', '.join(sorted(unknown_q))}")
-    quick = QuickSettings(seeds=int(q.get("seeds", 1)), skip=_names(q.get("skip", []), "quick.skip"),
-                          scenario_set=_scenario_set(q.get("set", {}), "quick"),
-                          results=str(q.get("results", "")), output=str(q.get("output", "")))
-    results = _resolve(base_dir, _fill_commit(str(data.get("results", f"results/{name}.sqlite"))))
+    quick = _quick(data.get("quick", {}), names)
+    results = _resolve(base_dir, _fill_commit(_text(data.get("results", f"results/{name}.sqlite"),
+                                                    "the sweep's results")))
     report = data.get("report", {})
     if not isinstance(report, dict):
         raise SweepError("[report] must be a table")
@@ -485,15 +623,32 @@ def parse_sweep(data: Mapping[str, Any], base_dir: Path, default_name: str = "sw
                      quick=quick, report=report)
 
 
+def _quick(q: Any, studies: Sequence[str]) -> QuickSettings:
+    """The ``[quick]`` table: a seed count, studies to skip (each one of the sweep's), scenario
+    edits and where its results and report go."""
+    if not isinstance(q, dict):
+        raise SweepError("[quick] must be a table")
+    _check_keys(q, _QUICK_KEYS, "[quick]")
+    seeds = q.get("seeds", 1)
+    if not isinstance(seeds, int) or isinstance(seeds, bool) or seeds < 1:
+        raise SweepError(f"[quick] seeds must be a count >= 1, not {_kind(seeds)}")
+    skip = _names(q.get("skip", []), "[quick] skip")
+    stray = [n for n in skip if n not in studies]
+    if stray:
+        raise SweepError(f"[quick] skip names {', '.join(map(repr, stray))}, not a study of the "
+                         f"sweep; its studies: {', '.join(studies)}")
+    return QuickSettings(seeds=seeds, skip=skip,
+                         scenario_set=_scenario_set(q.get("set", {}), "[quick]"),
+                         results=_text(q.get("results", ""), "[quick] results"),
+                         output=_text(q.get("output", ""), "[quick] output"))
+
+
 def load_sweep(path: str | Path) -> SweepPlan:
     """Read and validate a sweep TOML file."""
     p = Path(path)
     if not p.is_file():
         raise SweepError(f"no sweep file {str(p)!r}")
-    try:
-        data = tomllib.loads(p.read_text())
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise SweepError(f"cannot parse sweep file {p}: {exc}") from None
+    data = read_toml(p, "sweep file", SweepError)
     return parse_sweep(data, p.resolve().parent, default_name=p.stem)
 
 

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
+import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -26,6 +29,31 @@ def add_allow_failures_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--allow-failures", action="store_true",
                         help="exit 0 even when runs failed or have no result (they are still "
                              "listed and recorded)")
+
+
+@contextlib.contextmanager
+def one_line_warnings() -> Iterator[None]:
+    """While the command runs, every Python warning prints as one line ``warning: ...``
+    (:func:`~slacbench.eval.orchestration.one_line_warning`), never with a source line."""
+    from slacbench.eval.orchestration import one_line_warning
+
+    with warnings.catch_warnings():
+        previous = warnings.formatwarning
+        warnings.formatwarning = one_line_warning
+        try:
+            yield
+        finally:
+            warnings.formatwarning = previous
+
+
+def check_executor_arguments(args: argparse.Namespace) -> None:
+    """Refuse a bad ``--workers`` or ``--scheduler`` before anything is planned or run."""
+    from slacbench.eval.orchestration import ExecutorError, check_scheduler_address
+
+    if args.scheduler is not None:
+        check_scheduler_address(args.scheduler)
+    elif args.workers < 1:
+        raise ExecutorError(f"--workers must be >= 1, got {args.workers}")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -62,10 +90,16 @@ def report_outcome(summary: SweepSummary, allow_failures: bool = False) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    with one_line_warnings():
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     from slacbench.eval.orchestration import make_executor, run_sweep
     from slacbench.eval.plan import load_sweep
     from slacbench.eval.store import ResultsStore
 
+    check_executor_arguments(args)
     plan = load_sweep(args.sweep)
     if args.quick:
         plan = plan.quick_plan()
