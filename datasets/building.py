@@ -42,7 +42,12 @@ from slacbench.datasets.scenario import (
     ScenarioError,
     numbers_of,
 )
-from slacbench.datasets.simulator import camera_intrinsics_of, sight_blocked, simulate_trajectory
+from slacbench.datasets.simulator import (
+    camera_intrinsics_of,
+    clearance,
+    planned_drive_exit,
+    sight_blocked,
+)
 
 #: Distance (m) of a camera's optical centre from the wall face it is mounted on (its bracket).
 _BRACKET = 0.02
@@ -484,20 +489,6 @@ def route_length(waypoints: NDArray[np.float64]) -> float:
     return float(np.hypot(legs[:, 0], legs[:, 1]).sum())
 
 
-def clearance(points: NDArray[np.float64], room: RoomConfig) -> NDArray[np.float64]:
-    """Distance (m) from each point ``(T, 2)`` (m) to the nearest box of ``room.furniture`` or
-    outer wall, ``(T,)``; negative inside a box or outside the room."""
-    x, y = points[:, 0], points[:, 1]
-    nearest = np.minimum.reduce([x, room.width - x, y, room.depth - y])
-    for b in room.furniture:
-        dx = np.maximum.reduce([b.x0 - x, np.zeros_like(x), x - b.x1])
-        dy = np.maximum.reduce([b.y0 - y, np.zeros_like(y), y - b.y1])
-        inside = (dx == 0) & (dy == 0)
-        depth_in = np.minimum.reduce([x - b.x0, b.x1 - x, y - b.y0, b.y1 - y])
-        nearest = np.minimum(nearest, np.where(inside, -depth_in, np.hypot(dx, dy)))
-    return nearest
-
-
 def building_scenario(config: BuildingConfig, base: Scenario) -> Scenario:
     """``base`` with its room, drive and camera mounts replaced by the building's.
 
@@ -535,16 +526,13 @@ def _round_robin(groups: tuple[tuple[CameraMount, ...], ...]) -> tuple[CameraMou
     return tuple(g[j] for j in range(longest) for g in groups if j < len(g))
 
 
-@functools.lru_cache(maxsize=16)
 def _check_drive(drive: RobotConfig, room: RoomConfig, config: BuildingConfig) -> None:
-    """Refuse a drive whose true path comes closer to a wall or box than the robot's radius."""
-    path = simulate_trajectory(drive, room, np.random.default_rng(0))
-    gap = clearance(path[:, :2], room) - drive.radius
-    k = int(np.argmin(gap))
-    if gap[k] < 0:
+    """Refuse a drive whose true path brings the robot's body into a wall or box."""
+    exit_ = planned_drive_exit(drive, room)
+    if exit_ is not None:
         raise ScenarioError(
             f"[building] the drive of layout_seed {config.layout_seed} hits a wall or box at "
-            f"({path[k, 0]:.2f}, {path[k, 1]:.2f}) m at {k / drive.rate:.1f} s (robot radius "
+            f"({exit_.x:.2f}, {exit_.y:.2f}) m at {exit_.time_s:.1f} s (robot radius "
             f"{drive.radius:g} m): widen door_width or corridor_width, or raise [robot] "
             "max_turn_rate")
 

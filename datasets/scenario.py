@@ -14,6 +14,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
+
 from slacbench.core.config import Config, build_section
 from slacbench.core.errors import InputError
 from slacbench.core.models import LensIntrinsics
@@ -110,6 +112,24 @@ class RoomConfig:
                                     f"walls ({self.wall_height:g} m)")
 
 
+#: Fastest robot drive accepted (m/s): 36 km/h, beyond any robot that drives among room
+#: cameras (a Pioneer 3-DX tops out at 1.2 m/s, a Clearpath Jackal at 2 m/s).
+MAX_ROBOT_SPEED = 10.0
+#: Fastest turn accepted (rad/s): one turn a second (a Pioneer 3-DX turns at most 300 deg/s).
+MAX_TURN_RATE = 2.0 * math.pi
+#: Highest frame rate accepted (Hz): cameras and wheel odometry of a harness this size run at
+#: 5-100 Hz; a kilohertz already means a million frames in 17 minutes.
+MAX_FRAME_RATE = 1000.0
+#: The robot's path types.
+ALL_PATHS = ("loop", "lawnmower", "waypoints", "custom")
+#: The [robot] keys that shape only some paths, and the paths they shape.
+PATH_KEYS: dict[str, tuple[str, ...]] = {
+    "margin": ("loop", "lawnmower", "waypoints"),
+    "lane_spacing": ("lawnmower",),
+    "waypoints": ("custom",),
+}
+
+
 @dataclass(frozen=True)
 class RobotConfig:
     """The robot's drive: path kind, speed (m/s), duration (s), frame rate (Hz).
@@ -117,7 +137,8 @@ class RobotConfig:
     path: ``loop`` (laps of a rounded rectangle inset by ``margin`` m), ``lawnmower`` (lanes
     ``lane_spacing`` m apart), ``waypoints`` (random points, drawn from the seed) or ``custom``
     (the ``waypoints`` list, in m). detected_point_height: height of the point the cameras
-    detect (the blob centroid) above the floor (m).
+    detect (the blob centroid) above the floor (m). A key of another path than ``path``
+    (:data:`PATH_KEYS`) is refused unless it keeps its default.
     """
 
     path: Literal["loop", "lawnmower", "waypoints", "custom"] = "loop"
@@ -134,20 +155,42 @@ class RobotConfig:
 
     def __post_init__(self) -> None:
         numbers_of(self, "robot")
-        if self.path not in ("loop", "lawnmower", "waypoints", "custom"):
-            raise ScenarioError(f"unknown robot path {self.path!r}")
+        if self.path not in ALL_PATHS:
+            raise ScenarioError(f"unknown robot path {self.path!r}; paths are "
+                                f"{', '.join(ALL_PATHS)}")
         _positive("robot speed/duration/rate/turn rate", self.speed, self.duration, self.rate,
                   self.max_turn_rate, self.radius, self.body_height)
         _non_negative("robot margin", self.margin)
         _positive("lane spacing", self.lane_spacing)
+        for name, top, unit in (("speed", MAX_ROBOT_SPEED, "m/s"),
+                                ("max_turn_rate", MAX_TURN_RATE, "rad/s"),
+                                ("rate", MAX_FRAME_RATE, "Hz")):
+            if getattr(self, name) > top:
+                raise ScenarioError(f"[robot] {name} {getattr(self, name):g} {unit} is beyond "
+                                    f"any robot's (at most {top:.4g} {unit})")
         if not 0.0 <= self.detected_point_height <= self.body_height:
             raise ScenarioError(f"[robot] detected_point_height {self.detected_point_height:g} m "
                                 f"must be on the robot's body (0..body_height "
                                 f"{self.body_height:g} m)")
         if not all(math.isfinite(v) for p in self.waypoints for v in p):
             raise ScenarioError("[robot] waypoints must be finite")
+        object.__setattr__(self, "waypoints", tuple(self.waypoints))
+        self._check_path_keys()
         if self.path == "custom" and len(self.waypoints) < 2:
             raise ScenarioError("a custom path needs at least two waypoints")
+        if self.path != "custom" and self.margin < self.radius:
+            raise ScenarioError(f"[robot] margin {self.margin:g} m puts the {self.path} path's "
+                                f"waypoints closer to the walls than the robot's radius "
+                                f"({self.radius:g} m)")
+
+    def _check_path_keys(self) -> None:
+        """Refuse a key the path ignores (a lawnmower's lane_spacing on a loop): it would be
+        dropped without a word. Keys at their default are taken as not given."""
+        for f in fields(self):
+            paths = PATH_KEYS.get(f.name)
+            if paths and self.path not in paths and getattr(self, f.name) != f.default:
+                raise ScenarioError(f"[robot] key {f.name} applies to path type "
+                                    f"{' or '.join(paths)}, not {self.path}")
 
     @property
     def n_frames(self) -> int:
@@ -614,6 +657,9 @@ class KidnapConfig:
         if any(given) and not all(given):
             raise ScenarioError("[kidnap] give all of x, y and yaw_deg, or none (a random free "
                                 "pose)")
+        if any(given) and self.time_s is None:
+            raise ScenarioError("[kidnap] x, y and yaw_deg say where the robot is put down: "
+                                "they apply with time_s (no kidnapping without it)")
         for name in ("x", "y", "yaw_deg"):
             v = getattr(self, name)
             if v is not None and not math.isfinite(v):
@@ -658,6 +704,9 @@ class Scenario:
                      f"{len(self.cameras.mounts)} cameras in a {self.room.width:g} x "
                      f"{self.room.depth:g} m room", self.simulation_bytes())
         self._check_faults()
+        if self.robot.body_height > self.room.wall_height:
+            raise ScenarioError(f"[robot] body_height {self.robot.body_height:g} m is taller "
+                                f"than the room ([room] wall_height {self.room.wall_height:g} m)")
 
     def _check_faults(self) -> None:
         """The fault sections against the rest: a camera index, times within the drive."""
@@ -824,8 +873,22 @@ def scenario_from_dict(data: dict[str, Any], default_name: str = "") -> Scenario
 
         scenario = building_scenario(building, scenario)
     check_placement(scenario)
+    check_drive(scenario)
     _check_laser_and_map(scenario)
     return scenario
+
+
+def check_drive(scenario: Scenario) -> None:
+    """Refuse a drive that takes the robot's body through a wall or into a box (too fast for
+    its turn rate, a path too near a wall, a box on the path), in one line naming where and
+    the [robot] keys to change. A random path (``waypoints``) is the seed's: the simulator
+    checks it, as it checks every drive it simulates. Like :func:`check_placement`, applied
+    where a file declares a room."""
+    if scenario.robot.path == "waypoints":
+        return
+    from slacbench.datasets.simulator import planned_drive_exit, refuse_exit
+
+    refuse_exit(scenario.robot, scenario.room, planned_drive_exit(scenario.robot, scenario.room))
 
 
 def _check_laser_and_map(scenario: Scenario) -> None:
@@ -868,6 +931,12 @@ def check_placement(scenario: Scenario) -> None:
     k = scenario.kidnap
     if k.x is not None and k.y is not None and not _in_room(room, k.x, k.y):
         raise ScenarioError(f"[kidnap] ({k.x:g}, {k.y:g}) m is outside the {size}")
+    if k.enabled and k.x is not None and k.y is not None:
+        from slacbench.datasets.simulator import clearance
+
+        if clearance(np.array([[k.x, k.y]]), room)[0] < robot.radius:
+            raise ScenarioError(f"[kidnap] x, y ({k.x:g}, {k.y:g}) m puts the robot's body "
+                                f"(radius {robot.radius:g} m) into a wall or box")
     if robot.path == "custom":
         for i, (x, y) in enumerate(robot.waypoints):
             if not _in_room(room, x, y):

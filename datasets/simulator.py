@@ -9,7 +9,10 @@ the 6-DOF model with its lens, drawing from the same streams in the same order.
 
 from __future__ import annotations
 
+import functools
 import math
+from array import array
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -77,29 +80,52 @@ def scenario_waypoints(robot: RobotConfig, room: RoomConfig,
     return np.array(robot.waypoints, dtype=float)
 
 
-def simulate_trajectory(robot: RobotConfig, room: RoomConfig,
-                        rng: np.random.Generator) -> NDArray[np.float64]:
+def simulate_trajectory(robot: RobotConfig, room: RoomConfig, rng: np.random.Generator,
+                        what: str = "") -> NDArray[np.float64]:
     """True robot poses ``(T, 3)`` at the frame rate: a unicycle at constant speed steering
-    toward the next waypoint with a bounded turn rate (rad/s)."""
+    toward the next waypoint with a bounded turn rate (rad/s). Raises ScenarioError when the
+    drive takes the robot's body out of the room or into a box (:func:`drive_exit`); what: a
+    note for that message (e.g. the seed of a random path)."""
+    poses, track = drive_path(robot, room, rng)
+    refuse_exit(robot, room, drive_exit(track, robot, room), what)
+    return poses
+
+
+def drive_path(robot: RobotConfig, room: RoomConfig, rng: np.random.Generator,
+               n_frames: int | None = None
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The drive of :func:`simulate_trajectory` unchecked: its poses ``(T, 3)`` at the frame
+    rate and the robot's centre after every integration sub-step ``(1 + (T - 1) * S, 2)`` m
+    (S = :data:`_SUBSTEPS`; the robot moves straight within a sub-step), over the first
+    ``n_frames`` frames (None: all of them)."""
     goals = [(float(x), float(y)) for x, y in scenario_waypoints(robot, room, rng)]
     x, y = goals[0]
     start = (x, y, math.atan2(goals[1][1] - y, goals[1][0] - x))
-    return _drive(robot, goals, start, 1, robot.n_frames)[0]
+    track = array("d")
+    poses = _drive(robot, goals, start, 1, robot.n_frames if n_frames is None else n_frames,
+                   track)[0]
+    return poses, np.frombuffer(track, dtype=float).reshape(-1, 2)
 
 
 def _drive(robot: RobotConfig, goals: list[tuple[float, float]],
-           start: tuple[float, float, float], target: int, n_frames: int
-           ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+           start: tuple[float, float, float], target: int, n_frames: int,
+           track: array[float] | None = None) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """The path follower from ``start`` (m, m, rad) toward ``goals[target]`` and on: poses
-    ``(n_frames, 3)`` and the waypoint index it steers for at each frame ``(n_frames,)``."""
+    ``(n_frames, 3)`` and the waypoint index it steers for at each frame ``(n_frames,)``;
+    ``track`` (when given) gets x, y of the start and of every sub-step appended."""
     dt = 1.0 / robot.rate / _SUBSTEPS
     step = robot.speed * dt
+    # The heading error shrinks by gain * dt a sub-step: at gain * dt > 1 (frame rates below
+    # 0.2 Hz) the controller would overshoot and swing; there it turns to the goal at once.
+    gain = min(2.0, 1.0 / dt)
     x, y, heading = start
     # Python floats, not numpy scalars, in this loop of T x _SUBSTEPS steps: same arithmetic
     # (the wrap is models.wrap_angle's formula), many times faster.
     out = np.empty((n_frames, 3))
     targets = np.empty(n_frames, dtype=np.int64)
     out[0], targets[0] = (x, y, heading), target
+    if track is not None:
+        track.extend((x, y))
     reach = max(0.3, robot.speed / robot.max_turn_rate * 0.6)
     for k in range(1, n_frames):
         for _ in range(_SUBSTEPS):
@@ -109,30 +135,143 @@ def _drive(robot: RobotConfig, goals: list[tuple[float, float]],
                 gx, gy = goals[target % len(goals)]
             want = math.atan2(gy - y, gx - x)
             err = (want - heading + math.pi) % (2.0 * math.pi) - math.pi
-            omega = min(max(2.0 * err, -robot.max_turn_rate), robot.max_turn_rate)
+            omega = min(max(gain * err, -robot.max_turn_rate), robot.max_turn_rate)
             x, y, heading = (x + step * math.cos(heading), y + step * math.sin(heading),
                              (heading + omega * dt + math.pi) % (2.0 * math.pi) - math.pi)
+            if track is not None:
+                track.extend((x, y))
         out[k], targets[k] = (x, y, heading), target
     return out, targets
 
 
+#: Spacing (m) of the points a drive is checked at: a sub-step longer than this is split.
+_CHECK_SPACING = 0.02
+#: Points checked against the boxes at a time (bounds the temporary arrays).
+_CHECK_CHUNK = 200_000
+
+
+@dataclass(frozen=True)
+class DriveExit:
+    """Where a drive first takes the robot's body out of the free space: time (s), the robot's
+    centre x, y (m), and the box it enters (its index in ``room.furniture``; None: it leaves
+    the room through a wall)."""
+
+    time_s: float
+    x: float
+    y: float
+    box: int | None
+
+
+def clearance(points: NDArray[np.float64], room: RoomConfig) -> NDArray[np.float64]:
+    """Distance (m) from each point ``(T, 2)`` (m) to the nearest box of ``room.furniture`` or
+    outer wall, ``(T,)``; negative inside a box or outside the room."""
+    return _clearance(points, room)[0]
+
+
+def _clearance(points: NDArray[np.float64], room: RoomConfig
+               ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """:func:`clearance` and what is nearest each point: a box's index, or -1 for a wall."""
+    x, y = points[:, 0], points[:, 1]
+    nearest = np.minimum.reduce([x, room.width - x, y, room.depth - y])
+    which = np.full(x.shape, -1, dtype=np.int64)
+    for i, b in enumerate(room.furniture):
+        dx = np.maximum.reduce([b.x0 - x, np.zeros_like(x), x - b.x1])
+        dy = np.maximum.reduce([b.y0 - y, np.zeros_like(y), y - b.y1])
+        inside = (dx == 0) & (dy == 0)
+        depth_in = np.minimum.reduce([x - b.x0, b.x1 - x, y - b.y0, b.y1 - y])
+        gap = np.where(inside, -depth_in, np.hypot(dx, dy))
+        closer = gap < nearest
+        nearest = np.where(closer, gap, nearest)
+        which = np.where(closer, i, which)
+    return nearest, which
+
+
+def drive_exit(track: NDArray[np.float64], robot: RobotConfig, room: RoomConfig,
+               t0: float = 0.0) -> DriveExit | None:
+    """The first place the robot's body (a disc of ``robot.radius`` m) leaves the room or
+    enters a box along ``track`` (:func:`drive_path`'s sub-step centres, the first at ``t0``
+    s), or None when it stays in the free space all along. Sub-steps longer than
+    :data:`_CHECK_SPACING` are split, so a fast robot cannot step over a thin wall."""
+    dt = 1.0 / robot.rate / _SUBSTEPS
+    split = max(1, math.ceil(robot.speed * dt / _CHECK_SPACING))
+    rows_per_chunk = max(1, _CHECK_CHUNK // split)
+    for lo in range(0, max(track.shape[0] - 1, 1), rows_per_chunk):
+        part = track[lo:lo + rows_per_chunk + 1]
+        if split > 1 and part.shape[0] > 1:
+            frac = np.arange(split)[None, :, None] / split
+            points = (part[:-1, None] + frac * (part[1:, None] - part[:-1, None])).reshape(-1, 2)
+            points = np.vstack([points, part[-1:]])
+        else:
+            points = part
+        gap, which = _clearance(points, room)
+        bad = np.flatnonzero(gap < robot.radius - 1e-9)
+        if bad.size:
+            j = int(bad[0])
+            box = int(which[j])
+            return DriveExit(t0 + (lo + j / split) * dt, float(points[j, 0]),
+                             float(points[j, 1]), None if box < 0 else box)
+    return None
+
+
+def refuse_exit(robot: RobotConfig, room: RoomConfig, exit_: DriveExit | None,
+                what: str = "") -> None:
+    """Raise the one-line ScenarioError of a drive that leaves the free space, naming where and
+    the [robot] keys that shape the drive."""
+    if exit_ is None:
+        return
+    where = f"({exit_.x:.2f}, {exit_.y:.2f}) m at {exit_.time_s:.1f} s"
+    if exit_.box is None:
+        hit = f"leaves the {room.width:g} x {room.depth:g} m room at {where}"
+    else:
+        b = room.furniture[exit_.box]
+        hit = (f"runs into [room] furniture[{exit_.box}] (x {b.x0:g}..{b.x1:g}, y "
+               f"{b.y0:g}..{b.y1:g} m) at {where}")
+    keys = "waypoints" if robot.path == "custom" else "margin"
+    raise ScenarioError(
+        f"[robot] the {robot.path} drive{what} {hit} (robot radius {robot.radius:g} m): at speed "
+        f"{robot.speed:g} m/s and max_turn_rate {robot.max_turn_rate:g} rad/s it turns on a "
+        f"{robot.speed / robot.max_turn_rate:.2g} m radius; lower [robot] speed, raise "
+        f"max_turn_rate, or keep the path ({keys}) farther from walls and boxes")
+
+
+#: Frames of a seed-free drive checked when its scenario is built (:func:`planned_drive_exit`);
+#: a longer drive's remaining frames are checked when it is simulated.
+PLANNED_CHECK_FRAMES = 5000
+
+
+@functools.lru_cache(maxsize=64)
+def planned_drive_exit(robot: RobotConfig, room: RoomConfig) -> DriveExit | None:
+    """:func:`drive_exit` of a drive that draws nothing from the seed (every path but
+    ``waypoints``), over its first :data:`PLANNED_CHECK_FRAMES` frames; cached per drive."""
+    n = min(robot.n_frames, PLANNED_CHECK_FRAMES)
+    return drive_exit(drive_path(robot, room, np.random.default_rng(0), n)[1], robot, room)
+
+
 def kidnapped_trajectory(scenario: Scenario, rng_path: np.random.Generator,
-                         rng_kidnap: np.random.Generator
+                         rng_kidnap: np.random.Generator, what: str = ""
                          ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """True poses ``(T, 3)`` of a robot carried at ``[kidnap] time_s`` to the kidnap pose
     (:func:`~slacbench.datasets.faults.kidnap_pose`), from where it drives on toward the
     waypoint it was steering for, and the increments its wheels turned through ``(T, 3)``:
-    the true ones, but at the kidnap frame the step it drove before being lifted."""
+    the true ones, but at the kidnap frame the step it drove before being lifted. Both legs
+    of the drive are checked as :func:`simulate_trajectory`'s is (the carry is no drive)."""
     robot, room = scenario.robot, scenario.room
     goals = [(float(x), float(y)) for x, y in scenario_waypoints(robot, room, rng_path)]
     x, y = goals[0]
     start = (x, y, math.atan2(goals[1][1] - y, goals[1][0] - x))
-    path, targets = _drive(robot, goals, start, 1, robot.n_frames)
+    before, after_track = array("d"), array("d")
+    path, targets = _drive(robot, goals, start, 1, robot.n_frames, before)
     k0 = min(int(math.ceil(float(scenario.kidnap.time_s or 0.0) * robot.rate - 1e-9)),
              robot.n_frames - 1)
+    # the first leg up to the lift: the wheels drove on to frame k0
+    leg = np.frombuffer(before, dtype=float).reshape(-1, 2)[:k0 * _SUBSTEPS + 1]
+    refuse_exit(robot, room, drive_exit(leg, robot, room), what)
     put = kidnap_pose(scenario.kidnap, room, robot.radius, rng_kidnap)
     after, _ = _drive(robot, goals, (float(put[0]), float(put[1]), float(put[2])),
-                      int(targets[k0]), robot.n_frames - k0)
+                      int(targets[k0]), robot.n_frames - k0, after_track)
+    refuse_exit(robot, room, drive_exit(np.frombuffer(after_track, dtype=float).reshape(-1, 2),
+                                        robot, room, k0 / robot.rate),
+                f"{what} after the kidnap")
     truth = np.concatenate([path[:k0], after])
     driven = relative_increments(truth)
     driven[k0] = relative_increments(path)[k0]
@@ -593,10 +732,12 @@ def simulate(scenario: Scenario, seed: int) -> Recording:
     streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4)]
     rng_path, rng_odo, rng_det, rng_prior = streams
     faults = fault_streams(seed)
+    # A random path is the seed's own: say which seed drove into a wall.
+    what = f" of seed {seed}" if scenario.robot.path == "waypoints" else ""
     if scenario.kidnap.enabled:
-        truth, driven = kidnapped_trajectory(scenario, rng_path, faults["kidnap"])
+        truth, driven = kidnapped_trajectory(scenario, rng_path, faults["kidnap"], what)
     else:
-        truth, driven = simulate_trajectory(scenario.robot, scenario.room, rng_path), None
+        truth, driven = simulate_trajectory(scenario.robot, scenario.room, rng_path, what), None
     odometry = noisy_odometry(truth, scenario, rng_odo, driven, faults["wheels"])
     n_frames = truth.shape[0]
     timestamps = np.arange(n_frames) / scenario.robot.rate

@@ -1,0 +1,238 @@
+"""A scenario that cannot be physically true is refused in one line naming the key.
+
+The cases of a user trial: a robot driven faster than its room allows went through the walls
+and was scored as normal; keys of another path type were dropped without a word. The drive is
+checked as the simulator integrates it (every sub-step, split finer for a fast robot), so a
+robot cannot step over a thin wall between two frames, and the built-in scenarios' drives
+stay inside their rooms.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import tomllib
+from typing import Any
+
+import numpy as np
+import pytest
+
+from slacbench.datasets.scenario import (
+    SCENARIO_DIR,
+    Box,
+    RobotConfig,
+    RoomConfig,
+    Scenario,
+    ScenarioError,
+    builtin_scenarios,
+    load_scenario,
+    scenario_from_dict,
+)
+from slacbench.datasets.simulator import (
+    clearance,
+    drive_exit,
+    drive_path,
+    simulate,
+    simulate_trajectory,
+)
+from slacbench.eval.cli import main
+
+
+def one_line(exc: pytest.ExceptionInfo[BaseException], *words: str) -> str:
+    text = str(exc.value)
+    assert "\n" not in text, text
+    for w in words:
+        assert w in text, f"{w!r} not in {text!r}"
+    return text
+
+
+def builtin(name: str) -> dict[str, Any]:
+    return tomllib.loads((SCENARIO_DIR / f"{name}.toml").read_text())
+
+
+def edited(name: str, **sections: dict[str, Any]) -> dict[str, Any]:
+    data = copy.deepcopy(builtin(name))
+    for section, keys in sections.items():
+        table = data.setdefault(section, {})
+        table.update(keys)
+        for key in [k for k, v in keys.items() if v is None]:
+            del table[key]  # None: the key is left out
+    return data
+
+
+# ----------------------------------------------------------------------------------------------
+# 1. The drive stays in the free space
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("name", "speed", "words"), [
+    # at 2 m/s and 0.8 rad/s the robot turns on a 2.5 m radius: it cannot take the corners
+    ("tiny-2cam", 2.0, ("leaves the 6 x 5 m room", "2.5 m radius")),
+    ("paper-3cam", 2.0, ("runs into [room] furniture[0]", "6.9..7.9")),
+    ("hall-5cam", 2.0, ("lawnmower drive", "leaves the 12 x 8 m room")),
+    ("tiny-2cam", 5.0, ("leaves the 6 x 5 m room",)),
+])
+def test_a_drive_too_fast_for_its_room_is_refused(name: str, speed: float,
+                                                  words: tuple[str, ...]) -> None:
+    with pytest.raises(ScenarioError) as exc:
+        scenario_from_dict(edited(name, robot={"speed": speed}))
+    text = one_line(exc, "[robot]", "speed", "max_turn_rate", "margin", *words)
+    # where it left: a point and a time
+    assert " m at " in text and " s (robot radius 0.25 m)" in text
+
+
+def test_the_same_drive_built_in_code_is_refused_when_simulated() -> None:
+    s = load_scenario("tiny-2cam")
+    fast = dataclasses.replace(s, robot=dataclasses.replace(s.robot, speed=2.0))
+    with pytest.raises(ScenarioError) as exc:
+        simulate(fast, 0)
+    one_line(exc, "leaves the 6 x 5 m room")
+
+
+def test_slac_run_scenario_edit_of_a_speed_is_one_line_exit_2(tmp_path: Any,
+                                                               capsys: Any) -> None:
+    code = main(["run", "tiny-2cam", "-e", "dead-reckoning", "--out", str(tmp_path / "r"),
+                 "--scenario", "robot.speed=2", "-q"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert err.startswith("error:") and "\n" not in err
+    assert "[robot]" in err and "speed 2 m/s" in err and "leaves the 6 x 5 m room" in err
+
+
+def test_a_step_over_a_thin_wall_between_frames_is_caught() -> None:
+    """At 9 m/s and 0.5 Hz one frame is 18 m; the check splits each sub-step, so a wall
+    1 cm thick across a custom path is found although no frame lands in it."""
+    room = RoomConfig(width=40.0, depth=6.0, furniture=(Box(12.0, 0.0, 12.01, 6.0, 2.5),))
+    robot = RobotConfig(path="custom", waypoints=((2.0, 3.0), (38.0, 3.0)), speed=9.0,
+                        rate=0.5, duration=4.0, max_turn_rate=6.0)
+    poses, track = drive_path(robot, room, np.random.default_rng(0))
+    assert clearance(poses[:, :2], room).min() > robot.radius  # no frame is near the wall
+    exit_ = drive_exit(track, robot, room)
+    assert exit_ is not None and exit_.box == 0
+    assert 11.7 <= exit_.x <= 12.0
+    with pytest.raises(ScenarioError) as exc:
+        simulate_trajectory(robot, room, np.random.default_rng(0))
+    one_line(exc, "custom drive", "furniture[0]", "keep the path (waypoints)")
+
+
+def test_a_box_on_a_loop_and_waypoints_outside_the_room_are_refused() -> None:
+    with pytest.raises(ScenarioError) as exc:
+        scenario_from_dict(edited("tiny-2cam", room={"furniture": [
+            {"x0": 2.5, "y0": 1.2, "x1": 3.0, "y1": 1.8, "height": 0.5}]}))
+    one_line(exc, "runs into [room] furniture[0]", "loop drive")
+    with pytest.raises(ScenarioError) as exc:
+        scenario_from_dict(edited("tiny-2cam", robot={
+            "path": "custom", "margin": None, "waypoints": [[1.0, 1.0], [5.9, 1.0], [3.0, 4.0]]}))
+    one_line(exc, "custom drive", "leaves the 6 x 5 m room")
+
+
+def test_a_margin_below_the_robot_radius_is_refused() -> None:
+    with pytest.raises(ScenarioError) as exc:
+        RobotConfig(margin=0.1)
+    one_line(exc, "[robot] margin 0.1 m", "radius (0.25 m)")
+
+
+def test_a_random_path_into_a_wall_names_its_seed() -> None:
+    """sparse-overlap at the default turn rate drove into a wall on seed 1 (its file now turns
+    at 1.6 rad/s); the random path is the seed's, so the simulator refuses it naming it."""
+    s = load_scenario("sparse-overlap")
+    slow = dataclasses.replace(s, robot=dataclasses.replace(s.robot, max_turn_rate=0.8))
+    with pytest.raises(ScenarioError) as exc:
+        simulate(slow, 1)
+    one_line(exc, "waypoints drive of seed 1", "leaves the 10 x 4 m room")
+
+
+def test_the_kidnapped_robot_drives_on_inside_the_room() -> None:
+    s = load_scenario("tiny-2cam")
+    put = dataclasses.replace(s, kidnap=dataclasses.replace(s.kidnap, time_s=5.0, x=1.0, y=4.3,
+                                                            yaw_deg=90.0))
+    with pytest.raises(ScenarioError) as exc:
+        simulate(put, 0)
+    one_line(exc, "after the kidnap", "leaves the 6 x 5 m room")
+
+
+@pytest.mark.parametrize(("key", "value", "words"), [
+    ("speed", 20.0, ("speed 20 m/s", "at most 10 m/s")),
+    ("max_turn_rate", 10.0, ("max_turn_rate 10 rad/s", "at most 6.283 rad/s")),
+    ("rate", 5000.0, ("rate 5000 Hz", "at most 1000 Hz")),
+    ("speed", math.inf, ("speed",)),
+    ("speed", math.nan, ("speed",)),
+])
+def test_impossible_speeds_turn_and_frame_rates_are_refused(key: str, value: float,
+                                                            words: tuple[str, ...]) -> None:
+    with pytest.raises(ScenarioError) as exc:
+        RobotConfig(**{key: value})
+    one_line(exc, *words)
+
+
+def test_a_robot_taller_than_the_room_is_refused() -> None:
+    with pytest.raises(ScenarioError) as exc:
+        Scenario("tall", room=RoomConfig(wall_height=2.0),
+                 robot=RobotConfig(body_height=2.2, detected_point_height=0.25))
+    one_line(exc, "body_height 2.2 m", "wall_height 2 m")
+
+
+def test_a_slow_frame_rate_does_not_make_the_controller_swing() -> None:
+    """At 0.1 Hz a sub-step is 1 s; with the gain of 2 the heading error would flip sign every
+    sub-step. The controller turns at most to the goal's bearing."""
+    robot = RobotConfig(path="custom", waypoints=((1.0, 1.0), (7.0, 1.0)), speed=0.1,
+                        rate=0.1, duration=100.0, max_turn_rate=6.0)
+    poses, _ = drive_path(robot, RoomConfig(), np.random.default_rng(0))
+    headings = poses[1:6, 2]
+    assert np.allclose(headings, 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", builtin_scenarios())
+def test_every_builtin_drive_stays_in_its_room(name: str) -> None:
+    s = load_scenario(name)
+    seeds = range(10) if s.robot.path == "waypoints" else range(1)
+    for seed in seeds:
+        rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(4)[0])
+        _, track = drive_path(s.robot, s.room, rng)
+        assert clearance(track, s.room).min() >= s.robot.radius, (name, seed)
+
+
+# ----------------------------------------------------------------------------------------------
+# 3. Keys of another path type
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("robot", "words"), [
+    ({"path": "loop", "lane_spacing": 2.0}, ("key lane_spacing", "path type lawnmower, not loop")),
+    ({"path": "custom", "margin": 1.0, "waypoints": [[2.0, 2.0], [4.0, 2.0]]},
+     ("key margin", "loop or lawnmower or waypoints, not custom")),
+    ({"path": "loop", "waypoints": [[2.0, 2.0], [4.0, 2.0]]}, ("key waypoints", "custom, not loop")),
+])
+def test_a_key_of_another_path_type_is_refused(robot: dict[str, Any],
+                                               words: tuple[str, ...]) -> None:
+    with pytest.raises(ScenarioError) as exc:
+        scenario_from_dict(edited("tiny-2cam", robot=robot))
+    one_line(exc, *words)
+
+
+def test_a_path_key_at_its_default_is_taken_as_not_given() -> None:
+    """A file that switches tiny-2cam's loop to a custom path keeps its margin = 1.5, the
+    default: a config cannot tell that from a key not given, and it changes nothing."""
+    custom = scenario_from_dict(edited("tiny-2cam", robot={
+        "path": "custom", "waypoints": [[1.5, 1.5], [4.5, 1.5], [4.5, 3.5], [1.5, 3.5]]}))
+    assert custom.robot.margin == 1.5
+
+
+def test_the_path_keys_of_the_path_are_taken() -> None:
+    hall = load_scenario("hall-5cam")
+    assert (hall.robot.path, hall.robot.lane_spacing, hall.robot.margin) == ("lawnmower", 1.5, 1.8)
+    custom = scenario_from_dict(edited("tiny-2cam", robot={
+        "path": "custom", "margin": None,
+        "waypoints": [[1.5, 1.5], [4.5, 1.5], [4.5, 3.5], [1.5, 3.5]]}))
+    assert custom.robot.path == "custom"
+
+
+def test_a_kidnap_pose_in_a_wall_or_without_a_time_is_refused() -> None:
+    with pytest.raises(ScenarioError) as exc:
+        scenario_from_dict(edited("paper-3cam", kidnap={"time_s": 10.0, "x": 7.4, "y": 5.4,
+                                                        "yaw_deg": 0.0}))
+    one_line(exc, "[kidnap] x, y (7.4, 5.4) m", "into a wall or box")
+    with pytest.raises(ScenarioError) as exc:
+        scenario_from_dict(edited("paper-3cam", kidnap={"x": 4.0, "y": 3.0, "yaw_deg": 0.0}))
+    one_line(exc, "[kidnap]", "apply with time_s")
