@@ -9,38 +9,52 @@ for 6-DOF cameras the lens too; per beacon prior, estimate, truth; range calibra
 
 An output folder holds one run's files: :func:`write_run_files` writes them all into a fresh
 hidden folder beside ``out_dir`` and swaps it in whole (the earlier folder renamed away, the
-new one renamed in, the earlier one deleted), so a reused folder never keeps a file of an
-earlier run (a ``groundtruth_tum.txt`` of another source) and an interrupted write leaves the
-earlier run or nothing, never a mix. Only a folder that is empty or holds a run record (its
-``run.json`` says ``"format": "slacbench-run"``) is replaced; any other existing folder or
-file is refused (:func:`check_output_folder`), so a mistyped ``--out`` never deletes a user's
-files.
+new one renamed in, the earlier one deleted; :func:`slacbench.core.output.staged_folder`), so a
+reused folder never keeps a file of an earlier run (a ``groundtruth_tum.txt`` of another source)
+and an interrupted or failed write (a full disk) leaves the earlier run or nothing, never a mix.
+Only a folder that is empty, or holds a run record (its ``run.json`` says ``"format":
+"slacbench-run"``) and nothing else a run does not write (:data:`RUN_FOLDER`), is replaced; any
+other existing folder or file is refused (:func:`check_output_folder`), so a mistyped ``--out``
+never deletes a user's files.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import math
-import os
-import shutil
-import tempfile
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from slacbench.core.errors import InputError
+from slacbench.core.output import (
+    FolderKind,
+    OutputError,
+    check_apart,
+    check_folder,
+    naming,
+    staged_folder,
+    write_file,
+    write_text,
+)
 from slacbench.core.recording import Recording, write_tum
-from slacbench.eval.run_record import FORMAT_NAME, RunRecord
+from slacbench.eval.export import FILE_NAMES
+from slacbench.eval.run_record import ARRAYS_FILE, FORMAT_NAME, RECORD_FILE, RunRecord
 
 #: The file that marks a folder as a run's output folder (the run record's JSON half).
-RUN_MARKER = "run.json"
+RUN_MARKER = RECORD_FILE
+#: Written instead of the calibration exports when the estimate cannot be exported (a run
+#: that diverged to NaN): one line saying why. The run's other files stand.
+EXPORTS_SKIPPED = "exports_skipped.txt"
+#: Every name a run writes into its folder; a run folder holding anything else is not replaced.
+RUN_FILES = frozenset({RECORD_FILE, ARRAYS_FILE, "metrics.json", "estimate_tum.txt",
+                       "groundtruth_tum.txt", "cameras.json", "run.png", EXPORTS_SKIPPED,
+                       *FILE_NAMES.values()})
 
-
-class OutputFolderError(InputError):
-    """An output folder exists and is not one a run may replace."""
+#: An output folder that is not one a run may replace (the core's output error).
+OutputFolderError = OutputError
 
 
 def _is_run_folder(folder: Path) -> bool:
@@ -51,42 +65,25 @@ def _is_run_folder(folder: Path) -> bool:
     return isinstance(doc, dict) and doc.get("format") == FORMAT_NAME
 
 
-def check_output_folder(out_dir: str | Path) -> Path:
+def _run_writes(name: str) -> bool:
+    # a hidden temporary an older slacbench left inside (".run.npz.tmp123.npz") counts as its file
+    if name.startswith(".") and ".tmp" in name:
+        name = name[1:].split(".tmp", 1)[0]
+    return name in RUN_FILES
+
+
+#: The output folder of ``slac run``: marked by a run record's ``run.json``.
+RUN_FOLDER = FolderKind("run", f"slacbench {RUN_MARKER}", _is_run_folder, _run_writes)
+
+
+def check_output_folder(out_dir: str | Path, inputs: Iterable[str | Path | None] = ()) -> Path:
     """``out_dir`` as an absolute path when a run may write it: it does not exist, is an
-    empty folder, or is the folder of an earlier run (:data:`RUN_MARKER` with slacbench's run
-    format). Anything else raises :class:`OutputFolderError` and is left untouched."""
-    out = Path(os.path.abspath(out_dir))
-    if not out.exists() and not out.is_symlink():
-        return out
-    if out.is_symlink() or not out.is_dir():
-        raise OutputFolderError(f"output folder {str(out_dir)!r} exists and is not a folder")
-    if any(out.iterdir()) and not _is_run_folder(out):
-        raise OutputFolderError(
-            f"output folder {str(out_dir)!r} holds files and is not the folder of an earlier "
-            f"run (no slacbench {RUN_MARKER}); refusing to replace it: choose a new or empty "
-            "folder")
+    empty folder, or is the folder of an earlier run (:data:`RUN_FOLDER`), and it is not one
+    of ``inputs``, does not contain one and does not lie inside one (the run's source).
+    Anything else raises :class:`OutputFolderError` and is left untouched."""
+    out = check_folder(out_dir, RUN_FOLDER)
+    check_apart(out_dir, inputs)
     return out
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def _swap_in(new: Path, out: Path) -> None:
-    """Put folder ``new`` in place of ``out`` (absent or replaceable), then delete the old."""
-    if not out.exists():
-        os.rename(new, out)
-        return
-    old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
-    os.rename(out, old / out.name)
-    try:
-        os.rename(new, out)
-    except OSError:
-        os.rename(old / out.name, out)  # put the earlier run back
-        raise
-    shutil.rmtree(old, ignore_errors=True)
 
 
 def _jsonable(value: Any) -> Any:
@@ -107,16 +104,8 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def _write_tum(path: Path, timestamps: np.ndarray, poses: np.ndarray) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    write_tum(tmp, timestamps, poses)
-    os.replace(tmp, path)
+    write_file(path, lambda tmp: write_tum(tmp, timestamps, poses))
 
 
 def metrics_document(record: RunRecord) -> dict[str, Any]:
@@ -189,36 +178,23 @@ def sensors_document(record: RunRecord) -> dict[str, Any]:
     return _jsonable(doc)
 
 
-#: Written instead of the calibration exports when the estimate cannot be exported (a run
-#: that diverged to NaN): one line saying why. The run's other files stand.
-EXPORTS_SKIPPED = "exports_skipped.txt"
-
-
 def write_run_files(record: RunRecord, out_dir: str | Path, *, plot: bool = True,
-                    recording: Recording | None = None) -> Path:
+                    recording: Recording | None = None,
+                    inputs: Iterable[str | Path | None] = ()) -> Path:
     """Write every output file of ``slac run`` into ``out_dir``, replacing an earlier run's
-    folder whole (module docstring); return ``out_dir``. A folder that is not a run's is
-    refused before anything is written (:func:`check_output_folder`).
+    folder whole (module docstring); return ``out_dir``. A folder that is not a run's, or that
+    is, holds or lies inside one of ``inputs`` (the run's source), is refused before anything
+    is written (:func:`check_output_folder`); a failed write (a full disk) raises an
+    :class:`OSError` naming the file and leaves the earlier folder as it was.
 
     recording: the run's recording; with it the calibration exports of
     :func:`slacbench.eval.export.write_exports` (OpenCV YAML, ROS transforms and URDF, KITTI,
     a ROS 2 bag) are written too, or :data:`EXPORTS_SKIPPED` when the estimate cannot be
     exported."""
-    out = check_output_folder(out_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.new-", dir=out.parent))
-    try:
-        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp's 0700 would outlive the rename
+    with staged_folder(out_dir, RUN_FOLDER, inputs) as tmp:
         _write_files(record, tmp, plot)
         if recording is not None:
             _write_exports(record, recording, tmp)
-        # checked again: the folder may have been filled while the run was going
-        check_output_folder(out)
-        _swap_in(tmp, out)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            shutil.rmtree(tmp)
-        raise
     return Path(out_dir)
 
 
@@ -228,17 +204,30 @@ def _write_exports(record: RunRecord, recording: Recording, out: Path) -> None:
     try:
         write_exports(out, recording, record.estimate)
     except ExportError as exc:  # the estimate's own files stand; say why the exports do not
-        _write_text(out / EXPORTS_SKIPPED, f"{exc}\n")
+        write_text(out / EXPORTS_SKIPPED, f"{exc}\n")
+
+
+def _save_record(record: RunRecord, out: Path) -> None:
+    """``record.save(out)``, a failed write naming its file (the record writes ``run.npz``,
+    then ``run.json``)."""
+    try:
+        record.save(out)
+    except OSError as exc:
+        if exc.filename is not None:
+            raise
+        failed = RECORD_FILE if (out / ARRAYS_FILE).exists() else ARRAYS_FILE
+        raise OSError(exc.errno, exc.strerror or str(exc), str(out / failed)) from exc
 
 
 def _write_files(record: RunRecord, out: Path, plot: bool) -> None:
-    record.save(out)
-    _write_text(out / "metrics.json", json.dumps(metrics_document(record), indent=2) + "\n")
+    _save_record(record, out)
+    write_text(out / "metrics.json", json.dumps(metrics_document(record), indent=2) + "\n")
     _write_tum(out / "estimate_tum.txt", record.estimate.timestamps, record.estimate.robot)
     if record.scene.truth_robot is not None:
         _write_tum(out / "groundtruth_tum.txt", record.scene.timestamps, record.scene.truth_robot)
-    _write_text(out / "cameras.json", json.dumps(sensors_document(record), indent=2) + "\n")
+    write_text(out / "cameras.json", json.dumps(sensors_document(record), indent=2) + "\n")
     if plot:
         from slacbench.eval.topview import plot_topview
 
-        plot_topview(record.scene, {record.estimator: record.estimate}, out / "run.png")
+        with naming(out / "run.png"):
+            plot_topview(record.scene, {record.estimator: record.estimate}, out / "run.png")

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from slacbench.core.recording import save_recording
+from slacbench.core.recording import check_recording_folder, save_recording
 from slacbench.datasets.rosbag_import import BagTopics, import_bag
 from slacbench.datasets.scenario import load_scenario
 from slacbench.eval.commands import start_pose_value
@@ -23,7 +23,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                     "estimator runs on. Header stamps are the clock; odometry is interpolated "
                     "at the camera frame times and the largest time mismatch is reported.")
     p.add_argument("bag", metavar="BAG", help="ROS 2 bag directory or ROS 1 .bag file")
-    p.add_argument("--out", required=True, metavar="DIR", help="recording directory to write")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="recording directory to write: new, empty, or an earlier recording "
+                        "(replaced whole)")
     p.add_argument("--odom", metavar="TOPIC",
                    help="nav_msgs/msg/Odometry topic, or a tf2_msgs/msg/TFMessage topic such as /tf "
                         "(default: the bag's one Odometry topic, else /tf)")
@@ -57,6 +59,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 def run(args: argparse.Namespace) -> int:
+    inputs = (args.bag, args.rig)
+    check_recording_folder(args.out, inputs)  # refused before reading the bag, not after
     topics = BagTopics(odometry=args.odom, images=tuple(args.image), detections=tuple(args.detections),
                        camera_info=tuple(args.camera_info), odom_frame=args.odom_frame,
                        base_frame=args.base_frame, world_frame=args.world_frame,
@@ -65,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     result = import_bag(args.bag, topics, rig, start=start_pose_value(args.start), prime=not args.no_prime)
     rec = result.recording
     assert rec.cameras is not None
-    out = save_recording(rec, args.out)
+    out = save_recording(rec, args.out, inputs=inputs)
     dropped = (f" ({result.dropped_frames} camera frames outside the odometry dropped)"
                if result.dropped_frames else "")
     print(f"wrote {out}: {rec.n_frames} frames{dropped}, {rec.n_cameras} cameras, "

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
 from slacbench.core.errors import InputError
-from slacbench.datasets.sources import SourceSpec
+from slacbench.datasets.sources import IMAGES_SUFFIX, SourceSpec
 from slacbench.eval import metric_catalogue
 from slacbench.eval.commands import EXIT_OK, seed_value
 from slacbench.eval.trajectory import Alignment
@@ -212,7 +212,10 @@ def run(args: argparse.Namespace) -> int:
     from slacbench.eval.pipeline import run_estimator
     from slacbench.eval.run_files import EXPORTS_SKIPPED, check_output_folder, write_run_files
 
-    check_output_folder(args.out)  # refused before the run, not after it
+    # the source as a path (a recording folder, a scenario file; "+images" read off a scenario):
+    # --out may not be it, hold it or lie inside it, as replacing --out would delete it
+    inputs = (args.source, args.source.strip().removesuffix(IMAGES_SUFFIX))
+    check_output_folder(args.out, inputs)  # refused before the run, not after it
     settings = parse_settings(args.settings)
     alignment = Alignment.parse(args.alignment)
     spec = SourceSpec.parse(args.source)
@@ -244,7 +247,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if bar is not None:
             bar.close()
-    out = write_run_files(record, args.out, plot=not args.no_plot, recording=recording)
+    out = write_run_files(record, args.out, plot=not args.no_plot, recording=recording,
+                          inputs=inputs)
     print(f"{record.estimator} on {record.source.label} (seed {record.seed}): "
           f"{record.wall_seconds:.2f} s; wrote {out}")
     if record.bound_error:

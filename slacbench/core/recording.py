@@ -24,7 +24,7 @@ import json
 import math
 import zipfile
 import zlib
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 from slacbench.core.errors import InputError
 from slacbench.core.models import CameraIntrinsics, LensIntrinsics, OdometryNoise, StateLayout
 from slacbench.core.occupancy import OccupancyGrid
+from slacbench.core.output import FolderKind, check_apart, check_folder, staged_folder, write_file, write_text
 
 #: On-disk format of a recording without 6-DOF cameras (every planar recording).
 FORMAT_VERSION = 1
@@ -676,15 +677,49 @@ def _json_fields(obj: Any) -> dict[str, Any]:
             for f in fields(obj)}
 
 
-def save_recording(rec: Recording, directory: str | Path) -> Path:
+def _is_recording_folder(folder: Path) -> bool:
+    try:
+        meta = json.loads((folder / RECORDING_MARKER).read_text())
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError):
+        return False
+    return isinstance(meta, dict) and isinstance(meta.get("format_version"), int)
+
+
+#: The file that marks a folder as a recording (its ``format_version`` says so).
+RECORDING_MARKER = "recording.json"
+#: Every name a recording folder holds (``arrays.tmp.npz``: an older save's temporary).
+RECORDING_FILES = frozenset({RECORDING_MARKER, "arrays.npz", "arrays.tmp.npz"})
+#: A recording folder: :func:`save_recording` replaces an empty folder or an earlier recording
+#: holding nothing else, never another folder (:mod:`slacbench.core.output`).
+RECORDING_FOLDER = FolderKind("recording", f"slacbench {RECORDING_MARKER}", _is_recording_folder,
+                              RECORDING_FILES.__contains__)
+
+
+def check_recording_folder(directory: str | Path,
+                           inputs: Iterable[str | Path | None] = ()) -> Path:
+    """``directory`` as an absolute path when :func:`save_recording` may write it (absent,
+    empty or an earlier recording, and apart from ``inputs``); else :class:`OutputError`.
+    Commands call it before the work that makes the recording."""
+    out = check_folder(directory, RECORDING_FOLDER)
+    check_apart(directory, inputs)
+    return out
+
+
+def save_recording(rec: Recording, directory: str | Path, *,
+                   inputs: Iterable[str | Path | None] = ()) -> Path:
     """Write ``recording.json`` (scalars, names, intrinsics) and ``arrays.npz`` into directory.
 
     Format version 1 for planar recordings; version 2 (:data:`FORMAT_VERSION_6DOF`) for 6-DOF
     cameras, which adds ``camera_dof`` (6), ``point_height`` (m) and lenses in ``cameras``
     (the fields of :class:`~slacbench.core.models.LensIntrinsics`) and has no camera heights.
+
+    The folder is written whole (:func:`slacbench.core.output.staged_folder`): a fresh hidden
+    folder beside it is swapped in, replacing only an absent or empty folder or an earlier
+    recording (:data:`RECORDING_FOLDER`); any other folder, or one that is, holds or lies in
+    one of ``inputs``, is an :class:`~slacbench.core.output.OutputError` and left untouched. A
+    failed write (a full disk) is an :class:`OSError` naming the file and leaves the earlier
+    recording, or nothing.
     """
-    d = Path(directory)
-    d.mkdir(parents=True, exist_ok=True)
     arrays: dict[str, NDArray[Any]] = {
         "timestamps": rec.timestamps, "odometry": rec.odometry,
     }
@@ -731,11 +766,16 @@ def save_recording(rec: Recording, directory: str | Path) -> Path:
             v = getattr(rec.ground_truth, f.name)
             if v is not None:
                 arrays[f"truth.{f.name}"] = v
-    tmp = d / "arrays.tmp.npz"
-    np.savez_compressed(tmp, **arrays)  # type: ignore[arg-type]
-    tmp.replace(d / "arrays.npz")
-    (d / "recording.json").write_text(json.dumps(meta, indent=2) + "\n")
-    return d
+    text = json.dumps(meta, indent=2) + "\n"
+    with staged_folder(directory, RECORDING_FOLDER, inputs) as tmp:
+        write_file(tmp / "arrays.npz", lambda path: _savez(path, arrays))
+        write_text(tmp / RECORDING_MARKER, text)
+    return Path(directory)
+
+
+def _savez(path: Path, arrays: dict[str, NDArray[Any]]) -> None:
+    with open(path, "wb") as fh:  # a file object: numpy appends no ".npz" to the name
+        np.savez_compressed(fh, **arrays)  # type: ignore[arg-type]
 
 
 #: dtype kinds each stored array may have (numpy's ``dtype.kind``); any other array is real.
