@@ -26,17 +26,21 @@ QoS, as ``static_transform_publisher`` does, so a display that subscribes after 
 still receives them.
 
 The bag is written into a temporary directory beside the target and renamed into place when
-complete; an existing bag directory at the target is replaced. Bad input (a NaN pose, a
+complete; an existing bag directory at the target is replaced. A failed write (a full disk,
+which rosbag2's SQLite storage reports as its own error) is an :class:`OSError` naming the bag
+and leaves the earlier bag or nothing. Bad input (a NaN pose, a
 covariance that is not symmetric, a clock a bag cannot hold) raises
 :class:`slacbench.eval.export.ExportError` naming the field before anything is written.
 """
 
 from __future__ import annotations
 
+import errno
 import functools
 import math
 import os
 import shutil
+import sqlite3
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,6 +49,7 @@ from typing import Any, Final, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from slacbench.core.output import raise_named
 from slacbench.core.recording import Recording
 from slacbench.estimators.base import Estimate
 from slacbench.eval import export
@@ -309,15 +314,19 @@ def write_bag(path: str | Path, messages: BagMessages, *, storage: str = "sqlite
 
     storage: ``sqlite3`` or ``mcap``. Written into a temporary directory beside ``path`` and
     renamed into place when complete (an existing bag directory there is replaced; any other
-    existing file or directory is an :class:`ExportError`). Nothing is left behind on failure.
+    existing file or directory is an :class:`ExportError`). Nothing is left behind on failure;
+    a failed write (a full disk) is an :class:`OSError` naming ``path``.
     """
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     _check_storage(storage)
     target = Path(path)
     _check_replaceable(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        work = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, str(target)) from exc
     try:
         # rosbag2 names the storage file after its directory: write under the final name.
         staged = work / target.name
@@ -331,10 +340,26 @@ def write_bag(path: str | Path, messages: BagMessages, *, storage: str = "sqlite
                 writer.write(connections[topic], stamp, data)
         if target.exists():
             os.replace(target, work / "replaced")
-        os.replace(staged, target)
+        try:
+            os.replace(staged, target)
+        except OSError:
+            if (work / "replaced").exists():
+                os.replace(work / "replaced", target)  # put the earlier bag back
+            raise
+    except sqlite3.Error as exc:
+        raise _storage_error(exc, target) from exc
+    except OSError as exc:
+        raise_named(exc, staged, target)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return target
+
+
+def _storage_error(exc: sqlite3.Error, target: Path) -> OSError:
+    """The SQLite storage's failure as the file error it is (a full disk, or an I/O error)."""
+    code = errno.ENOSPC if getattr(exc, "sqlite_errorcode", None) == sqlite3.SQLITE_FULL \
+        else errno.EIO
+    return OSError(code, f"{os.strerror(code)} (the bag's database: {exc})", str(target))
 
 
 def _check_storage(storage: str) -> None:

@@ -71,7 +71,6 @@ from __future__ import annotations
 import io
 import json
 import math
-import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -84,6 +83,7 @@ from numpy.typing import ArrayLike, NDArray
 from slacbench.core import models
 from slacbench.core.errors import InputError
 from slacbench.core.models import CameraIntrinsics, LensIntrinsics, wrap_angle
+from slacbench.core.output import naming, write_text
 from slacbench.core.recording import CameraRig, Recording
 from slacbench.estimators.base import Estimate
 
@@ -767,12 +767,6 @@ def times_text(timestamps: ArrayLike) -> str:
 # ----------------------------------------------------------------------------------------------
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def write_exports(out_dir: str | Path, recording: Recording, estimate: Estimate, *,
                   parent_frame: str = "world", with_link: bool = True,
                   point_height: float | None = None, bag: bool = True) -> dict[str, Path]:
@@ -783,8 +777,10 @@ def write_exports(out_dir: str | Path, recording: Recording, estimate: Estimate,
     estimate reports camera poses; ``kitti_groundtruth`` when the recording has the true robot
     path; ``bag`` (a ROS 2 bag directory, :func:`slacbench.eval.bag_export.write_bag`) unless
     ``bag`` is False. Every file is rendered before the first is written (bad input leaves the
-    folder as it was) and each is written under a temporary name and renamed. Bad input (NaN
-    poses, shapes that do not match the recording) raises :class:`ExportError` naming the field.
+    folder as it was) and each is written under a temporary name and renamed
+    (:func:`slacbench.core.output.write_text`; a failed write, a full disk, is an
+    :class:`OSError` naming the file and leaves no temporary). Bad input (NaN poses, shapes that
+    do not match the recording) raises :class:`ExportError` naming the field.
     """
     times, robot, truth = run_paths(recording, estimate)
     texts = {"kitti_estimate": kitti_text(robot), "kitti_times": times_text(times)}
@@ -803,11 +799,12 @@ def write_exports(out_dir: str | Path, recording: Recording, estimate: Estimate,
         messages = bag_export.estimate_messages(recording, estimate, parent_frame=parent_frame,
                                                 with_link=with_link, point_height=point_height)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    with naming(out):
+        out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
     for kind, text in texts.items():
         path = out / FILE_NAMES[kind]
-        _atomic_write(path, text)
+        write_text(path, text)
         paths[kind] = path
     if bag:
         paths["bag"] = bag_export.write_bag(out / FILE_NAMES["bag"], messages)
