@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from slacbench.core.models import relative_increments, wrap_angle
+from slacbench.core.output import write_text
 from slacbench.core.recording import Recording
 from slacbench.datasets.detector import (
     DetectionError,
@@ -344,8 +345,8 @@ def write_detections_csv(path: str | Path, table: DetectionTable) -> None:
         seen = bool(table.detected[i])
         lines.append(f"{table.camera[i]},{table.frame[i]},{table.time[i]:.6f},{int(seen)},"
                      f"{f'{u:.3f}' if seen else ''},{f'{v:.3f}' if seen else ''},{table.area[i]}")
-    try:
-        Path(path).write_text("\n".join(lines) + "\n")
+    try:  # whole or not at all: a temporary beside it, renamed in
+        write_text(path, "\n".join(lines) + "\n")
     except OSError as exc:
         raise DetectionError(f"cannot write {path}: {exc.strerror}") from None
 

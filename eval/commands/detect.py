@@ -11,6 +11,11 @@
 A rig or scenario with 6-DOF mounts gives a 6-DOF recording; ``--silhouette`` corrects its
 detections for the robot's silhouette (:class:`~slacbench.datasets.centroid_bias.SilhouetteCorrection`).
 
+Outputs follow :mod:`slacbench.core.output`: ``--out`` replaces only an earlier detections
+CSV, ``--recording`` only an earlier recording, ``--frames`` only a folder of ``cam<k>.avi``
+videos; none may be an input, hold one or lie inside one (nor hold another of the outputs),
+each is refused before any detection runs, and each is written whole or not at all.
+
 Footage that is usable with a caveat (a video that ends early, accepted with
 ``--allow-short``) prints one ``warning: ...`` line per caveat on stderr.
 """
@@ -18,7 +23,9 @@ Footage that is usable with a caveat (a video that ends early, accepted with
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+import re
 import sys
 import warnings
 from collections.abc import Iterator
@@ -28,10 +35,20 @@ from typing import TextIO
 import numpy as np
 from numpy.typing import NDArray
 
-from slacbench.core.recording import Recording, save_recording
+from slacbench.core.output import (
+    FileKind,
+    FolderKind,
+    check_apart,
+    check_file,
+    check_folder,
+    first_line,
+    staged_folder,
+)
+from slacbench.core.recording import Recording, check_recording_folder, save_recording
 from slacbench.datasets.centroid_bias import CentroidBiasModel, SilhouetteCorrection
-from slacbench.datasets.detector import DetectionError, DetectorConfig, detect_streams
+from slacbench.datasets.detector import DetectionError, DetectionTrack, DetectorConfig, detect_streams
 from slacbench.datasets.footage import (
+    DETECTION_COLUMNS,
     FootageWarning,
     detect_videos,
     read_detections_csv,
@@ -45,6 +62,28 @@ from slacbench.datasets.render import Image, RenderConfig
 from slacbench.datasets.scenario import Scenario, load_scenario
 from slacbench.datasets.simulator import image_sizes, simulate
 from slacbench.eval.commands import start_pose_value
+
+#: A detections CSV ``--out`` may replace: one whose first line is the detections header.
+DETECTIONS_CSV = FileKind("detections CSV (header " + ",".join(DETECTION_COLUMNS) + ")",
+                          lambda path: first_line(path).strip() == ",".join(DETECTION_COLUMNS))
+_VIDEO = re.compile(r"cam\d+\.avi")
+#: A ``--frames`` folder: the ``cam<k>.avi`` videos of an earlier ``--frames``, nothing else.
+FRAMES_FOLDER = FolderKind("--frames run", "cam0.avi", lambda f: (f / "cam0.avi").is_file(),
+                           lambda name: _VIDEO.fullmatch(name) is not None)
+
+
+def check_outputs(args: argparse.Namespace) -> None:
+    """Refuse, before any work, an output that would replace data it did not make: each output
+    against its kind and against the inputs, and the outputs against each other."""
+    inputs = [*args.videos, args.from_csv, args.odometry, args.rig, args.simulate]
+    if args.out:
+        check_file(args.out, DETECTIONS_CSV)
+        check_apart(args.out, inputs)
+    if args.frames:
+        check_folder(args.frames, FRAMES_FOLDER)
+        check_apart(args.frames, [*inputs, args.out])
+    if args.recording:
+        check_recording_folder(args.recording, [*inputs, args.out, args.frames])
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -156,6 +195,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     config = detector_config(args)
+    check_outputs(args)
     if args.simulate:
         return _run_simulated(args, config)
     if args.from_csv and args.videos:
@@ -182,7 +222,8 @@ def _run(args: argparse.Namespace) -> int:
         rec = recording_from_files(table, times, poses, rig, start=start_pose_value(args.start), name=name)
         area = table_areas(table, rec.n_frames, rec.n_cameras)
         out = save_recording(_corrected(rec, args.height_offset, rig if args.silhouette else None,
-                                        area), args.recording)
+                                        area), args.recording,
+                             inputs=[args.from_csv, *args.videos, args.odometry, args.rig, args.out])
         print(f"wrote {out}: {rec.n_frames} frames, {rec.n_cameras} cameras")
     elif args.odometry or args.rig:
         raise DetectionError("--odometry and --rig only make sense with --recording DIR")
@@ -199,12 +240,34 @@ def _run_simulated(args: argparse.Namespace, config: DetectorConfig) -> int:
     rng = image_rng(args.seed)
     warm, stream = simulated_frames(recording, scenario, rng, RenderConfig.from_scenario(scenario),
                                     args.warmup)
+    with contextlib.ExitStack() as stack:
+        folder = None
+        if args.frames:  # written whole beside --frames, swapped in after the recording is saved
+            folder = stack.enter_context(staged_folder(args.frames, FRAMES_FOLDER,
+                                                       [args.simulate]))
+        track = _detect_rendered(stream, warm, recording, scenario, config, folder, args.frames)
+        out = save_recording(_corrected(with_detections(recording, track), args.height_offset,
+                                        scenario if args.silhouette else None,
+                                        track.area.astype(float)), args.recording,
+                             inputs=[args.simulate, args.frames])
+    print(f"wrote {out}: {recording.n_frames} frames, {recording.n_cameras} cameras, "
+          f"{int(track.detected.sum())} image-derived detections")
+    if folder is not None:
+        print(f"wrote {recording.n_cameras} videos into {args.frames}: {args.warmup} warm-up "
+              f"frames, then the run's {recording.n_frames} (recording frame k is video frame "
+              f"{args.warmup} + k)")
+    return 0
+
+
+def _detect_rendered(stream: Iterator[tuple[Image, ...]], warm: Iterator[tuple[Image, ...]],
+                     recording: Recording, scenario: Scenario, config: DetectorConfig,
+                     folder: Path | None, shown: str | None) -> DetectionTrack:
+    """Detect on the rendered frames, writing each camera's video into ``folder`` too (the
+    staged ``--frames`` folder, ``shown`` in messages)."""
     writers: list = []
-    if args.frames:
+    if folder is not None:
         import cv2
 
-        folder = Path(args.frames)
-        folder.mkdir(parents=True, exist_ok=True)
         fourcc = cv2.VideoWriter.fourcc(*"MJPG")
         for k, size in enumerate(image_sizes(scenario)):
             writers.append(cv2.VideoWriter(str(folder / f"cam{k}.avi"), fourcc,
@@ -212,7 +275,7 @@ def _run_simulated(args: argparse.Namespace, config: DetectorConfig) -> int:
             if not writers[-1].isOpened():
                 for w in writers:
                     w.release()
-                raise DetectionError(f"cannot open a video writer for {folder / f'cam{k}.avi'}")
+                raise DetectionError(f"cannot open a video writer for {shown}/cam{k}.avi")
 
     def tee(frames: Iterator[tuple[Image, ...]]) -> Iterator[tuple[Image, ...]]:
         for group in frames:
@@ -221,17 +284,7 @@ def _run_simulated(args: argparse.Namespace, config: DetectorConfig) -> int:
             yield group
 
     try:
-        track = detect_streams(tee(stream), recording.n_cameras, config, warmup=tee(warm))
+        return detect_streams(tee(stream), recording.n_cameras, config, warmup=tee(warm))
     finally:
         for w in writers:
             w.release()
-    out = save_recording(_corrected(with_detections(recording, track), args.height_offset,
-                                    scenario if args.silhouette else None,
-                                    track.area.astype(float)), args.recording)
-    print(f"wrote {out}: {recording.n_frames} frames, {recording.n_cameras} cameras, "
-          f"{int(track.detected.sum())} image-derived detections")
-    if writers:
-        print(f"wrote {recording.n_cameras} videos into {args.frames}: {args.warmup} warm-up "
-              f"frames, then the run's {recording.n_frames} (recording frame k is video frame "
-              f"{args.warmup} + k)")
-    return 0
