@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from slacbench.core.errors import InputError
+from slacbench.core.output import FileKind, check_apart, check_file, first_line, write_text
 from slacbench.eval.run_record import RECORD_FILE, RunRecord
 
 if TYPE_CHECKING:
@@ -538,21 +539,62 @@ def read_results(path: str | Path) -> Any:
         return _frame(store.rows())
 
 
-def _write_atomically(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with tmp.open("w", newline="") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+def _is_results_csv(path: Path) -> bool:
+    return first_line(path).split(",")[:len(ID_COLUMNS)] == list(ID_COLUMNS)
+
+
+#: What ``export_csv`` may overwrite: a results CSV (an earlier export, or the table an older
+#: slacbench wrote), and then only when every run in it is in the store exported.
+RESULTS_CSV = FileKind(f"slacbench results CSV (header {','.join(ID_COLUMNS[:3])},...)",
+                       _is_results_csv)
+
+
+def _csv_keys(path: Path) -> set[str] | None:
+    """The run keys of a results CSV, or None when it cannot be read as one."""
+    try:
+        with path.open(newline="") as fh:
+            reader = csv.reader(fh)
+            column = next(reader).index("key")
+            return {cells[column] for cells in reader if len(cells) > column}
+    except (OSError, UnicodeDecodeError, csv.Error, StopIteration, ValueError):
+        return None
+
+
+def _check_export_target(store: Path, out: Path, keys: set[str]) -> None:
+    """Refuse an export onto the store (or its WAL, shared memory, journal or records), onto
+    a file that is not a results CSV, or onto one holding runs the store lacks."""
+    check_apart(out, [store, artifact_dir(store)])
+    sidecars = {os.path.realpath(f"{store}{end}") for end in ("-wal", "-shm", "-journal")}
+    if os.path.realpath(out) in sidecars:  # SQLite's own files, there or not yet
+        raise ResultsError(f"output {str(out)!r} is a file of the store {str(store)!r}; choose "
+                           "another output")
+    check_file(out, RESULTS_CSV)
+    if not out.exists():
+        return
+    held = _csv_keys(out)
+    if held is None:
+        raise ResultsError(f"output file {str(out)!r} is not a readable results CSV; refusing to "
+                           "overwrite it: choose a new file or delete it")
+    lost = held - keys
+    if lost:
+        raise ResultsError(
+            f"output file {str(out)!r} holds {len(lost)} run(s) that are not in {store} (e.g. "
+            f"{min(lost)}); refusing to overwrite them: bring them in with `slac results import "
+            f"{store} --csv {out}` or choose a new file")
 
 
 def export_csv(store: str | Path, out: str | Path) -> int:
     """Write the store's DataFrame (:func:`read_results`) as CSV (floats to full precision,
-    NaN as an empty cell), atomically; return the number of runs written."""
-    df = read_results(store)
-    _write_atomically(Path(out), df.to_csv(index=False, lineterminator="\n"))
+    NaN as an empty cell), atomically (:func:`slacbench.core.output.write_text`: a temporary
+    beside ``out`` renamed in; a full disk is an :class:`OSError` naming ``out`` and leaves the
+    earlier file); return the number of runs written. ``out`` may not be the store or one of
+    its files, and an existing ``out`` is replaced only when it is a results CSV whose every run
+    is in the store (an earlier export of it), so no run is lost; anything else is refused."""
+    store_path, target = Path(store), Path(out)
+    check_apart(target, [store_path])  # before the store is read: a CSV is no store either
+    df = read_results(store_path)
+    _check_export_target(store_path, target, set(df["key"]))
+    write_text(target, df.to_csv(index=False, lineterminator="\n"), kind=RESULTS_CSV)
     return len(df)
 
 

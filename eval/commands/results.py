@@ -19,7 +19,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     sub = p.add_subparsers(title="actions", metavar="ACTION", required=True)
     e = sub.add_parser("export", help="write the store as CSV")
     e.add_argument("store", help="results store (.sqlite)")
-    e.add_argument("--csv", required=True, metavar="OUT.csv", help="CSV file to write")
+    e.add_argument("--csv", required=True, metavar="OUT.csv",
+                   help="CSV file to write: new, or an earlier export of this store (replaced "
+                        "whole); never the store itself nor another file")
     e.set_defaults(func=export)
     i = sub.add_parser("import", help="add the runs of a results CSV to a store")
     i.add_argument("store", help="results store (.sqlite; made when missing)")
@@ -36,8 +38,10 @@ def export(args: argparse.Namespace) -> int:
 
 
 def import_(args: argparse.Namespace) -> int:
+    from slacbench.core.output import check_apart
     from slacbench.eval.store import import_csv
 
+    check_apart(args.store, [args.csv])
     n = import_csv(args.csv, args.store)
     print(f"{n} runs -> {args.store}")
     return EXIT_OK
