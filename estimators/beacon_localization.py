@@ -33,8 +33,8 @@ from slacbench.core.models import (
     wrap_angle,
 )
 from slacbench.core.recording import Recording
+from slacbench.core.settings import setting
 from slacbench.estimators.base import (
-    ConfigError,
     Estimate,
     EstimatorConfig,
     OnlineEstimator,
@@ -47,25 +47,20 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class BeaconLocalizationConfig(EstimatorConfig):
-    """gate_chi2: reject a range whose squared normalized innovation exceeds this (1 dof);
-    estimate_calibration: estimate the range scale/offset (else use the prior mean, fixed);
-    calibration_process_std: random-walk std per frame on (scale, offset m), 0 for constants;
-    smooth: run a Rauch-Tung-Striebel pass after filtering; sigma_scale: multiplies the
-    recording's range std."""
+    """Settings of :class:`BeaconLocalizationEstimator`, each declared with its unit, bounds
+    and doc."""
 
-    gate_chi2: float = 16.0
-    estimate_calibration: bool = True
-    calibration_process_std: float = 0.0
-    smooth: bool = False
-    sigma_scale: float = 1.0
-
-    def __post_init__(self) -> None:
-        if not (np.isfinite(self.gate_chi2) and self.gate_chi2 > 0):
-            raise ConfigError("gate_chi2 must be positive")
-        if not (np.isfinite(self.calibration_process_std) and self.calibration_process_std >= 0):
-            raise ConfigError("calibration_process_std must be non-negative")
-        if not (np.isfinite(self.sigma_scale) and self.sigma_scale > 0):
-            raise ConfigError("sigma_scale must be positive")
+    gate_chi2: float = setting(
+        16.0, unit="1", low=0, low_open=True,
+        doc="reject a range whose squared normalized innovation exceeds this (1 dof)")
+    estimate_calibration: bool = setting(
+        True, doc="estimate the range scale and offset (else the prior mean, fixed)")
+    calibration_process_std: float = setting(
+        0.0, unit="1, m", low=0,
+        doc="random-walk std per frame on (scale, offset m); 0 for constants")
+    smooth: bool = setting(False, doc="run a Rauch-Tung-Striebel pass after filtering")
+    sigma_scale: float = setting(1.0, unit="1", low=0, low_open=True,
+                                 doc="multiplies the recording's range std")
 
 
 @dataclass

@@ -8,6 +8,7 @@ import numpy as np
 
 from slacbench.core.models import motion_jacobians, motion_predict, odometry_covariance
 from slacbench.core.recording import Recording
+from slacbench.core.settings import setting
 from slacbench.estimators.base import EstimatorConfig, OnlineEstimator, Snapshot
 
 
@@ -15,7 +16,8 @@ from slacbench.estimators.base import EstimatorConfig, OnlineEstimator, Snapshot
 class DeadReckoningConfig(EstimatorConfig):
     """Dead reckoning has no tuning: odometry noise comes from the recording."""
 
-    propagate_covariance: bool = True
+    propagate_covariance: bool = setting(
+        True, doc="propagate the pose covariance to first order (else report none)")
 
 
 @dataclass

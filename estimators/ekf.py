@@ -88,6 +88,7 @@ from slacbench.core.models import (
     wrap_angle,
 )
 from slacbench.core.recording import Recording
+from slacbench.core.settings import setting
 from slacbench.estimators.base import ConfigError, EstimatorConfig, OnlineEstimator, Snapshot
 from slacbench.estimators.range_init import range_initial_guess
 
@@ -96,58 +97,56 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class EKFConfig(EstimatorConfig):
-    """Settings of :class:`SLACExtendedKalmanFilter`.
+    """Settings of :class:`SLACExtendedKalmanFilter`, each field declared with its unit,
+    bounds and doc. The fault settings' priors are the recording's
+    (``Prior.odometry_scale_std``, ``Prior.camera_time_offset_std``).
 
-    iterations: Gauss-Newton iterations of the update (1 = the plain EKF, >1 = iterated EKF).
-    gate_chi2: reject a camera's (2-dof) or a range's (1-dof) measurement whose normalized
-    innovation squared exceeds this (0 disables the gate; 13.8 is the 99.9 % point for 2 dof).
-    camera_process_std / beacon_process_std: random-walk std per frame on static calibration
-    states (m, and rad for camera yaw; 0 keeps them static, as they are).
-    associate: where the rig has a blob table (people in view), take as the robot each
-    camera's blob nearest its predicted pixel in Mahalanobis distance, within ``gate_chi2``
-    (without a gate, the nearest); without a blob table the detection is used as it is.
-    change_detection: a camera whose last ``change_window`` detections hold at least
-    ``change_count`` with a normalized innovation squared above ``change_chi2`` (2 dof; a
-    detection the gate rejected counts as one) has moved: its covariance goes back to its
-    prior's around its current mean, its cross-covariances to zero, and its window restarts.
-    calibrate_odometry: the wheels' scale ``[s_t, s_r]`` (measured over true translation and
-    rotation) in the state, prior N(1, ``Prior.odometry_scale_std``^2); the motion model moves
-    the robot by the calibrated increment (:func:`~slacbench.core.models.calibrate_increments`);
-    planar cameras only (with 6-DOF ones the translation scale is a gauge of their heights).
-    estimate_time_offset: each camera's clock offset (s, camera minus odometry) in the state,
-    prior N(0, ``Prior.camera_time_offset_std``^2); a detection is the projection of the robot
-    as it was at the camera's time (:func:`~slacbench.core.models.shift_pose`, with the body
-    velocity from the odometry).
+    change_detection re-opens a moved camera: its covariance goes back to its prior's around
+    its current mean, its cross-covariances to zero, and its window restarts (a detection the
+    gate rejected counts as an outlier).
     """
 
-    iterations: int = 1
-    gate_chi2: float = 0.0
-    camera_process_std: float = 0.0
-    beacon_process_std: float = 0.0
-    use_range_initializer: bool = True
-    associate: bool = True
-    change_detection: bool = False
-    change_window: int = 10
-    change_count: int = 6
-    change_chi2: float = 13.8
-    calibrate_odometry: bool = False
-    estimate_time_offset: bool = False
+    iterations: int = setting(
+        1, low=1, high=50,
+        doc="Gauss-Newton iterations of the update (1: the plain EKF, more: iterated EKF)")
+    gate_chi2: float = setting(
+        0.0, unit="1", low=0,
+        doc="reject a camera's (2 dof) or a range's (1 dof) measurement whose normalized "
+        "innovation squared exceeds this (0: no gate; 13.8 is the 99.9 % point for 2 dof)")
+    camera_process_std: float = setting(
+        0.0, unit="m, rad", low=0,
+        doc="random-walk std per frame on every camera state, m for positions and rad for "
+        "angles (0: static, as they are)")
+    beacon_process_std: float = setting(
+        0.0, unit="m", low=0,
+        doc="random-walk std per frame on the beacon positions (0: static)")
+    use_range_initializer: bool = setting(
+        True, doc="with range data, start the beacons from the range-only initializer "
+        "instead of the broad prior")
+    associate: bool = setting(
+        True, doc="where the rig has a blob table, take as the robot each camera's blob "
+        "nearest its predicted pixel (Mahalanobis), within gate_chi2 when there is a gate")
+    change_detection: bool = setting(
+        False, doc="re-open a camera with change_count of its last change_window detections "
+        "above change_chi2")
+    change_window: int = setting(10, low=1, high=1000,
+                                 doc="detections per camera change detection looks at")
+    change_count: int = setting(
+        6, low=1, doc="outliers among the window that mean the camera moved, <= change_window")
+    change_chi2: float = setting(
+        13.8, unit="1", low=0, low_open=True,
+        doc="normalized innovation squared (2 dof) above which a detection is an outlier")
+    calibrate_odometry: bool = setting(
+        False, doc="the wheels' scale [s_t, s_r] in the state, prior N(1, odometry_scale_std^2); "
+        "planar cameras only")
+    estimate_time_offset: bool = setting(
+        False, doc="each camera's clock offset (s, camera minus odometry) in the state, prior "
+        "N(0, camera_time_offset_std^2)")
 
-    def __post_init__(self) -> None:
-        if not 1 <= self.iterations <= 50:
-            raise ConfigError("iterations must be between 1 and 50")
-        for name in ("gate_chi2", "camera_process_std", "beacon_process_std"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v >= 0):
-                raise ConfigError(f"{name} must be finite and non-negative")
-        if not 1 <= self.change_window <= 1000:
-            raise ConfigError(f"change_window must be between 1 and 1000 detections, got "
-                              f"{self.change_window}")
-        if not 1 <= self.change_count <= self.change_window:
+    def _check(self) -> None:
+        if self.change_count > self.change_window:
             raise ConfigError(f"change_count must be between 1 and change_window "
                               f"({self.change_window}), got {self.change_count}")
-        if not (np.isfinite(self.change_chi2) and self.change_chi2 > 0):
-            raise ConfigError(f"change_chi2 must be finite and positive, got {self.change_chi2}")
 
 
 @dataclass(frozen=True)

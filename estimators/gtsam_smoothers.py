@@ -84,6 +84,7 @@ from slacbench.core.models import (
     tangent_cov_to_world,
 )
 from slacbench.core.recording import Recording
+from slacbench.core.settings import setting
 from slacbench.estimators import gtsam_builtin
 from slacbench.estimators.base import (
     ConfigError,
@@ -135,56 +136,49 @@ ROBUST_KERNELS = ("none", *ROBUST_DEFAULT_K)
 
 @dataclass(frozen=True)
 class SmootherConfig(EstimatorConfig):
-    """Settings shared by both smoothers.
+    """Settings shared by both smoothers, each declared with its unit, bounds and doc.
 
-    formulation: "custom" (pixel CustomFactor from the shared model) or "builtin"
-    (BearingRangeFactorPose2 with the pixel noise propagated; 6-DOF cameras: GTSAM's
-    GenericProjectionFactorCal3DS2 on a point variable per frame). robust: "none", "huber",
-    "cauchy" or "tukey"; robust_k: kernel threshold in whitened units (0: the 95 %-efficiency
-    default). covariances: compute marginal covariances.
-
-    Faults (:mod:`this module's doc <slacbench.estimators.gtsam_smoothers>`; the defaults leave
-    a recording without a blob table exactly as before). associate: with a blob table, take per
-    camera and frame the blob :func:`~slacbench.core.models.associate_blobs` puts nearest the
-    projection of the current estimate; gate_chi2: its gate on the squared Mahalanobis distance
-    under the innovation covariance (0: none, the nearest blob always, judged by ``robust``).
-    change_detection: a camera whose last ``change_window`` detections hold at least
-    ``change_count`` with normalized innovation squared above ``change_chi2`` (a gated-out one
-    counts) has moved, and its variable is split at the first of them. calibrate_odometry: a
-    wheel scale ``[s_t, s_r]`` variable; estimate_time_offset: one clock offset per camera.
+    The fault settings (:mod:`this module's doc <slacbench.estimators.gtsam_smoothers>`) leave
+    a recording without a blob table exactly as before. With change detection a gated-out
+    detection counts as an outlier, and a moved camera's variable is split at the first of
+    the outliers.
     """
 
-    formulation: str = "custom"
-    robust: str = "none"
-    robust_k: float = 0.0
-    covariances: bool = True
-    associate: bool = True
-    gate_chi2: float = 0.0
-    change_detection: bool = False
-    change_window: int = 10
-    change_count: int = 6
-    change_chi2: float = 13.8
-    calibrate_odometry: bool = False
-    estimate_time_offset: bool = False
+    formulation: str = setting(
+        "custom", choices=FORMULATIONS,
+        doc="custom: pixel CustomFactor from the shared model; builtin: BearingRangeFactorPose2 "
+        "with the pixel noise propagated (6-DOF cameras: GenericProjectionFactorCal3DS2 on a "
+        "point variable per frame)")
+    robust: str = setting("none", choices=ROBUST_KERNELS, doc="robust kernel of the measurements")
+    robust_k: float = setting(
+        0.0, unit="1", low=0,
+        doc="kernel threshold in whitened units (0: the 95 %-efficiency default)")
+    covariances: bool = setting(True, doc="compute marginal covariances")
+    associate: bool = setting(
+        True, doc="with a blob table, take per camera and frame the blob nearest the "
+        "projection of the current estimate")
+    # inf is allowed: no gate, as 0
+    gate_chi2: float = setting(
+        0.0, unit="1", low=0, allow_inf=True,
+        doc="gate of association on the squared Mahalanobis distance under the innovation "
+        "covariance (0: none, the nearest blob always, judged by robust)")
+    change_detection: bool = setting(
+        False, doc="split a camera with change_count of its last change_window detections "
+        "above change_chi2")
+    change_window: int = setting(10, low=1, doc="detections per camera change detection looks at")
+    change_count: int = setting(
+        6, low=1, doc="outliers among the window that mean the camera moved, <= change_window")
+    change_chi2: float = setting(
+        13.8, unit="1", low=0, low_open=True,
+        doc="normalized innovation squared above which a detection is an outlier")
+    calibrate_odometry: bool = setting(False, doc="a wheel scale [s_t, s_r] variable")
+    estimate_time_offset: bool = setting(
+        False, doc="one clock offset variable per camera (s); formulation=custom only")
 
-    def __post_init__(self) -> None:
-        if self.formulation not in FORMULATIONS:
-            raise ConfigError(f"formulation must be one of {', '.join(FORMULATIONS)}, "
-                              f"not {self.formulation!r}")
-        if self.robust not in ROBUST_KERNELS:
-            raise ConfigError(f"robust must be one of {', '.join(ROBUST_KERNELS)}, "
-                              f"not {self.robust!r}")
-        if not (np.isfinite(self.robust_k) and self.robust_k >= 0):
-            raise ConfigError("robust_k must be finite and non-negative (0 = default)")
-        if not (self.gate_chi2 >= 0):  # inf is allowed: no gate, as 0
-            raise ConfigError(f"gate_chi2 must be non-negative (0 = no gate), got {self.gate_chi2}")
-        if self.change_window < 1:
-            raise ConfigError(f"change_window must be at least 1, got {self.change_window}")
-        if not 1 <= self.change_count <= self.change_window:
+    def _check(self) -> None:
+        if self.change_count > self.change_window:
             raise ConfigError(f"change_count must be in 1..change_window ({self.change_window}), "
                               f"got {self.change_count}")
-        if not (np.isfinite(self.change_chi2) and self.change_chi2 > 0):
-            raise ConfigError(f"change_chi2 must be positive, got {self.change_chi2}")
         if self.formulation == "builtin" and self.estimate_time_offset:
             raise ConfigError("estimate_time_offset needs formulation=custom (GTSAM's built-in "
                               "camera factors cannot shift the robot pose by a clock offset)")
@@ -221,29 +215,18 @@ FAULT_FIELDS = ("associate", "gate_chi2", "change_detection", "change_window", "
 @dataclass(frozen=True)
 class BatchSmootherConfig(SmootherConfig):
     """:class:`SmootherConfig` plus where Levenberg-Marquardt starts, its iteration limit and
-    tolerances.
+    tolerances."""
 
-    initialization: "isam2" (the estimate of one iSAM2 pass over the frames,
-    :func:`incremental_start`) or "dead-reckoning" (the robot by dead reckoning, sensors at
-    their priors: cheaper, but a long drive's drift can lead the solve to a wrong minimum).
-    """
-
-    initialization: str = "isam2"
-    max_iterations: int = 100
-    relative_tolerance: float = 1e-6
-    absolute_tolerance: float = 1e-6
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.initialization not in INITIALIZATIONS:
-            raise ConfigError(f"initialization must be one of {', '.join(INITIALIZATIONS)}, "
-                              f"not {self.initialization!r}")
-        if self.max_iterations < 1:
-            raise ConfigError("max_iterations must be at least 1")
-        for name in ("relative_tolerance", "absolute_tolerance"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise ConfigError(f"{name} must be positive")
+    initialization: str = setting(
+        "isam2", choices=INITIALIZATIONS,
+        doc="isam2: the estimate of one iSAM2 pass over the frames; dead-reckoning: the robot "
+        "by dead reckoning, sensors at their priors (cheaper, but a long drive's drift can "
+        "lead the solve to a wrong minimum)")
+    max_iterations: int = setting(100, low=1, doc="Levenberg-Marquardt iteration limit")
+    relative_tolerance: float = setting(1e-6, unit="1", low=0, low_open=True,
+                                        doc="Levenberg-Marquardt relative error tolerance")
+    absolute_tolerance: float = setting(1e-6, unit="1", low=0, low_open=True,
+                                        doc="Levenberg-Marquardt absolute error tolerance")
 
 
 #: iSAM2's relinearization threshold by camera model (``CameraRig.camera_dim``), see
@@ -255,30 +238,21 @@ RELINEARIZE_THRESHOLD = {3: 0.1, 6: 0.01}
 class Isam2SmootherConfig(SmootherConfig):
     """:class:`SmootherConfig` plus iSAM2's relinearization settings.
 
-    relinearize_threshold: tangent-space change that triggers relinearizing a variable (0: the
-    camera model's default, :data:`RELINEARIZE_THRESHOLD`); relinearize_skip: check for
-    relinearization every this many updates (GTSAM's defaults, 0.1 and 10, for planar cameras:
-    on Plaza2 relinearizing every update at 0.05 diverged and was 10x slower, while these stay
-    within 3 cm of the batch solution; 6-DOF cameras need 0.01: at 0.1 a camera's height, whose
-    tangent step stays below 0.1 m, is never relinearized, and the final estimate stayed
-    1.2 cm (0.6 sigma) from the batch minimum, against 0.4 mm at 0.01 for 15 % more time);
-    extra_iterations: additional ``update()`` calls without new factors after each frame
-    (0 = one per frame).
+    GTSAM's defaults, 0.1 and 10, suit planar cameras: on Plaza2 relinearizing every update at
+    0.05 diverged and was 10x slower, while these stay within 3 cm of the batch solution.
+    6-DOF cameras need 0.01: at 0.1 a camera's height, whose tangent step stays below 0.1 m,
+    is never relinearized, and the final estimate stayed 1.2 cm (0.6 sigma) from the batch
+    minimum, against 0.4 mm at 0.01 for 15 % more time.
     """
 
-    relinearize_threshold: float = 0.0
-    relinearize_skip: int = 10
-    extra_iterations: int = 0
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if not (np.isfinite(self.relinearize_threshold) and self.relinearize_threshold >= 0):
-            raise ConfigError("relinearize_threshold must be finite and non-negative "
-                              "(0 = the camera model's default)")
-        if self.relinearize_skip < 1:
-            raise ConfigError("relinearize_skip must be at least 1")
-        if not 0 <= self.extra_iterations <= 20:
-            raise ConfigError("extra_iterations must be between 0 and 20")
+    relinearize_threshold: float = setting(
+        0.0, low=0, doc="tangent-space change that triggers relinearizing a variable (0: the "
+        "camera model's default, RELINEARIZE_THRESHOLD)")
+    relinearize_skip: int = setting(10, low=1,
+                                    doc="check for relinearization every this many updates")
+    extra_iterations: int = setting(
+        0, low=0, high=20,
+        doc="additional update() calls without new factors after each frame (0: one per frame)")
 
     def threshold_for(self, recording: Recording) -> float:
         """The relinearization threshold used on ``recording``."""

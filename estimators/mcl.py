@@ -63,6 +63,7 @@ from slacbench.core.models import (
 )
 from slacbench.core.occupancy import MapError, OccupancyGrid, load_map
 from slacbench.core.recording import Recording
+from slacbench.core.settings import setting
 from slacbench.estimators.base import (
     ConfigError,
     EstimatorConfig,
@@ -81,35 +82,50 @@ _YAW_BINS = int(round(2 * math.pi / BIN_SIZE[2]))
 
 @dataclass(frozen=True)
 class MCLConfig(EstimatorConfig):
-    """AMCL's parameters, under nav2's names, with nav2's defaults (see the module docstring).
-
-    Particle counts are ints; distances m; angles rad; alphas are variance coefficients.
-    map_file: a map_server YAML to localize on instead of the recording's own map. The
-    defaults are the ``default`` preset; :meth:`presets` also holds ``recovery``.
+    """AMCL's parameters, under nav2's names, with nav2's defaults (see the module docstring),
+    each declared with its unit, bounds and doc. The defaults are the ``default`` preset;
+    :meth:`presets` also holds ``recovery``.
     """
 
-    min_particles: int = 500
-    max_particles: int = 2000
-    pf_err: float = 0.05
-    pf_z: float = 0.99
-    alpha1: float = 0.2
-    alpha2: float = 0.2
-    alpha3: float = 0.2
-    alpha4: float = 0.2
-    update_min_d: float = 0.25
-    update_min_a: float = 0.2
-    resample_interval: int = 1
-    recovery_alpha_slow: float = 0.0
-    recovery_alpha_fast: float = 0.0
-    z_hit: float = 0.5
-    z_rand: float = 0.5
-    sigma_hit: float = 0.2
-    max_beams: int = 60
-    laser_likelihood_max_dist: float = 2.0
-    laser_max_range: float = 100.0
-    laser_min_range: float = -1.0
-    global_localization: bool = False
-    map_file: str = ""
+    min_particles: int = setting(500, low=1, doc="fewest particles KLD-sampling keeps")
+    max_particles: int = setting(2000, low=1, doc="most particles, >= min_particles")
+    pf_err: float = setting(0.05, unit="1", low=0, low_open=True,
+                            doc="KLD-sampling's error bound")
+    pf_z: float = setting(0.99, unit="1", low=0, low_open=True,
+                          doc="KLD-sampling's z (entering Fox's formula as it is, as in AMCL)")
+    alpha1: float = setting(0.2, unit="1", low=0,
+                            doc="rotation variance from rotation (differential motion model)")
+    alpha2: float = setting(0.2, unit="1", low=0, doc="rotation variance from translation")
+    alpha3: float = setting(0.2, unit="1", low=0, doc="translation variance from translation")
+    alpha4: float = setting(0.2, unit="1", low=0, doc="translation variance from rotation")
+    update_min_d: float = setting(0.25, unit="m", low=0,
+                                  doc="odometry travel (x or y) that triggers an update")
+    update_min_a: float = setting(0.2, unit="rad", low=0,
+                                  doc="odometry turn that triggers an update")
+    resample_interval: int = setting(1, low=1, doc="updates between resamplings")
+    recovery_alpha_slow: float = setting(
+        0.0, unit="1", low=0, high=1,
+        doc="rate of the slow average weight of augmented MCL (0: recovery off)")
+    recovery_alpha_fast: float = setting(
+        0.0, unit="1", low=0, high=1,
+        doc="rate of the fast average weight of augmented MCL (0: recovery off)")
+    z_hit: float = setting(0.5, unit="1", low=0, doc="weight of the likelihood field's hit term")
+    z_rand: float = setting(0.5, unit="1", low=0, doc="weight of the random-reading term")
+    sigma_hit: float = setting(0.2, unit="m", low=0, low_open=True,
+                               doc="std of the hit term's Gaussian")
+    max_beams: int = setting(60, low=2, doc="beams of a scan used per update")
+    laser_likelihood_max_dist: float = setting(
+        2.0, unit="m", low=0, low_open=True,
+        doc="cap of the distance to the nearest obstacle (end points off the map get it)")
+    laser_max_range: float = setting(
+        100.0, unit="m", doc="largest range used, capped at the laser's own (<= 0: the laser's)")
+    laser_min_range: float = setting(
+        -1.0, unit="m", doc="smallest range used (below 0: from 0)")
+    global_localization: bool = setting(
+        False, doc="draw the initial particles uniformly over free space instead of from the "
+        "robot prior")
+    map_file: str = setting(
+        "", doc="a map_server YAML to localize on instead of the recording's own map")
 
     @classmethod
     def presets(cls) -> Mapping[str, MCLConfig]:
@@ -118,30 +134,12 @@ class MCLConfig(EstimatorConfig):
         kidnapped)."""
         return PRESETS
 
-    def __post_init__(self) -> None:
-        if not 1 <= self.min_particles <= self.max_particles:
-            raise ConfigError("need 1 <= min_particles <= max_particles")
-        if self.resample_interval < 1:
-            raise ConfigError("resample_interval must be at least 1")
-        if self.max_beams < 2:
-            raise ConfigError("max_beams must be at least 2")
-        for name in ("pf_err", "pf_z", "sigma_hit", "laser_likelihood_max_dist"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ConfigError(f"{name} must be positive, got {v}")
-        for name in ("alpha1", "alpha2", "alpha3", "alpha4", "update_min_d", "update_min_a",
-                     "z_hit", "z_rand"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ConfigError(f"{name} must be non-negative, got {v}")
+    def _check(self) -> None:
+        if self.max_particles < self.min_particles:
+            raise ConfigError(f"need 1 <= min_particles <= max_particles, got "
+                              f"{self.min_particles} > {self.max_particles}")
         if self.z_hit + self.z_rand <= 0:
             raise ConfigError("z_hit + z_rand must be positive")
-        for name in ("recovery_alpha_slow", "recovery_alpha_fast"):
-            v = getattr(self, name)
-            if not 0.0 <= v <= 1.0:
-                raise ConfigError(f"{name} must be in [0, 1], got {v}")
-        if not (math.isfinite(self.laser_max_range) and math.isfinite(self.laser_min_range)):
-            raise ConfigError("laser_max_range and laser_min_range must be finite")
 
     @property
     def odometry_noise(self) -> OdometryNoise:

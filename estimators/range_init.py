@@ -32,6 +32,7 @@ beacon's first ranges); that is the documented price of a unimodal start.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,6 +40,7 @@ from numpy.typing import NDArray
 from slacbench.core.errors import InputError
 from slacbench.core.models import integrate_odometry, se2_compose
 from slacbench.core.recording import Recording
+from slacbench.core.settings import Settings, setting
 
 FloatArray = NDArray[np.float64]
 
@@ -48,43 +50,40 @@ class RangeInitError(InputError):
 
 
 @dataclass(frozen=True)
-class RangeInitConfig:
-    """Settings of :func:`initialize_beacons`.
+class RangeInitConfig(Settings):
+    """Settings of :func:`initialize_beacons`, each declared with its unit, bounds and doc.
 
-    min_ranges: ranges of a beacon used at least; growth: factor by which the window grows when
-    the solution is not yet unique; max_window: seconds after a beacon is first heard beyond
-    which no range is used (dead reckoning drifts); min_spread: m, the path's narrow extent
-    (smaller singular value of the centred positions / sqrt(n)) needed; grid_step: m, the coarse
-    search resolution; huber: residual (in range stds) where the loss turns linear;
-    ambiguity_chi2: cost gap (in range variances) a second mode must exceed; ambiguity_distance:
-    m, how far a second minimum must be to count as another mode; drift_per_m: dead-reckoning
-    drift assumed per metre driven (m/m), used to inflate the covariance. The default 0.05 is a
-    few times the long-run drift of the Plaza odometry (final error 1.5-2 % of the distance
-    driven), because over the first minute the heading error's lever arm dominates.
+    The default ``drift_per_m`` of 0.05 is a few times the long-run drift of the Plaza
+    odometry (final error 1.5-2 % of the distance driven), because over the first minute the
+    heading error's lever arm dominates.
     """
 
-    min_ranges: int = 10
-    growth: float = 1.5
-    max_window: float = 120.0
-    min_spread: float = 1.0
-    grid_step: float = 1.0
-    huber: float = 3.0
-    ambiguity_chi2: float = 25.0
-    ambiguity_distance: float = 5.0
-    drift_per_m: float = 0.05
+    settings_error: ClassVar[type[InputError]] = RangeInitError
 
-    def __post_init__(self) -> None:
-        if self.min_ranges < 3:
-            raise RangeInitError("min_ranges must be at least 3 (two unknowns and a check)")
-        if not self.growth > 1.0:
-            raise RangeInitError("growth must be greater than 1")
-        for name in ("max_window", "min_spread", "grid_step", "huber", "ambiguity_chi2",
-                     "ambiguity_distance"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise RangeInitError(f"{name} must be positive, got {value!r}")
-        if not (np.isfinite(self.drift_per_m) and self.drift_per_m >= 0):
-            raise RangeInitError("drift_per_m must be non-negative")
+    min_ranges: int = setting(10, low=3,
+                              doc="ranges of a beacon used at least (two unknowns and a check)")
+    growth: float = setting(1.5, unit="1", low=1, low_open=True,
+                            doc="factor by which the window grows while the solution is not unique")
+    max_window: float = setting(
+        120.0, unit="s", low=0, low_open=True,
+        doc="time after a beacon is first heard beyond which no range is used (dead reckoning "
+        "drifts)")
+    min_spread: float = setting(
+        1.0, unit="m", low=0, low_open=True,
+        doc="the path's narrow extent needed (smaller singular value of the centred positions "
+        "/ sqrt(n))")
+    grid_step: float = setting(1.0, unit="m", low=0, low_open=True,
+                               doc="resolution of the coarse search")
+    huber: float = setting(3.0, unit="1", low=0, low_open=True,
+                           doc="residual (in range stds) where the loss turns linear")
+    ambiguity_chi2: float = setting(25.0, unit="1", low=0, low_open=True,
+                                    doc="cost gap (in range variances) a second mode must exceed")
+    ambiguity_distance: float = setting(
+        5.0, unit="m", low=0, low_open=True,
+        doc="how far a second minimum must be to count as another mode")
+    drift_per_m: float = setting(
+        0.05, unit="m/m", low=0,
+        doc="dead-reckoning drift assumed per metre driven, inflating the covariance")
 
 
 @dataclass(frozen=True)

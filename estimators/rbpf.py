@@ -84,6 +84,7 @@ from scipy import stats
 
 from slacbench.core import models
 from slacbench.core.recording import Recording
+from slacbench.core.settings import setting
 from slacbench.estimators.base import ConfigError, EstimatorConfig, OnlineEstimator, Snapshot
 from slacbench.estimators.particles import (
     deviations,
@@ -103,95 +104,73 @@ BoolArray = NDArray[np.bool_]
 
 @dataclass(frozen=True)
 class RBPFConfig(EstimatorConfig):
-    """Settings of :class:`RaoBlackwellizedParticleFilter`; the defaults are the ``default``
-    preset, :meth:`presets` holds it and ``fast`` as complete configs.
+    """Settings of :class:`RaoBlackwellizedParticleFilter`, each field declared with its unit,
+    bounds and doc; the defaults are the ``default`` preset, :meth:`presets` holds it and
+    ``fast`` as complete configs.
 
-    particles: number of robot-pose particles N (fixed).
-    resampler: ``systematic`` | ``stratified`` | ``residual`` | ``multinomial``.
-    resample_threshold: resample when ESS < threshold * N (1.0: after every weighted update).
-    iterations: Gauss-Newton iterations of each sensor's iterated-EKF update (1: plain EKF).
-    proposal_iterations: linearizations of the robot proposal (1: FastSLAM 2.0's one, at the
-    motion prior's mean; more relinearize at the proposal's mean).
-    gate_probability: a particle ignores a measurement outside this probability of its
-    predictive Gaussian (1.0: no gate), taking the density at the gate as its likelihood.
-    use_range_initializer: with range data, start the beacons from the range-only initializer
-    (:func:`slacbench.estimators.range_init.range_initial_guess`) instead of the broad prior.
-
-    Faults (the settings every camera estimator shares; the defaults change no run without a
-    blob table):
-    associate: where the rig has a blob table, a camera's measurement at a frame is the blob
-    nearest the cloud's predicted pixel (:func:`models.associate_blobs`) and each particle
-    weighs every blob of the camera (:func:`models.blob_log_likelihood`).
-    outlier_probability: w of :func:`models.blob_log_likelihood`, the chance that what a camera
-    detected is clutter (0: none; above 0 also applies to the single detection of a rig
-    without a blob table).
-    change_detection, change_window, change_count, change_chi2: a camera with at least
-    ``change_count`` of its last ``change_window`` detections outliers (the weighted majority
-    of the particles that predict the robot inside the image has a normalized innovation
-    squared above ``change_chi2``, 2 dof, or gates it out; a detection no particle sees the
-    robot for is clutter, not counted) has moved: every particle's Gaussian of it goes back to
-    the prior's covariance around the particle's current mean.
-    calibrate_odometry: each particle carries a Gaussian over the wheels' scale ``[s_t, s_r]``
-    (prior N(1, ``Prior.odometry_scale_std``^2)), updated from its sampled path
-    (:func:`update_scale`); its motion is the calibrated increment
-    (:func:`models.calibrate_increments`) with the scale's uncertainty added to the noise.
-    estimate_time_offset: each camera's Gaussian gains its clock offset (s; prior N(0,
-    ``Prior.camera_time_offset_std``^2)); a detection is projected from the robot pose at the
-    camera's time (:func:`models.shift_pose`).
+    The fault settings are the ones every camera estimator shares; their defaults change no
+    run without a blob table. With change detection, a detection is an outlier when the
+    weighted majority of the particles that predict the robot inside the image has a
+    normalized innovation squared above ``change_chi2`` or gates it out (a detection no
+    particle sees the robot for is clutter, not counted); a moved camera's Gaussian goes back
+    to the prior's covariance around each particle's current mean. ``calibrate_odometry``
+    gives each particle a Gaussian over the wheels' scale, updated from its sampled path
+    (:func:`update_scale`), and adds the scale's uncertainty to the motion noise.
     """
 
-    particles: int = 1000
-    resampler: str = "systematic"
-    resample_threshold: float = 0.5
-    iterations: int = 3
-    proposal_iterations: int = 2
-    use_range_initializer: bool = True
-    gate_probability: float = 0.9997
-    associate: bool = True
-    outlier_probability: float = 0.0
-    change_detection: bool = False
-    change_window: int = 10
-    change_count: int = 6
-    change_chi2: float = 13.8
-    calibrate_odometry: bool = False
-    estimate_time_offset: bool = False
+    particles: int = setting(1000, low=1, doc="number of robot-pose particles N (fixed)")
+    resampler: str = setting("systematic", choices=tuple(sorted(RESAMPLERS)),
+                             doc="resampling scheme")
+    resample_threshold: float = setting(
+        0.5, unit="1", low=0, high=1, low_open=True,
+        doc="resample when ESS < threshold * N (1: after every weighted update)")
+    iterations: int = setting(
+        3, low=1, high=50,
+        doc="Gauss-Newton iterations of each sensor's iterated-EKF update (1: plain EKF)")
+    proposal_iterations: int = setting(
+        2, low=1, high=10,
+        doc="linearizations of the robot proposal (1: FastSLAM 2.0's one, at the motion "
+        "prior's mean; more relinearize at the proposal's mean)")
+    use_range_initializer: bool = setting(
+        True, doc="with range data, start the beacons from the range-only initializer "
+        "instead of the broad prior")
+    gate_probability: float = setting(
+        0.9997, unit="1", low=0.5, high=1,
+        doc="a particle ignores a measurement outside this probability of its predictive "
+        "Gaussian, taking the density at the gate as its likelihood (1: no gate)")
+    associate: bool = setting(
+        True, doc="where the rig has a blob table, measure the blob nearest the cloud's "
+        "predicted pixel and weigh every blob of the camera (models.blob_log_likelihood)")
+    outlier_probability: float = setting(
+        0.0, unit="1", low=0, high=1, high_open=True,
+        doc="chance w that what a camera detected is clutter (0: none; above 0 also applies "
+        "to the single detection of a rig without a blob table)")
+    change_detection: bool = setting(
+        False, doc="reset a camera with change_count outliers among its last change_window "
+        "detections")
+    change_window: int = setting(10, low=1, high=1000,
+                                 doc="detections per camera change detection looks at")
+    change_count: int = setting(
+        6, low=1, doc="outliers among the window that mean the camera moved, <= change_window")
+    change_chi2: float = setting(
+        13.8, unit="1", low=0, low_open=True,
+        doc="normalized innovation squared (2 dof) above which a detection is an outlier")
+    calibrate_odometry: bool = setting(
+        False, doc="each particle carries a Gaussian over the wheels' scale [s_t, s_r], prior "
+        "N(1, odometry_scale_std^2)")
+    estimate_time_offset: bool = setting(
+        False, doc="each camera's Gaussian gains its clock offset (s), prior "
+        "N(0, camera_time_offset_std^2)")
 
     @classmethod
     def presets(cls) -> Mapping[str, RBPFConfig]:
         """``default`` (these defaults) and ``fast`` (fewer particles, one linearization)."""
         return PRESETS
 
-    def __post_init__(self) -> None:
-        for name in ("particles", "iterations", "proposal_iterations", "change_window",
-                     "change_count"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
-                raise ConfigError(f"rbpf {name} must be an integer, not {v!r}")
-        if self.particles < 1:
-            raise ConfigError("rbpf particles must be at least 1")
-        if not 1 <= self.iterations <= 50:
-            raise ConfigError("rbpf iterations must be between 1 and 50")
-        if not 1 <= self.proposal_iterations <= 10:
-            raise ConfigError("rbpf proposal_iterations must be between 1 and 10")
-        if self.resampler not in RESAMPLERS:
-            raise ConfigError(f"rbpf resampler must be one of {', '.join(sorted(RESAMPLERS))}, "
-                              f"not {self.resampler!r}")
-        if not (isinstance(self.gate_probability, (int, float))
-                and 0.5 <= self.gate_probability <= 1.0):
-            raise ConfigError("rbpf gate_probability must be in [0.5, 1]")
-        if not (isinstance(self.resample_threshold, (int, float))
-                and 0.0 < self.resample_threshold <= 1.0):
-            raise ConfigError("rbpf resample_threshold must be in (0, 1]")
-        if not (isinstance(self.outlier_probability, (int, float))
-                and 0.0 <= self.outlier_probability < 1.0):
-            raise ConfigError("rbpf outlier_probability must be in [0, 1)")
-        if not 1 <= self.change_window <= 1000:
-            raise ConfigError("rbpf change_window must be between 1 and 1000")
-        if not 1 <= self.change_count <= self.change_window:
-            raise ConfigError("rbpf change_count must be between 1 and change_window")
-        if not (isinstance(self.change_chi2, (int, float)) and math.isfinite(self.change_chi2)
-                and self.change_chi2 > 0.0):
-            raise ConfigError("rbpf change_chi2 must be a positive number")
+    def _check(self) -> None:
+        if self.change_count > self.change_window:
+            raise ConfigError(f"rbpf change_count must be between 1 and change_window "
+                              f"({self.change_window}), got {self.change_count}")
 
 
 PRESETS: Mapping[str, RBPFConfig] = MappingProxyType({

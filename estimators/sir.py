@@ -86,6 +86,7 @@ from numpy.typing import NDArray
 
 from slacbench.core import models
 from slacbench.core.recording import Recording
+from slacbench.core.settings import setting
 from slacbench.estimators.base import (
     ConfigError,
     Estimate,
@@ -113,160 +114,112 @@ SHRINKAGE_SCOPES = ("static", "joint")
 #: ``numba``: compiled loops of :mod:`slacbench.estimators._sir_kernels`; ``numpy``: models.py directly.
 KERNELS = ("numba", "numpy")
 
-_INT_FIELDS = ("particles_min", "particles_max", "max_tempering_stages", "cloud_size", "threads",
-               "change_window", "change_count")
-_FLOAT_FIELDS = ("resample_threshold", "walk_xy", "walk_yaw_deg", "walk_scale", "walk_offset",
-                 "shrinkage_discount", "tempering_ess", "robot_roughening", "kld_epsilon",
-                 "kld_delta", "kld_bin_xy", "kld_bin_yaw_deg", "outlier_probability",
-                 "change_chi2")
-_BOOL_FIELDS = ("associate", "change_detection", "calibrate_odometry",
-                "estimate_time_offset")
+#: Resampler names in the order every message lists them.
+_RESAMPLER_NAMES = tuple(sorted(RESAMPLERS))
 
 
 @dataclass(frozen=True)
 class SIRConfig(EstimatorConfig):
-    """Settings of :class:`SIRParticleFilter`. The defaults are the ``default`` preset;
-    :meth:`presets` holds it and ``paper`` as complete configs (``--set preset=paper``).
-
-    particles_min, particles_max: bounds of the KLD-adaptive particle count (equal: fixed).
-    resampler: ``systematic`` | ``stratified`` | ``residual`` | ``multinomial``.
-    resample_threshold: resample when ESS < threshold * N (1.0: after every weighted update).
-    static_noise: ``random-walk`` (noise on static parameters at every update, the paper),
-    ``shrinkage`` (Liu-West kernel after resampling) or ``none``.
-    walk_xy (m), walk_yaw_deg (deg), walk_scale (1), walk_offset (m): random-walk std per
-    update for sensor positions, camera yaw, range scale and range offset.
-    shrinkage_discount: Liu-West discount delta in (0, 1]; shrink a = (3 delta - 1) / (2 delta).
-    shrinkage_scope: ``static`` (the kernel moves the sensor parameters only) or ``joint``
-    (robot and sensors together, with their joint covariance: a regularized particle filter
-    whose jitter keeps each sensor hypothesis consistent with its robot pose).
-    tempering_ess: split an update into tempered stages when its ESS would fall below this
-    fraction of N (0: off); max_tempering_stages bounds the stages per update.
-    robot_roughening: std of robot-pose jitter after resampling, as a fraction of the weighted
-    std of each robot coordinate (0: off).
-    kld_epsilon, kld_delta: KLD-sampling error bound and confidence (Fox 2003);
-    kld_bin_xy (m), kld_bin_yaw_deg (deg): histogram bin sizes over the joint state.
-    cloud_updates: update indices at which to keep a particle cloud; cloud_size: its size.
-    kernel: ``numba`` (compiled loops, the same numbers up to rounding) or ``numpy``.
-    threads: threads of the compiled passes over large clouds (1: the calling thread, one core
-    per run; 0: numba's thread count, ``NUMBA_NUM_THREADS`` unless changed); the numbers are
-    the same for any count.
-    use_range_initializer: with range data, draw the beacons from the range-only initializer
-    (:func:`slacbench.estimators.range_init.initialize_beacons`) instead of the recording's broad prior.
-    associate: where the rig has a blob table, weigh every blob of a camera
-    (:func:`models.blob_log_likelihood`); outlier_probability: its clutter weight w in [0, 1).
-    change_detection, change_window, change_count, change_chi2: a camera with at least
-    change_count of its last change_window detections above change_chi2 (normalized innovation
-    squared, 2 dof) has moved and is re-spread. calibrate_odometry: wheel scale columns
-    ``[s_t, s_r]``; estimate_time_offset: one clock offset column per camera (s). Their priors
-    are the recording's (``Prior.odometry_scale_std``, ``Prior.camera_time_offset_std``).
+    """Settings of :class:`SIRParticleFilter`, each field declared with its unit, bounds and
+    doc. The defaults are the ``default`` preset; :meth:`presets` holds it and ``paper`` as
+    complete configs (``--set preset=paper``). The fault settings' priors are the recording's
+    (``Prior.odometry_scale_std``, ``Prior.camera_time_offset_std``).
     """
 
     # Ours, from the 10-seed runs documented in the README: gentle tempering (every stage keeps
     # 90 % of the particles effective, up to 60 stages) is what brings the camera error to the
     # bound; at 50 % the cloud collapsed onto wrong camera poses in the first updates, at 80 %
     # the gauge-aligned camera error stayed 1.4-2.1x the bound.
-    particles_min: int = 10_000
-    particles_max: int = 50_000
-    resampler: str = "systematic"
-    resample_threshold: float = 0.5
-    static_noise: str = "shrinkage"
-    walk_xy: float = 0.005
-    walk_yaw_deg: float = 0.2
-    walk_scale: float = 1e-4
-    walk_offset: float = 0.002
-    shrinkage_discount: float = 0.98
-    shrinkage_scope: str = "joint"
-    tempering_ess: float = 0.9
-    max_tempering_stages: int = 60
-    robot_roughening: float = 0.0
-    kld_epsilon: float = 0.05
-    kld_delta: float = 0.01
-    kld_bin_xy: float = 0.1
-    kld_bin_yaw_deg: float = 5.0
-    cloud_updates: tuple[int, ...] = ()
-    cloud_size: int = 2000
-    kernel: str = "numba"
+    particles_min: int = setting(
+        10_000, low=2, doc="lower bound of the KLD-adaptive particle count (equal to "
+        "particles_max: fixed)")
+    particles_max: int = setting(
+        50_000, low=2, doc="upper bound of the KLD-adaptive particle count, >= particles_min")
+    resampler: str = setting("systematic", choices=_RESAMPLER_NAMES, doc="resampling scheme")
+    resample_threshold: float = setting(
+        0.5, unit="1", low=0, high=1, low_open=True,
+        doc="resample when ESS < threshold * N (1: after every weighted update)")
+    static_noise: str = setting(
+        "shrinkage", choices=STATIC_NOISE_KINDS,
+        doc="random-walk: noise on the static parameters at every update (the paper); "
+        "shrinkage: Liu-West kernel after resampling; none")
+    walk_xy: float = setting(0.005, unit="m", low=0,
+                             doc="random-walk std per update of sensor positions")
+    walk_yaw_deg: float = setting(0.2, unit="deg", low=0,
+                                  doc="random-walk std per update of camera angles")
+    walk_scale: float = setting(1e-4, unit="1", low=0,
+                                doc="random-walk std per update of the range scale")
+    walk_offset: float = setting(0.002, unit="m", low=0,
+                                 doc="random-walk std per update of the range offset")
+    shrinkage_discount: float = setting(
+        0.98, unit="1", low=0, high=1, low_open=True,
+        doc="Liu-West discount delta; shrink a = (3 delta - 1) / (2 delta)")
+    shrinkage_scope: str = setting(
+        "joint", choices=SHRINKAGE_SCOPES,
+        doc="static: the kernel moves the sensor parameters only; joint: robot and sensors "
+        "with their joint covariance (a regularized particle filter)")
+    tempering_ess: float = setting(
+        0.9, unit="1", low=0, high=1, high_open=True,
+        doc="split an update into tempered stages when its ESS would fall below this "
+        "fraction of N (0: off)")
+    max_tempering_stages: int = setting(60, low=1, doc="most tempered stages per update")
+    robot_roughening: float = setting(
+        0.0, unit="1", low=0,
+        doc="std of robot-pose jitter after resampling, as a fraction of the weighted std of "
+        "each robot coordinate (0: off)")
+    kld_epsilon: float = setting(0.05, unit="1", low=0, high=1, low_open=True, high_open=True,
+                                 doc="KLD-sampling error bound (Fox 2003)")
+    kld_delta: float = setting(0.01, unit="1", low=0, high=1, low_open=True, high_open=True,
+                               doc="KLD-sampling confidence (Fox 2003)")
+    kld_bin_xy: float = setting(0.1, unit="m", low=0, low_open=True,
+                                doc="KLD histogram bin size of positions")
+    kld_bin_yaw_deg: float = setting(5.0, unit="deg", low=0, low_open=True,
+                                     doc="KLD histogram bin size of angles")
+    cloud_updates: tuple[int, ...] = setting(
+        (), low=0, doc="update indices at which to keep a particle cloud "
+        "(diagnostics clouds, cloud_updates)")
+    cloud_size: int = setting(2000, low=1, doc="particles in each kept cloud")
+    kernel: str = setting(
+        "numba", choices=KERNELS,
+        doc="numba: compiled loops (the same numbers up to rounding); numpy: models.py itself")
     # One core per run by default: runs side by side (sweeps) or beside other work lose more to
     # threads waiting on each other than a second thread gains (measured on 2 shared cores).
-    threads: int = 1
-    use_range_initializer: bool = True
-    associate: bool = True
-    outlier_probability: float = 0.0
-    change_detection: bool = False
-    change_window: int = 10
-    change_count: int = 6
-    change_chi2: float = 13.8
-    calibrate_odometry: bool = False
-    estimate_time_offset: bool = False
+    threads: int = setting(
+        1, low=0, doc="threads of the compiled passes over large clouds (1: the calling "
+        "thread; 0: numba's thread count); the numbers are the same for any count")
+    use_range_initializer: bool = setting(
+        True, doc="with range data, draw the beacons from the range-only initializer instead "
+        "of the recording's broad prior")
+    associate: bool = setting(
+        True, doc="where the rig has a blob table, weigh every blob of a camera "
+        "(models.blob_log_likelihood)")
+    outlier_probability: float = setting(
+        0.0, unit="1", low=0, high=1, high_open=True,
+        doc="clutter weight w of the blob likelihood (0: the plain Gaussian)")
+    change_detection: bool = setting(
+        False, doc="re-spread a camera that has moved (change_count of its last change_window "
+        "detections above change_chi2)")
+    change_window: int = setting(10, low=1, doc="detections per camera change detection looks at")
+    change_count: int = setting(
+        6, low=1, doc="outliers among the window that mean the camera moved, <= change_window")
+    change_chi2: float = setting(
+        13.8, unit="1", low=0, low_open=True,
+        doc="normalized innovation squared (2 dof) above which a detection is an outlier")
+    calibrate_odometry: bool = setting(False, doc="estimate the wheel scale [s_t, s_r]")
+    estimate_time_offset: bool = setting(False, doc="estimate one clock offset per camera (s)")
 
     @classmethod
     def presets(cls) -> Mapping[str, SIRConfig]:
         """``default`` (these defaults) and ``paper`` (the paper's sampling)."""
         return PRESETS
 
-    def __post_init__(self) -> None:
-        try:
-            for name in _INT_FIELDS:
-                v = getattr(self, name)
-                if isinstance(v, bool) or not float(v).is_integer():
-                    raise ValueError(name)
-                object.__setattr__(self, name, int(v))
-            for name in _FLOAT_FIELDS:
-                object.__setattr__(self, name, float(getattr(self, name)))
-        except (TypeError, ValueError, OverflowError):
-            raise ConfigError("sir particle counts, stage counts and cloud_size must be integers, "
-                              "the other numeric settings numbers") from None
-        for name in _BOOL_FIELDS:
-            if not isinstance(getattr(self, name), bool | np.bool_):
-                raise ConfigError(f"{name} must be true or false, not {getattr(self, name)!r}")
-            object.__setattr__(self, name, bool(getattr(self, name)))
-        try:
-            object.__setattr__(self, "cloud_updates", tuple(int(k) for k in self.cloud_updates))
-        except (TypeError, ValueError, OverflowError):
-            raise ConfigError("cloud_updates must be a tuple of update indices") from None
-        if self.kernel not in KERNELS:
-            raise ConfigError(f"sir kernel must be one of {', '.join(KERNELS)}, not {self.kernel!r}")
-        if any(k < 0 for k in self.cloud_updates):
-            raise ConfigError("cloud_updates must be non-negative update indices")
-        if self.cloud_size < 1:
-            raise ConfigError("cloud_size must be positive")
-        if self.threads < 0:
-            raise ConfigError("threads must be 0 (all of numba's threads) or a positive count")
-        if self.particles_min < 2 or self.particles_max < self.particles_min:
-            raise ConfigError("sir needs 2 <= particles_min <= particles_max")
-        if self.resampler not in RESAMPLERS:
-            raise ConfigError(f"sir resampler must be one of {', '.join(sorted(RESAMPLERS))}, "
-                              f"not {self.resampler!r}")
-        if not 0.0 < self.resample_threshold <= 1.0:
-            raise ConfigError("resample_threshold must be in (0, 1]")
-        if self.static_noise not in STATIC_NOISE_KINDS:
-            raise ConfigError(f"static_noise must be one of {', '.join(STATIC_NOISE_KINDS)}, "
-                              f"not {self.static_noise!r}")
-        for name in ("walk_xy", "walk_yaw_deg", "walk_scale", "walk_offset", "robot_roughening"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ConfigError(f"{name} must be finite and non-negative")
-        if self.shrinkage_scope not in SHRINKAGE_SCOPES:
-            raise ConfigError(f"shrinkage_scope must be one of {', '.join(SHRINKAGE_SCOPES)}, "
-                              f"not {self.shrinkage_scope!r}")
-        if not 0.0 < self.shrinkage_discount <= 1.0:
-            raise ConfigError("shrinkage_discount must be in (0, 1]")
-        if not 0.0 <= self.tempering_ess < 1.0:
-            raise ConfigError("tempering_ess must be in [0, 1)")
-        if self.max_tempering_stages < 1:
-            raise ConfigError("max_tempering_stages must be at least 1")
-        if not 0.0 < self.kld_epsilon < 1.0 or not 0.0 < self.kld_delta < 1.0:
-            raise ConfigError("kld_epsilon and kld_delta must be in (0, 1)")
-        if not (self.kld_bin_xy > 0 and self.kld_bin_yaw_deg > 0):
-            raise ConfigError("kld_bin_xy and kld_bin_yaw_deg must be positive")
-        if not 0.0 <= self.outlier_probability < 1.0:
-            raise ConfigError(f"outlier_probability must be in [0, 1), not "
-                              f"{self.outlier_probability:g}")
-        if not 1 <= self.change_count <= self.change_window:
-            raise ConfigError("change_window and change_count need 1 <= change_count <= "
-                              "change_window")
-        if not (math.isfinite(self.change_chi2) and self.change_chi2 > 0):
-            raise ConfigError("change_chi2 must be finite and positive")
+    def _check(self) -> None:
+        if self.particles_max < self.particles_min:
+            raise ConfigError(f"sir needs 2 <= particles_min <= particles_max, got "
+                              f"{self.particles_min} > {self.particles_max}")
+        if self.change_count > self.change_window:
+            raise ConfigError(f"change_count must be <= change_window ({self.change_window}), "
+                              f"got {self.change_count}")
 
 
 #: The presets as complete configs. ``paper``: 20k..200k adaptive particles, resampling after

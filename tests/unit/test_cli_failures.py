@@ -180,7 +180,7 @@ def test_a_bad_seed_names_the_option(tmp_path, capsys, command, seed):
     ("particles_min=abc", ("setting 'particles_min'", "'abc'", "as int")),
     ("cloud_updates=1.5", ("setting 'cloud_updates'", "'1.5'", "list of int")),
     ("cloud_updates=inf", ("setting 'cloud_updates'", "'inf'", "list of int")),
-    ("kld_bin_xy=0", ("kld_bin_xy and kld_bin_yaw_deg must be positive",)),
+    ("kld_bin_xy=0", ("kld_bin_xy must be > 0, got 0.0",)),
 ])
 def test_a_wrong_type_set_names_the_key_and_type(tmp_path, capsys, setting, parts):
     assert main(["run", "tiny-2cam", "-e", "sir", "--set", setting,
@@ -192,7 +192,7 @@ def test_an_infinite_cloud_update_in_code_is_a_config_error():
     from slacbench.estimators.base import ConfigError
     from slacbench.estimators.sir import SIRConfig
 
-    with pytest.raises(ConfigError, match="cloud_updates must be a tuple of update indices"):
+    with pytest.raises(ConfigError, match=r"cloud_updates must be a tuple of int, got \(inf,\)"):
         SIRConfig(cloud_updates=(float("inf"),))
 
 

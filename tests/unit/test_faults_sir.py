@@ -62,7 +62,7 @@ def test_fault_settings_default_to_the_paper_filter():
     ({"change_chi2": 0.0}, "change_chi2"),
     ({"change_chi2": float("nan")}, "change_chi2"),
     ({"calibrate_odometry": "yes"}, "calibrate_odometry"),
-    ({"change_window": 2.5}, "integers"),
+    ({"change_window": 2.5}, "change_window must be an integer"),
 ])
 def test_bad_fault_settings_are_one_line_config_errors(kwargs, match):
     with pytest.raises(ConfigError, match=match):

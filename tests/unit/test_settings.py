@@ -292,3 +292,171 @@ def test_reference_table_has_one_row_a_field_with_type_unit_default_bounds_and_d
                                 "each >= 0, finite | per-beam delays |")
     assert rows["`seed`"] == ("| `seed` | int \\| None |  | `none` | >= 0, or none | "
                               "a seed, or none |")
+
+
+# -- the estimator configs ----------------------------------------------------------------------
+
+
+def _builtin_config_classes():
+    from slacbench.estimators.gtsam_smoothers import SmootherConfig
+    from slacbench.estimators.range_init import RangeInitConfig
+    from slacbench.eval.reference import estimator_sections
+
+    return [cls for _, cls in estimator_sections()] + [SmootherConfig, RangeInitConfig]
+
+
+def test_every_builtin_config_field_is_declared_with_a_doc():
+    for cls in _builtin_config_classes():
+        for spec in field_specs(cls):
+            assert spec.kind != "other", (cls.__name__, spec.name)
+            assert spec.setting.doc, f"{cls.__name__}.{spec.name} has no doc"
+            assert "\n" not in spec.setting.doc
+
+
+def test_every_builtin_config_default_and_preset_passes_its_own_declarations():
+    for cls in _builtin_config_classes():
+        configs = [cls(), *getattr(cls, "presets", dict)().values()]
+        for config in configs:
+            validate(config)
+            assert dataclasses.replace(config) == config
+
+
+@pytest.mark.parametrize(("overrides", "message"), [
+    ({"particles_min": "0"}, "particles_min must be >= 2, got 0"),
+    ({"particles_min": "abc"}, "setting 'particles_min': cannot read 'abc' as int"),
+    ({"resample_threshold": "nan"}, "resample_threshold must be finite and in (0, 1], got nan"),
+    ({"kld_bin_xy": "inf"}, "kld_bin_xy must be finite and > 0, got inf"),
+    ({"resampler": "bogus"}, "setting 'resampler': cannot read 'bogus' as one of multinomial, "
+                             "residual, stratified, systematic"),
+    ({"cloud_updates": "0,-1"}, "cloud_updates entries must be >= 0, got -1"),
+    ({"particles_min": "300", "particles_max": "200"},
+     "sir needs 2 <= particles_min <= particles_max, got 300 > 200"),
+])
+def test_sir_overrides_are_checked_from_the_declarations(overrides, message):
+    from slacbench.estimators.base import ConfigError, apply_overrides
+    from slacbench.estimators.sir import SIRConfig
+
+    with pytest.raises(ConfigError) as info:
+        apply_overrides(SIRConfig(), overrides)
+    assert str(info.value) == message
+
+
+def test_an_unknown_override_lists_the_valid_keys_and_preset():
+    from slacbench.estimators.base import ConfigError, apply_overrides
+    from slacbench.estimators.mcl import MCLConfig
+
+    with pytest.raises(ConfigError) as info:
+        apply_overrides(MCLConfig(), {"max_particle": "10"})
+    message = str(info.value)
+    assert message.startswith("unknown setting 'max_particle'; valid: alpha1, alpha2,")
+    names = message.split("valid: ")[1].split(", ")
+    assert names == sorted([s.name for s in field_specs(MCLConfig)] + ["preset"])
+
+
+def test_presets_start_the_overrides_and_keep_working():
+    from slacbench.estimators.base import ConfigError, apply_overrides
+    from slacbench.estimators.mcl import PRESETS as MCL_PRESETS
+    from slacbench.estimators.mcl import MCLConfig
+    from slacbench.estimators.rbpf import PRESETS as RBPF_PRESETS
+    from slacbench.estimators.rbpf import RBPFConfig
+
+    assert apply_overrides(MCLConfig(), {"preset": "recovery"}) == MCL_PRESETS["recovery"]
+    fast = apply_overrides(RBPFConfig(), {"particles": "70", "preset": " fast "})
+    assert fast == dataclasses.replace(RBPF_PRESETS["fast"], particles=70)
+    with pytest.raises(ConfigError, match="preset must be one of default, fast, not 'slow'"):
+        apply_overrides(RBPFConfig(), {"preset": "slow"})
+
+
+def test_a_plugin_style_plain_config_keeps_working_through_the_estimator_overrides():
+    from slacbench.estimators.base import ConfigError, EstimatorConfig, apply_overrides
+
+    @dataclass(frozen=True)
+    class PluginConfig(EstimatorConfig):
+        gain: float = 0.5
+        window: int = 3
+        smooth: bool = False
+        name: str = "a"
+
+    config = apply_overrides(PluginConfig(), {"gain": "2", "window": "5", "smooth": "on"})
+    assert config == PluginConfig(gain=2.0, window=5, smooth=True)
+    assert apply_overrides(PluginConfig(), {"name": " b "}).name == " b "
+    with pytest.raises(ConfigError, match="setting 'window': cannot read '5.5' as int"):
+        apply_overrides(PluginConfig(), {"window": "5.5"})
+    with pytest.raises(ConfigError, match="unknown setting 'gian'; valid: gain, name, smooth, "
+                                          "window$"):
+        apply_overrides(PluginConfig(), {"gian": "1"})
+    # no bounds were declared: any finite number is taken
+    assert apply_overrides(PluginConfig(), {"gain": "-1e9"}).gain == -1e9
+
+
+def test_a_plugin_config_with_its_own_post_init_keeps_its_checks():
+    from slacbench.estimators.base import ConfigError, EstimatorConfig, apply_overrides
+
+    @dataclass(frozen=True)
+    class OldStyle(EstimatorConfig):
+        blend: float = 0.2
+
+        def __post_init__(self) -> None:
+            if not 0.0 <= self.blend < 1.0:
+                raise ValueError("blend must be in [0, 1)")
+
+    assert apply_overrides(OldStyle(), {"blend": "0.5"}).blend == 0.5
+    with pytest.raises(ConfigError, match=r"blend must be in \[0, 1\)"):
+        apply_overrides(OldStyle(), {"blend": "2"})
+
+
+def test_the_range_initializer_raises_its_own_error():
+    from slacbench.estimators.range_init import RangeInitConfig, RangeInitError
+
+    with pytest.raises(RangeInitError, match="^min_ranges must be >= 3, got 2$"):
+        RangeInitConfig(min_ranges=2)
+    with pytest.raises(RangeInitError, match="^growth must be > 1, got 1.0$"):
+        RangeInitConfig(growth=1.0)
+
+
+# -- the generated reference --------------------------------------------------------------------
+
+
+def test_the_committed_settings_reference_is_what_the_generator_writes(tmp_path):
+    from pathlib import Path
+
+    from slacbench.eval import reference
+
+    committed = Path(__file__).resolve().parents[2] / "docs" / "reference" / "settings.md"
+    assert committed.read_text() == reference.render(), (
+        f"docs/reference/settings.md is out of date; run `{reference.REGENERATE}`")
+    out = tmp_path / "deep" / "settings.md"
+    assert reference.main(["--out", str(out)]) == 0
+    assert out.read_text() == committed.read_text()
+    assert reference.main(["--out", str(out), "--check"]) == 0
+    out.write_text("stale")
+    assert reference.main(["--out", str(out), "--check"]) == 1
+
+
+def test_the_reference_has_one_section_per_builtin_estimator_and_takes_more():
+    from slacbench.estimators import registry
+    from slacbench.eval import reference
+
+    text = reference.render()
+    builtins = [n for n in registry.available()
+                if registry.load(n).__module__.startswith("slacbench.")]
+    assert {"sir", "ekf", "rbpf", "mcl", "gtsam-batch", "gtsam-isam2", "dead-reckoning",
+            "beacon-localization"} <= set(builtins)
+    for name in builtins:
+        assert f"\n## `{name}` (" in text
+    assert "example-constant-velocity" not in text  # plugins document themselves
+    assert "- `paper`: `particles_min=20000`, `particles_max=200000`" in text
+    extra = reference.render([("Demo table", Demo)])
+    assert "## Demo table" in extra and "| `count` | int |" in extra
+    assert "## `sir`" not in extra
+
+
+def test_registered_sections_follow_the_estimators(monkeypatch):
+    from slacbench.eval import reference
+
+    monkeypatch.setattr(reference, "SECTIONS", [])
+    reference.register("Demo table", Demo)
+    text = reference.render()
+    assert text.index("## `sir`") < text.index("## Demo table")
+    assert text.rstrip().endswith("| `scale` | float \\| None |  | `none` | > 0, finite, or none "
+                                  "| a scale, or none |")

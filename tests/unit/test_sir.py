@@ -85,7 +85,7 @@ def test_numeric_fields_are_stored_as_their_types():
     ({"kernel": "cuda"}, "kernel"),
     ({"tempering_ess": 1.0}, "tempering_ess"),
     ({"walk_xy": -1.0}, "walk_xy"),
-    ({"particles_max": 2.5}, "integers"),
+    ({"particles_max": 2.5}, "particles_max must be an integer"),
     ({"cloud_updates": (-1,)}, "cloud_updates"),
     ({"threads": -1}, "threads"),
 ])

@@ -1,7 +1,8 @@
 """An example third-party estimator: odometry integrated with a constant-velocity smoother.
 
 It exists to show what a plugin package looks like: one class, one entry point, a frozen
-config, and nothing imported from slacbench beyond the public interface and models.
+config declared with :func:`slacbench.core.settings.setting`, and nothing imported from
+slacbench beyond the public interface, models and settings.
 """
 
 from __future__ import annotations
@@ -11,18 +12,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from slacbench.core.models import integrate_odometry
+from slacbench.core.settings import setting
 from slacbench.estimators.base import Estimate, Estimator, EstimatorConfig
 
 
 @dataclass(frozen=True)
 class ConstantVelocityConfig(EstimatorConfig):
-    """blend: weight (0..1) of the previous increment mixed into each odometry increment."""
+    """Settings of :class:`ConstantVelocityEstimator`. Each field is declared once, with its
+    unit, bounds and doc; the base class validates it and ``--set`` reads it from that."""
 
-    blend: float = 0.2
-
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.blend < 1.0:
-            raise ValueError("blend must be in [0, 1)")
+    blend: float = setting(0.2, unit="1", low=0.0, high=1.0, high_open=True,
+                           doc="weight of the previous increment mixed into each odometry "
+                           "increment")
 
 
 class ConstantVelocityEstimator(Estimator[ConstantVelocityConfig]):

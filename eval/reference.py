@@ -1,0 +1,128 @@
+"""Reference docs of every setting, generated from the fields' declarations.
+
+Each section is a ``(title, config class)`` pair rendered by
+:func:`slacbench.core.settings.reference_table` (name, type, unit, default, allowed values,
+doc). :func:`estimator_sections` gives one section per built-in estimator of
+:mod:`slacbench.estimators.registry` (plugins are left out, so the committed file does not
+depend on what else is installed); more tables join through :data:`SECTIONS` (append a pair,
+or call :func:`register`) or the ``sections`` argument of :func:`render`.
+
+The committed copy is ``docs/reference/settings.md``; a test checks it is what
+:func:`render` gives. Rewrite it after changing a declaration (from the repository root)::
+
+    python -m slacbench.eval.reference --out docs/reference/settings.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+from slacbench.core.settings import field_specs, reference_table
+from slacbench.estimators import registry
+
+#: The command that regenerates the committed file.
+REGENERATE = "python -m slacbench.eval.reference --out docs/reference/settings.md"
+
+#: Sections beyond the estimators' (scenario or data-set configs): ``(title, config class)``
+#: pairs, rendered after the estimators in this order.
+SECTIONS: list[tuple[str, type]] = []
+
+_HEADER = f"""# Settings reference
+
+Generated from the declarations of the config classes (`slacbench.core.settings`) by
+`{REGENERATE}`; do not edit by hand.
+
+An estimator's settings are set with `slac run ... --set key=value` (and a sweep's `params`).
+Units: m, rad, deg, px, s; `1` is dimensionless. Types: `bool` reads `true`/`false` (also
+`yes`/`no`, `on`/`off`, `1`/`0`); `tuple[int, ...]` and `tuple[float, ...]` read as
+comma-separated values (`--set cloud_updates=0,5,9`, empty for none); `X | None` also reads
+`none`. "finite" means NaN and +-inf are refused. A value outside what is allowed is an error
+naming the setting, its bound and the value. A config with presets also takes
+`--set preset=NAME`, which starts from that complete config before the other keys apply.
+"""
+
+
+def register(title: str, cls: type) -> None:
+    """Add the section ``(title, cls)`` to :data:`SECTIONS`."""
+    SECTIONS.append((title, cls))
+
+
+def estimator_sections() -> list[tuple[str, type]]:
+    """``(title, config class)`` of every built-in registered estimator, by name."""
+    out = []
+    for name in registry.available():
+        est = registry.load(name)
+        if est.__module__.split(".")[0] != "slacbench":
+            continue  # a plugin: documented by its own package
+        out.append((f"`{name}` ({est.__name__}, config `{est.config_type.__name__}`)",
+                    est.config_type))
+    return out
+
+
+def render(sections: Iterable[tuple[str, type]] | None = None) -> str:
+    """The Markdown reference: the header, then per section its title, presets and table
+    (by default the estimators' sections and then :data:`SECTIONS`)."""
+    chosen = list(sections) if sections is not None else [*estimator_sections(), *SECTIONS]
+    parts = [_HEADER]
+    for title, cls in chosen:
+        parts.append(f"## {title}\n")
+        presets = _presets_text(cls)
+        if presets:
+            parts.append(presets)
+        parts.append(reference_table(cls))
+    return "\n".join(parts)
+
+
+def _presets_text(cls: type) -> str:
+    presets = getattr(cls, "presets", None)
+    found = presets() if callable(presets) else {}
+    if not found:
+        return ""
+    default = cls()
+    lines = ["Presets (`--set preset=NAME`):", ""]
+    for name, config in found.items():
+        changed = [f"`{spec.name}={_text(getattr(config, spec.name))}`"
+                   for spec in field_specs(cls)
+                   if getattr(config, spec.name) != getattr(default, spec.name)]
+        lines.append(f"- `{name}`: " + (", ".join(changed) if changed else "the defaults"))
+    return "\n".join(lines) + "\n"
+
+
+def _text(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, tuple):
+        return ",".join(map(str, value))
+    return str(value)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Print the reference, write it to ``--out``, or check that file (exit 1 if stale)."""
+    parser = argparse.ArgumentParser(prog="python -m slacbench.eval.reference",
+                                     description="The settings reference as Markdown.")
+    parser.add_argument("--out", type=Path, help="write it to this file (default: stdout)")
+    parser.add_argument("--check", action="store_true",
+                        help="exit 1 if the --out file differs from the declarations")
+    args = parser.parse_args(argv)
+    text = render()
+    if args.out is None:
+        if args.check:
+            parser.error("--check needs --out")
+        sys.stdout.write(text)
+        return 0
+    if args.check:
+        if not args.out.is_file() or args.out.read_text() != text:
+            print(f"{args.out} is out of date; run `{REGENERATE}`", file=sys.stderr)
+            return 1
+        return 0
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
