@@ -34,6 +34,9 @@ Usage::
     replace_from_text(LaserConfig(), {"n_beams": "720", "offsets": "0.1,0.2"})
     print(reference_table(LaserConfig))      # Markdown: name, type, unit, default, allowed, doc
 
+A class that needs a ``__post_init__`` of its own (to normalize a value before it is checked)
+calls ``super().__post_init__()`` from it.
+
 Declarations (:func:`setting`): ``low`` / ``high`` are inclusive bounds unless ``low_open`` /
 ``high_open``; ``choices`` lists the allowed values; float fields refuse NaN always and
 +-inf unless ``allow_inf``; bounds and finiteness of a ``tuple[...]`` field apply to each
@@ -65,7 +68,6 @@ must be >= 2, got 0``, ``resampler must be one of systematic, multinomial, got '
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import numbers
 import types
@@ -211,9 +213,18 @@ class Settings:
 # ----------------------------------------------------------------------------------------------
 
 
-@functools.cache
+#: field_specs per class (a class's fields do not change once it is defined).
+_SPECS: dict[type, tuple[FieldSpec, ...]] = {}
+
+
 def field_specs(cls: type) -> tuple[FieldSpec, ...]:
     """The :class:`FieldSpec` of every ``__init__`` field of the dataclass ``cls``, in order."""
+    if cls not in _SPECS:
+        _SPECS[cls] = _read_specs(cls)
+    return _SPECS[cls]
+
+
+def _read_specs(cls: type) -> tuple[FieldSpec, ...]:
     try:
         hints = typing.get_type_hints(cls)
     except (NameError, TypeError):  # an annotation that names what its module cannot see
@@ -226,8 +237,10 @@ def field_specs(cls: type) -> tuple[FieldSpec, ...]:
         default = f.default
         if default is dataclasses.MISSING and f.default_factory is not dataclasses.MISSING:
             default = f.default_factory()
-        specs.append(FieldSpec(f.name, kind, sequence, optional, default,
-                               f.metadata.get(METADATA_KEY, Setting())))
+        declared = f.metadata.get(METADATA_KEY, Setting())
+        if kind in ("bool", "str") and (declared.low is not None or declared.high is not None):
+            raise TypeError(f"{cls.__name__}.{f.name}: a {kind} setting has no bounds")
+        specs.append(FieldSpec(f.name, kind, sequence, optional, default, declared))
     return tuple(specs)
 
 
@@ -245,9 +258,9 @@ def _kind_of(hint: Any) -> tuple[str, bool, bool]:
     if hint in _SCALARS:
         return _SCALARS[hint], False, optional
     if origin is tuple:
-        args = typing.get_args(hint)
-        if len(args) == 2 and args[1] is Ellipsis and args[0] in _SCALARS:
-            return _SCALARS[args[0]], True, optional
+        items = typing.get_args(hint)
+        if len(items) == 2 and items[1] is Ellipsis and items[0] in _SCALARS:
+            return _SCALARS[items[0]], True, optional
     return "other", False, optional
 
 
@@ -338,7 +351,7 @@ def _typed(kind: str, value: Any) -> Any:
         if isinstance(value, numbers.Integral):
             return int(value)
         if isinstance(value, numbers.Real) and math.isfinite(value) and float(value).is_integer():
-            return int(value)
+            return int(float(value))
         return None
     if kind == "float":
         return float(value) if isinstance(value, numbers.Real) else None

@@ -141,6 +141,15 @@ def test_setting_refuses_bounds_with_choices_and_a_multiline_doc():
         setting(1, doc="one\ntwo")
 
 
+def test_bounds_on_a_str_or_bool_field_are_a_declaration_error():
+    @dataclass(frozen=True)
+    class Wrong:
+        name: str = setting("a", low=0)
+
+    with pytest.raises(TypeError, match="Wrong.name: a str setting has no bounds"):
+        field_specs(Wrong)
+
+
 def test_field_specs_read_types_from_annotations():
     kinds = {s.name: s.type_name for s in field_specs(Demo)}
     assert kinds == {"count": "int", "limit": "int", "ratio": "float", "gate": "float",
