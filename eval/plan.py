@@ -86,30 +86,31 @@ _MAX_SEED = 2**63 - 1
 PLANNING_NOTICE_S = 2.0
 
 
-def _check_keys(table: Mapping[str, Any], valid: Sequence[str], where: str) -> None:
-    """Refuse keys of the TOML table ``where`` that are not in ``valid``, in one line naming
-    them and listing the valid ones."""
+def check_keys(table: Mapping[str, Any], valid: Sequence[str], where: str,
+               error: type[InputError] = SweepError) -> None:
+    """Refuse keys of the TOML table ``where`` that are not in ``valid``: ``error`` in one line
+    naming them and listing the valid ones (the sweep file's and its report's tables)."""
     unknown = set(table) - set(valid)
     if unknown:
         # a quoted TOML key may hold a line break: such keys are shown escaped, on one line
         names = sorted(k if k.isprintable() else repr(k) for k in unknown)
-        raise SweepError(f"unknown key(s) in {where}: {', '.join(names)}; valid: "
-                         f"{', '.join(valid)}")
+        raise error(f"unknown key(s) in {where}: {', '.join(names)}; valid: "
+                    f"{', '.join(valid)}")
 
 
 def _text(value: Any, where: str) -> str:
     if not isinstance(value, str):
-        raise SweepError(f"{where} must be a string, not {_kind(value)}")
+        raise SweepError(f"{where} must be a string, not {value_kind(value)}")
     return value
 
 
 def _flag(value: Any, where: str) -> bool:
     if not isinstance(value, bool):
-        raise SweepError(f"{where} must be true or false, not {_kind(value)}")
+        raise SweepError(f"{where} must be true or false, not {value_kind(value)}")
     return value
 
 
-def _kind(value: Any) -> str:
+def value_kind(value: Any) -> str:
     """What a TOML value is, for a message (never Python's type names)."""
     if isinstance(value, bool):
         return "a boolean"
@@ -515,7 +516,7 @@ def _source_specs(item: Any, where: str) -> list[SourceSpec]:
         return [SourceSpec.parse(item)]
     if not isinstance(item, dict) or "source" not in item:
         raise SweepError(f"{where}: each source is a name or a table with 'source'")
-    _check_keys(item, _SOURCE_KEYS, f"a source table of {where}")
+    check_keys(item, _SOURCE_KEYS, f"a source table of {where}")
     named = SourceSpec.parse(_text(item["source"], f"{where}: source"))
     detections = _text(item.get("detections", named.detections), f"{where}: detections")
     if named.detections != "ideal" and detections != named.detections:
@@ -560,7 +561,7 @@ def _study(table: Any, default_seeds: tuple[int, ...], index: int) -> Study:
         raise SweepError(f"study {index} must be a table")
     name = _text(table.get("name", f"study{index}"), f"the name of study {index}")
     where = f"study {name!r}"
-    _check_keys(table, _STUDY_KEYS, f"[[study]] {name!r}")
+    check_keys(table, _STUDY_KEYS, f"[[study]] {name!r}")
     seeds = _seeds(table["seeds"], where) if "seeds" in table else default_seeds
     save = table.get("save_estimates", False)
     if save is True:
@@ -602,7 +603,7 @@ def _seed_text(seeds: Sequence[int]) -> str:
 
 def parse_sweep(data: Mapping[str, Any], base_dir: Path, default_name: str = "sweep") -> SweepPlan:
     """A :class:`SweepPlan` from a parsed sweep TOML document."""
-    _check_keys(data, _TOP_KEYS, "the sweep file's top-level table")
+    check_keys(data, _TOP_KEYS, "the sweep file's top-level table")
     name = _text(data.get("name", default_name), "the sweep's name")
     _text(data.get("description", ""), "the sweep's description")
     seeds = _seeds(data.get("seeds", 1), "sweep")
@@ -628,10 +629,10 @@ def _quick(q: Any, studies: Sequence[str]) -> QuickSettings:
     edits and where its results and report go."""
     if not isinstance(q, dict):
         raise SweepError("[quick] must be a table")
-    _check_keys(q, _QUICK_KEYS, "[quick]")
+    check_keys(q, _QUICK_KEYS, "[quick]")
     seeds = q.get("seeds", 1)
     if not isinstance(seeds, int) or isinstance(seeds, bool) or seeds < 1:
-        raise SweepError(f"[quick] seeds must be a count >= 1, not {_kind(seeds)}")
+        raise SweepError(f"[quick] seeds must be a count >= 1, not {value_kind(seeds)}")
     skip = _names(q.get("skip", []), "[quick] skip")
     stray = [n for n in skip if n not in studies]
     if stray:

@@ -9,7 +9,7 @@ and a list of sections, each drawing one study::
     [report]
     title = "slacbench report"
     output = "."                          # relative to the sweep file
-    columns = [{ metric = "ate_m", label = "ATE (m)", format = ".3f" }]
+    columns = [{ metric = "robot_ate_m", label = "ATE (m)", format = ".3f" }]
 
     [[report.section]]
     study = "comparison"
@@ -21,8 +21,8 @@ and a list of sections, each drawing one study::
     kind = "lines"                        # metric against x, one line per series
     x = "param:particles_max"             # a parameter, or n_cameras
     series = "param:preset"               # a parameter, estimator or label
-    panels = ["camera_pos_rmse_m", "ms_per_update"]
-    logy = ["camera_pos_rmse_m"]          # panels on a log axis (timing always is)
+    panels = ["camera_trans_err_m", "ms_per_update"]
+    logy = ["camera_trans_err_m"]         # panels on a log axis (timing always is)
     also = ["particles-large"]            # further studies drawn in the same section
 
     [[report.section]]
@@ -63,8 +63,19 @@ and ``{duration}`` ("60 s", the recordings' length), filled in from the plan act
 (its quick variant too) and its finished runs. Every section also states the seeds and
 recording lengths it shows.
 
-A metric column missing from the results (e.g. one an estimator family does not produce) is
-left out of the table; runs that failed or could not run are listed under each table.
+Every table is strict: an unknown key of ``[report]``, of a column or of a section is an error
+listing the valid ones, as is a metric that is not in the catalogue
+(:mod:`slacbench.eval.metric_catalogue`), a format that formats no number, a ``param:<name>``
+no grid of the section's studies sets, a ``source`` that is none of their labels, and a seed of
+saved estimates the study does not save. A metric column missing from the results (e.g. one an
+estimator family does not produce) is left out of the table; runs that failed or could not run
+are listed under each table.
+
+The README.md the report writes starts with the line :data:`README_HEAD`; a later report
+replaces a README.md (and removes the figures it named that it no longer draws) only when it
+starts so, and refuses any other README.md in its output folder. A sweep without a
+``[report]`` table gets one comparison section per study, in ``<name>-report/`` beside the
+sweep file (:data:`DEFAULT_OUTPUT`).
 """
 
 from __future__ import annotations
@@ -72,9 +83,11 @@ from __future__ import annotations
 import dataclasses
 import os
 import platform
+import re
 import shutil
 import tempfile
 import time
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -86,7 +99,7 @@ import pandas as pd
 from slacbench.core.errors import InputError
 from slacbench.eval import metric_catalogue, plots
 from slacbench.eval.divergence import DIVERGED_RESIDUAL
-from slacbench.eval.plan import SweepError, SweepPlan
+from slacbench.eval.plan import SweepError, SweepPlan, check_keys, value_kind
 from slacbench.eval.run_record import RunRecord, RunRecordError
 from slacbench.eval.store import load_record, read_results, select
 from slacbench.eval.topview import plot_topview
@@ -161,68 +174,182 @@ class ReportSettings:
     sections: tuple[Section, ...] = ()
 
 
+#: Keys of the ``[report]`` table and of its column tables; a section's are :class:`Section`'s.
+REPORT_KEYS = ("title", "output", "intro", "columns", "section")
+COLUMN_KEYS = ("metric", "label", "format", "scale")
+#: Results columns a section may group or draw by besides ``param:<name>``.
+GROUP_COLUMNS = ("estimator", "variant", "label", "source", "n_cameras", "seed", "study",
+                 "params", "scenario_set")
+#: Numeric results columns that are no metric of the catalogue but may be drawn.
+INFO_METRICS = ("wall_seconds", "duration_s", "n_frames")
+#: A section kind and the kinds that draw saved run records.
+_RECORD_KINDS = ("paper-figures", "camera-views")
+#: Where a sweep without a ``[report]`` table has its report: beside the sweep file, in a
+#: folder of its own (never over a README.md beside the file).
+DEFAULT_OUTPUT = "{name}-report"
+
+
+def _fail(where: str, text: str) -> ReportError:
+    return ReportError(f"{where}: {text}")
+
+
+def _check_format(spec: Any, where: str) -> str:
+    """``spec`` when it formats a number (``.3f``, ``.2e``, ``g``), else a ReportError."""
+    if not isinstance(spec, str):
+        raise _fail(where, f"format must be a format spec such as \".3f\", not "
+                           f"{value_kind(spec)}")
+    try:
+        format(1.5, spec)
+    except (ValueError, TypeError):
+        raise _fail(where, f"format {spec!r} is not a number format (e.g. \".3f\", \".2e\", "
+                           "\".3g\")") from None
+    return spec
+
+
+def _check_metric(name: str, where: str, key: str) -> str:
+    if not (metric_catalogue.is_metric(name) or name in INFO_METRICS):
+        raise _fail(where, f"{key} {name!r} is not a metric of the catalogue "
+                           "(slacbench.eval.metric_catalogue; `slac list` and the README's metric "
+                           f"table name them) nor one of {', '.join(INFO_METRICS)}")
+    return name
+
+
 def _columns(tables: Any, where: str) -> tuple[Column, ...]:
     """Table columns from a list of ``{metric, label, format, scale}`` tables."""
     if not isinstance(tables, list):
         raise ReportError(f"{where} columns must be a list of tables")
     cols = []
-    for c in tables:
+    for i, c in enumerate(tables):
         if not isinstance(c, dict) or "metric" not in c:
             raise ReportError(f"each {where} column needs a 'metric'")
-        try:
-            cols.append(Column(str(c["metric"]), str(c.get("label", c["metric"])),
-                               str(c.get("format", ".3f")), float(c.get("scale", 1.0))))
-        except (TypeError, ValueError):
-            raise ReportError(f"{where} column {c['metric']!r}: scale must be a number") from None
+        at = f"{where} column {i}"
+        check_keys(c, COLUMN_KEYS, at, ReportError)
+        metric = _check_metric(_string(c["metric"], f"{at} metric"), at, "metric")
+        scale = c.get("scale", 1.0)
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)) \
+                or not np.isfinite(scale):
+            raise _fail(f"{where} column {metric!r}", "scale must be a number")
+        cols.append(Column(metric, _string(c.get("label", metric), f"{at} label"),
+                           _check_format(c.get("format", ".3f"), f"{where} column {metric!r}"),
+                           float(scale)))
     return tuple(cols)
 
 
+def _string(value: Any, where: str) -> str:
+    if not isinstance(value, str):
+        raise ReportError(f"{where} must be a string, not {value_kind(value)}")
+    return value
+
+
+def _names(value: Any, where: str) -> tuple[str, ...]:
+    """A name or a list of names (an empty string is none)."""
+    if isinstance(value, str):
+        return (value,) if value else ()
+    if isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value):
+        return tuple(value)
+    raise ReportError(f"{where} must be a name or a list of names, not {value_kind(value)}")
+
+
+def _count_of(value: Any, where: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ReportError(f"{where} must be a non-negative integer, not {value_kind(value)}")
+    return value
+
+
+def _flag(value: Any, where: str) -> bool:
+    if not isinstance(value, bool):
+        raise ReportError(f"{where} must be true or false, not {value_kind(value)}")
+    return value
+
+
+#: How each kind of :class:`Section` field is read from its TOML value.
+_READERS = {"str": _string, "bool": _flag, "int": _count_of, "tuple[str, ...]": _names,
+            "tuple[Column, ...]": lambda v, where: _columns(v, where)}
+_SECTION_KEYS = tuple(f.name for f in dataclasses.fields(Section))
+
+
+def _section(s: Any, i: int, plan: SweepPlan) -> Section:
+    """One ``[[report.section]]`` table, each key read as its field's type and checked
+    against the sweep (its studies, their sources, seeds and parameters, the catalogue)."""
+    where = f"report section {i}"  # the i-th [[report.section]] table
+    if not isinstance(s, dict) or "study" not in s:
+        raise ReportError(f"report section {i} needs a 'study'")
+    check_keys(s, _SECTION_KEYS, where, ReportError)
+    types = {f.name: str(f.type) for f in dataclasses.fields(Section)}
+    kw: dict[str, Any] = {k: _READERS[types[k]](v, where if k == "columns" else f"{where} {k}")
+                          for k, v in s.items()}
+    kind = kw.setdefault("kind", "comparison")
+    if kind not in SECTION_KINDS:
+        raise ReportError(f"report section {i}: kind must be one of {', '.join(SECTION_KINDS)}")
+    if kw.get("beside_label") and len(kw["beside_label"]) != len(kw.get("beside", ())):
+        raise ReportError(f"report section {i}: beside_label needs one label per beside metric")
+    studies = [plan.study(n) for n in (kw["study"], *kw.get("also", ()))]
+    for name, study in zip((kw["study"], *kw.get("also", ())), studies, strict=True):
+        if study is None and name not in plan.skipped:
+            raise ReportError(f"report section {i} names study {name!r}, which the sweep lacks")
+    if kind == "matrix" and not kw.get("metric"):
+        raise ReportError(f"report section {i}: a matrix section needs a 'metric'")
+    for key in ("metric", "panels", "box_metrics", "logy", "beside"):
+        for name in _names(kw.get(key, ()), key):
+            _check_metric(name, f"report section {i}", key)
+    if "format" in kw:
+        _check_format(kw["format"], where)
+    if kw.get("beside_format", "k/n") not in ("mark", "k/n"):
+        _check_format(kw["beside_format"], f"{where} beside_format")
+    shown = [st for st in studies if st is not None]
+    if shown:  # a study the quick variant skipped is not checked
+        _check_section_names(kw, shown, where)
+    return Section(**kw)
+
+
+def _check_section_names(kw: Mapping[str, Any], studies: Sequence[Any], where: str) -> None:
+    """The results columns, parameters, source and seed a section names must be its studies'."""
+    params = sorted({name for st in studies for _, grid in st.params for key, _ in grid
+                     for name in key.split("+")})
+    columns = (*GROUP_COLUMNS, *(f"param:{p}" for p in params))
+    for key in ("series", "group_by", "rows", "cols"):
+        value = kw.get(key)
+        if value and value not in columns:
+            raise ReportError(f"{where} {key}: {value!r} is not a column of its studies' results;"
+                              f" valid: {', '.join(columns)}")
+    x = kw.get("x")
+    if x and x not in columns and not metric_catalogue.is_metric(x):
+        raise ReportError(f"{where} x: {x!r} is neither a column of its studies' results "
+                          f"({', '.join(columns)}) nor a metric")
+    first = studies[0]
+    labels = sorted({name for st in studies for src in st.sources
+                     for name in (src.label, src.source)})
+    if kw.get("source") and kw["source"] not in labels:
+        raise ReportError(f"{where} source: {kw['source']!r} is none of its studies' sources "
+                          f"or labels: {', '.join(labels)}")
+    if kw.get("kind") in _RECORD_KINDS:
+        seed = kw.get("seed", 0)
+        if seed not in first.save_seeds:
+            saved = ", ".join(map(str, first.save_seeds)) or "none (no save_estimates)"
+            raise ReportError(f"{where} seed: study {first.name!r} saves no estimate of seed "
+                              f"{seed}; its saved seeds: {saved}")
+
+
 def report_settings(plan: SweepPlan, quick: bool = False) -> ReportSettings:
-    """Parse the plan's ``[report]`` table (see the module docstring)."""
+    """Parse the plan's ``[report]`` table (see the module docstring). A sweep without one
+    gets a comparison section per study, written to :data:`DEFAULT_OUTPUT` beside the file."""
     r = dict(plan.report)
+    check_keys(r, REPORT_KEYS, "[report]", ReportError)
     cols = _columns(r.get("columns", []), "[report]")
-    sections = []
-    for i, s in enumerate(r.get("section", [])):
-        if not isinstance(s, dict) or "study" not in s:
-            raise ReportError(f"report section {i} needs a 'study'")
-        kind = str(s.get("kind", "comparison"))
-        if kind not in SECTION_KINDS:
-            raise ReportError(f"report section {i}: kind must be one of {', '.join(SECTION_KINDS)}")
-        known = set(Section.__dataclass_fields__)
-        unknown = set(s) - known
-        if unknown:
-            raise ReportError(f"report section {i}: unknown key(s) {', '.join(sorted(unknown))}")
-        kw: dict[str, Any] = {**s, "kind": kind}  # kind defaults to a comparison
-        for key in ("beside", "beside_label"):  # one name, or a list of them
-            if isinstance(kw.get(key), str):
-                kw[key] = [kw[key]] if kw[key] else []
-        for key in ("panels", "references", "box_metrics", "logy", "also", "order", "beside",
-                    "beside_label"):
-            if key in kw:
-                kw[key] = tuple(str(v) for v in kw[key])
-        if kw.get("beside_label") and len(kw["beside_label"]) != len(kw.get("beside", ())):
-            raise ReportError(f"report section {i}: beside_label needs one label per beside "
-                              "metric")
-        if "columns" in kw:
-            kw["columns"] = _columns(kw["columns"], f"report section {i}")
-        for name in (str(kw["study"]), *kw.get("also", ())):
-            if plan.study(name) is None and name not in plan.skipped:
-                raise ReportError(f"report section {i} names study {name!r}, which the sweep "
-                                  f"lacks")
-        if kind == "matrix" and not kw.get("metric"):
-            raise ReportError(f"report section {i}: a matrix section needs a 'metric'")
-        for key, name in [("metric", str(kw.get("metric", ""))),
-                          *(("beside", b) for b in kw.get("beside", ()))]:
-            if name and not metric_catalogue.is_metric(name):
-                raise ReportError(f"report section {i}: {key} {name!r} is not a metric of the "
-                                  "catalogue (slacbench.eval.metric_catalogue)")
-        sections.append(Section(**kw))
-    out = str(r.get("output", "."))
+    raw_sections = r.get("section", [])
+    if not isinstance(raw_sections, list):
+        raise ReportError("[report] section must be a list of [[report.section]] tables")
+    sections = [_section(s, i, plan) for i, s in enumerate(raw_sections)]
+    if not r:
+        sections = [Section(study=s.name, kind="comparison") for s in plan.studies]
+        sections += [Section(study=name, kind="comparison") for name in plan.skipped]
+    default = DEFAULT_OUTPUT.format(name=_slug(plan.name.removesuffix("-quick")) or "sweep")
+    out = _string(r.get("output", "." if r else default), "[report] output")
     if quick:
         out = plan.quick.output or str(Path(out) / "quick")
-    return ReportSettings(title=str(r.get("title", "slacbench report")),
+    return ReportSettings(title=_string(r.get("title", "slacbench report"), "[report] title"),
                           output=(plan.base_dir / out).resolve(),
-                          intro=str(r.get("intro", "")),
+                          intro=_string(r.get("intro", ""), "[report] intro"),
                           columns=tuple(cols) or DEFAULT_COLUMNS, sections=tuple(sections))
 
 
@@ -550,8 +677,8 @@ def _saved_records(doc: _Doc, sec: Section, rows: Any,
     """The section's source label and the saved estimates of its seed by estimator (one each,
     the first variant), or None (said in the document) when there are none."""
     have = rows[(rows["status"] == "ok") & (rows["artifact"] != "") & (rows["seed"] == sec.seed)]
-    if sec.source:
-        have = have[have["label"] == sec.source]
+    if sec.source:  # a label, or the source's name (the quick variant relabels sources)
+        have = have[(have["label"] == sec.source) | (have["source"] == sec.source)]
     if have.empty:
         doc.add(f"No saved estimates for seed {sec.seed} yet.", "")
         return None
@@ -632,6 +759,45 @@ def _paper_figures(doc: _Doc, sec: Section, rows: Any, results: Path) -> None:
         doc.add("Not drawn (no saved estimate): " + ", ".join(f"`{n}`" for n in missing), "")
 
 
+#: The first line of every README.md the report writes. A report replaces a README.md (and the
+#: figures it names) only when its first line starts so: a folder's own README is never lost.
+MARKER = "<!-- written by slac report"
+README_HEAD = (f"{MARKER}: the next `slac report` of its sweep replaces this file and the "
+               "figures it names -->")
+_FIGURE_LINK = re.compile(r"\]\(([^()/\\]+\.png)\)")
+
+
+def made_by_report(readme: Path) -> bool:
+    """True when the file ``readme`` is one the report wrote (its first line is the marker)."""
+    try:
+        with readme.open("rb") as f:
+            head = f.read(len(MARKER.encode()) + 3)
+    except OSError:
+        return False
+    return head.removeprefix(b"\xef\xbb\xbf").startswith(MARKER.encode())
+
+
+def check_output(settings: ReportSettings) -> None:
+    """Refuse an output folder the report may not write: a file, or a folder whose README.md
+    the report did not write (:data:`MARKER`). Called before any run, and again before
+    rendering."""
+    out = settings.output
+    if out.exists() and not out.is_dir():
+        raise ReportError(f"report output {out} is a file, not a folder ([report] output)")
+    readme = out / "README.md"
+    if readme.exists() and not made_by_report(readme):
+        raise ReportError(f"{readme} was not written by slac report (its first line is not "
+                          f"'{MARKER} ... -->'), so the report will not replace it: give "
+                          "[report] output a folder of its own, or remove that file")
+
+
+def _old_figures(readme: Path) -> set[str]:
+    """The figures a README.md the report wrote names (PNGs beside it)."""
+    if not readme.is_file():
+        return set()
+    return set(_FIGURE_LINK.findall(readme.read_text(encoding="utf-8", errors="replace")))
+
+
 def render_report(plan: SweepPlan, results: str | Path, *, quick: bool = False,
                   timing: Mapping[str, float] | None = None, started: float | None = None,
                   available: Sequence[str] | None = None) -> Path:
@@ -641,22 +807,29 @@ def render_report(plan: SweepPlan, results: str | Path, *, quick: bool = False,
     ``time.perf_counter()`` when the command began. With either, the report states how long
     the whole command took (rendering included). Everything is drawn into a staging folder
     inside the output directory and moved into place only once the whole report rendered, so
-    a report that fails leaves the previous one as it was (no partial figures).
+    a report that fails leaves the previous one as it was (no partial figures). Only a README.md
+    the report wrote itself is replaced (:func:`check_output`), and of the figures beside it
+    only those that README named are removed when the new report no longer draws them.
     """
     t_render = time.perf_counter()
     settings = report_settings(plan, quick)
+    check_output(settings)
     results = Path(results)
     df = read_results(results)
     out = settings.output
     out.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(prefix=".render-", dir=out))
     try:
-        _render(plan, results, df, settings, stage, quick=quick, timing=timing, started=started,
-                available=available, t_render=t_render)
+        with warnings.catch_warnings():
+            # NaN metrics of runs that could not compute them are expected: numpy's
+            # empty-slice and divide warnings say nothing the tables do not
+            warnings.simplefilter("ignore", RuntimeWarning)
+            _render(plan, results, df, settings, stage, quick=quick, timing=timing,
+                    started=started, available=available, t_render=t_render)
         # figures of sections that no longer exist must not linger
-        for old in out.glob("*.png"):
-            if not (stage / old.name).exists():
-                old.unlink()
+        for name in _old_figures(out / "README.md"):
+            if not (stage / name).exists():
+                (out / name).unlink(missing_ok=True)
         for png in stage.glob("*.png"):
             os.replace(png, out / png.name)
         os.replace(stage / "README.md", out / "README.md")
@@ -674,7 +847,7 @@ def _render(plan: SweepPlan, results: Path, df: Any, settings: ReportSettings, o
 
         available = registry.available()
     doc = _Doc(out)
-    doc.add(f"# {settings.title}", "")
+    doc.add(README_HEAD, f"# {settings.title}", "")
     if quick:
         doc.add(quick_banner(plan), "")
     if settings.intro:

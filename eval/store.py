@@ -46,7 +46,7 @@ from typing import TYPE_CHECKING, Any
 
 from slacbench.core.errors import InputError
 from slacbench.core.output import FileKind, check_apart, check_file, first_line, write_text
-from slacbench.eval.run_record import RECORD_FILE, RunRecord
+from slacbench.eval.run_record import RunRecord, RunRecordError
 
 if TYPE_CHECKING:
     from slacbench.eval.plan import RunSpec
@@ -297,6 +297,8 @@ class ResultsStore:
             raise ResultsError(f"results store {self.path} is an empty file, not a results "
                                "store; delete it and rerun the sweep")
         self.owner = _owner_id()
+        #: saved records read by :meth:`has_record`: artifact -> (its files' stamp, readable)
+        self._readable: dict[str, tuple[tuple[tuple[str, int, int], ...], bool]] = {}
         with self._errors("open"):
             self._db = sqlite3.connect(self.path, timeout=_BUSY_TIMEOUT_S, isolation_level=None)
         try:
@@ -393,8 +395,28 @@ class ResultsStore:
                 "SELECT key, status, artifact FROM runs")}
 
     def has_record(self, artifact: str) -> bool:
-        """True when ``artifact`` names a saved run record that is there."""
-        return bool(artifact) and (self.artifact_dir / artifact / RECORD_FILE).is_file()
+        """True when ``artifact`` names a saved run record that is there and reads back
+        (:meth:`RunRecord.load`): a missing, damaged or older-format record is no record, so
+        its run counts as not done and the next sweep or report runs it again and saves it
+        anew. Each record is read once per store object (again when its files change)."""
+        if not artifact:
+            return False
+        directory = self.artifact_dir / artifact
+        try:
+            stamp = tuple((p.name, p.stat().st_mtime_ns, p.stat().st_size)
+                          for p in sorted(directory.iterdir()))
+        except OSError:
+            return False
+        known = self._readable.get(artifact)
+        if known is not None and known[0] == stamp:
+            return known[1]
+        try:
+            RunRecord.load(directory)
+            readable = True
+        except RunRecordError:
+            readable = False
+        self._readable[artifact] = (stamp, readable)
+        return readable
 
     def _done(self, spec: RunSpec, state: tuple[str, str] | None, retry_failed: bool) -> bool:
         if state is None:

@@ -13,6 +13,8 @@ from slacbench.eval.commands import EXIT_FAILED, EXIT_OK
 from slacbench.eval.commands.sweep import (
     add_allow_failures_argument,
     add_executor_arguments,
+    check_executor_arguments,
+    one_line_warnings,
     report_outcome,
 )
 
@@ -41,19 +43,27 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
 
 def run(args: argparse.Namespace) -> int:
+    with one_line_warnings():
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     from slacbench.estimators import registry
     from slacbench.eval.orchestration import make_executor, run_sweep
     from slacbench.eval.plan import load_sweep
-    from slacbench.eval.report import render_report, report_settings
+    from slacbench.eval.report import check_output, render_report, report_settings
     from slacbench.eval.store import ResultsStore
 
     started = time.perf_counter()
+    check_executor_arguments(args)
     plan = load_sweep(args.sweep)
     if args.quick:
         plan = plan.quick_plan()
     results = Path(args.results) if args.results else plan.results
     timing: dict[str, float] = {}
-    report_settings(plan, quick=args.quick)  # a bad [report] table fails before any run
+    # a bad [report] table, or an output folder the report may not write, fails before any run
+    check_output(report_settings(plan, quick=args.quick))
+    plan.check_size(registry.available())
     if not args.render_only:
         runs = plan.validate()  # every run checked before the first starts
         with make_executor(args.workers, args.scheduler) as executor:

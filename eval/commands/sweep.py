@@ -8,7 +8,7 @@ import sys
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from slacbench.eval.commands import EXIT_FAILED, EXIT_OK
 
@@ -37,13 +37,14 @@ def one_line_warnings() -> Iterator[None]:
     (:func:`~slacbench.eval.orchestration.one_line_warning`), never with a source line."""
     from slacbench.eval.orchestration import one_line_warning
 
-    with warnings.catch_warnings():
-        previous = warnings.formatwarning
-        warnings.formatwarning = one_line_warning
-        try:
-            yield
-        finally:
-            warnings.formatwarning = previous
+    def show(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+             file: Any = None, line: str | None = None) -> None:
+        with contextlib.suppress(OSError, ValueError):  # stderr closed: nowhere to say it
+            (file or sys.stderr).write(one_line_warning(message, category, filename, lineno))
+
+    with warnings.catch_warnings():  # restores the warning filters and printers after
+        warnings.showwarning = show
+        yield
 
 
 def check_executor_arguments(args: argparse.Namespace) -> None:
@@ -97,12 +98,14 @@ def run(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     from slacbench.eval.orchestration import make_executor, run_sweep
     from slacbench.eval.plan import load_sweep
+    from slacbench.eval.report import report_settings
     from slacbench.eval.store import ResultsStore
 
     check_executor_arguments(args)
     plan = load_sweep(args.sweep)
     if args.quick:
         plan = plan.quick_plan()
+    report_settings(plan, quick=args.quick)  # the file's [report] table is checked too
     results = Path(args.results) if args.results else plan.results
     runs = plan.validate()  # every run checked before the first starts
     if args.dry_run:

@@ -179,3 +179,157 @@ def test_exclude_of_a_star_study_names_a_registered_estimator(tmp_path: Path) ->
     with pytest.raises(SweepError, match="exclude names 'example-constant-velocty'"):
         plan.runs(["dead-reckoning", "example-constant-velocity"])
     assert isinstance(SweepError("x"), InputError)
+
+
+# -- 3. the [report] table is as strict ---------------------------------------------------------
+
+REPORT = """
+[report]
+output = "out"
+columns = [{ metric = "robot_ate_m", label = "ATE (m)", format = ".3f" }]
+
+[[report.section]]
+study = "a"
+kind = "lines"
+x = "n_cameras"
+series = "estimator"
+panels = ["robot_ate_m"]
+"""
+
+
+@pytest.mark.parametrize("edit, parts", [
+    (('output = "out"', 'output = "out"\ntitel = "x"'), ["titel", "[report]", "valid: title"]),
+    (('format = ".3f" }', 'fromat = ".3f" }'), ["fromat", "column 0", "valid: metric, label"]),
+    (('format = ".3f"', 'format = ".3q"'), ["'.3q'", "not a number format", "robot_ate_m"]),
+    (('format = ".3f"', "format = 3"), ["format", "the number 3"]),
+    (('metric = "robot_ate_m"', 'metric = "ate_m"'), ["'ate_m'", "not a metric"]),
+    (('panels = ["robot_ate_m"]', 'panels = ["camera_pos_rmse_m"]'),
+     ["panels", "'camera_pos_rmse_m'", "not a metric"]),
+    (('panels = ["robot_ate_m"]', "panels = 5"), ["panels", "a name or a list of names"]),
+    (('kind = "lines"', 'kind = "lines"\nlogx = "yes"'), ["logx", "true or false"]),
+    (('kind = "lines"', 'kind = "lines"\nstudie = "a"'), ["studie", "report section 0",
+                                                          "valid: study, kind"]),
+    (('series = "estimator"', 'series = "param:blnd"'), ["series", "'param:blnd'",
+                                                        "valid: estimator"]),
+    (('kind = "lines"', 'kind = "camera-views"\nsource = "tiny"'), ["source", "'tiny'"]),
+    (('kind = "lines"', 'kind = "paper-figures"'), ["seed", "saves no estimate of seed 0"]),
+])
+def test_every_report_table_refuses_what_it_does_not_know(tmp_path: Path, capsys,
+                                                          edit: tuple[str, str],
+                                                          parts: list[str]) -> None:
+    path = write(tmp_path, SWEEP + REPORT.replace(*edit, 1))
+    for command in (["report", str(path), "--render-only"], ["sweep", str(path), "--dry-run"]):
+        assert main(command) == EXIT_INPUT
+        one_error(capsys, *parts)
+    assert not (tmp_path / "results.sqlite").exists() and not (tmp_path / "out").exists()
+
+
+def test_every_metric_of_the_report_docstring_example_is_catalogued() -> None:
+    import tomllib
+
+    from slacbench.eval import metric_catalogue, report
+
+    doc = report.__doc__ or ""
+    example = doc[doc.index("::\n") + 3:doc.index("\nA matrix cell")]
+    table = tomllib.loads("\n".join(line[4:] for line in example.splitlines()))["report"]
+    names = [c["metric"] for c in table["columns"]]
+    for section in table["section"]:
+        for key in ("panels", "logy", "box_metrics", "beside"):
+            names += section.get(key, [])
+        names += [section["metric"]] if "metric" in section else []
+    assert len(names) >= 6
+    assert [n for n in names if not metric_catalogue.is_metric(n)] == []
+
+
+# -- 4. the report replaces only what it wrote -------------------------------------------------
+
+HAND_WRITTEN = "# My sweeps\n\nNotes I wrote by hand.\n"
+
+
+def test_a_report_leaves_a_hand_written_readme_beside_the_sweep_alone(tmp_path: Path,
+                                                                     capsys) -> None:
+    from slacbench.eval.report import README_HEAD
+
+    (tmp_path / "README.md").write_text(HAND_WRITTEN)
+    (tmp_path / "photo.png").write_bytes(b"\x89PNG mine")
+    path = write(tmp_path, SWEEP.replace("seeds = 1", "seeds = 2"))
+    # no [report] table: a comparison per study, in a folder of its own beside the file
+    assert main(["report", str(path), "--workers", "1", "--no-progress"]) == 0
+    capsys.readouterr()
+    readme = tmp_path / "strict-report" / "README.md"
+    text = readme.read_text()
+    assert text.splitlines()[0] == README_HEAD and "## a" in text and "dead-reckoning" in text
+    assert (tmp_path / "README.md").read_text() == HAND_WRITTEN
+    assert (tmp_path / "photo.png").read_bytes() == b"\x89PNG mine"
+    # again: its own README is replaced, the figures it named kept or remade
+    figures = sorted(p.name for p in readme.parent.glob("*.png"))
+    assert figures
+    assert main(["report", str(path), "--render-only"]) == 0
+    assert sorted(p.name for p in readme.parent.glob("*.png")) == figures
+
+    # a [report] table writing beside the file: refused before anything runs
+    beside = write(tmp_path, SWEEP.replace('"results.sqlite"', '"other.sqlite"')
+                   + '\n[report]\noutput = "."\n', "beside.toml")
+    capsys.readouterr()
+    assert main(["report", str(beside), "--workers", "1"]) == EXIT_INPUT
+    one_error(capsys, "README.md", "not written by slac report", "[report] output")
+    assert not (tmp_path / "other.sqlite").exists()
+    assert (tmp_path / "README.md").read_text() == HAND_WRITTEN
+    assert (tmp_path / "photo.png").read_bytes() == b"\x89PNG mine"
+
+
+def test_the_committed_report_is_one_the_report_may_replace() -> None:
+    from slacbench.eval.plan import load_sweep as load
+    from slacbench.eval.report import check_output, made_by_report, report_settings
+
+    root = Path(__file__).resolve().parents[2]
+    assert made_by_report(root / "reports" / "README.md")
+    settings = report_settings(load(root / "reports" / "default.toml"))
+    assert settings.output == (root / "reports").resolve()
+    check_output(settings)
+
+
+# -- 5. an unreadable saved estimate is remade by the next report ------------------------------
+
+
+def test_an_unreadable_saved_estimate_is_run_again_and_drawn(tmp_path: Path, capsys) -> None:
+    from slacbench.eval.run_record import RunRecord
+    from slacbench.eval.store import ResultsStore
+
+    path = write(tmp_path, SWEEP.replace("bound = false", "bound = false\nsave_estimates = [0]")
+                 + '\n[report]\noutput = "out"\n\n[[report.section]]\nstudy = "a"\n'
+                   'kind = "paper-figures"\nfilter = "dead-reckoning"\n')
+    command = ["report", str(path), "--workers", "1", "--no-progress"]
+    assert main(command) == 0
+    readme = tmp_path / "out" / "README.md"
+    figure = next(readme.parent.glob("*fig9*.png"))
+    with ResultsStore(tmp_path / "results.sqlite") as store:
+        (row,) = store.rows().values()
+        record = store.artifact_dir / row["artifact"]
+    (record / "run.npz").write_bytes(b"not the arrays")
+    figure.unlink()
+    capsys.readouterr()
+    assert main(["report", str(path), "--render-only"]) == 0
+    assert "Saved estimate unreadable" in readme.read_text()
+    assert main(command) == 0
+    assert "1 runs: 0 already done, 1 ok" in capsys.readouterr().out
+    assert RunRecord.load(record).estimator == "dead-reckoning"
+    assert "Saved estimate unreadable" not in readme.read_text() and figure.is_file()
+
+
+# -- 6. warnings are one line ------------------------------------------------------------------
+
+
+def test_a_warning_during_a_command_is_one_line(tmp_path: Path, capsys, monkeypatch) -> None:
+    import warnings
+
+    from slacbench.eval.commands import sweep as sweep_command
+
+    def warn_and_run(args):
+        warnings.warn("something\nspread over lines", UserWarning, stacklevel=1)
+        return 0
+
+    monkeypatch.setattr(sweep_command, "_run", warn_and_run)
+    assert main(["sweep", str(write(tmp_path, SWEEP)), "--dry-run"]) == 0
+    err = capsys.readouterr().err
+    assert err == "warning: something spread over lines (UserWarning)\n"

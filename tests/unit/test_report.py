@@ -60,7 +60,7 @@ title = "Unit report"
 output = "out"
 columns = [
   { metric = "robot_ate_m", label = "ATE (m)", format = ".3f" },
-  { metric = "no_such_metric", label = "absent" },
+  { metric = "beacon_trans_err_m", label = "absent" },
   { metric = "ms_per_update", label = "ms / update", format = ".3f" },
 ]
 
@@ -101,7 +101,7 @@ def swept(tmp_path_factory: pytest.TempPathFactory):
 def test_report_has_tables_figures_and_timing(swept) -> None:
     readme = render_report(swept, swept.results, timing={"sweep": 12.0}, started=None)
     text = readme.read_text()
-    assert text.startswith("# Unit report")
+    assert text.splitlines()[1] == "# Unit report"  # after the line marking it the report's
     assert "`make report` took" in text
     # comparison table: both estimators, 2/2 runs, the absent metric left out
     rows = [line for line in text.splitlines() if line.startswith("| `")]

@@ -43,7 +43,7 @@ seeds = {seeds}
 name = "basic"
 sources = [{{ source = "tiny-2cam", set = {{ "robot.duration" = 6.0 }} }}]
 estimators = ["dead-reckoning", "example-constant-velocity"]
-save_estimates = [1]
+save_estimates = {save}
 bound = false
 """
 
@@ -52,7 +52,8 @@ def sweep_file(root: Path, name: str, seeds: list[int]) -> Path:
     folder = root / name
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "sweep.toml"
-    path.write_text(SWEEP.format(name=name, seeds=seeds))
+    # seed 1's record is saved (a seed the study does not run cannot be)
+    path.write_text(SWEEP.format(name=name, seeds=seeds, save="[1]" if 1 in seeds else "false"))
     return path
 
 
