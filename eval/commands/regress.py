@@ -33,6 +33,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                    help=f"sweep file defining the subset (default {DEFAULT_SUBSET})")
     b.add_argument("--baseline", default=DEFAULT_BASELINE, help=f"output, default {DEFAULT_BASELINE}")
     b.add_argument("--no-progress", action="store_true", help="no progress bar")
+    b.add_argument("--environment", action="append", default=None, metavar="NAME=SPEC",
+                   help="a numeric environment to rerun the subset in, to size the tolerances "
+                        "from the spread: NAME=VAR=VALUE[,VAR=VALUE] or NAME=@PYTHON (another "
+                        "interpreter with slacbench installed); repeatable; default: "
+                        "numba for a generic CPU and OpenBLAS's Prescott kernel")
+    b.add_argument("--no-environments", action="store_true",
+                   help="measure no other environment: tolerances are the rules' floors")
     add_executor_arguments(b)
     b.set_defaults(func=run_baseline)
 
@@ -51,16 +58,27 @@ def run_regress(args: argparse.Namespace) -> int:
 def run_baseline(args: argparse.Namespace) -> int:
     from slacbench.eval.orchestration import make_executor
     from slacbench.eval.plan import load_sweep
-    from slacbench.eval.regress import make_baseline
+    from slacbench.eval.regress import DEFAULT_ENVIRONMENTS, Environment, make_baseline
 
+    if args.no_environments:
+        environments: tuple[Environment, ...] = ()
+    elif args.environment:
+        environments = tuple(Environment.parse(t) for t in args.environment)
+    else:
+        environments = DEFAULT_ENVIRONMENTS
     plan = load_sweep(args.subset)
     plan.validate()  # every run checked before the first starts
     with make_executor(args.workers, args.scheduler) as executor:
         baseline = make_baseline(plan, executor, progress=not args.no_progress,
-                                 sweep_name=args.subset)
+                                 sweep_name=args.subset, sweep_file=args.subset,
+                                 environments=environments, workers=args.workers)
     path = baseline.save(Path(args.baseline))
     for e in baseline.entries:
         shown = ", ".join(f"{k}={e.metrics[k]:.4g}" for k in SHOWN if k in e.metrics)
         print(f"{e.status:<11} {e.name}: {shown}{' ' + e.error if e.error else ''}")
-    print(f"wrote {path} ({len(baseline.entries)} entries)")
+        if e.unreproducible:
+            print(f"{'':<11} not reproducible across environments, not compared: "
+                  f"{', '.join(sorted(e.unreproducible))}")
+    measured = ", ".join(baseline.environments) or "none"
+    print(f"wrote {path} ({len(baseline.entries)} entries; spread measured in: {measured})")
     return EXIT_OK
