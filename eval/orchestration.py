@@ -242,7 +242,6 @@ def check_scheduler_address(address: str) -> str:
     """``address`` when it is a Dask scheduler's address ``[SCHEME://]HOST:PORT`` (scheme one
     of :data:`SCHEDULER_SCHEMES`, tcp when left out; port 1-65535), else an
     :class:`ExecutorError` saying what a valid one looks like. Nothing is connected to."""
-    shown = address if address.isprintable() else repr(address)
     m = _ADDRESS.fullmatch(address.strip())
     why = ""
     if m is None:
@@ -252,7 +251,7 @@ def check_scheduler_address(address: str) -> str:
     elif not 1 <= int(m["port"]) <= 65535:
         why = f"port {int(m['port'])} is outside 1-65535"
     if why:
-        raise ExecutorError(f"--scheduler {shown!r}: {why} (the address a running `dask "
+        raise ExecutorError(f"--scheduler {address!r}: {why} (the address a running `dask "
                             "scheduler` prints, e.g. tcp://10.0.0.5:8786)")
     return address.strip()
 
