@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
 from slacbench.core.errors import InputError
+from slacbench.core.notice import SLOW_STEP_S, SlowStepNotice, announce_if_slow
 from slacbench.datasets.sources import IMAGES_SUFFIX, SourceSpec
 from slacbench.eval import metric_catalogue
 from slacbench.eval.commands import EXIT_OK, seed_value
@@ -41,6 +42,8 @@ def parse_scenario_edits(pairs: list[str]) -> dict[str, Any]:
             value: Any = tomllib.loads(f"v = {raw.strip()}")["v"]
         except tomllib.TOMLDecodeError:
             value = raw.strip()
+        except RecursionError:  # tomllib recurses once per nested array
+            raise InputError(f"--scenario {key.strip()}: the value is nested too deeply") from None
         out[key.strip()] = value
     return out
 
@@ -188,6 +191,22 @@ class ProgressLines:
               file=self.stream, flush=True)
 
 
+def _after(quiet: bool) -> float:
+    return math.inf if quiet else SLOW_STEP_S
+
+
+def first_update_notice(name: str, estimator: object, stream: TextIO | None) -> SlowStepNotice:
+    """A started notice, cancelled by the first progress call, saying what a first update that
+    takes more than two seconds does: a numba kernel compiles on the first run after an install
+    (about 40 s for ``sir``) and loads from its cache in later runs."""
+    compiled = getattr(getattr(estimator, "config", None), "kernel", "") == "numba"
+    why = (" (the first run after installing compiles its numba kernels, about 40 s; later runs "
+           "load them from the cache)" if compiled else "")
+    notice = SlowStepNotice(f"{name}: first update running{why} ...", stream,
+                            after=_after(stream is None))
+    return notice.start()
+
+
 def announced_bound(stream: TextIO | None) -> Callable[[Recording], CramerRaoBound]:
     """The Cramér-Rao bound computation, saying on ``stream`` (None: nowhere) when it starts
     and how long it took (it can take longer than the run itself)."""
@@ -224,9 +243,12 @@ def run(args: argparse.Namespace) -> int:
         spec = dataclasses.replace(spec, label="", scenario_set=tuple(edits.items()))
         spec.scenario()  # a bad key or value, or edits of a recording, fail in one line here
     estimator = registry.create(args.estimator, settings)  # a bad name fails before loading
-    recording = spec.load(args.seed)
+    with announce_if_slow(f"loading {spec.label} (seed {args.seed}) ...",
+                          None if args.quiet else sys.stderr, after=_after(args.quiet)):
+        recording = spec.load(args.seed)
     progress: Callable[[int, int], None] | None = None
     bar = None
+    first = first_update_notice(args.estimator, estimator, None if args.quiet else sys.stderr)
     if not args.quiet:
         if sys.stderr.isatty():
             from tqdm import tqdm
@@ -234,17 +256,23 @@ def run(args: argparse.Namespace) -> int:
             bar = tqdm(total=0, unit="frame", desc=args.estimator, leave=False)
 
             def progress(done: int, total: int) -> None:
+                first.cancel()
                 bar.total = total
                 bar.n = done
                 bar.refresh()
         else:
-            progress = ProgressLines(args.estimator, sys.stderr)
+            lines = ProgressLines(args.estimator, sys.stderr)
+
+            def progress(done: int, total: int) -> None:
+                first.cancel()
+                lines(done, total)
 
     try:
         record = run_estimator(estimator, recording, args.seed, spec,
                                with_bound=not args.no_bound, progress=progress, alignment=alignment,
                                bound_of=announced_bound(None if args.quiet else sys.stderr))
     finally:
+        first.cancel()
         if bar is not None:
             bar.close()
     out = write_run_files(record, args.out, plot=not args.no_plot, recording=recording,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from slacbench.core.notice import announce_if_slow
 from slacbench.core.recording import check_recording_folder, save_recording
 from slacbench.datasets.sources import IMAGES_SUFFIX, SourceError, SourceSpec
 from slacbench.eval.commands import EXIT_OK, seed_value
@@ -30,7 +31,8 @@ def run(args: argparse.Namespace) -> int:
     if not spec.simulated:
         raise SourceError(f"{args.scenario!r} is not a scenario (a recording directory or a real "
                           "data set is already a recording)")
-    rec = spec.load(args.seed)
+    with announce_if_slow(f"simulating {spec.label} (seed {args.seed}) ..."):
+        rec = spec.load(args.seed)
     out = save_recording(rec, args.out, inputs=inputs)
     n_det = int(rec.cameras.detected.sum()) if rec.cameras is not None else 0
     print(f"wrote {out}: {rec.n_frames} frames, {rec.n_cameras} cameras, {n_det} detections")
