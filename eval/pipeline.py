@@ -38,7 +38,8 @@ ESTIMATOR_STREAM = 0x5EED
 BOUND_INFORMATION = frozenset({"odometry", "cameras", "ranges"})
 
 #: Packages whose versions affect the numbers; recorded with every run.
-VERSIONED_PACKAGES = ("slacbench", "numpy", "scipy", "gtsam", "filterpy", "opencv-python-headless")
+VERSIONED_PACKAGES = ("slacbench", "numpy", "scipy", "gtsam", "filterpy", "opencv-python-headless",
+                      "numba", "llvmlite")
 
 
 class UnsupportedRun(InputError):

@@ -81,6 +81,7 @@ sweep file (:data:`DEFAULT_OUTPUT`).
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import platform
 import re
@@ -838,6 +839,22 @@ def render_report(plan: SweepPlan, results: str | Path, *, quick: bool = False,
     return out / "README.md"
 
 
+def run_versions(df: Any) -> dict[str, list[str]]:
+    """The package versions the saved runs were made with (the store's ``versions`` column):
+    per package, every version seen, sorted; a package missing from a run is left out."""
+    seen: dict[str, set[str]] = {}
+    for text in df.get("versions", []):
+        try:
+            doc = json.loads(text) if isinstance(text, str) and text else {}
+        except ValueError:
+            continue
+        if isinstance(doc, dict):
+            for pkg, v in doc.items():
+                if isinstance(v, str) and v != "missing":
+                    seen.setdefault(str(pkg), set()).add(v)
+    return {pkg: sorted(v) for pkg, v in seen.items()}
+
+
 def _render(plan: SweepPlan, results: Path, df: Any, settings: ReportSettings, out: Path, *,
             quick: bool, timing: Mapping[str, float] | None, started: float | None,
             available: Sequence[str] | None, t_render: float) -> None:
@@ -859,6 +876,10 @@ def _render(plan: SweepPlan, results: Path, df: Any, settings: ReportSettings, o
             f"{', '.join(f'`{c}`' for c in commits[-3:]) or 'unknown'}). "
             f"Registered estimators: {', '.join(f'`{n}`' for n in available)}. "
             f"Machine: {platform.machine()}, Python {platform.python_version()}.", "")
+    versions = run_versions(df)
+    if versions:
+        doc.add("Package versions of these runs: " + ", ".join(
+            f"{pkg} {' / '.join(v)}" for pkg, v in versions.items()) + ".", "")
     timing_at = len(doc.lines)
     for sec in settings.sections:
         if sec.study in plan.skipped:

@@ -103,6 +103,9 @@ def test_report_has_tables_figures_and_timing(swept) -> None:
     text = readme.read_text()
     assert text.splitlines()[1] == "# Unit report"  # after the line marking it the report's
     assert "`make report` took" in text
+    import numpy
+
+    assert f"numpy {numpy.__version__}" in text  # the versions its runs were made with
     # comparison table: both estimators, 2/2 runs, the absent metric left out
     rows = [line for line in text.splitlines() if line.startswith("| `")]
     assert any("`dead-reckoning`" in r and "2/2" in r for r in rows)

@@ -85,3 +85,17 @@ def test_a_section_may_name_its_own_columns(tmp_path: Path) -> None:
     table["report"]["section"][0]["columns"] = [{"label": "no metric"}]
     with pytest.raises(ReportError, match="report section 0 column needs a 'metric'"):
         report_settings(parse_sweep(table, tmp_path))
+
+
+def test_the_report_records_the_package_versions_of_its_runs() -> None:
+    import json
+
+    import pandas as pd
+
+    from slacbench.eval.report import run_versions
+
+    df = pd.DataFrame({"versions": [json.dumps({"numpy": "2.4.6", "gtsam": "4.3.0"}),
+                                    json.dumps({"numpy": "2.4.5", "numba": "missing"}),
+                                    None, "not json"]})
+    assert run_versions(df) == {"numpy": ["2.4.5", "2.4.6"], "gtsam": ["4.3.0"]}
+    assert run_versions(pd.DataFrame({"status": []})) == {}
