@@ -28,19 +28,23 @@ import dataclasses
 import functools
 import math
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from slacbench.core.models import CameraIntrinsics, project
+from slacbench.core.settings import setting
 from slacbench.datasets.scenario import (
+    MAX_FRAME_RATE,
+    MAX_ROBOT_SPEED,
     Box,
     CameraMount,
     RobotConfig,
     RoomConfig,
     Scenario,
     ScenarioError,
-    numbers_of,
+    SectionSettings,
 )
 from slacbench.datasets.simulator import (
     camera_intrinsics_of,
@@ -74,8 +78,12 @@ _MAX_COUNTS = {"rooms": 50, "cameras_per_room": 20, "cameras_per_corridor": 100,
                "furniture_per_room": 20}
 
 
+def _length(default: float, doc: str) -> Any:
+    return setting(default, unit="m", low=0, low_open=True, doc=doc)
+
+
 @dataclass(frozen=True)
-class BuildingConfig:
+class BuildingConfig(SectionSettings):
     """A building (the ``[building]`` table of a scenario file).
 
     width, depth: the floor (m); rooms: number of rooms (north row ``ceil(rooms / 2)``, south
@@ -88,36 +96,32 @@ class BuildingConfig:
     once, a longer duration goes on around it; layout_seed: the seed of the layout.
     """
 
-    width: float = 30.0
-    depth: float = 20.0
-    rooms: int = 6
-    corridor_width: float = 2.4
-    door_width: float = 1.2
-    wall_thickness: float = 0.1
-    wall_height: float = 2.5
-    cameras_per_room: int = 3
-    cameras_per_corridor: int = 6
-    ceiling_cameras_per_room: int = 0
-    camera_mount_height: float = 1.2
-    furniture_per_room: int = 2
-    route_margin: float = 1.5
-    speed: float = 0.5
-    rate: float = 5.0
-    duration: float = 0.0
-    layout_seed: int = 0
+    section: ClassVar[str] = "building"
 
-    def __post_init__(self) -> None:
-        numbers_of(self, "building")
-        for name in ("width", "depth", "corridor_width", "door_width", "wall_thickness",
-                     "wall_height", "camera_mount_height", "route_margin", "speed", "rate"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ScenarioError(f"[building] {name} must be positive, got {v:g}")
-        if not (math.isfinite(self.duration) and self.duration >= 0):
-            raise ScenarioError(f"[building] duration must be 0 (one tour of the route) or "
-                                f"positive (s), got {self.duration:g}")
-        if self.rooms < 1:
-            raise ScenarioError(f"[building] rooms must be at least 1, got {self.rooms}")
+    # The layout's size limits (_MAX_FLOOR_SIDE, _MAX_COUNTS) bound its run time, not what a
+    # building can be: they are checked in _check.
+    width: float = _length(30.0, "the floor along x")
+    depth: float = _length(20.0, "the floor along y")
+    rooms: int = setting(6, low=1, doc="number of rooms")
+    corridor_width: float = _length(2.4, "width of the corridor along x")
+    door_width: float = _length(1.2, "width of each room's door")
+    wall_thickness: float = _length(0.1, "thickness of the interior walls")
+    wall_height: float = _length(2.5, "height of every wall")
+    cameras_per_room: int = setting(3, low=0, doc="wall cameras in each room")
+    cameras_per_corridor: int = setting(6, low=0, doc="wall cameras in the corridor")
+    ceiling_cameras_per_room: int = setting(0, doc="reserved: only 0 (6-DOF cameras needed)")
+    camera_mount_height: float = _length(1.2, "height of the wall cameras above the floor")
+    furniture_per_room: int = setting(2, low=0, doc="boxes in each room")
+    route_margin: float = _length(1.5, "distance of the lap in each room from its walls")
+    speed: float = setting(0.5, unit="m/s", low=0, low_open=True, high=MAX_ROBOT_SPEED,
+                           doc="the drive's speed")
+    rate: float = setting(5.0, unit="Hz", low=0, low_open=True, high=MAX_FRAME_RATE,
+                          doc="the frame rate")
+    duration: float = setting(0.0, unit="s", low=0,
+                              doc="0: the route once; longer: on around it")
+    layout_seed: int = setting(0, low=0, doc="the seed of the layout")
+
+    def _check(self) -> None:
         for name in ("width", "depth"):
             if getattr(self, name) > _MAX_FLOOR_SIDE:
                 raise ScenarioError(f"[building] {name} {getattr(self, name):g} m is above the "
@@ -126,10 +130,6 @@ class BuildingConfig:
             if getattr(self, name) > limit:
                 raise ScenarioError(f"[building] {name} {getattr(self, name)} is above the "
                                     f"{limit} the layout takes")
-        for name in ("cameras_per_room", "cameras_per_corridor", "furniture_per_room",
-                     "layout_seed"):
-            if getattr(self, name) < 0:
-                raise ScenarioError(f"[building] {name} must be >= 0, got {getattr(self, name)}")
         if self.ceiling_cameras_per_room != 0:
             raise ScenarioError(f"[building] ceiling_cameras_per_room must be 0 (got "
                                 f"{self.ceiling_cameras_per_room}): ceiling cameras need the "

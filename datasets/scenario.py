@@ -12,7 +12,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -20,6 +20,7 @@ from slacbench.core.config import Config, build_section
 from slacbench.core.errors import InputError
 from slacbench.core.models import LensIntrinsics
 from slacbench.core.resources import check_memory
+from slacbench.core.settings import SettingError, Settings, field_specs, setting, validate
 from slacbench.core.tomlfile import read_toml
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
@@ -28,41 +29,53 @@ class ScenarioError(InputError):
     """A scenario file is missing, malformed or has an invalid value."""
 
 
-def _positive(name: str, *values: float) -> None:
-    for v in values:
-        if not (math.isfinite(v) and v > 0):
-            raise ScenarioError(f"{name} must be positive, got {v}")
+class SectionSettings(Settings):
+    """A config section whose fields are declared once (:func:`~slacbench.core.settings.setting`:
+    type, unit, default, bounds, doc). A value that breaks its declaration raises the class's
+    ``settings_error`` in one line naming the section (``[robot] speed must be in (0, 10], got
+    20.0``); :meth:`_check` holds the rules between fields."""
+
+    #: The section's name in messages (``robot``, ``cameras.mounts``); empty: no prefix.
+    section: ClassVar[str] = ""
+    settings_error: ClassVar[type[InputError]] = ScenarioError
+
+    def __post_init__(self) -> None:
+        where = f"[{self.section}] " if self.section else ""
+        try:
+            validate(self, SettingError)
+        except SettingError as exc:
+            raise self.settings_error(f"{where}{_breach(self, str(exc))}") from None
+        except OverflowError:  # an integer past float's range, given to a float field
+            name = next(s.name for s in field_specs(type(self))
+                        if isinstance(getattr(self, s.name), int) and s.kind == "float"
+                        and abs(getattr(self, s.name)) > 1e308)
+            raise self.settings_error(f"{where}{name} is too large: "
+                                      f"{getattr(self, name)}") from None
+        self._check()
 
 
-def _non_negative(name: str, *values: float) -> None:
-    for v in values:
-        if not (math.isfinite(v) and v >= 0):
-            raise ScenarioError(f"{name} must be non-negative, got {v}")
-
-
-def numbers_of(config: Any, where: str) -> None:
-    """Check that every ``float`` and ``int`` field of a config holds a number and store it as
-    that type: TOML gives strings, booleans and arrays as readily as numbers, and ``"b" > "a"``
-    would pass a range check. An ``int`` field takes an integral float (640.0). An optional
-    field (``float | None``, ``int | None``) may also hold None (not given)."""
-    for f in fields(config):
-        kind = f.type.removesuffix(" | None") if isinstance(f.type, str) else f.type
-        if kind not in ("float", "int"):
-            continue
-        v = getattr(config, f.name)
-        if v is None and kind != f.type:
-            continue
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            raise ScenarioError(f"[{where}] {f.name} must be a number, got {v!r}")
-        if kind == "int":
-            if isinstance(v, float) and not (math.isfinite(v) and v.is_integer()):
-                raise ScenarioError(f"[{where}] {f.name} must be an integer, got {v!r}")
-            object.__setattr__(config, f.name, int(v))
-        else:
-            try:
-                object.__setattr__(config, f.name, float(v))
-            except OverflowError:
-                raise ScenarioError(f"[{where}] {f.name} is too large: {v}") from None
+def _breach(config: Any, message: str) -> str:
+    """The settings framework's ``message`` for a field's value out of its bounds, said as this
+    project's scenario errors say it: ``z must be positive (m), got -1``, ``pitch_deg 95 deg
+    must lie within [-90, 90] deg``. A value of the wrong type or not finite keeps the message."""
+    name = message.split(" ", 1)[0]
+    spec = next((s for s in field_specs(type(config)) if s.name == name), None)
+    value = getattr(config, name, None)
+    if (spec is None or spec.sequence or isinstance(value, bool)
+            or not isinstance(value, int | float) or not math.isfinite(value)
+            or (spec.kind == "int" and not float(value).is_integer())):
+        return message  # not a number of the field's type
+    d = spec.setting
+    unit = f" {d.unit}" if d.unit not in ("", "1") else ""
+    if d.low == 0 and d.high is None:
+        sign = "be positive" if d.low_open else "not be negative"
+        return f"{name} must {sign}{f' ({d.unit})' if unit else ''}, got {value:g}"
+    if d.low == 0 and d.low_open and d.high is not None:
+        most = "below" if d.high_open else "at most"
+        return f"{name} {value:g}{unit} must be positive and {most} {d.high:g}{unit}"
+    if d.low is not None and d.high is not None:
+        return f"{name} {value:g}{unit} must lie within {d.requirement()[3:]}{unit}"
+    return f"{name} {value:g}{unit} must be {d.requirement()}{unit}"
 
 
 #: How far (m) past a wall a mount or a box may sit and still count as on it (round-off).
@@ -70,34 +83,36 @@ _ON_WALL = 1e-9
 
 
 @dataclass(frozen=True)
-class Box:
+class Box(SectionSettings):
     """An axis-aligned obstacle (furniture) on the floor: corners in m, and its height (m)."""
 
-    x0: float
-    y0: float
-    x1: float
-    y1: float
-    height: float = 0.75
+    section: ClassVar[str] = "room.furniture"
 
-    def __post_init__(self) -> None:
-        numbers_of(self, "room.furniture")
+    x0: float = setting(unit="m", doc="west edge")
+    y0: float = setting(unit="m", doc="south edge")
+    x1: float = setting(unit="m", doc="east edge (> x0)")
+    y1: float = setting(unit="m", doc="north edge (> y0)")
+    height: float = setting(0.75, unit="m", low=0, low_open=True, doc="height above the floor")
+
+    def _check(self) -> None:
         if not (self.x1 > self.x0 and self.y1 > self.y0):
             raise ScenarioError("furniture box needs x1 > x0 and y1 > y0")
-        _positive("furniture height", self.height)
 
 
 @dataclass(frozen=True)
-class RoomConfig:
+class RoomConfig(SectionSettings):
     """Rectangular room ``[0, width] x [0, depth]`` (m) with optional furniture."""
 
-    width: float = 8.0
-    depth: float = 6.0
-    wall_height: float = 2.5
-    furniture: tuple[Box, ...] = ()
+    section: ClassVar[str] = "room"
 
-    def __post_init__(self) -> None:
-        numbers_of(self, "room")
-        _positive("room size", self.width, self.depth, self.wall_height)
+    width: float = setting(8.0, unit="m", low=0, low_open=True, doc="extent along x")
+    depth: float = setting(6.0, unit="m", low=0, low_open=True, doc="extent along y")
+    wall_height: float = setting(2.5, unit="m", low=0, low_open=True,
+                                 doc="height of the walls (and ceiling)")
+    furniture: tuple[Box, ...] = setting((), doc="boxes on the floor: tables {x0, y0, x1, y1, "
+                                                 "height}")
+
+    def _check(self) -> None:
         object.__setattr__(self, "furniture", tuple(self.furniture))
         for i, b in enumerate(self.furniture):
             if not isinstance(b, Box):
@@ -131,7 +146,7 @@ PATH_KEYS: dict[str, tuple[str, ...]] = {
 
 
 @dataclass(frozen=True)
-class RobotConfig:
+class RobotConfig(SectionSettings):
     """The robot's drive: path kind, speed (m/s), duration (s), frame rate (Hz).
 
     path: ``loop`` (laps of a rounded rectangle inset by ``margin`` m), ``lawnmower`` (lanes
@@ -141,33 +156,28 @@ class RobotConfig:
     (:data:`PATH_KEYS`) is refused unless it keeps its default.
     """
 
-    path: Literal["loop", "lawnmower", "waypoints", "custom"] = "loop"
-    speed: float = 0.4
-    duration: float = 60.0
-    rate: float = 5.0
-    margin: float = 1.5
-    lane_spacing: float = 1.0
-    max_turn_rate: float = 0.8
-    waypoints: tuple[tuple[float, float], ...] = ()
-    radius: float = 0.25
-    body_height: float = 0.5
-    detected_point_height: float = 0.25
+    section: ClassVar[str] = "robot"
 
-    def __post_init__(self) -> None:
-        numbers_of(self, "robot")
-        if self.path not in ALL_PATHS:
-            raise ScenarioError(f"unknown robot path {self.path!r}; paths are "
-                                f"{', '.join(ALL_PATHS)}")
-        _positive("robot speed/duration/rate/turn rate", self.speed, self.duration, self.rate,
-                  self.max_turn_rate, self.radius, self.body_height)
-        _non_negative("robot margin", self.margin)
-        _positive("lane spacing", self.lane_spacing)
-        for name, top, unit in (("speed", MAX_ROBOT_SPEED, "m/s"),
-                                ("max_turn_rate", MAX_TURN_RATE, "rad/s"),
-                                ("rate", MAX_FRAME_RATE, "Hz")):
-            if getattr(self, name) > top:
-                raise ScenarioError(f"[robot] {name} {getattr(self, name):g} {unit} is beyond "
-                                    f"any robot's (at most {top:.4g} {unit})")
+    path: str = setting("loop", choices=ALL_PATHS, doc="the drive's shape")
+    speed: float = setting(0.4, unit="m/s", low=0, low_open=True, high=MAX_ROBOT_SPEED,
+                           doc="constant driving speed")
+    duration: float = setting(60.0, unit="s", low=0, low_open=True, doc="length of the drive")
+    rate: float = setting(5.0, unit="Hz", low=0, low_open=True, high=MAX_FRAME_RATE,
+                          doc="frame rate of odometry and cameras")
+    margin: float = setting(1.5, unit="m", low=0,
+                            doc="distance of the path from the walls (loop, lawnmower, waypoints)")
+    lane_spacing: float = setting(1.0, unit="m", low=0, low_open=True,
+                                  doc="distance between lawnmower lanes")
+    max_turn_rate: float = setting(0.8, unit="rad/s", low=0, low_open=True, high=MAX_TURN_RATE,
+                                   doc="fastest turn of the path follower")
+    waypoints: tuple[tuple[float, float], ...] = setting(
+        (), unit="m", doc="the custom path's points, [x, y] pairs")
+    radius: float = setting(0.25, unit="m", low=0, low_open=True, doc="the robot's body radius")
+    body_height: float = setting(0.5, unit="m", low=0, low_open=True, doc="the body's height")
+    detected_point_height: float = setting(
+        0.25, unit="m", doc="height of the point cameras detect (0..body_height)")
+
+    def _check(self) -> None:
         if not 0.0 <= self.detected_point_height <= self.body_height:
             raise ScenarioError(f"[robot] detected_point_height {self.detected_point_height:g} m "
                                 f"must be on the robot's body (0..body_height "
@@ -198,23 +208,22 @@ class RobotConfig:
 
 
 @dataclass(frozen=True)
-class OdometryConfig:
+class OdometryConfig(SectionSettings):
     """True odometry noise of the simulated robot (std grows with motion, see OdometryNoise),
     plus a systematic wheel-scale error (fraction; 0.02 = odometry reads 2 % long)."""
 
-    trans_floor: float = 0.002
-    trans_per_m: float = 0.05
-    rot_floor: float = 0.002
-    rot_per_rad: float = 0.05
-    rot_per_m: float = 0.02
-    wheel_scale_error: float = 0.0
+    section: ClassVar[str] = "odometry"
 
-    def __post_init__(self) -> None:
-        numbers_of(self, "odometry")
-        _positive("odometry noise floors", self.trans_floor, self.rot_floor)
-        _non_negative("odometry noise", self.trans_per_m, self.rot_per_rad, self.rot_per_m)
-        if not (math.isfinite(self.wheel_scale_error) and abs(self.wheel_scale_error) < 0.5):
-            raise ScenarioError("wheel_scale_error must be a small fraction")
+    trans_floor: float = setting(0.002, unit="m", low=0, low_open=True,
+                                 doc="translation std of a step of no motion")
+    trans_per_m: float = setting(0.05, unit="m/m", low=0, doc="translation std per m driven")
+    rot_floor: float = setting(0.002, unit="rad", low=0, low_open=True,
+                               doc="rotation std of a step of no motion")
+    rot_per_rad: float = setting(0.05, unit="rad/rad", low=0, doc="rotation std per rad turned")
+    rot_per_m: float = setting(0.02, unit="rad/m", low=0, doc="rotation std per m driven")
+    wheel_scale_error: float = setting(0.0, unit="1", low=-0.5, high=0.5, low_open=True,
+                                       high_open=True,
+                                       doc="systematic translation scale error (0.02: 2 % long)")
 
 
 #: Height (m above the floor) of a planar mount that gives no ``mount_height``.
@@ -225,10 +234,18 @@ POSE6_KEYS = ("z", "roll_deg", "pitch_deg")
 LENS_KEYS = ("f", "fx", "fy", "cx", "cy", "width", "height", "k1", "k2", "p1", "p2", "k3")
 _BOTH_HEIGHTS = ("[cameras.mounts] give z (a 6-DOF camera's height) or mount_height (a planar "
                  "camera's), not both")
+#: Largest image side accepted (px): the largest camera sensors are about 14,000 px wide.
+MAX_IMAGE_SIDE = 65536
+
+
+def _distortion(doc: str, default: float | None) -> Any:
+    """An OpenCV distortion coefficient; its bound (and that the lens does not fold back) is
+    the lens's own check (LensIntrinsics)."""
+    return setting(default, unit="1", doc=doc)
 
 
 @dataclass(frozen=True)
-class CameraMount:
+class CameraMount(SectionSettings):
     """One camera: its pose in the room and, optionally, its own lens.
 
     Planar (the paper's camera, looking horizontally): x, y (m), yaw_deg and mount_height (m
@@ -242,46 +259,41 @@ class CameraMount:
     (placement checks, sight lines) sees the camera's height.
     """
 
-    x: float
-    y: float
-    yaw_deg: float
-    mount_height: float = DEFAULT_MOUNT_HEIGHT
-    z: float | None = None
-    roll_deg: float | None = None
-    pitch_deg: float | None = None
-    f: float | None = None
-    fx: float | None = None
-    fy: float | None = None
-    cx: float | None = None
-    cy: float | None = None
-    width: int | None = None
-    height: int | None = None
-    k1: float | None = None
-    k2: float | None = None
-    p1: float | None = None
-    p2: float | None = None
-    k3: float | None = None
+    section: ClassVar[str] = "cameras.mounts"
 
-    def __post_init__(self) -> None:
-        numbers_of(self, "cameras.mounts")
-        if not all(math.isfinite(v) for v in (self.x, self.y, self.yaw_deg)):
-            raise ScenarioError("camera pose must be finite")
-        for name in POSE6_KEYS + LENS_KEYS:
-            v = getattr(self, name)
-            if v is not None and not math.isfinite(v):
-                raise ScenarioError(f"[cameras.mounts] {name} must be finite, got {v}")
+    x: float = setting(unit="m", doc="position on the floor plan")
+    y: float = setting(unit="m", doc="position on the floor plan")
+    yaw_deg: float = setting(unit="deg", low=-360, high=360,
+                             doc="heading of the optical axis, from x toward y")
+    mount_height: float = setting(DEFAULT_MOUNT_HEIGHT, unit="m", low=0, low_open=True,
+                                  doc="planar camera: height above the floor (not with z)")
+    z: float | None = setting(None, unit="m", low=0, low_open=True,
+                              doc="6-DOF camera: height of its centre above the floor")
+    roll_deg: float | None = setting(None, unit="deg", low=-180, high=180,
+                                     doc="turn of the image about the optical axis")
+    pitch_deg: float | None = setting(None, unit="deg", low=-90, high=90,
+                                      doc="tilt of the optical axis, positive looking down")
+    # The lens keys' bounds are the lens's own (LensIntrinsics), checked with the shared ones.
+    f: float | None = setting(None, unit="px", doc="both focal lengths (> 0)")
+    fx: float | None = setting(None, unit="px", doc="horizontal focal length (> 0)")
+    fy: float | None = setting(None, unit="px", doc="vertical focal length (> 0)")
+    cx: float | None = setting(None, unit="px", doc="principal point, inside the image")
+    cy: float | None = setting(None, unit="px", doc="principal point, inside the image")
+    width: int | None = setting(None, unit="px", low=1, high=MAX_IMAGE_SIDE, doc="image width")
+    height: int | None = setting(None, unit="px", low=1, high=MAX_IMAGE_SIDE,
+                                 doc="image height")
+    k1: float | None = _distortion("radial distortion (r^2)", None)
+    k2: float | None = _distortion("radial distortion (r^4)", None)
+    p1: float | None = _distortion("tangential distortion", None)
+    p2: float | None = _distortion("tangential distortion", None)
+    k3: float | None = _distortion("radial distortion (r^6)", None)
+
+    def _check(self) -> None:
         if self.z is not None:
             # The default stands for "not given"; a file giving both keys is refused when read.
             if self.mount_height not in (DEFAULT_MOUNT_HEIGHT, self.z):
                 raise ScenarioError(_BOTH_HEIGHTS)
-            if self.z <= 0:
-                raise ScenarioError(f"[cameras.mounts] z must be positive (m above the floor), "
-                                    f"got {self.z:g}")
             object.__setattr__(self, "mount_height", self.z)
-        _positive("camera mount height", self.mount_height)
-        if self.pitch_deg is not None and not -90.0 <= self.pitch_deg <= 90.0:
-            raise ScenarioError(f"[cameras.mounts] pitch_deg {self.pitch_deg:g} must lie within "
-                                f"[-90, 90] deg (positive looks down)")
         if self.f is not None and (self.fx is not None or self.fy is not None):
             raise ScenarioError("[cameras.mounts] give f (both focal lengths) or fx and fy, "
                                 "not both")
@@ -299,46 +311,71 @@ class CameraMount:
                 math.radians(self.pitch_deg or 0.0), math.radians(self.yaw_deg))
 
 
+def check_pinhole(where: str, fx: float, fy: float, cx: float, cy: float, skew: float,
+                  width: int, height: int) -> None:
+    """Refuse a pinhole no camera has, in one line starting with ``where``: the principal
+    point outside the image (``0 <= cx <= width``, ``0 <= cy <= height``) or a skew of a
+    focal length or more (pixel axes under 45 deg apart). With a positive focal length and the
+    principal point inside the image, the field of view is below 180 deg on every side."""
+    for name, focal in (("fx", fx), ("fy", fy)):
+        if not focal > 0:
+            raise ScenarioError(f"{where} {name} must be positive (px), got {focal:g}")
+    for name, c, side, size in (("cx", cx, "width", width), ("cy", cy, "height", height)):
+        if not 0.0 <= c <= size:
+            raise ScenarioError(f"{where} {name} {c:g} px puts the principal point outside the "
+                                f"image (0..{side} {size} px)")
+    if abs(skew) >= fx:
+        raise ScenarioError(f"{where} skew {skew:g} px is a focal length (fx {fx:g} px) or more: "
+                            "no sensor's pixel axes are that far from square")
+
+
 @dataclass(frozen=True)
-class CamerasConfig:
+class CamerasConfig(SectionSettings):
     """Shared intrinsics (px), detection noise (px), miss and outlier rates, and the mounts.
 
     fx, fy (px) default to f; k1 k2 p1 p2 k3 are OpenCV's distortion coefficients (0: none).
     A mount's own lens keys override these for that camera (:meth:`lens`).
     """
 
-    f: float = 400.0
-    skew: float = 0.0
-    cx: float = 320.0
-    cy: float = 240.0
-    width: int = 640
-    height: int = 480
-    pixel_sigma: float = 2.0
-    miss_probability: float = 0.05
-    outlier_probability: float = 0.0
-    mounts: tuple[CameraMount, ...] = ()
-    fx: float | None = None
-    fy: float | None = None
-    k1: float = 0.0
-    k2: float = 0.0
-    p1: float = 0.0
-    p2: float = 0.0
-    k3: float = 0.0
+    section: ClassVar[str] = "cameras"
 
-    def __post_init__(self) -> None:
-        numbers_of(self, "cameras")
-        _positive("camera intrinsics", self.f, float(self.width), float(self.height))
-        _positive("[cameras] fx and fy", self.focal_x, self.focal_y)
-        if not all(math.isfinite(v) for v in (self.skew, self.cx, self.cy)):
-            raise ScenarioError("[cameras] skew, cx and cy must be finite")
-        _positive("pixel_sigma", self.pixel_sigma)
-        for p in (self.miss_probability, self.outlier_probability):
-            if not 0.0 <= p < 1.0:
-                raise ScenarioError("miss and outlier probabilities must be in [0, 1)")
+    f: float = setting(400.0, unit="px", low=0, low_open=True, doc="focal length (fx and fy)")
+    skew: float = setting(0.0, unit="px", doc="skew of the pixel axes (K[0, 1])")
+    cx: float = setting(320.0, unit="px", doc="principal point, inside the image")
+    cy: float = setting(240.0, unit="px", doc="principal point, inside the image")
+    width: int = setting(640, unit="px", low=1, high=MAX_IMAGE_SIDE, doc="image width")
+    height: int = setting(480, unit="px", low=1, high=MAX_IMAGE_SIDE, doc="image height")
+    pixel_sigma: float = setting(2.0, unit="px", low=0, low_open=True,
+                                 doc="std of a detection's pixel noise")
+    miss_probability: float = setting(0.05, unit="1", low=0, high=1, high_open=True,
+                                      doc="chance a camera frame misses the robot")
+    outlier_probability: float = setting(0.0, unit="1", low=0, high=1, high_open=True,
+                                         doc="chance a detection is anywhere in the image")
+    mounts: tuple[CameraMount, ...] = setting((), doc="the cameras: tables of mount keys")
+    fx: float | None = setting(None, unit="px", doc="horizontal focal length (default f; > 0)")
+    fy: float | None = setting(None, unit="px", doc="vertical focal length (default f; > 0)")
+    k1: float = _distortion("radial distortion (r^2)", 0.0)
+    k2: float = _distortion("radial distortion (r^4)", 0.0)
+    p1: float = _distortion("tangential distortion", 0.0)
+    p2: float = _distortion("tangential distortion", 0.0)
+    k3: float = _distortion("radial distortion (r^6)", 0.0)
+
+    def _check(self) -> None:
         object.__setattr__(self, "mounts", tuple(self.mounts))
         for i, m in enumerate(self.mounts):
             if not isinstance(m, CameraMount):
                 raise ScenarioError(f"[cameras] mounts[{i}] must be a camera mount, got {m!r}")
+        for v in (self.focal_x, self.focal_y):
+            if not v > 0:  # f's bound holds for fx and fy given in its place
+                raise ScenarioError(f"[cameras] fx and fy must be positive (px), got {v:g}")
+        shared = self.lens_values()
+        check_pinhole("[cameras]", **{k: shared[k] for k in _PINHOLE})
+        if self.pixel_sigma >= min(self.width, self.height):
+            raise ScenarioError(f"[cameras] pixel_sigma {self.pixel_sigma:g} px is as large as "
+                                f"the image ({self.width} x {self.height} px): no detector")
+        for i in range(len(self.mounts)):
+            own = self.lens_values(i)
+            check_pinhole(f"[cameras] mounts[{i}]", **{k: own[k] for k in _PINHOLE})
         if self._beyond_planar:
             # LensIntrinsics refuses what no lens is (e.g. distortion that folds back).
             try:
@@ -376,9 +413,9 @@ class CamerasConfig:
         """The shared vertical focal length (px): fy, or f when fy is not given."""
         return self.f if self.fy is None else self.fy
 
-    def lens(self, k: int | None = None) -> LensIntrinsics:
-        """The lens of camera ``k`` (its mount's lens keys over the shared values), or the shared
-        lens when k is None. Raises InputError for a lens no camera has."""
+    def lens_values(self, k: int | None = None) -> dict[str, Any]:
+        """The lens of camera ``k`` (its mount's lens keys over the shared values), or the
+        shared lens when k is None, as :class:`LensIntrinsics`' keyword arguments."""
         shared: dict[str, Any] = {
             "fx": self.focal_x, "fy": self.focal_y, "cx": self.cx, "cy": self.cy,
             "skew": self.skew, "width": self.width, "height": self.height, "k1": self.k1,
@@ -390,7 +427,16 @@ class CamerasConfig:
             for name in LENS_KEYS[1:]:  # f, first, was applied above
                 if getattr(m, name) is not None:
                     shared[name] = getattr(m, name)
-        return _lens(**shared)
+        return shared
+
+    def lens(self, k: int | None = None) -> LensIntrinsics:
+        """The lens of camera ``k`` (:meth:`lens_values`), or the shared lens when k is None.
+        Raises InputError for a lens no camera has."""
+        return _lens(**self.lens_values(k))
+
+
+#: The lens values a pinhole check reads.
+_PINHOLE = ("fx", "fy", "cx", "cy", "skew", "width", "height")
 
 
 @functools.lru_cache(maxsize=1024)
@@ -401,7 +447,7 @@ def _lens(**values: Any) -> LensIntrinsics:
 
 
 @dataclass(frozen=True)
-class PriorConfig:
+class PriorConfig(SectionSettings):
     """How well things are known beforehand (1-sigma): robot start (m, deg) and the
     hand-measured cameras (m, deg). camera_sigma_z (m, height) and camera_sigma_tilt_deg (roll
     and pitch, each) apply to 6-DOF cameras only. odometry_scale_sigma and
@@ -409,29 +455,30 @@ class PriorConfig:
     rotation may be from 1; time_offset_sigma_s (s): how far a camera's clock may be from the
     odometry's. Estimators that calibrate the wheels or the clocks start from these."""
 
-    robot_sigma_xy: float = 0.05
-    robot_sigma_yaw_deg: float = 2.0
-    camera_sigma_xy: float = 0.5
-    camera_sigma_yaw_deg: float = 10.0
-    camera_sigma_z: float = 0.1
-    camera_sigma_tilt_deg: float = 5.0
-    odometry_scale_sigma: float = 0.05
-    odometry_rotation_scale_sigma: float = 0.05
-    time_offset_sigma_s: float = 0.1
+    section: ClassVar[str] = "prior"
 
-    def __post_init__(self) -> None:
-        numbers_of(self, "prior")
-        _positive("[prior] odometry_scale_sigma", self.odometry_scale_sigma)
-        _positive("[prior] odometry_rotation_scale_sigma", self.odometry_rotation_scale_sigma)
-        _positive("[prior] time_offset_sigma_s (s)", self.time_offset_sigma_s)
-        _positive("prior sigmas", self.robot_sigma_xy, self.robot_sigma_yaw_deg,
-                  self.camera_sigma_xy, self.camera_sigma_yaw_deg)
-        _positive("[prior] camera_sigma_z (m)", self.camera_sigma_z)
-        _positive("[prior] camera_sigma_tilt_deg", self.camera_sigma_tilt_deg)
+    robot_sigma_xy: float = setting(0.05, unit="m", low=0, low_open=True,
+                                    doc="the robot's start, x and y")
+    robot_sigma_yaw_deg: float = setting(2.0, unit="deg", low=0, low_open=True, high=180,
+                                         doc="the robot's start heading")
+    camera_sigma_xy: float = setting(0.5, unit="m", low=0, low_open=True,
+                                     doc="a hand-measured camera's x and y")
+    camera_sigma_yaw_deg: float = setting(10.0, unit="deg", low=0, low_open=True, high=180,
+                                          doc="a hand-measured camera's yaw")
+    camera_sigma_z: float = setting(0.1, unit="m", low=0, low_open=True,
+                                    doc="a 6-DOF camera's height")
+    camera_sigma_tilt_deg: float = setting(5.0, unit="deg", low=0, low_open=True, high=180,
+                                           doc="a 6-DOF camera's roll and pitch, each")
+    odometry_scale_sigma: float = setting(0.05, unit="1", low=0, low_open=True,
+                                          doc="the wheels' translation scale about 1")
+    odometry_rotation_scale_sigma: float = setting(0.05, unit="1", low=0, low_open=True,
+                                                   doc="the wheels' rotation scale about 1")
+    time_offset_sigma_s: float = setting(0.1, unit="s", low=0, low_open=True,
+                                         doc="a camera's clock against the odometry's")
 
 
 @dataclass(frozen=True)
-class BeaconsConfig:
+class BeaconsConfig(SectionSettings):
     """Range beacons at fixed positions (m) and the robot's ranging radio.
 
     Each frame, each beacon within ``max_range`` m answers with probability ``rate``; a
@@ -440,26 +487,25 @@ class BeaconsConfig:
     calibrate: 0 nothing, 1 one (scale, offset) shared by all beacons, or one per beacon.
     """
 
-    positions: tuple[tuple[float, float], ...] = ()
-    sigma: float = 0.1
-    scale: float = 1.0
-    offset: float = 0.0
-    rate: float = 0.5
-    max_range: float = 30.0
-    prior_sigma: float = 1.0
-    calibration_groups: int = 1
-    scale_prior_sigma: float = 0.05
-    offset_prior_sigma: float = 0.2
+    section: ClassVar[str] = "beacons"
 
-    def __post_init__(self) -> None:
-        numbers_of(self, "beacons")
-        _positive("beacon range sigma/scale/max_range/prior_sigma", self.sigma, self.scale,
-                  self.max_range, self.prior_sigma, self.scale_prior_sigma,
-                  self.offset_prior_sigma)
-        if not math.isfinite(self.offset):
-            raise ScenarioError(f"[beacons] offset must be finite, got {self.offset}")
-        if not 0.0 < self.rate <= 1.0:
-            raise ScenarioError("beacon rate must be in (0, 1]")
+    positions: tuple[tuple[float, float], ...] = setting((), unit="m",
+                                                          doc="the beacons, [x, y] pairs")
+    sigma: float = setting(0.1, unit="m", low=0, low_open=True, doc="std of a range")
+    scale: float = setting(1.0, unit="1", low=0, low_open=True, doc="the radio's range scale")
+    offset: float = setting(0.0, unit="m", doc="the radio's range offset")
+    rate: float = setting(0.5, unit="1", low=0, low_open=True, high=1,
+                          doc="chance a beacon in range answers a frame")
+    max_range: float = setting(30.0, unit="m", low=0, low_open=True, doc="farthest answer")
+    prior_sigma: float = setting(1.0, unit="m", low=0, low_open=True,
+                                 doc="how well the beacons are surveyed")
+    calibration_groups: int = setting(1, doc="0, 1 or the number of beacons")
+    scale_prior_sigma: float = setting(0.05, unit="1", low=0, low_open=True,
+                                       doc="the scale's prior about 1")
+    offset_prior_sigma: float = setting(0.2, unit="m", low=0, low_open=True,
+                                        doc="the offset's prior about 0")
+
+    def _check(self) -> None:
         if not all(math.isfinite(v) for p in self.positions for v in p):
             raise ScenarioError("[beacons] positions must be finite")
         if len(set(self.positions)) != len(self.positions):
@@ -468,8 +514,12 @@ class BeaconsConfig:
             raise ScenarioError("calibration_groups must be 0, 1 or the number of beacons")
 
 
+#: Fastest person accepted (m/s): a sprinter's 10 m/s.
+MAX_PERSON_SPEED = 10.0
+
+
 @dataclass(frozen=True)
-class PeopleConfig:
+class PeopleConfig(SectionSettings):
     """Pedestrians walking through the room (off with count 0): ``count`` people, each at its
     own constant speed drawn from ``speed`` +- ``speed_spread`` (m/s, uniform), upright
     cylinders of ``radius`` m and ``height`` m, walking straight between random waypoints in
@@ -477,23 +527,21 @@ class PeopleConfig:
     the room on visits of ``visit_s`` s, each taken with probability ``presence`` (1: always
     there); away, they are seen by no camera."""
 
-    count: int = 0
-    speed: float = 1.0
-    speed_spread: float = 0.3
-    radius: float = 0.25
-    height: float = 1.7
-    presence: float = 1.0
-    visit_s: float = 10.0
+    section: ClassVar[str] = "people"
 
-    def __post_init__(self) -> None:
-        numbers_of(self, "people")
-        if self.count < 0:
-            raise ScenarioError(f"[people] count must not be negative, got {self.count}")
-        _positive("[people] speed (m/s), radius (m), height (m) and visit_s (s)", self.speed,
-                  self.radius, self.height, self.visit_s)
-        if not 0.0 < self.presence <= 1.0:
-            raise ScenarioError(f"[people] presence must lie in (0, 1], got {self.presence}")
-        if not (math.isfinite(self.speed_spread) and 0.0 <= self.speed_spread < self.speed):
+    count: int = setting(0, low=0, doc="people in the room (0: none)")
+    speed: float = setting(1.0, unit="m/s", low=0, low_open=True, high=MAX_PERSON_SPEED,
+                           doc="mean walking speed")
+    speed_spread: float = setting(0.3, unit="m/s", low=0,
+                                  doc="each person's speed is speed +- this (below speed)")
+    radius: float = setting(0.25, unit="m", low=0, low_open=True, doc="a person's radius")
+    height: float = setting(1.7, unit="m", low=0, low_open=True, doc="a person's height")
+    presence: float = setting(1.0, unit="1", low=0, low_open=True, high=1,
+                              doc="chance a person is in the room on a visit")
+    visit_s: float = setting(10.0, unit="s", low=0, low_open=True, doc="length of a visit")
+
+    def _check(self) -> None:
+        if not self.speed_spread < self.speed:
             raise ScenarioError(f"[people] speed_spread must lie in [0, speed {self.speed:g}) "
                                 f"m/s, got {self.speed_spread}")
 
@@ -509,42 +557,30 @@ BUMP_AXES = ("dx", "dy", "dz", "droll_deg", "dpitch_deg", "dyaw_deg")
 
 
 @dataclass(frozen=True)
-class BumpConfig:
+class BumpConfig(SectionSettings):
     """A camera bumped at ``time_s`` (s; None: halfway through the drive): its extrinsics jump
     and stay. Either a random direction (drawn from the seed) of ``translation_m`` m and a
     random rotation axis of ``rotation_deg`` deg (a planar camera moves in x, y and turns in
     yaw), or ``knock`` (a large bump: 0.3 m and 20 deg), or explicit per-axis steps dx, dy, dz
     (m) and droll_deg, dpitch_deg, dyaw_deg (deg; a planar camera takes dx, dy, dyaw_deg)."""
 
-    camera: int = 0
-    time_s: float | None = None
-    translation_m: float = 0.0
-    rotation_deg: float = 0.0
-    knock: bool = False
-    dx: float | None = None
-    dy: float | None = None
-    dz: float | None = None
-    droll_deg: float | None = None
-    dpitch_deg: float | None = None
-    dyaw_deg: float | None = None
+    section: ClassVar[str] = "bump"
 
-    def __post_init__(self) -> None:
-        numbers_of(self, "bump")
-        if not isinstance(self.knock, bool):
-            raise ScenarioError(f"[bump] knock must be true or false, got {self.knock!r}")
-        if self.camera < 0:
-            raise ScenarioError(f"[bump] camera must be a camera index, got {self.camera}")
-        if self.time_s is not None and not (math.isfinite(self.time_s) and self.time_s > 0):
-            raise ScenarioError(f"[bump] time_s must be positive (s), got {self.time_s}")
-        _non_negative("[bump] translation_m and rotation_deg", self.translation_m,
-                      self.rotation_deg)
-        if self.rotation_deg > 180.0:
-            raise ScenarioError(f"[bump] rotation_deg must be at most 180, got "
-                                f"{self.rotation_deg:g}")
-        for name in BUMP_AXES:
-            v = getattr(self, name)
-            if v is not None and not math.isfinite(v):
-                raise ScenarioError(f"[bump] {name} must be finite, got {v}")
+    camera: int = setting(0, low=0, doc="index of the bumped camera")
+    time_s: float | None = setting(None, unit="s", low=0, low_open=True,
+                                   doc="when (none: halfway through the drive)")
+    translation_m: float = setting(0.0, unit="m", low=0, doc="a random step of this length")
+    rotation_deg: float = setting(0.0, unit="deg", low=0, high=180,
+                                  doc="a random turn of this angle")
+    knock: bool = setting(False, doc="a large bump: 0.3 m and 20 deg")
+    dx: float | None = setting(None, unit="m", doc="explicit step along x")
+    dy: float | None = setting(None, unit="m", doc="explicit step along y")
+    dz: float | None = setting(None, unit="m", doc="explicit step along z (6-DOF)")
+    droll_deg: float | None = setting(None, unit="deg", doc="explicit roll step (6-DOF)")
+    dpitch_deg: float | None = setting(None, unit="deg", doc="explicit pitch step (6-DOF)")
+    dyaw_deg: float | None = setting(None, unit="deg", doc="explicit yaw step")
+
+    def _check(self) -> None:
         random_size = self.translation_m > 0 or self.rotation_deg > 0
         if sum((random_size, self.knock, self.explicit)) > 1:
             raise ScenarioError("[bump] give translation_m/rotation_deg, knock or the per-axis "
@@ -561,34 +597,37 @@ class BumpConfig:
                 or any(getattr(self, name) for name in BUMP_AXES))
 
 
+#: Largest clock offset accepted (s): beyond, cameras and odometry are not one recording.
+MAX_CLOCK_OFFSET_S = 5.0
+
+
 @dataclass(frozen=True)
-class ClocksConfig:
+class ClocksConfig(SectionSettings):
     """Each camera's clock against the odometry's: offset_s (s, camera minus odometry; one
     value for every camera or a list, one per camera), jitter_s (s, std of each frame's stamp
     error) and drop_probability (each camera frame lost independently)."""
 
-    offset_s: float | tuple[float, ...] = 0.0
-    jitter_s: float = 0.0
-    drop_probability: float = 0.0
+    section: ClassVar[str] = "clocks"
 
-    def __post_init__(self) -> None:
-        numbers_of(self, "clocks")
+    offset_s: float | tuple[float, ...] = setting(
+        0.0, unit="s", doc="camera minus odometry clock, one for all or one per camera (|.| <= 5)")
+    jitter_s: float = setting(0.0, unit="s", low=0, doc="std of each frame's stamp error")
+    drop_probability: float = setting(0.0, unit="1", low=0, high=1, high_open=True,
+                                      doc="chance a camera frame is lost")
+
+    def _check(self) -> None:
         values = self.offset_s if isinstance(self.offset_s, list | tuple) else (self.offset_s,)
         for v in values:
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 raise ScenarioError(f"[clocks] offset_s must be a number of seconds or a list of "
                                     f"them, got {self.offset_s!r}")
-            if abs(v) > 5.0:
+            if abs(v) > MAX_CLOCK_OFFSET_S:
                 raise ScenarioError(f"[clocks] offset_s {v:g} s is beyond 5 s: not a clock "
                                     f"offset")
         if isinstance(self.offset_s, list | tuple):
             object.__setattr__(self, "offset_s", tuple(float(v) for v in self.offset_s))
         else:
             object.__setattr__(self, "offset_s", float(self.offset_s))
-        _non_negative("[clocks] jitter_s", self.jitter_s)
-        if not 0.0 <= self.drop_probability < 1.0:
-            raise ScenarioError(f"[clocks] drop_probability must be in [0, 1), got "
-                                f"{self.drop_probability}")
 
     def offsets(self, n: int) -> tuple[float, ...]:
         """Each of ``n`` cameras' offset (s)."""
@@ -601,8 +640,12 @@ class ClocksConfig:
         return bool(any(self.offsets(1)) or self.jitter_s or self.drop_probability)
 
 
+def _fraction_error(doc: str) -> Any:
+    return setting(0.0, unit="1", low=-0.5, high=0.5, low_open=True, high_open=True, doc=doc)
+
+
 @dataclass(frozen=True)
-class WheelsConfig:
+class WheelsConfig(SectionSettings):
     """Systematic and bursty odometry errors. scale_error: fraction on translation (0.02 reads
     2 % long; the same as [odometry] wheel_scale_error, give one of them); wheelbase_error:
     fraction, the reported rotation is the true one divided by 1 + wheelbase_error. Slips:
@@ -610,25 +653,22 @@ class WheelsConfig:
     reads a fraction drawn uniformly in [slip_translation_min, slip_translation_max] of the
     truth and rotation gains N(0, slip_rotation_sigma_deg^2) deg per frame."""
 
-    scale_error: float = 0.0
-    wheelbase_error: float = 0.0
-    slip_rate_per_min: float = 0.0
-    slip_duration_s: float = 1.0
-    slip_translation_min: float = 0.0
-    slip_translation_max: float = 0.5
-    slip_rotation_sigma_deg: float = 2.0
+    section: ClassVar[str] = "wheels"
 
-    def __post_init__(self) -> None:
-        numbers_of(self, "wheels")
-        for name in ("scale_error", "wheelbase_error"):
-            v = getattr(self, name)
-            if not abs(v) < 0.5:
-                raise ScenarioError(f"[wheels] {name} must be a small fraction (|e| < 0.5), "
-                                    f"got {v}")
-        _non_negative("[wheels] slip_rate_per_min and slip_rotation_sigma_deg",
-                      self.slip_rate_per_min, self.slip_rotation_sigma_deg)
-        _positive("[wheels] slip_duration_s", self.slip_duration_s)
-        if not 0.0 <= self.slip_translation_min <= self.slip_translation_max <= 1.0:
+    scale_error: float = _fraction_error("translation reads 1 + this of the truth")
+    wheelbase_error: float = _fraction_error("rotation reads the truth / (1 + this)")
+    slip_rate_per_min: float = setting(0.0, unit="1/min", low=0, doc="slip events a minute")
+    slip_duration_s: float = setting(1.0, unit="s", low=0, low_open=True,
+                                     doc="length of a slip")
+    slip_translation_min: float = setting(0.0, unit="1", low=0, high=1,
+                                          doc="least fraction of the truth a slip reads")
+    slip_translation_max: float = setting(0.5, unit="1", low=0, high=1,
+                                          doc="largest fraction of the truth a slip reads")
+    slip_rotation_sigma_deg: float = setting(2.0, unit="deg", low=0,
+                                             doc="rotation noise a slip adds per frame")
+
+    def _check(self) -> None:
+        if not self.slip_translation_min <= self.slip_translation_max:
             raise ScenarioError(f"[wheels] slip_translation_min <= slip_translation_max must lie "
                                 f"in [0, 1], got {self.slip_translation_min:g} and "
                                 f"{self.slip_translation_max:g}")
@@ -639,20 +679,20 @@ class WheelsConfig:
 
 
 @dataclass(frozen=True)
-class KidnapConfig:
+class KidnapConfig(SectionSettings):
     """The robot carried elsewhere at ``time_s`` (s; None: no kidnapping), the odometry knowing
     nothing of it; it lands at x, y (m), yaw_deg (deg), or, when none is given, at a random
     free pose drawn from the seed, and drives on toward its next waypoint."""
 
-    time_s: float | None = None
-    x: float | None = None
-    y: float | None = None
-    yaw_deg: float | None = None
+    section: ClassVar[str] = "kidnap"
 
-    def __post_init__(self) -> None:
-        numbers_of(self, "kidnap")
-        if self.time_s is not None and not (math.isfinite(self.time_s) and self.time_s > 0):
-            raise ScenarioError(f"[kidnap] time_s must be positive (s), got {self.time_s}")
+    time_s: float | None = setting(None, unit="s", low=0, low_open=True,
+                                   doc="when (none: no kidnapping)")
+    x: float | None = setting(None, unit="m", doc="where it is put down (none: a random pose)")
+    y: float | None = setting(None, unit="m", doc="where it is put down")
+    yaw_deg: float | None = setting(None, unit="deg", doc="its heading when put down")
+
+    def _check(self) -> None:
         given = [getattr(self, k) is not None for k in ("x", "y", "yaw_deg")]
         if any(given) and not all(given):
             raise ScenarioError("[kidnap] give all of x, y and yaw_deg, or none (a random free "
@@ -660,10 +700,6 @@ class KidnapConfig:
         if any(given) and self.time_s is None:
             raise ScenarioError("[kidnap] x, y and yaw_deg say where the robot is put down: "
                                 "they apply with time_s (no kidnapping without it)")
-        for name in ("x", "y", "yaw_deg"):
-            v = getattr(self, name)
-            if v is not None and not math.isfinite(v):
-                raise ScenarioError(f"[kidnap] {name} must be finite, got {v}")
 
     @property
     def enabled(self) -> bool:
@@ -739,6 +775,7 @@ class Scenario:
         from slacbench.datasets.laser import LaserConfig
 
         per_frame = 160.0  # timestamps, true poses, odometry and their noisy copies
+        per_frame += 160.0  # the drive's 10 sub-step centres a frame, checked against the room
         per_frame += len(self.cameras.mounts) * 40.0  # detections (2 floats) and mask per camera
         # one camera's sight lines against every box at a time: a few (T, boxes) float arrays
         per_frame += len(self.room.furniture) * (64.0 if self.cameras.mounts else 0.0)
@@ -925,6 +962,11 @@ def check_placement(scenario: Scenario) -> None:
             raise ScenarioError(f"[cameras] mounts[{i}] {key} {m.mount_height:g} m must be "
                                 f"above the robot's detected point ([robot] "
                                 f"detected_point_height {robot.detected_point_height:g} m)")
+        for j, b in enumerate(room.furniture):
+            if b.x0 < m.x < b.x1 and b.y0 < m.y < b.y1 and m.mount_height < b.height:
+                raise ScenarioError(f"[cameras] mounts[{i}] at ({m.x:g}, {m.y:g}) m, {key} "
+                                    f"{m.mount_height:g} m, is inside [room] furniture[{j}] "
+                                    f"({b.height:g} m tall)")
     for i, (x, y) in enumerate(scenario.beacons.positions):
         if not _in_room(room, x, y):
             raise ScenarioError(f"[beacons] positions[{i}] ({x:g}, {y:g}) m is outside the {size}")

@@ -153,9 +153,9 @@ def test_the_kidnapped_robot_drives_on_inside_the_room() -> None:
 
 
 @pytest.mark.parametrize(("key", "value", "words"), [
-    ("speed", 20.0, ("speed 20 m/s", "at most 10 m/s")),
-    ("max_turn_rate", 10.0, ("max_turn_rate 10 rad/s", "at most 6.283 rad/s")),
-    ("rate", 5000.0, ("rate 5000 Hz", "at most 1000 Hz")),
+    ("speed", 20.0, ("[robot] speed 20 m/s", "at most 10 m/s")),
+    ("max_turn_rate", 10.0, ("[robot] max_turn_rate 10 rad/s", "at most 6.28319 rad/s")),
+    ("rate", 5000.0, ("[robot] rate 5000 Hz", "at most 1000 Hz")),
     ("speed", math.inf, ("speed",)),
     ("speed", math.nan, ("speed",)),
 ])
@@ -236,3 +236,73 @@ def test_a_kidnap_pose_in_a_wall_or_without_a_time_is_refused() -> None:
     with pytest.raises(ScenarioError) as exc:
         scenario_from_dict(edited("paper-3cam", kidnap={"x": 4.0, "y": 3.0, "yaw_deg": 0.0}))
     one_line(exc, "[kidnap]", "apply with time_s")
+
+
+# ----------------------------------------------------------------------------------------------
+# 2. Values no camera could have
+# ----------------------------------------------------------------------------------------------
+
+TILTED = {"x": 0.0, "y": 2.5, "yaw_deg": 0.0, "z": 2.0, "pitch_deg": 20.0}
+
+
+@pytest.mark.parametrize(("cameras", "words"), [
+    ({"f": 0.0}, ("[cameras] f must be positive (px), got 0",)),
+    ({"f": -400.0}, ("[cameras] f must be positive",)),
+    ({"f": math.nan}, ("[cameras] f", "finite")),
+    ({"cx": 700.0}, ("[cameras] cx 700 px", "outside the image", "width 640 px")),
+    ({"cy": -1.0}, ("[cameras] cy -1 px", "outside the image")),
+    ({"width": 0}, ("[cameras] width 0 px", "[1, 65536]")),
+    ({"height": 100000}, ("[cameras] height 100000 px", "[1, 65536]")),
+    ({"skew": 500.0}, ("[cameras] skew 500 px", "focal length")),
+    ({"pixel_sigma": 0.0}, ("[cameras] pixel_sigma must be positive",)),
+    ({"pixel_sigma": 1000.0}, ("[cameras] pixel_sigma 1000 px", "as large as the image")),
+    ({"miss_probability": 1.0}, ("[cameras] miss_probability 1 must lie within [0, 1)",)),
+    ({"outlier_probability": -0.1}, ("[cameras] outlier_probability",)),
+    ({"fx": 0.0, "fy": 0.0}, ("[cameras] fx and fy must be positive",)),
+    # a lens whose radial distortion stops growing inside the image (folds back)
+    ({"k1": -0.6}, ("[cameras]", "folds back")),
+    ({"k2": math.inf}, ("[cameras] k2", "finite")),
+])
+def test_impossible_shared_camera_values_are_refused(cameras: dict[str, Any],
+                                                     words: tuple[str, ...]) -> None:
+    with pytest.raises(ScenarioError) as exc:
+        scenario_from_dict(edited("tiny-2cam", cameras=cameras))
+    one_line(exc, *words)
+
+
+@pytest.mark.parametrize(("mount", "words"), [
+    ({**TILTED, "cx": 900.0}, ("[cameras] mounts[1] cx 900 px", "outside the image")),
+    ({**TILTED, "width": 320, "cx": 320.0 + 1.0}, ("mounts[1] cx 321 px", "width 320 px")),
+    ({**TILTED, "pitch_deg": 120.0}, ("mounts[1]", "pitch_deg 120 deg", "[-90, 90]")),
+    ({**TILTED, "roll_deg": 270.0}, ("mounts[1]", "roll_deg 270 deg", "[-180, 180]")),
+    ({**TILTED, "yaw_deg": 720.0}, ("mounts[1]", "yaw_deg 720 deg", "[-360, 360]")),
+    ({**TILTED, "z": math.nan}, ("mounts[1]", "z", "finite")),
+    ({**TILTED, "fx": -300.0}, ("[cameras] mounts[1]", "fx must be positive")),
+    ({**TILTED, "height": 0}, ("mounts[1]", "height 0 px")),
+    ({**TILTED, "z": 2.6}, ("mounts[1]", "z 2.6", "above the walls")),
+    ({"x": 7.0, "y": 2.5, "yaw_deg": 180.0}, ("mounts[1]", "(7, 2.5) m", "outside")),
+])
+def test_impossible_mounts_are_refused(mount: dict[str, Any], words: tuple[str, ...]) -> None:
+    data = edited("tiny-2cam")
+    data["cameras"]["mounts"] = [data["cameras"]["mounts"][0], mount]
+    with pytest.raises(ScenarioError) as exc:
+        scenario_from_dict(data)
+    one_line(exc, *words)
+
+
+def test_a_camera_inside_a_box_is_refused_and_one_on_top_of_it_taken() -> None:
+    data = edited("paper-3cam")
+    data["cameras"]["mounts"][1] = {"x": 7.4, "y": 5.4, "yaw_deg": -135.0, "mount_height": 0.5}
+    with pytest.raises(ScenarioError) as exc:
+        scenario_from_dict(data)
+    one_line(exc, "[cameras] mounts[1]", "inside [room] furniture[0]", "0.75 m")
+    data["cameras"]["mounts"][1]["mount_height"] = 1.2  # above the box's top: on it
+    assert scenario_from_dict(data).cameras.mounts[1].mount_height == 1.2
+
+
+def test_the_shared_lens_of_every_builtin_is_a_camera_lens() -> None:
+    for name in builtin_scenarios():
+        s = load_scenario(name)
+        for k in range(len(s.cameras.mounts)):
+            lens = s.cameras.lens_values(k)
+            assert 0 <= lens["cx"] <= lens["width"] and 0 <= lens["cy"] <= lens["height"]
