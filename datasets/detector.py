@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, ClassVar
 
 import cv2
 import numpy as np
@@ -35,8 +35,9 @@ from numpy.typing import NDArray
 from slacbench.core.config import build_section
 from slacbench.core.errors import InputError
 from slacbench.core.recording import BlobDetections
+from slacbench.core.settings import setting
 from slacbench.datasets.render import Image
-from slacbench.datasets.scenario import Scenario
+from slacbench.datasets.scenario import Scenario, SectionSettings
 
 
 class DetectionError(InputError):
@@ -44,7 +45,7 @@ class DetectionError(InputError):
 
 
 @dataclass(frozen=True)
-class DetectorConfig:
+class DetectorConfig(SectionSettings):
     """Background subtraction and blob settings.
 
     history (frames), var_threshold (squared Mahalanobis distance) and detect_shadows are
@@ -59,38 +60,30 @@ class DetectorConfig:
     less discriminative).
     """
 
-    history: int = 200
-    var_threshold: float = 16.0
-    detect_shadows: bool = True
-    learning_rate: float = -1.0
-    opening: int = 3
-    closing: int = 7
-    blob: Literal["all", "largest"] = "all"
-    min_area: int = 40
-    max_area: int = 60000
-    reject_cut: bool = True
-    grayscale: bool = False
+    section: ClassVar[str] = "detection"
+    settings_error: ClassVar[type[InputError]] = DetectionError
 
-    def __post_init__(self) -> None:
-        # OpenCV takes these as C ints: a whole float (a TOML 200.0) is the int, anything else
-        # is an error here rather than a TypeError from inside OpenCV at the first frame.
-        for name in ("history", "opening", "closing", "min_area", "max_area"):
-            v = getattr(self, name)
-            if (isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v)
-                    or int(v) != v):
-                raise DetectionError(f"{name} must be an integer, got {v!r}")
-            object.__setattr__(self, name, int(v))
-        if self.history < 1:
-            raise DetectionError("history must be at least one frame")
-        if not (math.isfinite(self.var_threshold) and self.var_threshold > 0):
-            raise DetectionError("var_threshold must be positive")
-        if not (self.learning_rate == -1.0 or 0.0 <= self.learning_rate <= 1.0):
+    # OpenCV takes the int fields as C ints: a whole float (a TOML 200.0) is the int, anything
+    # else is refused here rather than a TypeError from inside OpenCV at the first frame.
+    history: int = setting(200, unit="frames", low=1, doc="MOG2's history")
+    var_threshold: float = setting(16.0, unit="1", low=0, low_open=True,
+                                   doc="MOG2's squared Mahalanobis threshold")
+    detect_shadows: bool = setting(True, doc="MOG2 marks shadows (and they are not foreground)")
+    learning_rate: float = setting(-1.0, unit="1", low=-1, high=1,
+                                   doc="MOG2's rate a frame: -1 automatic, else in [0, 1]")
+    opening: int = setting(3, unit="px", low=0, doc="opening's structuring element (0: none)")
+    closing: int = setting(7, unit="px", low=0, doc="closing's structuring element (0: none)")
+    blob: str = setting("all", choices=("all", "largest"),
+                        doc="centroid of all foreground, or of the largest component")
+    min_area: int = setting(40, unit="px", low=1, doc="smallest blob accepted")
+    max_area: int = setting(60000, unit="px", low=1, doc="largest blob accepted")
+    reject_cut: bool = setting(True, doc="no detection when the blob touches the border")
+    grayscale: bool = setting(False, doc="model grey levels instead of colour")
+
+    def _check(self) -> None:
+        if -1.0 < self.learning_rate < 0.0:
             raise DetectionError("learning_rate must be -1 (automatic) or in [0, 1]")
-        if self.opening < 0 or self.closing < 0:
-            raise DetectionError("morphology kernel sizes must be non-negative")
-        if self.blob not in ("all", "largest"):
-            raise DetectionError(f"blob must be 'all' or 'largest', not {self.blob!r}")
-        if not (0 < self.min_area <= self.max_area):
+        if not self.min_area <= self.max_area:
             raise DetectionError("need 0 < min_area <= max_area (px)")
 
     @classmethod

@@ -33,7 +33,7 @@ import math
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import cv2
 import numpy as np
@@ -52,7 +52,8 @@ from slacbench.core.models import (
     undistort_pixels,
     world_points_to_camera,
 )
-from slacbench.datasets.scenario import Box, RoomConfig, Scenario
+from slacbench.core.settings import setting
+from slacbench.datasets.scenario import Box, RoomConfig, Scenario, SectionSettings
 from slacbench.datasets.simulator import (
     camera_intrinsics_of,
     camera_lenses,
@@ -89,7 +90,7 @@ def _color_list(value: Any) -> tuple[tuple[Any, ...], ...]:
 
 
 @dataclass(frozen=True)
-class RenderConfig:
+class RenderConfig(SectionSettings):
     """How the scene looks. Colours are BGR 0..255; lengths m; times s; noise in grey levels.
 
     floor_tile: side of the checkerboard floor tiles; wall_panel: width of the wall panels;
@@ -103,29 +104,44 @@ class RenderConfig:
     person_top_color: the top of their heads.
     """
 
-    floor_tile: float = 0.5
-    floor_colors: tuple[Color, Color] = ((150, 160, 170), (115, 125, 135))
-    wall_panel: float = 1.0
-    wall_colors: tuple[Color, Color] = ((190, 200, 205), (170, 182, 190))
-    baseboard_color: Color = (70, 80, 90)
-    baseboard_height: float = 0.1
-    ceiling_color: Color = (225, 225, 225)
-    furniture_color: Color = (60, 100, 140)
-    robot_color: Color = (40, 40, 190)
-    robot_top_color: Color = (45, 45, 50)
-    texture_grain: float = 8.0
-    sensor_noise: float = 2.0
-    light_amplitude: float = 0.03
-    light_period: float = 120.0
-    flicker_probability: float = 0.01
-    flicker_amplitude: float = 0.2
-    robot_sides: int = 24
-    shadow_strength: float = 0.3
-    shadow_scale: float = 1.25
-    person_colors: tuple[Color, ...] = ((140, 80, 40), (50, 110, 60), (90, 60, 130))
-    person_top_color: Color = (30, 35, 45)
+    section: ClassVar[str] = "render"
+    settings_error: ClassVar[type[InputError]] = RenderError
 
-    def __post_init__(self) -> None:
+    floor_tile: float = setting(0.5, unit="m", low=0, low_open=True,
+                                doc="side of the checkerboard floor tiles")
+    floor_colors: tuple[Color, Color] = setting(((150, 160, 170), (115, 125, 135)),
+                                                doc="the two floor tiles' BGR colours")
+    wall_panel: float = setting(1.0, unit="m", low=0, low_open=True,
+                                doc="width of the wall panels")
+    wall_colors: tuple[Color, Color] = setting(((190, 200, 205), (170, 182, 190)),
+                                               doc="the two wall panels' BGR colours")
+    baseboard_color: Color = setting((70, 80, 90), doc="BGR colour of the baseboard")
+    baseboard_height: float = setting(0.1, unit="m", low=0, doc="height of the baseboard")
+    ceiling_color: Color = setting((225, 225, 225), doc="BGR colour of the ceiling")
+    furniture_color: Color = setting((60, 100, 140), doc="BGR colour of the furniture")
+    robot_color: Color = setting((40, 40, 190), doc="BGR colour of the robot's side")
+    robot_top_color: Color = setting((45, 45, 50), doc="BGR colour of the robot's top")
+    texture_grain: float = setting(8.0, unit="grey", low=0,
+                                   doc="std of the fixed grain over floor and walls")
+    sensor_noise: float = setting(2.0, unit="grey", low=0, doc="std of each frame's pixel noise")
+    light_amplitude: float = setting(0.03, unit="1", low=0, high=1, high_open=True,
+                                     doc="relative amplitude of the slow lighting change")
+    light_period: float = setting(120.0, unit="s", low=0, low_open=True,
+                                  doc="period of the lighting change")
+    flicker_probability: float = setting(0.01, unit="1", low=0, high=1,
+                                         doc="chance a frame flickers")
+    flicker_amplitude: float = setting(0.2, unit="1", low=0, high=1, high_open=True,
+                                       doc="a flicker scales the brightness by 1 +- this")
+    robot_sides: int = setting(24, low=6, doc="facets of the robot's (and a person's) cylinder")
+    shadow_strength: float = setting(0.3, unit="1", low=0, high=1, high_open=True,
+                                     doc="fraction of light a body's shadow removes")
+    shadow_scale: float = setting(1.25, unit="1", low=0, low_open=True,
+                                  doc="a shadow's reach in body radii")
+    person_colors: tuple[Color, ...] = setting(((140, 80, 40), (50, 110, 60), (90, 60, 130)),
+                                               doc="the people's clothes, BGR, in turn")
+    person_top_color: Color = setting((30, 35, 45), doc="BGR colour of the people's heads")
+
+    def _check(self) -> None:
         for name in ("floor_colors", "wall_colors"):
             pair = getattr(self, name)
             if len(pair) != 2:
@@ -138,23 +154,6 @@ class RenderConfig:
         for name in ("baseboard_color", "ceiling_color", "furniture_color", "robot_color",
                      "robot_top_color", "person_top_color"):
             object.__setattr__(self, name, _color(name, getattr(self, name)))
-        for name in ("floor_tile", "wall_panel", "light_period", "shadow_scale"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise RenderError(f"render {name} must be positive, got {v}")
-        for name in ("texture_grain", "sensor_noise", "baseboard_height", "light_amplitude",
-                     "flicker_amplitude"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise RenderError(f"render {name} must be non-negative, got {v}")
-        if self.light_amplitude >= 1 or self.flicker_amplitude >= 1:
-            raise RenderError("light_amplitude and flicker_amplitude must be below 1")
-        if not (0.0 <= self.flicker_probability <= 1.0):
-            raise RenderError("flicker_probability must be in [0, 1]")
-        if not (0.0 <= self.shadow_strength < 1.0):
-            raise RenderError("shadow_strength must be in [0, 1)")
-        if self.robot_sides < 6:
-            raise RenderError("robot_sides must be at least 6")
 
     @classmethod
     def from_mapping(cls, table: dict[str, Any]) -> RenderConfig:

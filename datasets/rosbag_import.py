@@ -37,7 +37,7 @@ import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import cv2
 import numpy as np
@@ -46,9 +46,16 @@ from numpy.typing import NDArray
 from slacbench.core.errors import InputError
 from slacbench.core.models import CameraIntrinsics, se2_compose
 from slacbench.core.recording import Recording
+from slacbench.core.settings import setting
 from slacbench.datasets.detector import DetectorConfig, ForegroundCentroidDetector
 from slacbench.datasets.footage import DetectionTable, recording_from_files
-from slacbench.datasets.scenario import CameraMount, Scenario
+from slacbench.datasets.scenario import (
+    MAX_IMAGE_SIDE,
+    CameraMount,
+    Scenario,
+    SectionSettings,
+    check_pinhole,
+)
 
 ODOMETRY = "nav_msgs/msg/Odometry"
 TF = "tf2_msgs/msg/TFMessage"
@@ -91,7 +98,7 @@ class BagError(InputError):
 
 
 @dataclass(frozen=True)
-class BagTopics:
+class BagTopics(SectionSettings):
     """What to read from a bag.
 
     odometry: an Odometry or TFMessage topic (None: the bag's one Odometry topic, else ``/tf``);
@@ -105,19 +112,20 @@ class BagTopics:
     camera period).
     """
 
-    odometry: str | None = None
-    images: tuple[str, ...] = ()
-    detections: tuple[str, ...] = ()
-    camera_info: tuple[str, ...] = ()
-    odom_frame: str = "odom"
-    base_frame: str = "base_link"
-    world_frame: str = "map"
-    rectified: bool = False
-    sync_tolerance: float | None = None
+    settings_error: ClassVar[type[InputError]] = BagError
 
-    def __post_init__(self) -> None:
-        for name in ("images", "detections", "camera_info"):
-            object.__setattr__(self, name, tuple(getattr(self, name)))
+    odometry: str | None = setting(None, doc="Odometry or TFMessage topic (none: found)")
+    images: tuple[str, ...] = setting((), doc="image topics, one per camera")
+    detections: tuple[str, ...] = setting((), doc="detection topics, one per camera")
+    camera_info: tuple[str, ...] = setting((), doc="CameraInfo topics (none: beside each camera)")
+    odom_frame: str = setting("odom", doc="parent frame of a TF odometry")
+    base_frame: str = setting("base_link", doc="child frame of a TF odometry")
+    world_frame: str = setting("map", doc="frame of the camera mounts in /tf_static")
+    rectified: bool = setting(False, doc="intrinsics from P, D ignored")
+    sync_tolerance: float | None = setting(None, unit="s", low=0,
+                                           doc="camera stamps this close form one frame")
+
+    def _check(self) -> None:
         if bool(self.images) == bool(self.detections):
             raise BagError("give the cameras' topics as images or as detections (one topic per camera)")
         if self.camera_info and len(self.camera_info) != len(self.cameras):
@@ -127,9 +135,6 @@ class BagTopics:
         for name in ("odom_frame", "base_frame", "world_frame"):
             if not _frame_name(getattr(self, name)):
                 raise BagError(f"{name} must be a frame name")
-        tol = self.sync_tolerance
-        if tol is not None and not (math.isfinite(tol) and tol >= 0):
-            raise BagError(f"sync tolerance must be a non-negative number of seconds, got {tol}")
 
     @property
     def cameras(self) -> tuple[str, ...]:
@@ -353,6 +358,11 @@ def intrinsics_from_camera_info(msg: Any, topic: str, rectified: bool) -> Camera
                        "one focal length")
     if size[0] <= 0 or size[1] <= 0:
         raise BagError(f"{topic}: the image size {size[0]}x{size[1]} is not set")
+    if max(size) > MAX_IMAGE_SIDE:
+        raise BagError(f"{topic}: the image size {size[0]}x{size[1]} is no camera's (a side "
+                       f"above {MAX_IMAGE_SIDE} px)")
+    check_pinhole(f"{topic}:", fx, fy, float(a[0, 2]), float(a[1, 2]), float(a[0, 1]), *size,
+                  error=BagError)
     return CameraIntrinsics(f=0.5 * (fx + fy), skew=float(a[0, 1]), cx=float(a[0, 2]), cy=float(a[1, 2]),
                             width=size[0], height=size[1])
 

@@ -312,20 +312,20 @@ class CameraMount(SectionSettings):
 
 
 def check_pinhole(where: str, fx: float, fy: float, cx: float, cy: float, skew: float,
-                  width: int, height: int) -> None:
+                  width: int, height: int, error: type[InputError] = ScenarioError) -> None:
     """Refuse a pinhole no camera has, in one line starting with ``where``: the principal
     point outside the image (``0 <= cx <= width``, ``0 <= cy <= height``) or a skew of a
     focal length or more (pixel axes under 45 deg apart). With a positive focal length and the
     principal point inside the image, the field of view is below 180 deg on every side."""
     for name, focal in (("fx", fx), ("fy", fy)):
         if not focal > 0:
-            raise ScenarioError(f"{where} {name} must be positive (px), got {focal:g}")
+            raise error(f"{where} {name} must be positive (px), got {focal:g}")
     for name, c, side, size in (("cx", cx, "width", width), ("cy", cy, "height", height)):
         if not 0.0 <= c <= size:
-            raise ScenarioError(f"{where} {name} {c:g} px puts the principal point outside the "
+            raise error(f"{where} {name} {c:g} px puts the principal point outside the "
                                 f"image (0..{side} {size} px)")
     if abs(skew) >= fx:
-        raise ScenarioError(f"{where} skew {skew:g} px is a focal length (fx {fx:g} px) or more: "
+        raise error(f"{where} skew {skew:g} px is a focal length (fx {fx:g} px) or more: "
                             "no sensor's pixel axes are that far from square")
 
 

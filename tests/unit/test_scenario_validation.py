@@ -306,3 +306,119 @@ def test_the_shared_lens_of_every_builtin_is_a_camera_lens() -> None:
         for k in range(len(s.cameras.mounts)):
             lens = s.cameras.lens_values(k)
             assert 0 <= lens["cx"] <= lens["width"] and 0 <= lens["cy"] <= lens["height"]
+
+
+def _camera_info(**kw: Any) -> Any:
+    from types import SimpleNamespace
+
+    fields = {"width": 640, "height": 480, "d": [0.0] * 5,
+              "k": [400.0, 0.0, 320.0, 0.0, 400.0, 240.0, 0.0, 0.0, 1.0]}
+    return SimpleNamespace(**{**fields, **kw})
+
+
+@pytest.mark.parametrize(("info", "words"), [
+    ({"k": [400.0, 0.0, 900.0, 0.0, 400.0, 240.0, 0.0, 0.0, 1.0]},
+     ("/cam0/camera_info:", "cx 900 px", "outside the image")),
+    ({"k": [400.0, 450.0, 320.0, 0.0, 400.0, 240.0, 0.0, 0.0, 1.0]}, ("skew 450 px",)),
+    ({"width": 100000}, ("image size 100000x480", "no camera's")),
+])
+def test_a_bag_camera_info_no_camera_has_is_refused(info: dict[str, Any],
+                                                    words: tuple[str, ...]) -> None:
+    from slacbench.datasets.rosbag_import import BagError, intrinsics_from_camera_info
+
+    with pytest.raises(BagError) as exc:
+        intrinsics_from_camera_info(_camera_info(**info), "/cam0/camera_info", False)
+    one_line(exc, *words)
+    assert intrinsics_from_camera_info(_camera_info(), "/cam0/camera_info", False).cx == 320.0
+
+
+def test_the_rig_file_of_import_bag_refuses_a_camera_outside_its_image(tmp_path: Any) -> None:
+    """The rig of ``slac import-bag`` / ``slac detect --rig`` is a scenario file: the same
+    camera checks."""
+    rig = tmp_path / "rig.toml"
+    rig.write_text('[cameras]\ncx = 1000.0\nmounts = [{ x = 0.0, y = 3.0, yaw_deg = 0.0 }]\n')
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(rig)
+    one_line(exc, "[cameras] cx 1000 px", "outside the image")
+
+
+# ----------------------------------------------------------------------------------------------
+# 4. Declared once
+# ----------------------------------------------------------------------------------------------
+
+
+def _section_classes() -> list[type]:
+    from slacbench.datasets import scenario as sc
+    from slacbench.datasets.building import BuildingConfig
+    from slacbench.datasets.detector import DetectorConfig
+    from slacbench.datasets.render import RenderConfig
+    from slacbench.datasets.rosbag_import import BagTopics
+
+    return [sc.Box, sc.RoomConfig, sc.RobotConfig, sc.OdometryConfig, sc.CameraMount,
+            sc.CamerasConfig, sc.PriorConfig, sc.BeaconsConfig, sc.PeopleConfig, sc.BumpConfig,
+            sc.ClocksConfig, sc.WheelsConfig, sc.KidnapConfig, BuildingConfig, RenderConfig,
+            DetectorConfig, BagTopics]
+
+
+@pytest.mark.parametrize("cls", _section_classes(), ids=lambda c: c.__name__)
+def test_every_field_is_declared_with_a_doc_and_its_numbers_with_a_unit(cls: type) -> None:
+    from slacbench.core.settings import METADATA_KEY, field_specs
+
+    for f in dataclasses.fields(cls):
+        assert METADATA_KEY in f.metadata, (cls.__name__, f.name)
+    for spec in field_specs(cls):
+        assert spec.setting.doc, (cls.__name__, spec.name)
+        if spec.kind == "float":
+            assert spec.setting.unit, (cls.__name__, spec.name)
+
+
+@pytest.mark.parametrize(("cls", "key", "value", "error", "words"), [
+    ("RenderConfig", "floor_tile", -1.0, "RenderError", ("[render] floor_tile must be positive",)),
+    ("RenderConfig", "robot_sides", 3, "RenderError", ("[render] robot_sides 3", ">= 6")),
+    ("RenderConfig", "shadow_strength", 1.0, "RenderError", ("shadow_strength 1", "[0, 1)")),
+    ("DetectorConfig", "history", 0, "DetectionError", ("[detection] history 0 frames",)),
+    ("DetectorConfig", "blob", "biggest", "DetectionError", ("blob must be one of all, largest",)),
+    ("DetectorConfig", "learning_rate", -0.5, "DetectionError", ("learning_rate must be -1",)),
+    ("BagTopics", "sync_tolerance", -1.0, "BagError", ("sync_tolerance must not be negative",)),
+])
+def test_declared_bounds_of_render_detection_and_bag_settings(cls: str, key: str, value: Any,
+                                                              error: str,
+                                                              words: tuple[str, ...]) -> None:
+    from slacbench.datasets import detector, render, rosbag_import
+
+    modules = (render, detector, rosbag_import)
+    config = next(getattr(m, cls) for m in modules if hasattr(m, cls))
+    err = next(getattr(m, error) for m in modules if hasattr(m, error))
+    extra = {"images": ("/cam0",)} if cls == "BagTopics" else {}
+    with pytest.raises(err) as exc:
+        config(**extra, **{key: value})
+    one_line(exc, *words)
+
+
+def test_defaults_are_what_they_were() -> None:
+    """The accuracy baseline depends on the simulated recordings: every default as before."""
+    assert RobotConfig() == RobotConfig(path="loop", speed=0.4, duration=60.0, rate=5.0,
+                                        margin=1.5, lane_spacing=1.0, max_turn_rate=0.8,
+                                        waypoints=(), radius=0.25, body_height=0.5,
+                                        detected_point_height=0.25)
+    s = Scenario("defaults")
+    assert (s.cameras.f, s.cameras.cx, s.cameras.cy, s.cameras.width, s.cameras.height,
+            s.cameras.pixel_sigma, s.cameras.miss_probability) == (400.0, 320.0, 240.0, 640,
+                                                                   480, 2.0, 0.05)
+    assert (s.room.width, s.room.depth, s.room.wall_height) == (8.0, 6.0, 2.5)
+    assert (s.odometry.trans_floor, s.odometry.trans_per_m, s.odometry.rot_floor,
+            s.odometry.rot_per_rad, s.odometry.rot_per_m) == (0.002, 0.05, 0.002, 0.05, 0.02)
+    assert (s.prior.camera_sigma_xy, s.prior.camera_sigma_yaw_deg) == (0.5, 10.0)
+
+
+#: Sum of tiny-2cam seed 0's true x and y (m), from the recording before this change.
+TINY_TRUTH_SUM = 596.6434313278698
+
+
+def test_tiny_2cam_simulates_to_its_pinned_arrays() -> None:
+    """Seed 0 of tiny-2cam, pinned before the sections moved onto the declarations."""
+    rec = simulate(load_scenario("tiny-2cam"), 0)
+    assert rec.n_frames == 101
+    assert rec.cameras is not None and int(rec.cameras.detected.sum()) == 191
+    assert np.isclose(float(rec.ground_truth.robot[:, :2].sum()), TINY_TRUTH_SUM, rtol=0,
+                      atol=1e-9)
