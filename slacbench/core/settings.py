@@ -50,6 +50,13 @@ Python ones, a list to a tuple field a tuple. A field with another annotation (a
 config, a tuple of pairs) is left to the class's own checks (its bounds and choices are not
 applied), and a text value for it is read as none, an int, a float or else the text.
 
+A field whose value is given in another form (a count or a list, a nested table) declares
+``convert``, the function from that form to the field's value, and ``type_text``, the type as
+the reference shows it (``"int or list of int"``); :func:`slacbench.core.config.read_table`
+and :func:`~slacbench.core.config.build_section` apply the converter to a value the table gives
+(never to the default, which is already the field's value), and validation then checks the
+result as the annotation says.
+
 A plain dataclass field (no :func:`setting`) is a declaration with no unit, bounds or doc:
 its annotation alone types it, so a plugin's config written without this module validates
 and parses as before.
@@ -72,7 +79,7 @@ import math
 import numbers
 import types
 import typing
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar, TypeVar
 
@@ -107,6 +114,8 @@ class Setting:
     unit: short symbol (``m``, ``rad``, ``deg``, ``px``, ``s``, ``1``; empty when none).
     low, high: bounds, inclusive unless low_open / high_open. choices: the allowed values.
     allow_inf: a float field may be +-inf (NaN is always refused). doc: one line.
+    convert: turns a value given in another form into the field's (None: given as it is).
+    type_text: the type as the reference shows it (empty: from the annotation).
     """
 
     unit: str = ""
@@ -117,6 +126,8 @@ class Setting:
     choices: tuple[Any, ...] | None = None
     allow_inf: bool = False
     doc: str = ""
+    convert: Callable[[Any], Any] | None = None
+    type_text: str = ""
 
     def requirement(self) -> str:
         """The bound or choice in words (``>= 2``, ``in (0, 1]``, ``one of a, b``; empty if none)."""
@@ -145,7 +156,8 @@ class Setting:
 def setting(default: Any = dataclasses.MISSING, *, unit: str = "", low: float | None = None,
             high: float | None = None, low_open: bool = False, high_open: bool = False,
             choices: Iterable[Any] | None = None, allow_inf: bool = False,
-            doc: str = "") -> Any:
+            doc: str = "", convert: Callable[[Any], Any] | None = None,
+            type_text: str = "") -> Any:
     """A dataclass field declared with its unit, bounds or choices and a one-line doc.
 
     Returns ``dataclasses.field(default=default, metadata={METADATA_KEY: Setting(...)})``; the
@@ -157,7 +169,7 @@ def setting(default: Any = dataclasses.MISSING, *, unit: str = "", low: float | 
         raise TypeError("a setting's doc is one line")
     declared = Setting(unit=unit, low=low, high=high, low_open=low_open, high_open=high_open,
                        choices=None if choices is None else tuple(choices),
-                       allow_inf=allow_inf, doc=doc)
+                       allow_inf=allow_inf, doc=doc, convert=convert, type_text=type_text)
     return dataclasses.field(default=default, metadata={METADATA_KEY: declared})
 
 
@@ -180,7 +192,10 @@ class FieldSpec:
 
     @property
     def type_name(self) -> str:
-        """The type as written (``int``, ``tuple[float, ...]``, ``str | None``)."""
+        """The type as written (``int``, ``tuple[float, ...]``, ``str | None``), or the
+        declared ``type_text``."""
+        if self.setting.type_text:
+            return self.setting.type_text
         name = f"tuple[{self.kind}, ...]" if self.sequence else self.kind
         return f"{name} | None" if self.optional else name
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from slacbench.core.config import build_section
+from slacbench.core.config import build_section, read_table
 from slacbench.core.errors import InputError
 from slacbench.core.settings import (
     Setting,
@@ -278,6 +278,55 @@ def test_build_section_validates_toml_values_from_the_declarations():
     # a class with its own error class keeps its own message
     with pytest.raises(DemoError, match="^count must be >= 1, got 0$"):
         build_section(Demo, {"count": 0}, "demo", SectionError)
+
+
+def _count_or_list(value):
+    """A count n as the indices 0..n-1, a list as it is (the converter of Tabled.seeds)."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        return tuple(range(value))
+    if isinstance(value, list):
+        return tuple(value)
+    raise InputError("seeds must be a count or a list")
+
+
+class TableError(InputError):
+    pass
+
+
+@dataclass(frozen=True)
+class Tabled(Settings):
+    settings_error = TableError
+    name: str = setting(doc="what it is called")
+    seeds: tuple[int, ...] = setting((0,), low=0, convert=_count_or_list,
+                                     type_text="int or list of int", doc="a count or seeds")
+    on: bool = setting(True, doc="switch")
+
+
+def test_a_declared_converter_reads_the_tables_form_and_the_declaration_checks_the_result():
+    assert read_table(Tabled, {"name": "a", "seeds": 3}, "[t]", TableError).seeds == (0, 1, 2)
+    assert read_table(Tabled, {"name": "a", "seeds": [4, 2]}, "[t]").seeds == (4, 2)
+    assert read_table(Tabled, {"name": "a"}, "[t]").seeds == (0,)  # the default as it is
+    assert build_section(Tabled, {"name": "a", "seeds": 2}, "t").seeds == (0, 1)
+    with pytest.raises(TableError, match=r"^\[t\]: seeds entries must be >= 0, got -1$"):
+        read_table(Tabled, {"name": "a", "seeds": [-1]}, "[t]", TableError)
+    with pytest.raises(TableError, match=r"^\[t\]: seeds must be a count or a list$"):
+        read_table(Tabled, {"name": "a", "seeds": "x"}, "[t]", TableError)
+    spec = {s.name: s for s in field_specs(Tabled)}
+    assert spec["seeds"].type_name == "int or list of int" and spec["on"].type_name == "bool"
+    assert "| `seeds` | int or list of int |  | `0` | each >= 0 |" in reference_table(Tabled)
+    assert Tabled(name="a") == Tabled(name="a", seeds=(0,))  # the converter is no value
+
+
+def test_read_table_lists_the_valid_keys_in_declaration_order_and_names_a_missing_one():
+    with pytest.raises(TableError, match=r"^unknown key\(s\) in study 'a': colour, sede; "
+                                         r"valid: name, seeds, on$"):
+        read_table(Tabled, {"name": "a", "sede": 1, "colour": 2}, "study 'a'", TableError)
+    with pytest.raises(TableError, match=r"^\[t\]: name is required \(what it is called\)$"):
+        read_table(Tabled, {}, "[t]", TableError)
+    with pytest.raises(TableError, match=r"^\[t\] must be a table$"):
+        read_table(Tabled, [1], "[t]", TableError)
+    with pytest.raises(TableError, match=r"^\[t\]: on must be true or false, got 'no'$"):
+        read_table(Tabled, {"name": "a", "on": "no"}, "[t]", TableError)
 
 
 # -- reference tables ---------------------------------------------------------------------------
