@@ -24,9 +24,11 @@ not, so each pixel's median is the room's).
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TextIO
 
 import cv2
 import numpy as np
@@ -34,6 +36,7 @@ from numpy.typing import NDArray
 
 from slacbench.core.config import build_section
 from slacbench.core.errors import InputError
+from slacbench.core.notice import SLOW_STEP_S
 from slacbench.core.recording import BlobDetections
 from slacbench.core.settings import setting
 from slacbench.datasets.render import Image
@@ -246,17 +249,65 @@ class DetectionTrack:
     blobs: BlobDetections | None = None
 
 
+#: A progress callback: ``(frames done, frames total)``; total 0 when unknown.
+Progress = Callable[[int, int], None]
+
+
+class SlowProgressLines:
+    """A :data:`Progress` that stays quiet for a step shorter than ``after`` s and otherwise
+    prints ``label: done/total frames (p %), elapsed s`` on ``stream`` (default stderr) then,
+    every ``every`` s and at the last frame. clock: seconds (a test passes its own)."""
+
+    def __init__(self, label: str, stream: TextIO | None = None, after: float = SLOW_STEP_S,
+                 every: float = 5.0, clock: Callable[[], float] = time.monotonic) -> None:
+        self.label, self.stream, self.after, self.every, self.clock = (label, stream, after,
+                                                                       every, clock)
+        self.started = clock()
+        self.printed: float | None = None
+
+    def __call__(self, done: int, total: int) -> None:
+        now = self.clock()
+        last = total > 0 and done >= total
+        if self.printed is None:
+            if now - self.started < self.after:
+                return
+        elif not last and now - self.printed < self.every:
+            return
+        self.printed = now
+        share = f"/{total} frames ({100.0 * done / total:.0f} %)" if total > 0 else " frames"
+        print(f"{self.label}: {done}{share}, {now - self.started:.0f} s",
+              file=self.stream if self.stream is not None else sys.stderr, flush=True)
+
+
+def terminal_progress(label: str) -> Progress | None:
+    """:class:`SlowProgressLines` on stderr when it is a terminal, else None (a log, a test, a
+    sweep's worker: quiet)."""
+    return SlowProgressLines(label) if sys.stderr.isatty() else None
+
+
 def detect_streams(
     frames: Iterable[tuple[Image, ...]], n_cameras: int, config: DetectorConfig | None = None,
     warmup: Iterable[tuple[Image, ...]] = (), lost: NDArray[np.bool_] | None = None,
+    progress: Progress | None = None,
 ) -> DetectionTrack:
     """Run one detector per camera over a stream of frame tuples (one frame per camera).
 
     warmup: frame tuples of the empty scene fed to the background models before the measured
     stream; the first primes them (see :meth:`ForegroundCentroidDetector.prime`). lost:
     ``(T, n)`` camera frames that never arrived (dropped): not measured (no detection, no
-    blob) and not learned by that camera's background model.
+    blob) and not learned by that camera's background model. progress: called after every
+    measured frame tuple with the frames done and their total (known from ``lost``, else 0);
+    None: quiet.
     """
+    total = 0 if lost is None else lost.shape[0]
+    done = 0
+
+    def tick() -> None:
+        nonlocal done
+        done += 1
+        if progress is not None:
+            progress(done, total)
+
     if lost is not None and (lost.ndim != 2 or lost.shape[1] != n_cameras):
         raise DetectionError(f"lost frames must be (T, {n_cameras}), got {lost.shape}")
     detectors = [ForegroundCentroidDetector(config) for _ in range(n_cameras)]
@@ -281,6 +332,7 @@ def detect_streams(
         seen.append([r.detected for r in results])
         area.append([r.area for r in results])
         blobs.extend((i, k, r.blobs) for k, r in enumerate(results) if r.blobs.shape[0])
+        tick()
     table = np.concatenate([b for _, _, b in blobs]) if blobs else np.zeros((0, 3))
     counts = [b.shape[0] for _, _, b in blobs]
     return DetectionTrack(pixels=np.array(pix, dtype=float).reshape(-1, n_cameras, 2),

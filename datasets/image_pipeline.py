@@ -26,7 +26,14 @@ from numpy.typing import NDArray
 
 from slacbench.core.recording import Recording
 from slacbench.core.resources import check_memory
-from slacbench.datasets.detector import DetectionError, DetectionTrack, DetectorConfig, detect_streams
+from slacbench.datasets.detector import (
+    DetectionError,
+    DetectionTrack,
+    DetectorConfig,
+    Progress,
+    detect_streams,
+    terminal_progress,
+)
 from slacbench.datasets.faults import (
     fault_streams,
     person_paths,
@@ -247,7 +254,7 @@ def simulated_frames(
 def image_detections(
     recording: Recording, scenario: Scenario, rng: np.random.Generator,
     render: RenderConfig | None = None, detector: DetectorConfig | None = None,
-    warmup_frames: int = 20,
+    warmup_frames: int = 20, progress: Progress | bool | None = None,
 ) -> DetectionTrack:
     """Render the recording's true trajectory from every camera and detect the robot.
 
@@ -255,13 +262,24 @@ def image_detections(
     its faults as :func:`simulated_motion` redraws them). render / detector default to the
     scenario's ``[render]`` / ``[detection]`` tables. Returns the image-derived detections,
     frame for frame with the recording, and every blob; a dropped camera frame has none.
+    progress: a ``(frames done, total)`` callback; None (default): a line on stderr every few
+    seconds once rendering has run for 2 s, when stderr is a terminal; False: quiet.
     """
     check_renderable(scenario)
     _check_cameras(recording, scenario)
     motion, lost = simulated_motion(recording, scenario)
     warm, run = _frames(recording, scenario, motion, rng, render, warmup_frames)
     config = detector if detector is not None else DetectorConfig.from_scenario(scenario)
-    return detect_streams(run, recording.n_cameras, config, warmup=warm, lost=lost)
+    return detect_streams(run, recording.n_cameras, config, warmup=warm, lost=lost,
+                          progress=_progress_of(progress, recording, scenario))
+
+
+def _progress_of(progress: Progress | bool | None, recording: Recording,
+                 scenario: Scenario) -> Progress | None:
+    if progress is None or progress is True:
+        return terminal_progress(f"rendering {recording.n_cameras} cameras of {scenario.name} "
+                                 f"and detecting the robot (MOG2)")
+    return progress or None
 
 
 def with_detections(recording: Recording, track: DetectionTrack,
@@ -292,12 +310,15 @@ def with_image_detections(
     recording: Recording, scenario: Scenario, rng: np.random.Generator,
     render: RenderConfig | None = None, detector: DetectorConfig | None = None,
     warmup_frames: int = 20, pixel_sigma: float | None = None,
+    progress: Progress | bool | None = None,
 ) -> Recording:
-    """:func:`image_detections` put into the recording (see :func:`with_detections`). Where
+    """:func:`image_detections` put into the recording (see :func:`with_detections`;
+    progress as there). Where
     the truth says which camera frames imaged the robot itself (``GroundTruth.robot_seen``,
     people in view), it says so of the images: the frames with a blob on the robot
     (:func:`robot_imaged`)."""
-    track = image_detections(recording, scenario, rng, render, detector, warmup_frames)
+    track = image_detections(recording, scenario, rng, render, detector, warmup_frames,
+                             progress)
     out = with_detections(recording, track, pixel_sigma)
     gt = out.ground_truth
     if gt is None or gt.robot_seen is None:
@@ -319,15 +340,16 @@ def image_rng(seed: int) -> np.random.Generator:
 def simulate_with_images(
     scenario: Scenario, seed: int, render: RenderConfig | None = None,
     detector: DetectorConfig | None = None, warmup_frames: int = 20,
-    pixel_sigma: float | None = None,
+    pixel_sigma: float | None = None, progress: Progress | bool | None = None,
 ) -> Recording:
     """``simulate(scenario, seed)`` with its detections taken from rendered frames.
 
     Deterministic in the seed: the renderer's noise comes from a stream spawned from it, apart
     from the simulator's own streams (trajectory, odometry and priors equal the ideal run's).
+    progress: as :func:`image_detections`'s.
     """
     check_renderable(scenario)
     recording = simulate(scenario, seed)
     rng = image_rng(seed)
     return with_image_detections(recording, scenario, rng, render, detector, warmup_frames,
-                                 pixel_sigma)
+                                 pixel_sigma, progress)

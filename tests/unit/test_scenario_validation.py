@@ -422,3 +422,44 @@ def test_tiny_2cam_simulates_to_its_pinned_arrays() -> None:
     assert rec.cameras is not None and int(rec.cameras.detected.sum()) == 191
     assert np.isclose(float(rec.ground_truth.robot[:, :2].sum()), TINY_TRUTH_SUM, rtol=0,
                       atol=1e-9)
+
+
+# ----------------------------------------------------------------------------------------------
+# 5. Long steps say what they do
+# ----------------------------------------------------------------------------------------------
+
+
+def test_slow_progress_lines_stay_quiet_for_a_short_step_and_then_report() -> None:
+    import io
+
+    from slacbench.datasets.detector import SlowProgressLines
+
+    now = [0.0]
+    out = io.StringIO()
+    lines = SlowProgressLines("rendering", out, after=2.0, every=5.0, clock=lambda: now[0])
+    for done, t in ((1, 0.5), (2, 1.9), (3, 2.1), (4, 3.0), (5, 7.5), (10, 8.0)):
+        now[0] = t
+        lines(done, 10)
+    assert out.getvalue().splitlines() == ["rendering: 3/10 frames (30 %), 2 s",
+                                           "rendering: 5/10 frames (50 %), 8 s",
+                                           "rendering: 10/10 frames (100 %), 8 s"]
+    quiet = io.StringIO()
+    short = SlowProgressLines("rendering", quiet, clock=lambda: 1.0)
+    short(10, 10)
+    assert quiet.getvalue() == ""
+
+
+def test_image_detections_report_every_frame_to_a_progress_callback() -> None:
+    from slacbench.datasets.image_pipeline import image_detections, image_rng
+
+    data = edited("tiny-2cam", robot={"duration": 1.0},
+                  cameras={"width": 160, "height": 120, "cx": 80.0, "cy": 60.0, "f": 100.0})
+    scenario = scenario_from_dict(data)
+    recording = simulate(scenario, 0)
+    calls: list[tuple[int, int]] = []
+    track = image_detections(recording, scenario, image_rng(0), warmup_frames=2,
+                             progress=lambda done, total: calls.append((done, total)))
+    assert calls == [(k, recording.n_frames) for k in range(1, recording.n_frames + 1)]
+    assert track.pixels.shape[0] == recording.n_frames
+    # quiet on request, and (a test's stderr is no terminal) by default
+    image_detections(recording, scenario, image_rng(0), warmup_frames=2, progress=False)
