@@ -31,6 +31,30 @@ REGENERATE = "python -m slacbench.eval.reference --out docs/reference/settings.m
 #: pairs, rendered after the estimators in this order.
 SECTIONS: list[tuple[str, type]] = []
 
+
+def _scenario_sections() -> list[tuple[str, type]]:
+    """The scenario file's tables (``datasets/scenario.py``, ``[building]``, ``[render]``,
+    ``[detection]``) and the bag import's topics (``slac import-bag``)."""
+    from slacbench.datasets import scenario as sc
+    from slacbench.datasets.building import BuildingConfig
+    from slacbench.datasets.detector import DetectorConfig
+    from slacbench.datasets.render import RenderConfig
+    from slacbench.datasets.rosbag_import import BagTopics
+
+    tables = [("[room]", sc.RoomConfig), ("[room] furniture (each box)", sc.Box),
+              ("[robot]", sc.RobotConfig), ("[odometry]", sc.OdometryConfig),
+              ("[cameras]", sc.CamerasConfig), ("[cameras] mounts (each camera)", sc.CameraMount),
+              ("[prior]", sc.PriorConfig), ("[beacons]", sc.BeaconsConfig),
+              ("[people]", sc.PeopleConfig), ("[bump]", sc.BumpConfig),
+              ("[clocks]", sc.ClocksConfig), ("[wheels]", sc.WheelsConfig),
+              ("[kidnap]", sc.KidnapConfig), ("[building]", BuildingConfig),
+              ("[render]", RenderConfig), ("[detection]", DetectorConfig)]
+    return [(f"scenario `{title}`", cls) for title, cls in tables] + [
+        ("`slac import-bag` topics (BagTopics)", BagTopics)]
+
+
+SECTIONS.extend(_scenario_sections())
+
 _HEADER = f"""# Settings reference
 
 Generated from the declarations of the config classes (`slacbench.core.settings`) by
