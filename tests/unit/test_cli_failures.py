@@ -148,8 +148,8 @@ def test_rendering_checks_the_image_memory(monkeypatch):
     scenario = load_scenario("tiny-2cam")
     check_renderable(scenario)
     huge = dataclasses.replace(scenario, cameras=dataclasses.replace(
-        scenario.cameras, width=100_000, height=100_000))
-    with pytest.raises(ResourceError, match="2 cameras of 100000 x 100000 px needs about"):
+        scenario.cameras, width=60_000, height=60_000))
+    with pytest.raises(ResourceError, match="2 cameras of 60000 x 60000 px needs about"):
         check_renderable(huge)
 
 
