@@ -60,12 +60,14 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
+from slacbench.core.config import read_table
 from slacbench.core.errors import InputError
 from slacbench.core.recording import load_recording
+from slacbench.core.settings import Settings, setting
 from slacbench.core.tomlfile import read_toml
-from slacbench.datasets.sources import REAL_DATASETS, SourceError, SourceSpec
+from slacbench.datasets.sources import DETECTION_KINDS, REAL_DATASETS, SourceError, SourceSpec
 from slacbench.eval.orchestration import code_version, git_commit
 
 
@@ -86,30 +88,6 @@ _MAX_SEED = 2**63 - 1
 PLANNING_NOTICE_S = 2.0
 
 
-def check_keys(table: Mapping[str, Any], valid: Sequence[str], where: str,
-               error: type[InputError] = SweepError) -> None:
-    """Refuse keys of the TOML table ``where`` that are not in ``valid``: ``error`` in one line
-    naming them and listing the valid ones (the sweep file's and its report's tables)."""
-    unknown = set(table) - set(valid)
-    if unknown:
-        # a quoted TOML key may hold a line break: such keys are shown escaped, on one line
-        names = sorted(k if k.isprintable() else repr(k) for k in unknown)
-        raise error(f"unknown key(s) in {where}: {', '.join(names)}; valid: "
-                    f"{', '.join(valid)}")
-
-
-def _text(value: Any, where: str) -> str:
-    if not isinstance(value, str):
-        raise SweepError(f"{where} must be a string, not {value_kind(value)}")
-    return value
-
-
-def _flag(value: Any, where: str) -> bool:
-    if not isinstance(value, bool):
-        raise SweepError(f"{where} must be true or false, not {value_kind(value)}")
-    return value
-
-
 def value_kind(value: Any) -> str:
     """What a TOML value is, for a message (never Python's type names)."""
     if isinstance(value, bool):
@@ -123,6 +101,163 @@ def value_kind(value: Any) -> str:
     if isinstance(value, list):
         return "a list"
     return "a date or time"
+
+
+# ----------------------------------------------------------------------------------------------
+# Converters: a TOML value given in another form than its field's (declared on the field; a
+# ValueError is reported naming the table and the key, a SweepError naming the table)
+# ----------------------------------------------------------------------------------------------
+
+
+def seed_list(value: Any) -> tuple[int, ...]:
+    """``seeds``: a count n as the seeds 0..n-1, or a list of distinct seeds as they are."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        if value < 1:
+            raise ValueError(f"a seed count must be >= 1, got {value}")
+        if value > MAX_PLAN_RUNS:  # refused before a range of a trillion is listed
+            raise ValueError(f"{value:,} seeds are more runs than the {MAX_PLAN_RUNS:,} a plan "
+                             "may have")
+        return tuple(range(value))
+    if isinstance(value, list) and value and all(isinstance(s, int) and not isinstance(s, bool)
+                                                 and 0 <= s <= _MAX_SEED for s in value):
+        if len(set(value)) != len(value):
+            raise ValueError("lists a seed twice")
+        return tuple(value)
+    raise ValueError("expected a seed count or a list of non-negative integers (below 2**63), "
+                     f"got {value_kind(value)}")
+
+
+def _save_estimates(value: Any) -> bool | tuple[int, ...]:
+    """``save_estimates``: true or false (every seed or none), or seeds as :func:`seed_list`."""
+    return value if isinstance(value, bool) else seed_list(value)
+
+
+def name_list(value: Any) -> tuple[str, ...]:
+    """A name or a list of names."""
+    if isinstance(value, str):
+        return (value,)
+    if isinstance(value, list) and all(isinstance(v, str) for v in value):
+        return tuple(value)
+    raise ValueError(f"expected a name or a list of names, got {value_kind(value)}")
+
+
+def _scenario_set(value: Any) -> tuple[tuple[str, Any], ...]:
+    if not isinstance(value, dict):
+        raise ValueError(f"expected a table of section.field = value, got {value_kind(value)}")
+    return tuple(sorted(value.items()))
+
+
+def _camera_counts(value: Any) -> tuple[int, ...]:
+    counts = value if isinstance(value, list) else [value]
+    if not all(isinstance(n, int) and not isinstance(n, bool) for n in counts):
+        raise ValueError(f"expected a camera count or a list of counts, got {value_kind(value)}")
+    return tuple(counts)
+
+
+def _frame_window(value: Any) -> tuple[int, ...]:
+    if not (isinstance(value, list) and len(value) == 2
+            and all(isinstance(w, int) and not isinstance(w, bool) for w in value)):
+        raise ValueError(f"expected [start, stop] frame indices, got {value_kind(value)}")
+    return tuple(value)
+
+
+def _param_value(v: Any, where: str) -> str:
+    """A grid value as the ``key=value`` string the estimator's config reads."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (list, tuple)):
+        return ",".join(_param_value(x, where) for x in v)
+    if isinstance(v, (int, float, str)):
+        return str(v)
+    kind = "a table" if isinstance(v, dict) else f"a {type(v).__name__}"
+    raise SweepError(f"{where}: a setting's value is a number, string or boolean (a list is "
+                     f"a grid axis), not {kind}")
+
+
+#: A study's parameter grids: per estimator, its axes (setting key, the values to take).
+Grids = tuple[tuple[str, tuple[tuple[str, tuple[str, ...]], ...]], ...]
+
+
+def _grids(value: Any) -> Grids:
+    """``params``: ``{estimator: {key: value or list of values}}`` as :data:`Grids`."""
+    if not isinstance(value, dict):
+        raise SweepError("params must be a table of estimator tables")
+    params = []
+    for est, grid in value.items():
+        if not isinstance(grid, dict):
+            raise SweepError(f"params.{est} must be a table")
+        entries = []
+        for k, v in grid.items():
+            vals = v if isinstance(v, list) else [v]
+            if not vals:
+                raise SweepError(f"params.{est}.{k} is an empty list")
+            entries.append((str(k), tuple(_param_value(x, f"params.{est}.{k}") for x in vals)))
+        params.append((str(est), tuple(entries)))
+    return tuple(params)
+
+
+def _sources(value: Any) -> tuple[SourceSpec, ...]:
+    """``sources``: a source string, or a list of source strings and source tables."""
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, list) or not value:
+        raise SweepError("sources must be a non-empty list")
+    return tuple(spec for item in value for spec in _source_specs(item))
+
+
+def _source_specs(item: Any) -> list[SourceSpec]:
+    """The specs one entry of ``sources`` stands for (a list of n_cameras gives several)."""
+    if isinstance(item, str):
+        return [SourceSpec.parse(item)]
+    if not isinstance(item, dict):
+        raise SweepError("each source is a name or a table with 'source'")
+    return read_table(SourceTable, item, "a source table", SweepError).specs()
+
+
+# ----------------------------------------------------------------------------------------------
+# The sweep file's tables, each declared once (key, type, default, bounds, doc): read by
+# read_table, listed in docs/reference/sweep-file.md (slacbench.eval.reference)
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SourceTable(Settings):
+    """A table entry of a study's ``sources``: the fields of a
+    :class:`~slacbench.datasets.sources.SourceSpec`."""
+
+    settings_error: ClassVar[type[InputError]] = SweepError
+    source: str = setting(doc="a scenario, recording folder, ROS bag or real data set, read like "
+                              "slac run's SOURCE")
+    label: str = setting("", doc="its name in the results (default: from the source and its "
+                                 "edits; [Ncam] is added per camera count)")
+    n_cameras: tuple[int, ...] | None = setting(
+        None, low=1, convert=_camera_counts, type_text="int or array of int",
+        doc="the first this many cameras of a scenario; a list gives one source per count "
+            "(default: all)")
+    set: tuple[tuple[str, Any], ...] = setting(
+        (), convert=_scenario_set, type_text="table",
+        doc='edits of a scenario, { "section.field" = value, ... }')
+    detections: str | None = setting(None, choices=DETECTION_KINDS,
+                                     doc="camera detections of a scenario (default: the "
+                                         "source's; ideal, or images for NAME+images)")
+    window: tuple[int, ...] | None = setting(
+        None, low=0, convert=_frame_window, type_text="array of 2 int",
+        doc="[start, stop]: only the frames start to stop - 1")
+
+    def specs(self) -> list[SourceSpec]:
+        """The source specs this table stands for, one per listed camera count."""
+        named = SourceSpec.parse(self.source)
+        detections = self.detections or named.detections
+        if named.detections != "ideal" and detections != named.detections:
+            raise SweepError(f"source {self.source!r} means detections = "
+                             f"{named.detections!r}, its table says {detections!r}")
+        window = None if self.window is None else (self.window[0], self.window[1])
+        counts = self.n_cameras if self.n_cameras is not None else (None,)
+        out = []
+        for n in counts:
+            label = f"{self.label}[{n}cam]" if self.label and len(counts) > 1 else self.label
+            out.append(SourceSpec(named.source, label, n, self.set, detections, window))
+        return out
 
 
 @dataclass(frozen=True)
@@ -169,25 +304,49 @@ class RunSpec:
 
 
 @dataclass(frozen=True)
-class Study:
-    """A block of runs: every source x estimator x parameter combination x seed."""
+class Study(Settings):
+    """A ``[[study]]`` table, a block of runs: every source x estimator x parameter combination
+    x seed."""
 
-    name: str
-    sources: tuple[SourceSpec, ...]
-    estimators: tuple[str, ...] = ("*",)
-    exclude: tuple[str, ...] = ()
-    seeds: tuple[int, ...] = (0,)
-    params: tuple[tuple[str, tuple[tuple[str, tuple[str, ...]], ...]], ...] = ()
-    save_seeds: tuple[int, ...] = ()
-    bound: bool = True
+    settings_error: ClassVar[type[InputError]] = SweepError
+    name: str = setting(doc="the study's name, unique in the file (default: study<i>, by "
+                            "position)")
+    sources: tuple[SourceSpec, ...] = setting(
+        convert=_sources, type_text="str or array of str and tables",
+        doc="what it runs on: source strings read like slac run's SOURCE, or source tables")
+    estimators: tuple[str, ...] = setting(("*",), convert=name_list, type_text="str or array of str",
+                                          doc='the estimators it runs; "*" is every registered '
+                                              "one, plugins included")
+    exclude: tuple[str, ...] = setting((), convert=name_list, type_text="str or array of str",
+                                       doc="estimators it would run that it leaves out")
+    seeds: tuple[int, ...] = setting(
+        (0,), low=0, high=_MAX_SEED, convert=seed_list, type_text="int or array of int",
+        doc="a count n (seeds 0 to n - 1) or a list of seeds (default: the sweep's seeds)")
+    params: Grids = setting(
+        (), convert=_grids, type_text="table of tables",
+        doc="[study.params.<estimator>]: a setting = a value or a list of values (a grid axis); "
+            '"a+b" = v sets both')
+    save_estimates: tuple[int, ...] = setting(
+        (), low=0, convert=_save_estimates, type_text="bool, int or array of int",
+        doc="seeds whose run records are saved, for the report's figures (true: every seed)")
+    bound: bool = setting(True, doc="compute the Cramer-Rao bound (the error / bound ratios)")
 
     def __post_init__(self) -> None:
+        if isinstance(self.save_estimates, bool):  # true: every seed, false: none
+            object.__setattr__(self, "save_estimates", self.seeds if self.save_estimates else ())
+        super().__post_init__()
+
+    def _check(self) -> None:
         if not self.name:
             raise SweepError("a study needs a name")
         if not self.sources:
             raise SweepError(f"study {self.name!r} has no sources")
         if not self.seeds:
             raise SweepError(f"study {self.name!r} has no seeds")
+        stray = [x for x in self.save_estimates if x not in self.seeds]
+        if stray:
+            raise SweepError(f"save_estimates names seed(s) {', '.join(map(str, stray))}, which "
+                             f"the study does not run; its seeds: {_seed_text(self.seeds)}")
 
     def estimator_names(self, available: Sequence[str]) -> list[str]:
         """Estimators this study runs, given the registered names ("*" expands to all)."""
@@ -238,20 +397,47 @@ class Study:
                 for params in self.param_sets(est):
                     for seed in self.seeds:
                         out.append(RunSpec(src, est, params, seed, study=self.name,
-                                           save_estimate=seed in self.save_seeds,
+                                           save_estimate=seed in self.save_estimates,
                                            with_bound=self.bound))
         return out
 
 
 @dataclass(frozen=True)
-class QuickSettings:
-    """How ``--quick`` shrinks a sweep: fewer seeds, skipped studies, scenario overrides."""
+class QuickSettings(Settings):
+    """The ``[quick]`` table, how ``--quick`` shrinks a sweep: fewer seeds, skipped studies,
+    scenario overrides."""
 
-    seeds: int = 1
-    skip: tuple[str, ...] = ()
-    scenario_set: tuple[tuple[str, Any], ...] = ()
-    results: str = ""
-    output: str = ""
+    settings_error: ClassVar[type[InputError]] = SweepError
+    seeds: int = setting(1, low=1, doc="each study's first this many seeds")
+    skip: tuple[str, ...] = setting((), convert=name_list, type_text="str or array of str",
+                                    doc="studies left out (each a study of the sweep)")
+    set: tuple[tuple[str, Any], ...] = setting(
+        (), convert=_scenario_set, type_text="table",
+        doc='edits of every simulated source, { "section.field" = value, ... }')
+    results: str = setting("", doc="its results store, relative to the file (default: the "
+                                   "sweep's, -quick added to its name)")
+    output: str = setting("", doc="its report's folder, relative to the file (default: quick/ "
+                                  "in the report's)")
+
+
+@dataclass(frozen=True, kw_only=True)  # study, required, is listed after fields with defaults
+class SweepTable(Settings):
+    """The sweep file's top-level table."""
+
+    settings_error: ClassVar[type[InputError]] = SweepError
+    name: str = setting("", doc="the sweep's name (default: the file's name without .toml)")
+    description: str = setting("", doc="what the sweep is for, in words")
+    results: str = setting("", doc="its results store, relative to the file; {commit} is the "
+                                   "git commit (default: results/<name>.sqlite)")
+    seeds: tuple[int, ...] = setting(
+        (0,), low=0, high=_MAX_SEED, convert=seed_list, type_text="int or array of int",
+        doc="the studies' seeds where a study gives none: a count n (0 to n - 1) or a list")
+    study: list[dict[str, Any]] = setting(type_text="array of tables",
+                                          doc="the studies, at least one [[study]] table")
+    quick: dict[str, Any] | None = setting(None, type_text="table",
+                                           doc="what --quick changes: the [quick] table")
+    report: dict[str, Any] | None = setting(None, type_text="table",
+                                            doc="what the report shows: the [report] table")
 
 
 @dataclass(frozen=True)
@@ -329,14 +515,14 @@ class SweepPlan:
                 continue
             sources = tuple(
                 dataclasses.replace(src, label="", scenario_set=_merge_set(src.scenario_set,
-                                                                           q.scenario_set))
-                if q.scenario_set and src.simulated else src
+                                                                           q.set))
+                if q.set and src.simulated else src
                 for src in s.sources)
             seeds = s.seeds[:q.seeds]
             studies.append(dataclasses.replace(
                 s, sources=sources, seeds=seeds,
-                save_seeds=tuple(x for x in s.save_seeds if x in seeds) or seeds[:1]
-                if s.save_seeds else ()))
+                save_estimates=tuple(x for x in s.save_estimates if x in seeds) or seeds[:1]
+                if s.save_estimates else ()))
         results = (_resolve(self.base_dir, _fill_commit(q.results)) if q.results
                    else self.results.with_name(self.results.stem + "-quick" + self.results.suffix))
         return dataclasses.replace(self, name=self.name + "-quick", studies=tuple(studies),
@@ -461,140 +647,15 @@ def _resolve(base: Path, path: str) -> Path:
     return p if p.is_absolute() else (base / p).resolve()
 
 
-def _param_value(v: Any, where: str) -> str:
-    """A grid value as the ``key=value`` string the estimator's config reads."""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (list, tuple)):
-        return ",".join(_param_value(x, where) for x in v)
-    if isinstance(v, (int, float, str)):
-        return str(v)
-    kind = "a table" if isinstance(v, dict) else f"a {type(v).__name__}"
-    raise SweepError(f"{where}: a setting's value is a number, string or boolean (a list is "
-                     f"a grid axis), not {kind}")
-
-
-def _seeds(value: Any, where: str) -> tuple[int, ...]:
-    if isinstance(value, bool):
-        raise SweepError(f"{where}: seeds must be a count or a list of integers")
-    if isinstance(value, int):
-        if value < 1:
-            raise SweepError(f"{where}: seed count must be >= 1")
-        if value > MAX_PLAN_RUNS:  # refused before a range of a trillion is listed
-            raise SweepError(f"{where}: seeds = {value:,} is more runs than the "
-                             f"{MAX_PLAN_RUNS:,} a plan may have")
-        return tuple(range(value))
-    if isinstance(value, list) and value and all(isinstance(s, int) and not isinstance(s, bool)
-                                                 and 0 <= s <= _MAX_SEED for s in value):
-        if len(set(value)) != len(value):
-            raise SweepError(f"{where}: seeds lists a seed twice")
-        return tuple(value)
-    raise SweepError(f"{where}: seeds must be a count or a list of non-negative integers "
-                     "(below 2**63)")
-
-
-def _scenario_set(value: Any, where: str) -> tuple[tuple[str, Any], ...]:
-    if not isinstance(value, dict):
-        raise SweepError(f"{where}: 'set' must be a table of section.field = value")
-    return tuple(sorted(value.items()))
-
-
-def _sources(value: Any, where: str) -> tuple[SourceSpec, ...]:
-    if isinstance(value, str):
-        value = [value]
-    if not isinstance(value, list) or not value:
-        raise SweepError(f"{where}: sources must be a non-empty list")
-    try:
-        return tuple(spec for item in value for spec in _source_specs(item, where))
-    except SourceError as exc:
-        raise SweepError(f"{where}: {exc}") from None
-
-
-def _source_specs(item: Any, where: str) -> list[SourceSpec]:
-    """The specs one entry of ``sources`` stands for (a list of n_cameras gives several)."""
-    if isinstance(item, str):
-        return [SourceSpec.parse(item)]
-    if not isinstance(item, dict) or "source" not in item:
-        raise SweepError(f"{where}: each source is a name or a table with 'source'")
-    check_keys(item, _SOURCE_KEYS, f"a source table of {where}")
-    named = SourceSpec.parse(_text(item["source"], f"{where}: source"))
-    detections = _text(item.get("detections", named.detections), f"{where}: detections")
-    if named.detections != "ideal" and detections != named.detections:
-        raise SweepError(f"{where}: source {item['source']!r} means detections = "
-                         f"{named.detections!r}, its table says {detections!r}")
-    window = item.get("window")
-    if window is not None and (not isinstance(window, list) or len(window) != 2
-                               or not all(isinstance(w, int) for w in window)):
-        raise SweepError(f"{where}: window must be [start, stop] frame indices")
-    sset = _scenario_set(item.get("set", {}), where)
-    counts = item.get("n_cameras")
-    count_list = counts if isinstance(counts, list) else [counts]
-    out = []
-    for n in count_list:
-        if n is not None and (not isinstance(n, int) or isinstance(n, bool)):
-            raise SweepError(f"{where}: n_cameras must be integers")
-        label = _text(item.get("label", ""), f"{where}: label")
-        if label and len(count_list) > 1:
-            label = f"{label}[{n}cam]"
-        out.append(SourceSpec(named.source, label, n, sset, detections,
-                              None if window is None else (window[0], window[1])))
-    return out
-
-
-def _names(value: Any, where: str) -> tuple[str, ...]:
-    if isinstance(value, str):
-        return (value,)
-    if isinstance(value, list) and all(isinstance(v, str) for v in value):
-        return tuple(value)
-    raise SweepError(f"{where} must be a name or a list of names")
-
-
-_SOURCE_KEYS = ("source", "label", "n_cameras", "set", "detections", "window")
-_STUDY_KEYS = ("name", "sources", "estimators", "exclude", "seeds", "params", "save_estimates",
-               "bound")
-_TOP_KEYS = ("name", "description", "results", "seeds", "study", "quick", "report")
-_QUICK_KEYS = ("seeds", "skip", "set", "results", "output")
-
-
 def _study(table: Any, default_seeds: tuple[int, ...], index: int) -> Study:
+    """The ``index``-th ``[[study]]`` table; its name defaults to its position and its seeds to
+    the sweep's."""
     if not isinstance(table, dict):
         raise SweepError(f"study {index} must be a table")
-    name = _text(table.get("name", f"study{index}"), f"the name of study {index}")
-    where = f"study {name!r}"
-    check_keys(table, _STUDY_KEYS, f"[[study]] {name!r}")
-    seeds = _seeds(table["seeds"], where) if "seeds" in table else default_seeds
-    save = table.get("save_estimates", False)
-    if save is True:
-        save_seeds = seeds
-    elif save is False:
-        save_seeds = ()
-    else:
-        save_seeds = _seeds(save, f"{where} save_estimates")
-        stray = [x for x in save_seeds if x not in seeds]
-        if stray:
-            raise SweepError(f"{where}: save_estimates names seed(s) "
-                             f"{', '.join(map(str, stray))}, which the study does not run; "
-                             f"its seeds: {_seed_text(seeds)}")
-    params_raw = table.get("params", {})
-    if not isinstance(params_raw, dict):
-        raise SweepError(f"{where}: params must be a table of estimator tables")
-    params = []
-    for est, grid in params_raw.items():
-        if not isinstance(grid, dict):
-            raise SweepError(f"{where}: params.{est} must be a table")
-        entries = []
-        for k, v in grid.items():
-            vals = v if isinstance(v, list) else [v]
-            if not vals:
-                raise SweepError(f"{where}: params.{est}.{k} is an empty list")
-            entries.append((str(k), tuple(_param_value(x, f"{where}: params.{est}.{k}")
-                                          for x in vals)))
-        params.append((str(est), tuple(entries)))
-    return Study(name=name, sources=_sources(table.get("sources"), where),
-                 estimators=_names(table.get("estimators", "*"), f"{where} estimators"),
-                 exclude=_names(table.get("exclude", []), f"{where} exclude"),
-                 seeds=seeds, params=tuple(params), save_seeds=save_seeds,
-                 bound=_flag(table.get("bound", True), f"{where}: bound"))
+    name = table.get("name", f"study{index}")
+    where = f"[[study]] {name!r}" if isinstance(name, str) else f"[[study]] {index}"
+    defaults = {"name": f"study{index}", "seeds": list(default_seeds)}
+    return read_table(Study, {**defaults, **table}, where, SweepError)
 
 
 def _seed_text(seeds: Sequence[int]) -> str:
@@ -603,21 +664,17 @@ def _seed_text(seeds: Sequence[int]) -> str:
 
 def parse_sweep(data: Mapping[str, Any], base_dir: Path, default_name: str = "sweep") -> SweepPlan:
     """A :class:`SweepPlan` from a parsed sweep TOML document."""
-    check_keys(data, _TOP_KEYS, "the sweep file's top-level table")
-    name = _text(data.get("name", default_name), "the sweep's name")
-    _text(data.get("description", ""), "the sweep's description")
-    seeds = _seeds(data.get("seeds", 1), "sweep")
-    raw_studies = data.get("study", [])
-    if not isinstance(raw_studies, list) or not raw_studies:
+    top = read_table(SweepTable, dict(data), "the sweep file's top-level table", SweepError)
+    name = top.name or default_name
+    if not isinstance(top.study, list) or not top.study:
         raise SweepError("a sweep needs at least one [[study]]")
-    studies = tuple(_study(t, seeds, i) for i, t in enumerate(raw_studies))
+    studies = tuple(_study(t, top.seeds, i) for i, t in enumerate(top.study))
     names = [s.name for s in studies]
     if len(set(names)) != len(names):
         raise SweepError("study names must be unique")
-    quick = _quick(data.get("quick", {}), names)
-    results = _resolve(base_dir, _fill_commit(_text(data.get("results", f"results/{name}.sqlite"),
-                                                    "the sweep's results")))
-    report = data.get("report", {})
+    quick = _quick({} if top.quick is None else top.quick, names)
+    results = _resolve(base_dir, _fill_commit(top.results or f"results/{name}.sqlite"))
+    report = {} if top.report is None else top.report
     if not isinstance(report, dict):
         raise SweepError("[report] must be a table")
     return SweepPlan(name=name, studies=studies, results=results, base_dir=base_dir,
@@ -627,21 +684,12 @@ def parse_sweep(data: Mapping[str, Any], base_dir: Path, default_name: str = "sw
 def _quick(q: Any, studies: Sequence[str]) -> QuickSettings:
     """The ``[quick]`` table: a seed count, studies to skip (each one of the sweep's), scenario
     edits and where its results and report go."""
-    if not isinstance(q, dict):
-        raise SweepError("[quick] must be a table")
-    check_keys(q, _QUICK_KEYS, "[quick]")
-    seeds = q.get("seeds", 1)
-    if not isinstance(seeds, int) or isinstance(seeds, bool) or seeds < 1:
-        raise SweepError(f"[quick] seeds must be a count >= 1, not {value_kind(seeds)}")
-    skip = _names(q.get("skip", []), "[quick] skip")
-    stray = [n for n in skip if n not in studies]
+    quick = read_table(QuickSettings, q, "[quick]", SweepError)
+    stray = [n for n in quick.skip if n not in studies]
     if stray:
         raise SweepError(f"[quick] skip names {', '.join(map(repr, stray))}, not a study of the "
                          f"sweep; its studies: {', '.join(studies)}")
-    return QuickSettings(seeds=seeds, skip=skip,
-                         scenario_set=_scenario_set(q.get("set", {}), "[quick]"),
-                         results=_text(q.get("results", ""), "[quick] results"),
-                         output=_text(q.get("output", ""), "[quick] output"))
+    return quick
 
 
 def load_sweep(path: str | Path) -> SweepPlan:

@@ -92,15 +92,17 @@ import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pandas as pd
 
+from slacbench.core.config import read_table
 from slacbench.core.errors import InputError
+from slacbench.core.settings import Settings, setting
 from slacbench.eval import metric_catalogue, plots
 from slacbench.eval.divergence import DIVERGED_RESIDUAL
-from slacbench.eval.plan import SweepError, SweepPlan, check_keys, value_kind
+from slacbench.eval.plan import SweepError, SweepPlan, name_list
 from slacbench.eval.run_record import RunRecord, RunRecordError
 from slacbench.eval.store import load_record, read_results, select
 from slacbench.eval.topview import plot_topview
@@ -110,14 +112,72 @@ class ReportError(InputError):
     """The report's settings are malformed or name a study that does not exist."""
 
 
-@dataclass(frozen=True)
-class Column:
-    """A metric column: results column name, header label, format spec, multiplier."""
+#: Numeric results columns that are no metric of the catalogue but may be drawn.
+INFO_METRICS = ("wall_seconds", "duration_s", "n_frames")
 
-    metric: str
-    label: str
-    format: str = ".3f"
-    scale: float = 1.0
+
+def _check_format(spec: str, key: str = "format") -> str:
+    """``spec`` when it formats a number (``.3f``, ``.2e``, ``g``), else a ReportError."""
+    try:
+        format(1.5, spec)
+    except (ValueError, TypeError):
+        raise ReportError(f"{key} {spec!r} is not a number format (e.g. \".3f\", \".2e\", "
+                          "\".3g\")") from None
+    return spec
+
+
+def _check_metric(name: str, key: str) -> str:
+    if not (metric_catalogue.is_metric(name) or name in INFO_METRICS):
+        raise ReportError(f"{key} {name!r} is not a metric of the catalogue "
+                          "(slacbench.eval.metric_catalogue; `slac list` and the README's metric "
+                          f"table name them) nor one of {', '.join(INFO_METRICS)}")
+    return name
+
+
+def _names(value: Any) -> tuple[str, ...]:
+    """A name or a list of names (an empty string is none)."""
+    return () if value == "" else name_list(value)
+
+
+def _columns(tables: Any) -> tuple[Column, ...]:
+    """``columns``: a list of column tables, each read through :class:`Column`."""
+    if not isinstance(tables, list):
+        raise ReportError("columns must be a list of tables")
+    cols = []
+    for i, c in enumerate(tables):
+        metric = c.get("metric") if isinstance(c, dict) else None
+        where = f"column {i}" + (f" {metric!r}" if isinstance(metric, str) else "")
+        cols.append(read_table(Column, c, where, ReportError))
+    return tuple(cols)
+
+
+_NAMES = {"convert": _names, "type_text": "str or array of str"}
+
+
+# ----------------------------------------------------------------------------------------------
+# The [report] tables, each declared once (read by read_table, listed in
+# docs/reference/sweep-file.md)
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Column(Settings):
+    """A metric column of a table: results column, header label, format spec, multiplier."""
+
+    settings_error: ClassVar[type[InputError]] = ReportError
+    metric: str = setting(doc="a metric of the catalogue (or wall_seconds, duration_s, n_frames)")
+    label: str = setting("", doc="its header (default: the metric)")
+    format: str = setting(".3f", doc="its number format (.3f, .2e, .3g)")
+    scale: float = setting(1.0, doc="multiplies every value (1000: m as mm)")
+
+    def __post_init__(self) -> None:
+        if self.label == "" and isinstance(self.metric, str):
+            object.__setattr__(self, "label", self.metric)
+        super().__post_init__()
+
+    def _check(self) -> None:
+        _check_metric(self.metric, "metric")
+        _check_format(self.format)
 
 
 #: Used when the sweep file's [report] lists no columns: the metric catalogue's report columns.
@@ -128,42 +188,97 @@ SECTION_KINDS = ("comparison", "lines", "paper-figures", "camera-views", "matrix
 
 
 @dataclass(frozen=True)
-class Section:
-    study: str
-    kind: str
-    title: str = ""
-    text: str = ""
-    x: str = "n_cameras"
-    xlabel: str = ""
-    series: str = "estimator"
-    panels: tuple[str, ...] = ()
-    logx: bool = False
-    group_by: str = "label"
-    filter: str = "sir"
-    references: tuple[str, ...] = ()
-    seed: int = 0
-    source: str = ""
-    box_metrics: tuple[str, ...] = ()
-    logy: tuple[str, ...] = ()
-    #: a comparison section's own table columns (default: the report's)
-    columns: tuple[Column, ...] = ()
-    #: further studies whose runs the section draws with its own (e.g. an estimator swept
-    #: over a smaller grid than the others)
-    also: tuple[str, ...] = ()
-    #: the camera a camera-views section looks through (0-based)
-    camera: int = 0
-    #: a matrix section: the results columns giving its rows and columns, the rows' order
-    rows: str = "label"
-    cols: str = "estimator"
-    order: tuple[str, ...] = ()
-    #: a matrix section: the metric of its cells, its format, and further metrics shown beside
-    #: it with their labels (``beside_format`` "mark": a 0/1 metric as ✓ / ✗ / k/n✓; "k/n":
-    #: runs where it is 1 / runs where it is known, in brackets; else a format spec)
-    metric: str = ""
-    format: str = ".2f"
-    beside: tuple[str, ...] = ()
-    beside_label: tuple[str, ...] = ()
-    beside_format: str = "k/n"
+class Section(Settings):
+    """A ``[[report.section]]`` table: one study (and those of ``also``) drawn one way."""
+
+    settings_error: ClassVar[type[InputError]] = ReportError
+    study: str = setting(doc="the study it draws")
+    kind: str = setting("comparison", choices=SECTION_KINDS,
+                        doc="tables and box plots, a metric against x, the paper's Fig. 7-9, "
+                            "the scene from above and through a camera, or a matrix")
+    title: str = setting("", doc="its heading (default: the study); {seeds}, {seed_list} and "
+                                 "{duration} are filled in")
+    text: str = setting("", doc="a paragraph under the heading, with the same placeholders")
+    x: str = setting("n_cameras", doc="lines: the x axis, a results column (n_cameras, "
+                                      "param:<name>) or a metric")
+    xlabel: str = setting("", doc="lines: the x axis label (default: x)")
+    series: str = setting("estimator", doc="lines: one line per value of this results column "
+                                           "(estimator, label, param:<name>)")
+    panels: tuple[str, ...] = setting((), **_NAMES,
+                                      doc="lines: the metrics drawn, a panel each (default: the "
+                                          "first column's and ms_per_update)")
+    logx: bool = setting(False, doc="lines: x on a log axis")
+    group_by: str = setting("label", doc="comparison: a table per value of this results column "
+                                         "(empty: one table)")
+    filter: str = setting("sir", doc="paper-figures: the particle filter of Fig. 7 and 8")
+    references: tuple[str, ...] = setting((), **_NAMES,
+                                          doc="paper-figures, camera-views: further estimators "
+                                              "drawn (camera-views: every saved one if none)")
+    seed: int = setting(0, low=0, doc="paper-figures, camera-views: the seed whose saved "
+                                      "estimates are drawn")
+    source: str = setting("", doc="paper-figures, camera-views: the source label or name drawn "
+                                  "(default: the first)")
+    box_metrics: tuple[str, ...] = setting((), **_NAMES,
+                                           doc="comparison: the columns given box plots "
+                                               "(default: all)")
+    logy: tuple[str, ...] = setting((), **_NAMES,
+                                    doc="lines: panels on a log axis (timing always is)")
+    columns: tuple[Column, ...] = setting((), convert=_columns, type_text="array of tables",
+                                          doc="comparison: its own table columns, as [report] "
+                                              "columns (default: the report's)")
+    also: tuple[str, ...] = setting((), **_NAMES,
+                                    doc="further studies whose runs it draws with its own (an "
+                                        "estimator swept over a smaller grid)")
+    camera: int = setting(0, low=0, doc="camera-views: the camera looked through (0-based)")
+    rows: str = setting("label", doc="matrix: the results column giving its rows")
+    cols: str = setting("estimator", doc="matrix: the results column giving its columns "
+                                         "(estimator, variant, param:<name>)")
+    order: tuple[str, ...] = setting((), **_NAMES,
+                                     doc="matrix: rows first in this order, the rest sorted")
+    metric: str = setting("", doc="matrix: the metric of its cells (required there)")
+    format: str = setting(".2f", doc="matrix: the cells' number format")
+    beside: tuple[str, ...] = setting((), **_NAMES,
+                                      doc="matrix: metrics shown after a cell's value (0/1 "
+                                          "ones such as a recovery)")
+    beside_label: tuple[str, ...] = setting((), **_NAMES,
+                                            doc="matrix: their names in the cells, one per "
+                                                "beside metric")
+    beside_format: str = setting("k/n", doc="matrix: mark (a 0/1 metric as ✓ / ✗ / k/n✓), k/n "
+                                            "(runs where it is 1 / runs that know it) or a "
+                                            "number format")
+
+    def _check(self) -> None:
+        if self.beside_label and len(self.beside_label) != len(self.beside):
+            raise ReportError("beside_label needs one label per beside metric")
+        if self.kind == "matrix" and not self.metric:
+            raise ReportError("a matrix section needs a 'metric'")
+        for key in ("metric", "panels", "box_metrics", "logy", "beside"):
+            value = getattr(self, key)
+            for name in (value,) if isinstance(value, str) else value:
+                if name:
+                    _check_metric(name, key)
+        _check_format(self.format)
+        if self.beside_format not in ("mark", "k/n"):
+            _check_format(self.beside_format, "beside_format")
+
+
+@dataclass(frozen=True)
+class ReportTable(Settings):
+    """The ``[report]`` table."""
+
+    settings_error: ClassVar[type[InputError]] = ReportError
+    title: str = setting("slacbench report", doc="the report's heading")
+    output: str = setting(".", doc="its folder, relative to the sweep file (a sweep without "
+                                   "[report]: <name>-report/)")
+    intro: str = setting("", doc="a paragraph under the heading")
+    columns: tuple[Column, ...] = setting(
+        (), convert=_columns, type_text="array of tables",
+        doc="the tables' metric columns, { metric, label, format, scale } (default: the "
+            "catalogue's report columns)")
+    section: tuple[dict[str, Any], ...] = setting(
+        (), type_text="array of tables",
+        doc="what it shows, in order: [[report.section]] tables (default: a comparison per "
+            "study)")
 
 
 @dataclass(frozen=True)
@@ -175,14 +290,9 @@ class ReportSettings:
     sections: tuple[Section, ...] = ()
 
 
-#: Keys of the ``[report]`` table and of its column tables; a section's are :class:`Section`'s.
-REPORT_KEYS = ("title", "output", "intro", "columns", "section")
-COLUMN_KEYS = ("metric", "label", "format", "scale")
 #: Results columns a section may group or draw by besides ``param:<name>``.
 GROUP_COLUMNS = ("estimator", "variant", "label", "source", "n_cameras", "seed", "study",
                  "params", "scenario_set")
-#: Numeric results columns that are no metric of the catalogue but may be drawn.
-INFO_METRICS = ("wall_seconds", "duration_s", "n_frames")
 #: A section kind and the kinds that draw saved run records.
 _RECORD_KINDS = ("paper-figures", "camera-views")
 #: Where a sweep without a ``[report]`` table has its report: beside the sweep file, in a
@@ -190,143 +300,46 @@ _RECORD_KINDS = ("paper-figures", "camera-views")
 DEFAULT_OUTPUT = "{name}-report"
 
 
-def _fail(where: str, text: str) -> ReportError:
-    return ReportError(f"{where}: {text}")
-
-
-def _check_format(spec: Any, where: str) -> str:
-    """``spec`` when it formats a number (``.3f``, ``.2e``, ``g``), else a ReportError."""
-    if not isinstance(spec, str):
-        raise _fail(where, f"format must be a format spec such as \".3f\", not "
-                           f"{value_kind(spec)}")
-    try:
-        format(1.5, spec)
-    except (ValueError, TypeError):
-        raise _fail(where, f"format {spec!r} is not a number format (e.g. \".3f\", \".2e\", "
-                           "\".3g\")") from None
-    return spec
-
-
-def _check_metric(name: str, where: str, key: str) -> str:
-    if not (metric_catalogue.is_metric(name) or name in INFO_METRICS):
-        raise _fail(where, f"{key} {name!r} is not a metric of the catalogue "
-                           "(slacbench.eval.metric_catalogue; `slac list` and the README's metric "
-                           f"table name them) nor one of {', '.join(INFO_METRICS)}")
-    return name
-
-
-def _columns(tables: Any, where: str) -> tuple[Column, ...]:
-    """Table columns from a list of ``{metric, label, format, scale}`` tables."""
-    if not isinstance(tables, list):
-        raise ReportError(f"{where} columns must be a list of tables")
-    cols = []
-    for i, c in enumerate(tables):
-        if not isinstance(c, dict) or "metric" not in c:
-            raise ReportError(f"each {where} column needs a 'metric'")
-        at = f"{where} column {i}"
-        check_keys(c, COLUMN_KEYS, at, ReportError)
-        metric = _check_metric(_string(c["metric"], f"{at} metric"), at, "metric")
-        scale = c.get("scale", 1.0)
-        if isinstance(scale, bool) or not isinstance(scale, (int, float)) \
-                or not np.isfinite(scale):
-            raise _fail(f"{where} column {metric!r}", "scale must be a number")
-        cols.append(Column(metric, _string(c.get("label", metric), f"{at} label"),
-                           _check_format(c.get("format", ".3f"), f"{where} column {metric!r}"),
-                           float(scale)))
-    return tuple(cols)
-
-
-def _string(value: Any, where: str) -> str:
-    if not isinstance(value, str):
-        raise ReportError(f"{where} must be a string, not {value_kind(value)}")
-    return value
-
-
-def _names(value: Any, where: str) -> tuple[str, ...]:
-    """A name or a list of names (an empty string is none)."""
-    if isinstance(value, str):
-        return (value,) if value else ()
-    if isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value):
-        return tuple(value)
-    raise ReportError(f"{where} must be a name or a list of names, not {value_kind(value)}")
-
-
-def _count_of(value: Any, where: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise ReportError(f"{where} must be a non-negative integer, not {value_kind(value)}")
-    return value
-
-
-def _flag(value: Any, where: str) -> bool:
-    if not isinstance(value, bool):
-        raise ReportError(f"{where} must be true or false, not {value_kind(value)}")
-    return value
-
-
-#: How each kind of :class:`Section` field is read from its TOML value.
-_READERS = {"str": _string, "bool": _flag, "int": _count_of, "tuple[str, ...]": _names,
-            "tuple[Column, ...]": lambda v, where: _columns(v, where)}
-_SECTION_KEYS = tuple(f.name for f in dataclasses.fields(Section))
-
-
 def _section(s: Any, i: int, plan: SweepPlan) -> Section:
-    """One ``[[report.section]]`` table, each key read as its field's type and checked
-    against the sweep (its studies, their sources, seeds and parameters, the catalogue)."""
+    """One ``[[report.section]]`` table, read through :class:`Section` and checked against the
+    sweep (its studies, their sources, seeds and parameters)."""
     where = f"report section {i}"  # the i-th [[report.section]] table
-    if not isinstance(s, dict) or "study" not in s:
-        raise ReportError(f"report section {i} needs a 'study'")
-    check_keys(s, _SECTION_KEYS, where, ReportError)
-    types = {f.name: str(f.type) for f in dataclasses.fields(Section)}
-    kw: dict[str, Any] = {k: _READERS[types[k]](v, where if k == "columns" else f"{where} {k}")
-                          for k, v in s.items()}
-    kind = kw.setdefault("kind", "comparison")
-    if kind not in SECTION_KINDS:
-        raise ReportError(f"report section {i}: kind must be one of {', '.join(SECTION_KINDS)}")
-    if kw.get("beside_label") and len(kw["beside_label"]) != len(kw.get("beside", ())):
-        raise ReportError(f"report section {i}: beside_label needs one label per beside metric")
-    studies = [plan.study(n) for n in (kw["study"], *kw.get("also", ()))]
-    for name, study in zip((kw["study"], *kw.get("also", ())), studies, strict=True):
+    sec = read_table(Section, s, where, ReportError)
+    names = (sec.study, *sec.also)
+    studies = [plan.study(n) for n in names]
+    for name, study in zip(names, studies, strict=True):
         if study is None and name not in plan.skipped:
             raise ReportError(f"report section {i} names study {name!r}, which the sweep lacks")
-    if kind == "matrix" and not kw.get("metric"):
-        raise ReportError(f"report section {i}: a matrix section needs a 'metric'")
-    for key in ("metric", "panels", "box_metrics", "logy", "beside"):
-        for name in _names(kw.get(key, ()), key):
-            _check_metric(name, f"report section {i}", key)
-    if "format" in kw:
-        _check_format(kw["format"], where)
-    if kw.get("beside_format", "k/n") not in ("mark", "k/n"):
-        _check_format(kw["beside_format"], f"{where} beside_format")
     shown = [st for st in studies if st is not None]
     if shown:  # a study the quick variant skipped is not checked
-        _check_section_names(kw, shown, where)
-    return Section(**kw)
+        _check_section_names(sec, shown, where)
+    return sec
 
 
-def _check_section_names(kw: Mapping[str, Any], studies: Sequence[Any], where: str) -> None:
+def _check_section_names(sec: Section, studies: Sequence[Any], where: str) -> None:
     """The results columns, parameters, source and seed a section names must be its studies'."""
     params = sorted({name for st in studies for _, grid in st.params for key, _ in grid
                      for name in key.split("+")})
     columns = (*GROUP_COLUMNS, *(f"param:{p}" for p in params))
     for key in ("series", "group_by", "rows", "cols"):
-        value = kw.get(key)
+        value = getattr(sec, key)
         if value and value not in columns:
             raise ReportError(f"{where} {key}: {value!r} is not a column of its studies' results;"
                               f" valid: {', '.join(columns)}")
-    x = kw.get("x")
+    x = sec.x
     if x and x not in columns and not metric_catalogue.is_metric(x):
         raise ReportError(f"{where} x: {x!r} is neither a column of its studies' results "
                           f"({', '.join(columns)}) nor a metric")
     first = studies[0]
     labels = sorted({name for st in studies for src in st.sources
                      for name in (src.label, src.source)})
-    if kw.get("source") and kw["source"] not in labels:
-        raise ReportError(f"{where} source: {kw['source']!r} is none of its studies' sources "
+    if sec.source and sec.source not in labels:
+        raise ReportError(f"{where} source: {sec.source!r} is none of its studies' sources "
                           f"or labels: {', '.join(labels)}")
-    if kw.get("kind") in _RECORD_KINDS:
-        seed = kw.get("seed", 0)
-        if seed not in first.save_seeds:
-            saved = ", ".join(map(str, first.save_seeds)) or "none (no save_estimates)"
+    if sec.kind in _RECORD_KINDS:
+        seed = sec.seed
+        if seed not in first.save_estimates:
+            saved = ", ".join(map(str, first.save_estimates)) or "none (no save_estimates)"
             raise ReportError(f"{where} seed: study {first.name!r} saves no estimate of seed "
                               f"{seed}; its saved seeds: {saved}")
 
@@ -335,23 +348,20 @@ def report_settings(plan: SweepPlan, quick: bool = False) -> ReportSettings:
     """Parse the plan's ``[report]`` table (see the module docstring). A sweep without one
     gets a comparison section per study, written to :data:`DEFAULT_OUTPUT` beside the file."""
     r = dict(plan.report)
-    check_keys(r, REPORT_KEYS, "[report]", ReportError)
-    cols = _columns(r.get("columns", []), "[report]")
-    raw_sections = r.get("section", [])
-    if not isinstance(raw_sections, list):
+    table = read_table(ReportTable, r, "[report]", ReportError)
+    if not isinstance(table.section, (list, tuple)):
         raise ReportError("[report] section must be a list of [[report.section]] tables")
-    sections = [_section(s, i, plan) for i, s in enumerate(raw_sections)]
+    sections = [_section(s, i, plan) for i, s in enumerate(table.section)]
     if not r:
         sections = [Section(study=s.name, kind="comparison") for s in plan.studies]
         sections += [Section(study=name, kind="comparison") for name in plan.skipped]
     default = DEFAULT_OUTPUT.format(name=_slug(plan.name.removesuffix("-quick")) or "sweep")
-    out = _string(r.get("output", "." if r else default), "[report] output")
+    out = table.output if r else default
     if quick:
         out = plan.quick.output or str(Path(out) / "quick")
-    return ReportSettings(title=_string(r.get("title", "slacbench report"), "[report] title"),
-                          output=(plan.base_dir / out).resolve(),
-                          intro=_string(r.get("intro", ""), "[report] intro"),
-                          columns=tuple(cols) or DEFAULT_COLUMNS, sections=tuple(sections))
+    return ReportSettings(title=table.title, output=(plan.base_dir / out).resolve(),
+                          intro=table.intro, columns=table.columns or DEFAULT_COLUMNS,
+                          sections=tuple(sections))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -972,7 +982,7 @@ def quick_banner(plan: SweepPlan) -> str:
     """What the quick variant changed, in the numbers of the plan it ran."""
     q = plan.quick
     parts = [f"{_count(q.seeds, 'seed')} per study (its first)"]
-    parts += [f"`{k} = {v}` on simulated sources" for k, v in q.scenario_set]
+    parts += [f"`{k} = {v}` on simulated sources" for k, v in q.set]
     if plan.skipped:
         parts.append("studies skipped: " + ", ".join(f"`{n}`" for n in plan.skipped))
     return ("**Quick variant** (`slac report --quick`): " + "; ".join(parts)

@@ -162,7 +162,7 @@ def test_planning_that_takes_long_says_what_it_is_doing(tmp_path: Path, monkeypa
     (("bound = false", "save_estimates = [3]"), ["save_estimates", "seed(s) 3", "its seeds: 0"]),
     (("seeds = 1", "seeds = 1\n[quick]\nseed = 1"), ["seed", "[quick]", "valid: seeds"]),
     (("bound = false", 'bound = false\n[quick]\nskip = ["b"]'), ["skip", "'b'", "studies: a"]),
-    (("bound = false", 'bound = false\n[quick]\nseeds = "one"'), ["[quick] seeds", "count"]),
+    (("bound = false", 'bound = false\n[quick]\nseeds = "one"'), ["[quick]: seeds", "an integer"]),
     (('results = "results.sqlite"', "results = 3"), ["results", "string"]),
 ])
 def test_every_sweep_table_refuses_what_it_does_not_know(tmp_path: Path, capsys,
@@ -201,7 +201,7 @@ panels = ["robot_ate_m"]
     (('output = "out"', 'output = "out"\ntitel = "x"'), ["titel", "[report]", "valid: title"]),
     (('format = ".3f" }', 'fromat = ".3f" }'), ["fromat", "column 0", "valid: metric, label"]),
     (('format = ".3f"', 'format = ".3q"'), ["'.3q'", "not a number format", "robot_ate_m"]),
-    (('format = ".3f"', "format = 3"), ["format", "the number 3"]),
+    (('format = ".3f"', "format = 3"), ["format", "must be a string, got 3"]),
     (('metric = "robot_ate_m"', 'metric = "ate_m"'), ["'ate_m'", "not a metric"]),
     (('panels = ["robot_ate_m"]', 'panels = ["camera_pos_rmse_m"]'),
      ["panels", "'camera_pos_rmse_m'", "not a metric"]),

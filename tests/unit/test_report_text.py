@@ -83,7 +83,7 @@ def test_a_section_may_name_its_own_columns(tmp_path: Path) -> None:
     assert [c.metric for c in own.columns] == ["robot_mean_err_m"]
     assert default.columns == ()  # falls back to the report's columns
     table["report"]["section"][0]["columns"] = [{"label": "no metric"}]
-    with pytest.raises(ReportError, match="report section 0 column needs a 'metric'"):
+    with pytest.raises(ReportError, match="report section 0: column 0: metric is required"):
         report_settings(parse_sweep(table, tmp_path))
 
 

@@ -419,7 +419,8 @@ def test_tied_settings_and_windows(tmp_path: Path) -> None:
     assert row["status"] == "failed" and "exceeds" in row["error"]
     with pytest.raises(SourceError, match="detections"):
         SourceSpec("tiny-2cam", detections="sketches")
-    with pytest.raises(SweepError, match="study 'a'.*detections"):
+    with pytest.raises(SweepError, match=r"\[\[study\]\] 'a': a source table: detections "
+                                         "must be one of ideal, images"):
         parse_sweep({"study": [{"name": "a", "sources": [
             {"source": "tiny-2cam", "detections": "sketches"}]}]}, tmp_path)
 
