@@ -12,13 +12,18 @@ When the reader of stdout goes away (``slac list | head``) the command stops qui
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import os
 import pkgutil
 import stat
 import sys
+import warnings
+from collections.abc import Iterator
+from typing import Any
 
 from slacbench.core.errors import InputError
+from slacbench.core.notice import one_line_warning
 from slacbench.eval.commands import EXIT_INPUT, EXIT_INTERRUPTED, EXIT_OK
 
 #: Exit code when the reader of stdout went away (``slac list | head``): 128 + SIGPIPE, what
@@ -51,7 +56,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return EXIT_INPUT
     try:
-        code = int(func(args) or EXIT_OK)
+        with one_line_warnings():
+            code = int(func(args) or EXIT_OK)
         sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit
         return code
     except BrokenPipeError as exc:
@@ -70,6 +76,21 @@ def main(argv: list[str] | None = None) -> int:
     except (InputError, OSError) as exc:
         print(f"error: {error_line(exc)}", file=sys.stderr)
         return EXIT_INPUT
+
+
+@contextlib.contextmanager
+def one_line_warnings() -> Iterator[None]:
+    """While a command runs, every Python warning prints as one line ``warning: ...``
+    (:func:`~slacbench.core.notice.one_line_warning`), never with a source line."""
+
+    def show(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+             file: Any = None, line: str | None = None) -> None:
+        with contextlib.suppress(OSError, ValueError):  # stderr closed: nowhere to say it
+            (file or sys.stderr).write(one_line_warning(message, category, filename, lineno))
+
+    with warnings.catch_warnings():  # restores the warning filters and printers after
+        warnings.showwarning = show
+        yield
 
 
 def _stdout_is_pipe() -> bool:

@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from slacbench.core.errors import InputError
+from slacbench.core.notice import one_line_warning
 from slacbench.core.recording import Recording, RecordingError, load_recording, save_recording
 from slacbench.datasets.sources import SourceSpec
 from slacbench.eval.divergence import divergence_reason
@@ -206,15 +207,6 @@ def _exit_when_closed(lifeline: Connection) -> None:
         while True:
             lifeline.recv_bytes()
     os._exit(1)
-
-
-def one_line_warning(message: Warning | str, category: type[Warning], filename: str,
-                     lineno: int, line: str | None = None) -> str:
-    """A warning as one line ``warning: <message> (<category>)``, for
-    :data:`warnings.formatwarning`: the default quotes the source line that warned, which
-    means nothing to a user of the command line."""
-    text = " ".join(str(message).split())
-    return f"warning: {text} ({category.__name__})\n"
 
 
 def _die_with_sweep(lifeline: Connection) -> None:

@@ -26,11 +26,9 @@ import argparse
 import contextlib
 import math
 import re
-import sys
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
-from typing import TextIO
 
 import numpy as np
 from numpy.typing import NDArray
@@ -180,16 +178,9 @@ def _corrected(recording: Recording, height_offset: float, silhouette: Scenario 
     return model.apply(recording)
 
 
-def _print_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
-                   file: TextIO | None = None, line: str | None = None) -> None:
-    """One line per warning, like the one-line errors (no source file or line)."""
-    print(f"warning: {message}", file=sys.stderr)
-
-
 def run(args: argparse.Namespace) -> int:
     with warnings.catch_warnings():
-        warnings.simplefilter("always", FootageWarning)
-        warnings.showwarning = _print_warning
+        warnings.simplefilter("always", FootageWarning)  # every frame's, not the first only
         return _run(args)
 
 

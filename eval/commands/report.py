@@ -14,7 +14,6 @@ from slacbench.eval.commands.sweep import (
     add_allow_failures_argument,
     add_executor_arguments,
     check_executor_arguments,
-    one_line_warnings,
     report_outcome,
 )
 
@@ -43,11 +42,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
 
 def run(args: argparse.Namespace) -> int:
-    with one_line_warnings():
-        return _run(args)
-
-
-def _run(args: argparse.Namespace) -> int:
     from slacbench.estimators import registry
     from slacbench.eval.orchestration import make_executor, run_sweep
     from slacbench.eval.plan import load_sweep

@@ -3,12 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import sys
-import warnings
-from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from slacbench.eval.commands import EXIT_FAILED, EXIT_OK
 
@@ -29,22 +26,6 @@ def add_allow_failures_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--allow-failures", action="store_true",
                         help="exit 0 even when runs failed or have no result (they are still "
                              "listed and recorded)")
-
-
-@contextlib.contextmanager
-def one_line_warnings() -> Iterator[None]:
-    """While the command runs, every Python warning prints as one line ``warning: ...``
-    (:func:`~slacbench.eval.orchestration.one_line_warning`), never with a source line."""
-    from slacbench.eval.orchestration import one_line_warning
-
-    def show(message: Warning | str, category: type[Warning], filename: str, lineno: int,
-             file: Any = None, line: str | None = None) -> None:
-        with contextlib.suppress(OSError, ValueError):  # stderr closed: nowhere to say it
-            (file or sys.stderr).write(one_line_warning(message, category, filename, lineno))
-
-    with warnings.catch_warnings():  # restores the warning filters and printers after
-        warnings.showwarning = show
-        yield
 
 
 def check_executor_arguments(args: argparse.Namespace) -> None:
@@ -91,11 +72,6 @@ def report_outcome(summary: SweepSummary, allow_failures: bool = False) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    with one_line_warnings():
-        return _run(args)
-
-
-def _run(args: argparse.Namespace) -> int:
     from slacbench.eval.orchestration import make_executor, run_sweep
     from slacbench.eval.plan import load_sweep
     from slacbench.eval.report import report_settings

@@ -1,8 +1,9 @@
-"""Say what a slow step does: a line on a stream once the step has run for a while.
+"""What a command tells its user besides results: slow steps and warnings, one line each.
 
 A command whose step may take long (a first run compiling numba kernels, simulating a long
 drive, rendering images) wraps it in :func:`announce_if_slow`; the line appears only when the
-step is still running after ``after`` seconds, so quick steps stay quiet.
+step is still running after ``after`` seconds, so quick steps stay quiet. A Python warning is
+printed as :func:`one_line_warning` formats it, without the source line Python would quote.
 """
 
 from __future__ import annotations
@@ -61,3 +62,12 @@ def announce_if_slow(message: str, stream: TextIO | None = None,
         yield notice
     finally:
         notice.cancel()
+
+
+def one_line_warning(message: Warning | str, category: type[Warning], filename: str,
+                     lineno: int, line: str | None = None) -> str:
+    """A warning as one line ``warning: <message> (<category>)``, for
+    :data:`warnings.formatwarning`: the default quotes the source line that warned, which
+    means nothing to a user of the command line."""
+    text = " ".join(str(message).split())
+    return f"warning: {text} ({category.__name__})\n"

@@ -49,3 +49,15 @@ def test_a_scenario_edit_nested_too_deeply_is_one_line(tmp_path: Path, capsys) -
                  "robot.speed=" + "[" * 100_000, "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err.strip()
     assert err == "error: --scenario robot.speed: the value is nested too deeply"
+
+
+def test_every_command_prints_a_warning_as_one_line(capsys) -> None:
+    """cli.main wraps every command: a warning is `warning: text (Category)`, no source line."""
+    import warnings
+
+    from slacbench.eval.cli import one_line_warnings
+
+    with one_line_warnings():
+        warnings.warn("something odd\nacross lines", RuntimeWarning, stacklevel=1)
+    err = capsys.readouterr().err
+    assert err == "warning: something odd across lines (RuntimeWarning)\n"
