@@ -237,7 +237,7 @@ class SourceTable(Settings):
     set: tuple[tuple[str, Any], ...] = setting(
         (), convert=_scenario_set, type_text="table",
         doc='edits of a scenario, { "section.field" = value, ... }')
-    detections: str | None = setting(None, choices=DETECTION_KINDS,
+    detections: str | None = setting(None, choices=DETECTION_KINDS, type_text="str",
                                      doc="camera detections of a scenario (default: the "
                                          "source's; ideal, or images for NAME+images)")
     window: tuple[int, ...] | None = setting(
@@ -303,14 +303,14 @@ class RunSpec:
         }
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)  # sources, required, is listed after the name
 class Study(Settings):
     """A ``[[study]]`` table, a block of runs: every source x estimator x parameter combination
     x seed."""
 
     settings_error: ClassVar[type[InputError]] = SweepError
-    name: str = setting(doc="the study's name, unique in the file (default: study<i>, by "
-                            "position)")
+    name: str = setting("", doc="the study's name, unique in the file (default: study<i>, "
+                                "by its position)")
     sources: tuple[SourceSpec, ...] = setting(
         convert=_sources, type_text="str or array of str and tables",
         doc="what it runs on: source strings read like slac run's SOURCE, or source tables")

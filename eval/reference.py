@@ -7,17 +7,23 @@ doc). :func:`estimator_sections` gives one section per built-in estimator of
 depend on what else is installed); more tables join through :data:`SECTIONS` (append a pair,
 or call :func:`register`) or the ``sections`` argument of :func:`render`.
 
-The committed copy is ``docs/reference/settings.md``; a test checks it is what
-:func:`render` gives. Rewrite it after changing a declaration (from the repository root)::
+The sweep file's tables (:mod:`slacbench.eval.plan`, :mod:`slacbench.eval.report`) are a page
+of their own, :func:`render_sweep_file`, from :data:`SWEEP_FILE_SECTIONS` (``register(title,
+cls, page="sweep-file.md")`` adds one). :data:`PAGES` names every page.
+
+The committed copies are ``docs/reference/settings.md`` and ``docs/reference/sweep-file.md``; a
+test checks they are what :func:`render` and :func:`render_sweep_file` give. Rewrite them after
+changing a declaration (from the repository root)::
 
     python -m slacbench.eval.reference --out docs/reference/settings.md
+    python -m slacbench.eval.reference --page sweep-file.md --out docs/reference/sweep-file.md
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +32,13 @@ from slacbench.estimators import registry
 
 #: The command that regenerates the committed file.
 REGENERATE = "python -m slacbench.eval.reference --out docs/reference/settings.md"
+
+
+def regenerate(page: str) -> str:
+    """The command that regenerates the committed copy of ``page`` (a name of :data:`PAGES`)."""
+    if page == "settings.md":
+        return REGENERATE
+    return f"python -m slacbench.eval.reference --page {page} --out docs/reference/{page}"
 
 #: Sections beyond the estimators' (scenario or data-set configs): ``(title, config class)``
 #: pairs, rendered after the estimators in this order.
@@ -55,6 +68,24 @@ def _scenario_sections() -> list[tuple[str, type]]:
 
 SECTIONS.extend(_scenario_sections())
 
+#: The sweep file's tables, ``(title, config class)`` pairs in the order the page lists them.
+SWEEP_FILE_SECTIONS: list[tuple[str, type]] = []
+
+
+def _sweep_file_sections() -> list[tuple[str, type]]:
+    """Every table of a sweep file (``slac sweep``, ``slac report``), outermost first."""
+    from slacbench.eval import plan, report
+
+    return [("The top-level table", plan.SweepTable), ("`[[study]]`", plan.Study),
+            ("A source table (an entry of a study's `sources`)", plan.SourceTable),
+            ("`[quick]` (what `--quick` changes)", plan.QuickSettings),
+            ("`[report]`", report.ReportTable),
+            ("A report column (an entry of `columns`)", report.Column),
+            ("`[[report.section]]`", report.Section)]
+
+
+SWEEP_FILE_SECTIONS.extend(_sweep_file_sections())
+
 _HEADER = f"""# Settings reference
 
 Generated from the declarations of the config classes (`slacbench.core.settings`) by
@@ -70,9 +101,10 @@ naming the setting, its bound and the value. A config with presets also takes
 """
 
 
-def register(title: str, cls: type) -> None:
-    """Add the section ``(title, cls)`` to :data:`SECTIONS`."""
-    SECTIONS.append((title, cls))
+def register(title: str, cls: type, page: str = "settings.md") -> None:
+    """Add the section ``(title, cls)`` to :data:`SECTIONS` (``page="sweep-file.md"``:
+    :data:`SWEEP_FILE_SECTIONS`)."""
+    {"settings.md": SECTIONS, "sweep-file.md": SWEEP_FILE_SECTIONS}[page].append((title, cls))
 
 
 def estimator_sections() -> list[tuple[str, type]]:
@@ -91,8 +123,37 @@ def render(sections: Iterable[tuple[str, type]] | None = None) -> str:
     """The Markdown reference: the header, then per section its title, presets and table
     (by default the estimators' sections and then :data:`SECTIONS`)."""
     chosen = list(sections) if sections is not None else [*estimator_sections(), *SECTIONS]
-    parts = [_HEADER]
-    for title, cls in chosen:
+    return _page(_HEADER, chosen)
+
+
+_SWEEP_FILE_HEADER = f"""# Sweep file reference
+
+Generated from the declarations of the sweep file's tables (`slacbench.eval.plan`,
+`slacbench.eval.report`, declared with `slacbench.core.settings`) by
+`{regenerate("sweep-file.md")}`;
+do not edit by hand. The estimators' settings a study's `params` sets are in
+[settings.md](settings.md).
+
+`slac sweep`, `slac report` and `slac baseline` read a sweep file (`reports/default.toml` is
+one) through these declarations: a key a table does not declare is an error naming it and the
+table and listing the valid keys, and so is a value of the wrong type or outside what is
+allowed. Types: `str`, `int`, `float` and `bool` are TOML's string, integer, float and boolean
+(an integer is taken where a float is asked, and an integral float where an integer is);
+`array of ...` is a TOML array, `table` a TOML table. A default of `()` is an empty array or
+table; `none` means the key is not set, and the meaning says what happens then.
+"""
+
+
+def render_sweep_file(sections: Iterable[tuple[str, type]] | None = None) -> str:
+    """The Markdown reference of the sweep file's tables (by default
+    :data:`SWEEP_FILE_SECTIONS`)."""
+    return _page(_SWEEP_FILE_HEADER,
+                 list(sections) if sections is not None else SWEEP_FILE_SECTIONS)
+
+
+def _page(header: str, sections: Sequence[tuple[str, type]]) -> str:
+    parts = [header]
+    for title, cls in sections:
         parts.append(f"## {title}\n")
         presets = _presets_text(cls)
         if presets:
@@ -124,15 +185,21 @@ def _text(value: Any) -> str:
     return str(value)
 
 
+#: Every generated page of ``docs/reference/``: its file name and what renders it.
+PAGES: dict[str, Callable[[], str]] = {"settings.md": render, "sweep-file.md": render_sweep_file}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Print the reference, write it to ``--out``, or check that file (exit 1 if stale)."""
+    """Print a reference page, write it to ``--out``, or check that file (exit 1 if stale)."""
     parser = argparse.ArgumentParser(prog="python -m slacbench.eval.reference",
                                      description="The settings reference as Markdown.")
+    parser.add_argument("--page", choices=sorted(PAGES), default="settings.md",
+                        help="which page (default: settings.md)")
     parser.add_argument("--out", type=Path, help="write it to this file (default: stdout)")
     parser.add_argument("--check", action="store_true",
                         help="exit 1 if the --out file differs from the declarations")
     args = parser.parse_args(argv)
-    text = render()
+    text = PAGES[args.page]()
     if args.out is None:
         if args.check:
             parser.error("--check needs --out")
@@ -140,7 +207,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if args.check:
         if not args.out.is_file() or args.out.read_text() != text:
-            print(f"{args.out} is out of date; run `{REGENERATE}`", file=sys.stderr)
+            print(f"{args.out} is out of date; run `{regenerate(args.page)}`", file=sys.stderr)
             return 1
         return 0
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -518,3 +518,65 @@ def test_registered_sections_follow_the_estimators(monkeypatch):
     assert text.index("## `sir`") < text.index("## Demo table")
     assert text.rstrip().endswith("| `scale` | float \\| None |  | `none` | > 0, finite, or none "
                                   "| a scale, or none |")
+
+
+def test_the_committed_sweep_file_reference_is_what_the_generator_writes(tmp_path):
+    from pathlib import Path
+
+    from slacbench.eval import reference
+
+    committed = Path(__file__).resolve().parents[2] / "docs" / "reference" / "sweep-file.md"
+    assert committed.read_text() == reference.render_sweep_file(), (
+        f"docs/reference/sweep-file.md is out of date; run "
+        f"`{reference.regenerate('sweep-file.md')}`")
+    out = tmp_path / "sweep-file.md"
+    assert reference.main(["--page", "sweep-file.md", "--out", str(out)]) == 0
+    assert out.read_text() == committed.read_text()
+    assert reference.main(["--page", "sweep-file.md", "--out", str(out), "--check"]) == 0
+    out.write_text("stale")
+    assert reference.main(["--page", "sweep-file.md", "--out", str(out), "--check"]) == 1
+    assert set(reference.PAGES) == {p.name for p in committed.parent.glob("*.md")}
+
+
+def test_every_sweep_file_table_is_one_declaration_its_loader_reads():
+    """Each table's keys, types and docs are its declaration's: an unknown key is refused
+    listing exactly the declared fields, in order, and every field has a one-line doc."""
+    from pathlib import Path
+
+    from slacbench.eval import reference
+    from slacbench.eval.plan import SweepError, parse_sweep
+    from slacbench.eval.report import ReportError, report_settings
+
+    tables = dict((cls.__name__, cls) for _, cls in reference.SWEEP_FILE_SECTIONS)
+    assert set(tables) == {"SweepTable", "Study", "SourceTable", "QuickSettings", "ReportTable",
+                           "Column", "Section"}
+    for cls in tables.values():
+        for spec in field_specs(cls):
+            assert spec.setting.doc and "\n" not in spec.setting.doc, (cls.__name__, spec.name)
+            assert spec.kind != "other" or spec.setting.type_text, (cls.__name__, spec.name)
+    study = {"name": "a", "sources": ["tiny-2cam"], "estimators": ["dead-reckoning"]}
+    column = {"metric": "robot_ate_m"}
+    docs = {"SweepTable": {"study": [study]},
+            "Study": {"study": [{**study, "bogus": 1}]},
+            "SourceTable": {"study": [{**study, "sources": [{"source": "tiny-2cam",
+                                                             "bogus": 1}]}]},
+            "QuickSettings": {"study": [study], "quick": {"bogus": 1}},
+            "ReportTable": {"study": [study], "report": {"bogus": 1}},
+            "Column": {"study": [study], "report": {"columns": [{**column, "bogus": 1}]}},
+            "Section": {"study": [study], "report": {"section": [{"study": "a", "bogus": 1}]}}}
+    docs["SweepTable"]["bogus"] = 1
+    for name, doc in docs.items():
+        with pytest.raises((SweepError, ReportError)) as info:
+            report_settings(parse_sweep(doc, Path(".")))
+        valid = ", ".join(spec.name for spec in field_specs(tables[name]))
+        assert str(info.value).endswith(f"bogus; valid: {valid}"), (name, str(info.value))
+
+
+def test_a_section_registered_for_the_sweep_file_page_joins_it(monkeypatch):
+    from slacbench.eval import reference
+
+    monkeypatch.setattr(reference, "SWEEP_FILE_SECTIONS", list(reference.SWEEP_FILE_SECTIONS))
+    reference.register("Demo table", Demo, page="sweep-file.md")
+    assert reference.render_sweep_file().index("## `[[study]]`") < \
+        reference.render_sweep_file().index("## Demo table")
+    assert "## Demo table" not in reference.render()
