@@ -37,6 +37,13 @@ Sweep file format::
 A source string is read like ``slac run``'s SOURCE (:meth:`SourceSpec.parse`); a source table
 gives a :class:`~slacbench.datasets.sources.SourceSpec`'s fields.
 
+Each table is declared once with :mod:`slacbench.core.settings` (:class:`SweepTable`,
+:class:`Study`, :class:`SourceTable`, :class:`QuickSettings`; the ``[report]`` tables in
+:mod:`slacbench.eval.report`) and read through :func:`~slacbench.core.config.read_table`: a key
+it does not declare is refused listing the valid ones, a value breaking its declaration names
+the table and the key, and ``docs/reference/sweep-file.md`` is generated from the same
+declarations (:mod:`slacbench.eval.reference`).
+
 Before anything runs, :meth:`SweepPlan.validate` (or :func:`validate_runs` for runs from
 elsewhere) checks every run without running it: each estimator with each parameter set builds
 its config through the registry (unknown or misspelt keys, values of the wrong type or out of

@@ -63,8 +63,10 @@ and ``{duration}`` ("60 s", the recordings' length), filled in from the plan act
 (its quick variant too) and its finished runs. Every section also states the seeds and
 recording lengths it shows.
 
-Every table is strict: an unknown key of ``[report]``, of a column or of a section is an error
-listing the valid ones, as is a metric that is not in the catalogue
+Every table is strict, read through its declaration (:class:`ReportTable`, :class:`Column`,
+:class:`Section`; listed in ``docs/reference/sweep-file.md``): an unknown key of ``[report]``,
+of a column or of a section is an error listing the valid ones, a value of the wrong type or
+out of bounds is one too, as is a metric that is not in the catalogue
 (:mod:`slacbench.eval.metric_catalogue`), a format that formats no number, a ``param:<name>``
 no grid of the section's studies sets, a ``source`` that is none of their labels, and a seed of
 saved estimates the study does not save. A metric column missing from the results (e.g. one an
