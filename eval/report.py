@@ -153,7 +153,9 @@ def _columns(tables: Any) -> tuple[Column, ...]:
     return tuple(cols)
 
 
-_NAMES = {"convert": _names, "type_text": "str or array of str"}
+def _names_setting(doc: str) -> Any:
+    """A field of names, given as a name or a list of names (none by default)."""
+    return setting((), convert=_names, type_text="str or array of str", doc=doc)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -206,45 +208,38 @@ class Section(Settings):
     xlabel: str = setting("", doc="lines: the x axis label (default: x)")
     series: str = setting("estimator", doc="lines: one line per value of this results column "
                                            "(estimator, label, param:<name>)")
-    panels: tuple[str, ...] = setting((), **_NAMES,
-                                      doc="lines: the metrics drawn, a panel each (default: the "
-                                          "first column's and ms_per_update)")
+    panels: tuple[str, ...] = _names_setting("lines: the metrics drawn, a panel each (default: "
+                                             "the first column's and ms_per_update)")
     logx: bool = setting(False, doc="lines: x on a log axis")
     group_by: str = setting("label", doc="comparison: a table per value of this results column "
                                          "(empty: one table)")
     filter: str = setting("sir", doc="paper-figures: the particle filter of Fig. 7 and 8")
-    references: tuple[str, ...] = setting((), **_NAMES,
-                                          doc="paper-figures, camera-views: further estimators "
-                                              "drawn (camera-views: every saved one if none)")
+    references: tuple[str, ...] = _names_setting("paper-figures, camera-views: further "
+                                                 "estimators drawn (camera-views: every saved "
+                                                 "one if none)")
     seed: int = setting(0, low=0, doc="paper-figures, camera-views: the seed whose saved "
                                       "estimates are drawn")
     source: str = setting("", doc="paper-figures, camera-views: the source label or name drawn "
                                   "(default: the first)")
-    box_metrics: tuple[str, ...] = setting((), **_NAMES,
-                                           doc="comparison: the columns given box plots "
-                                               "(default: all)")
-    logy: tuple[str, ...] = setting((), **_NAMES,
-                                    doc="lines: panels on a log axis (timing always is)")
+    box_metrics: tuple[str, ...] = _names_setting("comparison: the columns given box plots "
+                                                  "(default: all)")
+    logy: tuple[str, ...] = _names_setting("lines: panels on a log axis (timing always is)")
     columns: tuple[Column, ...] = setting((), convert=_columns, type_text="array of tables",
                                           doc="comparison: its own table columns, as [report] "
                                               "columns (default: the report's)")
-    also: tuple[str, ...] = setting((), **_NAMES,
-                                    doc="further studies whose runs it draws with its own (an "
-                                        "estimator swept over a smaller grid)")
+    also: tuple[str, ...] = _names_setting("further studies whose runs it draws with its own "
+                                           "(an estimator swept over a smaller grid)")
     camera: int = setting(0, low=0, doc="camera-views: the camera looked through (0-based)")
     rows: str = setting("label", doc="matrix: the results column giving its rows")
     cols: str = setting("estimator", doc="matrix: the results column giving its columns "
                                          "(estimator, variant, param:<name>)")
-    order: tuple[str, ...] = setting((), **_NAMES,
-                                     doc="matrix: rows first in this order, the rest sorted")
+    order: tuple[str, ...] = _names_setting("matrix: rows first in this order, the rest sorted")
     metric: str = setting("", doc="matrix: the metric of its cells (required there)")
     format: str = setting(".2f", doc="matrix: the cells' number format")
-    beside: tuple[str, ...] = setting((), **_NAMES,
-                                      doc="matrix: metrics shown after a cell's value (0/1 "
-                                          "ones such as a recovery)")
-    beside_label: tuple[str, ...] = setting((), **_NAMES,
-                                            doc="matrix: their names in the cells, one per "
-                                                "beside metric")
+    beside: tuple[str, ...] = _names_setting("matrix: metrics shown after a cell's value (0/1 "
+                                             "ones such as a recovery)")
+    beside_label: tuple[str, ...] = _names_setting("matrix: their names in the cells, one per "
+                                                   "beside metric")
     beside_format: str = setting("k/n", doc="matrix: mark (a 0/1 metric as ✓ / ✗ / k/n✓), k/n "
                                             "(runs where it is 1 / runs that know it) or a "
                                             "number format")
