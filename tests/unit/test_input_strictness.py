@@ -329,7 +329,7 @@ def test_a_warning_during_a_command_is_one_line(tmp_path: Path, capsys, monkeypa
         warnings.warn("something\nspread over lines", UserWarning, stacklevel=1)
         return 0
 
-    monkeypatch.setattr(sweep_command, "_run", warn_and_run)
+    monkeypatch.setattr(sweep_command, "run", warn_and_run)
     assert main(["sweep", str(write(tmp_path, SWEEP)), "--dry-run"]) == 0
     err = capsys.readouterr().err
     assert err == "warning: something spread over lines (UserWarning)\n"
