@@ -246,6 +246,9 @@ def run(args: argparse.Namespace) -> int:
     with announce_if_slow(f"loading {spec.label} (seed {args.seed}) ...",
                           None if args.quiet else sys.stderr, after=_after(args.quiet)):
         recording = spec.load(args.seed)
+    if alignment.first_n is not None and alignment.first_n > recording.n_frames:
+        raise InputError(f"--alignment {args.alignment}: the source has only "
+                         f"{recording.n_frames} frames to fit on")
     progress: Callable[[int, int], None] | None = None
     bar = None
     first = first_update_notice(args.estimator, estimator, None if args.quiet else sys.stderr)

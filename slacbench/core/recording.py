@@ -100,6 +100,12 @@ def _check_number(name: str, value: Any) -> float:
 #: either way a point seen in the image lies within [-0.5, w + 0.5]. The simulator marks a
 #: detection only when both the true and the noisy pixel are inside [0, w) x [0, h).
 IMAGE_MARGIN_PX = 0.5
+#: Largest image side (px) a camera of a recording may have, the limit a scenario's cameras
+#: have too: a width or height above it is a typo, not a sensor.
+MAX_IMAGE_SIDE = 65536
+#: Largest robot speed (m/s) an odometry increment may imply over its frame's interval: more
+#: than any wheeled robot drives, so only a corrupt increment or clock goes past it.
+MAX_ODOMETRY_SPEED = 100.0
 
 #: A range is a distance: it reads below zero only by its noise, and never by this many sigmas.
 NEGATIVE_RANGE_SIGMAS = 5.0
@@ -209,6 +215,7 @@ class CameraRig:
             raise RecordingError("detections contain NaN or infinite values where marked detected")
         det[~self.detected] = np.nan
         images = self.lenses if self.camera_dim == 6 else self.intrinsics
+        _check_images(images)
         _check_in_image(det, self.detected, images)
         det.setflags(write=False)
         object.__setattr__(self, "detections", det)
@@ -288,6 +295,20 @@ class CameraRig:
         return tuple(pixels[cams == c] for c in range(self.n))
 
 
+def _check_images(images: Sequence[CameraIntrinsics | LensIntrinsics]) -> None:
+    """Refuse an image no camera has: a side above :data:`MAX_IMAGE_SIDE` or a principal point
+    outside the image (``0 <= cx <= width``, ``0 <= cy <= height``)."""
+    for k, i in enumerate(images):
+        for side in ("width", "height"):
+            if getattr(i, side) > MAX_IMAGE_SIDE:
+                raise RecordingError(f"camera {k} image {side} {getattr(i, side)} px is above "
+                                     f"{MAX_IMAGE_SIDE} px")
+        for name, c, side in (("cx", i.cx, i.width), ("cy", i.cy, i.height)):
+            if not 0.0 <= c <= side:
+                raise RecordingError(f"camera {k} {name} {c:g} px puts the principal point "
+                                     f"outside its {i.width}x{i.height} image")
+
+
 def _check_in_image(det: NDArray[np.float64], detected: NDArray[np.bool_],
                     intrinsics: Sequence[CameraIntrinsics | LensIntrinsics]) -> None:
     """Refuse a pixel ``(T, n, 2)`` marked detected that lies outside its camera's image (a
@@ -303,6 +324,28 @@ def _check_in_image(det: NDArray[np.float64], detected: NDArray[np.bool_],
         w, h = intrinsics[k].width, intrinsics[k].height
         raise RecordingError(f"detections: camera {k} frame {frame} at ({u:g}, {v:g}) px is marked "
                              f"detected but lies outside its {w}x{h} image")
+
+
+def _check_odometry(odometry: NDArray[np.float64], timestamps: NDArray[np.float64]) -> None:
+    """Refuse increments ``(T, 3)`` no odometry reports: a row 0 that is not zero (it moves
+    the robot before the first frame, and every estimator ignores it), a turn of more than a
+    full turn in one frame, or a step faster than :data:`MAX_ODOMETRY_SPEED`."""
+    if np.any(odometry[0] != 0.0):
+        raise RecordingError(f"odometry row 0 must be zero (the increment into the first frame), "
+                             f"got {odometry[0].tolist()}")
+    turn = np.flatnonzero(np.abs(odometry[:, 2]) > 2.0 * math.pi)
+    if turn.size:
+        k = int(turn[0])
+        raise RecordingError(f"odometry frame {k} turns {odometry[k, 2]:g} rad, more than a full "
+                             f"turn in one frame")
+    with np.errstate(over="ignore"):
+        speed = np.hypot(odometry[1:, 0], odometry[1:, 1]) / np.diff(timestamps)
+    fast = np.flatnonzero(speed > MAX_ODOMETRY_SPEED)
+    if fast.size:
+        k = int(fast[0]) + 1
+        raise RecordingError(f"odometry frame {k} moves {np.hypot(*odometry[k, :2]):g} m in "
+                             f"{timestamps[k] - timestamps[k - 1]:g} s, faster than "
+                             f"{MAX_ODOMETRY_SPEED:g} m/s")
 
 
 def _check_camera6_poses(name: str, poses: NDArray[np.float64]) -> None:
@@ -552,6 +595,7 @@ class Recording:
             raise RecordingError("timestamps must be strictly increasing")
         _check_shape("odometry", self.odometry, (n_frames, 3))
         _check_finite("odometry", self.odometry)
+        _check_odometry(self.odometry, t)
         n_cam = self.cameras.n if self.cameras is not None else 0
         cam_dim = self.camera_dim
         if self.cameras is not None and self.cameras.detections.shape[0] != n_frames:
@@ -793,10 +837,12 @@ class _Stored:
         self.where = directory
         self.meta = meta
         self.arrays = arrays
+        self.read: set[str] = set()
 
     def array(self, key: str) -> NDArray[Any]:
         if key not in self.arrays:
             raise RecordingError(f"{self.where}/arrays.npz lacks the array {key!r}")
+        self.read.add(key)
         arr = self.arrays[key]
         kinds = _ARRAY_KINDS.get(key, _REAL_KINDS)
         if arr.dtype.kind not in kinds:
@@ -831,6 +877,21 @@ class _Stored:
                                  f"got {v!r}")
         return v
 
+    def known_keys(self, table: dict[str, Any], keys: Iterable[str], where: str) -> None:
+        """Refuse a key of the JSON object ``table`` that is none of ``keys``."""
+        unknown = sorted(set(table) - set(keys))
+        if unknown:
+            raise RecordingError(f"{self.where}/recording.json: unknown key(s) in {where}: "
+                                 f"{', '.join(map(repr, unknown))}")
+
+    def check_all_read(self) -> None:
+        """Refuse an array no field of the recording read (one of a section the JSON lacks,
+        or of no section at all): it would be dropped without a word."""
+        unread = sorted(set(self.arrays) - self.read)
+        if unread:
+            raise RecordingError(f"{self.where}/arrays.npz: array(s) {', '.join(map(repr, unread))} "
+                                 f"belong to no field of the recording")
+
     def strings(self, table: dict[str, Any], key: str, where: str = "") -> list[str]:
         v = self.value(table, key, where)
         if not isinstance(v, list) or not all(isinstance(s, str) for s in v):
@@ -845,10 +906,7 @@ class _Stored:
             raise RecordingError(f"{self.where}/recording.json: {where} must be an object, got "
                                  f"{type(table).__name__}")
         names = {f.name: str(f.type) for f in fields(cls)}
-        unknown = sorted(set(table) - set(names))
-        if unknown:
-            raise RecordingError(f"{self.where}/recording.json: unknown key(s) in {where}: "
-                                 f"{', '.join(map(repr, unknown))}")
+        self.known_keys(table, names, where)
         kw: dict[str, Any] = {}
         for name, kind in names.items():
             if kind == "int":
@@ -882,6 +940,14 @@ def _read_stored(d: Path) -> _Stored:
     return _Stored(d, meta, arrays)
 
 
+#: The keys of ``recording.json`` by format version: any other is refused, not ignored.
+_RECORDING_KEYS = {
+    FORMAT_VERSION: ("format_version", "name", "odometry_noise", "metadata", "cameras", "ranges",
+                     "laser", "occupancy"),
+    FORMAT_VERSION_6DOF: ("format_version", "name", "odometry_noise", "metadata", "cameras",
+                          "camera_dof", "point_height", "ranges", "laser", "occupancy"),
+}
+
 #: Prior fields a recording may lack (written before they existed): their defaults apply.
 _LATER_PRIOR_FIELDS = ("odometry_scale_std", "camera_time_offset_std")
 
@@ -892,7 +958,7 @@ def load_recording(directory: str | Path) -> Recording:
     s = _read_stored(d)
     meta = s.meta
     version = meta.get("format_version")
-    if version not in (FORMAT_VERSION, FORMAT_VERSION_6DOF) or isinstance(version, bool):
+    if type(version) is not int or version not in (FORMAT_VERSION, FORMAT_VERSION_6DOF):
         raise RecordingError(f"unsupported recording format {version!r}")
     try:
         noise_kw = s.dataclass_fields(OdometryNoise, s.table(meta, "odometry_noise"),
@@ -918,6 +984,7 @@ def load_recording(directory: str | Path) -> Recording:
         ranges = None
         if "ranges" in meta:
             rm = s.table(meta, "ranges")
+            s.known_keys(rm, ("sigma", "beacon_ids", "calibration_groups"), "ranges")
             ranges = RangeMeasurements(
                 frame=s.array("ranges.frame"), beacon=s.array("ranges.beacon"),
                 value=s.array("ranges.value"), sigma=s.number(rm, "sigma", "ranges."),
@@ -926,12 +993,14 @@ def load_recording(directory: str | Path) -> Recording:
                 calibration_groups=s.integer(rm, "calibration_groups", "ranges."))
         laser = None
         if "laser" in meta:
+            s.known_keys(s.table(meta, "laser"), ("max_range",), "laser")
             laser = LaserScans(angles=s.array("laser.angles"), ranges=s.array("laser.ranges"),
                                max_range=s.number(s.table(meta, "laser"), "max_range", "laser."),
                                mount=s.array("laser.mount"))
         occupancy = None
         if "occupancy" in meta:
             om = s.table(meta, "occupancy")
+            s.known_keys(om, ("resolution", "origin"), "occupancy")
             origin = s.value(om, "origin", "occupancy.")
             if (not isinstance(origin, list)
                     or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in origin)):
@@ -950,10 +1019,13 @@ def load_recording(directory: str | Path) -> Recording:
         name = s.value(meta, "name", "")
         if not isinstance(name, str):
             raise RecordingError(f"{d}/recording.json: 'name' must be a string, got {name!r}")
-        return Recording(
+        rec = Recording(
             name=name, timestamps=s.array("timestamps"), odometry=s.array("odometry"),
             odometry_noise=OdometryNoise(**noise_kw), prior=prior, cameras=cams, ranges=ranges,
             laser=laser, ground_truth=gt, metadata=tuple(metadata.items()), occupancy=occupancy)
+        s.known_keys(meta, _RECORDING_KEYS[version], "the top level")
+        s.check_all_read()
+        return rec
     except RecordingError:
         raise
     except (TypeError, ValueError, OverflowError) as exc:

@@ -264,7 +264,9 @@ def test_missing_truth_is_a_clear_error() -> None:
 def test_fingerprint_and_save_load(tmp_path) -> None:
     rec, b = _tiny(), _tiny_bound()
     fp = bd.bound_fingerprint(rec)
-    noisy = replace(rec, odometry=np.array(rec.odometry) + 1e-3)
+    odometry = np.array(rec.odometry) + 1e-3
+    odometry[0] = 0.0  # the increment into the first frame is zero
+    noisy = replace(rec, odometry=odometry)
     assert bd.bound_fingerprint(noisy) == fp  # measured values do not matter
     seen = np.array(rec.cameras.detected)
     seen[3, 0] = not seen[3, 0]
