@@ -256,14 +256,39 @@ def check_deterministic(cls: type[Estimator], rec: Recording) -> None:  # type: 
         _fail(cls, f"same seed gave different output: {diff}")
 
 
+@dataclass(frozen=True)
+class _CloneRun:
+    """A pickled copy of the default estimator run on a writable copy of a recording: the run
+    :func:`check_inputs_unchanged` and :func:`check_picklable` both judge (one run, not two)."""
+
+    estimate: Estimate
+    modified: tuple[str, ...]  # the recording's arrays the run changed in place
+    clone_differs: bool
+
+
+_CLONE_RUNS: dict[tuple[type, int], _CloneRun] = {}
+
+
+def _clone_run(cls: type[Estimator], rec: Recording) -> _CloneRun:  # type: ignore[type-arg]
+    key = (cls, id(rec))
+    if key not in _CLONE_RUNS:
+        est = cls()
+        clone = pickle.loads(pickle.dumps(est))
+        writable = _writable_copy(rec)
+        before = {k: v.copy() for k, v in _arrays(writable)}
+        estimate = clone.run(writable, _rng())
+        modified = tuple(name for name, arr in _arrays(writable)
+                         if not np.array_equal(arr, before[name], equal_nan=True))
+        _CLONE_RUNS[key] = _CloneRun(estimate, modified,
+                                     type(clone) is not cls or clone.config != est.config)
+    return _CLONE_RUNS[key]
+
+
 def check_inputs_unchanged(cls: type[Estimator], rec: Recording) -> None:  # type: ignore[type-arg]
     """run() leaves the recording (and every array in it) exactly as it was."""
-    writable = _writable_copy(rec)
-    before = {k: v.copy() for k, v in _arrays(writable)}
-    cls().run(writable, _rng())
-    for name, arr in _arrays(writable):
-        if not np.array_equal(arr, before[name], equal_nan=True):
-            _fail(cls, f"run() modified the recording's {name}")
+    run = _clone_run(cls, rec)
+    if run.modified:
+        _fail(cls, f"run() modified the recording's {run.modified[0]}")
 
 
 def _writable_copy(rec: Recording) -> Recording:
@@ -287,11 +312,10 @@ def _writable_copy(rec: Recording) -> Recording:
 
 def check_picklable(cls: type[Estimator], rec: Recording) -> None:  # type: ignore[type-arg]
     """The estimator survives pickling (process pools and Dask ship it) and still agrees."""
-    est = cls()
-    clone = pickle.loads(pickle.dumps(est))
-    if type(clone) is not cls or clone.config != est.config:
+    run = _clone_run(cls, rec)
+    if run.clone_differs:
         _fail(cls, "pickled copy differs")
-    diff = _same_estimate(_run(cls, rec), clone.run(rec, _rng()))
+    diff = _same_estimate(_run(cls, rec), run.estimate)
     if diff:
         _fail(cls, f"pickled copy gives different output: {diff}")
 
