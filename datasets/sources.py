@@ -22,7 +22,13 @@ from typing import Any
 
 from slacbench.core.errors import InputError
 from slacbench.core.recording import Recording, RecordingError, load_recording
-from slacbench.datasets.scenario import Scenario, ScenarioError, builtin_scenarios, load_scenario
+from slacbench.datasets.scenario import (
+    Scenario,
+    ScenarioError,
+    builtin_scenarios,
+    check_drive,
+    load_scenario,
+)
 from slacbench.datasets.simulator import simulate
 
 #: Suffix of a scenario source whose detections come from rendered images.
@@ -197,6 +203,14 @@ class SourceSpec:
                     sub, **{name: value})})
             except (TypeError, ScenarioError) as exc:
                 raise SourceError(f"scenario override {dotted}={value!r}: {exc}") from None
+        if self.scenario_set:
+            # an edit of speed, turn rate or path can take the robot through a wall: refused
+            # here, when a plan is checked, not halfway through a sweep
+            edits = ", ".join(f"{k}={v!r}" for k, v in self.scenario_set)
+            try:
+                check_drive(scenario)
+            except ScenarioError as exc:
+                raise SourceError(f"scenario override(s) {edits}: {exc}") from None
         return scenario
 
     def load(self, seed: int) -> Recording:
