@@ -352,9 +352,15 @@ def write_detections_csv(path: str | Path, table: DetectionTable) -> None:
 
 
 def _read_csv(path: str | Path, columns: tuple[str, ...]) -> list[list[str]]:
+    """The rows of a CSV file whose header is ``columns``. A byte-order mark (a spreadsheet's
+    UTF-8) is dropped; a path that is no regular file (a folder, a FIFO, a device that never
+    ends) is an error naming the file, refused before anything is read from it."""
     p = Path(path)
+    if not p.is_file():
+        what = "a folder" if p.is_dir() else "not a regular file" if p.exists() else "no such file"
+        raise DetectionError(f"cannot read {p}: {what}")
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as exc:
         raise DetectionError(f"cannot read {p}: {exc}") from None
     lines = [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.startswith("#")]
@@ -378,6 +384,14 @@ def _flag(text: str) -> bool:
     return value
 
 
+def _count(text: str) -> int:
+    """A whole number of pixels (``12`` or ``12.0``); ``1.5`` is a ValueError, not 1."""
+    value = float(text)
+    if not value.is_integer():
+        raise ValueError(f"area_px must be a whole number of pixels, got {text!r}")
+    return int(value)
+
+
 def read_detections_csv(path: str | Path) -> DetectionTable:
     """Read a detections CSV (see :data:`DETECTION_COLUMNS`); malformed -> DetectionError.
 
@@ -395,9 +409,13 @@ def read_detections_csv(path: str | Path) -> DetectionTable:
         seen = np.array([_flag(r[3]) for r in rows])
         pix = np.array([[float(r[4]) if r[4] else math.nan, float(r[5]) if r[5] else math.nan]
                         for r in rows])
-        area = np.array([int(float(r[6])) if r[6] else 0 for r in rows], dtype=np.int64)
+        area = np.array([_count(r[6]) if r[6] else 0 for r in rows], dtype=np.int64)
     except (ValueError, OverflowError) as exc:
         raise DetectionError(f"{path}: bad value ({exc})") from None
+    stray = np.flatnonzero(~seen & np.array([bool(r[4] or r[5]) for r in rows]))
+    if stray.size:
+        raise DetectionError(f"{path}: row {int(stray[0]) + 2}: a row with detected 0 must leave "
+                             "u_px and v_px empty (is the robot detected or not?)")
     if cam.min() < 0 or frame.min() < 0:
         raise DetectionError(f"{path}: camera and frame indices must be non-negative")
     if not np.all(np.isfinite(time)):
@@ -485,6 +503,11 @@ def recording_from_files(
                           wrap_angle(np.interp(times, t_odo, yaw))])
     increments = relative_increments(at)
     start_pose = at[0] if start is None else np.asarray(start, dtype=float)
+    if start is not None:
+        x, y = float(start_pose[0]), float(start_pose[1])
+        if not (0.0 <= x <= rig.room.width and 0.0 <= y <= rig.room.depth):
+            raise DetectionError(f"the start pose ({x:g}, {y:g}) m lies outside the rig's "
+                                 f"{rig.room.width:g} x {rig.room.depth:g} m room")
     pix = np.full((n_frames, n, 2), np.nan)
     seen = np.zeros((n_frames, n), dtype=bool)
     ok = detections.detected

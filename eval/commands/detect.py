@@ -59,7 +59,7 @@ from slacbench.datasets.image_pipeline import image_rng, simulated_frames, with_
 from slacbench.datasets.render import Image, RenderConfig
 from slacbench.datasets.scenario import Scenario, load_scenario
 from slacbench.datasets.simulator import image_sizes, simulate
-from slacbench.eval.commands import start_pose_value
+from slacbench.eval.commands import seed_value, start_pose_value
 
 #: A detections CSV ``--out`` may replace: one whose first line is the detections header.
 DETECTIONS_CSV = FileKind("detections CSV (header " + ",".join(DETECTION_COLUMNS) + ")",
@@ -84,6 +84,45 @@ def check_outputs(args: argparse.Namespace) -> None:
         check_recording_folder(args.recording, [*inputs, args.out, args.frames])
 
 
+#: Options by what they apply to, with their defaults: ``VIDEO`` files read through the
+#: detector, the detector itself (videos and ``--simulate``), ``--simulate`` alone, and the
+#: recording built from a detections table and an odometry CSV (videos and ``--from-csv``).
+_VIDEO_OPTIONS = {"fps": None, "background": "median", "allow_short": False}
+_SIMULATE_OPTIONS = {"seed": 0, "frames": None, "warmup": 20}
+_FILE_RECORDING_OPTIONS = {"odometry": None, "rig": None, "start": None}
+
+
+def _detector_defaults() -> dict[str, object]:
+    d = DetectorConfig()
+    return {"history": d.history, "var_threshold": d.var_threshold, "no_shadows": False,
+            "learning_rate": d.learning_rate, "blob": d.blob, "min_area": d.min_area,
+            "max_area": d.max_area, "opening": d.opening, "closing": d.closing,
+            "keep_cut": False, "grayscale": False}
+
+
+def check_mode_options(args: argparse.Namespace) -> None:
+    """Refuse an option the chosen mode would ignore (``--fps`` with ``--from-csv``, ``--out``
+    with ``--simulate``, ``--warmup`` on videos), naming it: nothing given is dropped unread."""
+    if args.simulate:
+        unused = {**_VIDEO_OPTIONS, **_FILE_RECORDING_OPTIONS, "out": None}
+        mode = "--simulate"
+    elif args.from_csv:
+        unused = {**_VIDEO_OPTIONS, **_SIMULATE_OPTIONS, **_detector_defaults(), "out": None}
+        mode = "--from-csv (the detections are read, not detected)"
+    else:
+        unused = dict(_SIMULATE_OPTIONS)
+        mode = "VIDEO files"
+    for name, default in unused.items():
+        if getattr(args, name) != default:
+            option = "--" + name.replace("_", "-")
+            raise DetectionError(f"{option} does not apply to {mode}")
+    if not args.recording:
+        for option, given in (("--height-offset", args.height_offset != 0.0),
+                              ("--silhouette", args.silhouette)):
+            if given:
+                raise DetectionError(f"{option} corrects the recording: give --recording DIR")
+
+
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
         "detect", help="detect the robot in camera footage (MOG2) -> detections CSV / recording",
@@ -106,7 +145,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--recording", help="recording directory to write")
     p.add_argument("--simulate", metavar="SCENARIO",
                    help="render this scenario's run and detect on the rendered frames")
-    p.add_argument("--seed", type=int, default=0, help="seed of --simulate (default 0)")
+    p.add_argument("--seed", type=seed_value, default=0,
+                   help="seed of --simulate, a non-negative integer (default 0)")
     p.add_argument("--frames", help="with --simulate: write cam<k>.avi videos (MJPG, warm-up "
                                     "frames first) into this folder")
     p.add_argument("--warmup", type=int, default=20,
@@ -186,12 +226,16 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     config = detector_config(args)
+    check_mode_options(args)
     check_outputs(args)
     if args.simulate:
         return _run_simulated(args, config)
     if args.from_csv and args.videos:
         raise DetectionError("give either VIDEO files or --from-csv, not both")
     if args.from_csv:
+        if not args.recording:
+            raise DetectionError("--from-csv reads a detections CSV into a recording: give "
+                                 "--recording DIR (with --odometry FILE and --rig SCENARIO)")
         table = read_detections_csv(args.from_csv)
     elif args.videos:
         if not args.out:

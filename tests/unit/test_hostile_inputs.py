@@ -132,3 +132,113 @@ def test_an_alignment_past_the_last_frame_is_refused(recording_dir, tmp_path, ca
                  "--alignment", "se2:99999999999999999999"])
     assert code == EXIT_INPUT
     one_error(capsys, "--alignment se2:99999999999999999999", "16 frames")
+
+
+# -- slac detect: CSV files and options the chosen mode would ignore ---------------------------
+
+
+@pytest.fixture(scope="module")
+def csv_inputs(recording_dir, tmp_path_factory) -> dict[str, Path]:
+    """The detections and odometry CSV of :func:`recording_dir` and its rig (tiny-2cam)."""
+    rec = load_recording(recording_dir)
+    d = tmp_path_factory.mktemp("csv")
+    lines = ["camera,frame,time_s,detected,u_px,v_px,area_px"]
+    for k, t in enumerate(rec.timestamps):
+        for c in range(rec.n_cameras):
+            u, v = rec.cameras.detections[k, c]
+            lines.append(f"{c},{k},{t:.6f},1,{u:.3f},{v:.3f},100" if rec.cameras.detected[k, c]
+                         else f"{c},{k},{t:.6f},0,,,0")
+    (d / "det.csv").write_text("\n".join(lines) + "\n")
+    truth = rec.ground_truth.robot
+    (d / "odo.csv").write_text("time_s,x_m,y_m,yaw_rad\n" + "".join(
+        f"{t:.6f},{p[0]:.6f},{p[1]:.6f},{p[2]:.6f}\n" for t, p in zip(rec.timestamps, truth,
+                                                                       strict=True)))
+    return {"det": d / "det.csv", "odo": d / "odo.csv"}
+
+
+def _detect(csv_inputs, tmp_path, *extra, det=None, odo=None) -> list[str]:
+    return ["detect", "--from-csv", str(det or csv_inputs["det"]), "--odometry",
+            str(odo or csv_inputs["odo"]), "--rig", "tiny-2cam", "--recording",
+            str(tmp_path / "rec"), *extra]
+
+
+def test_detect_builds_the_recording_from_good_files(csv_inputs, tmp_path):
+    assert main(_detect(csv_inputs, tmp_path)) == 0
+    assert load_recording(tmp_path / "rec").n_frames == 16
+
+
+def test_a_csv_with_a_byte_order_mark_reads(csv_inputs, tmp_path):
+    det = tmp_path / "bom.csv"
+    det.write_bytes(b"\xef\xbb\xbf" + csv_inputs["det"].read_bytes())
+    assert main(_detect(csv_inputs, tmp_path, det=det)) == 0
+
+
+@pytest.mark.parametrize("which", ["det", "odo"])
+@pytest.mark.parametrize("kind", ["fifo", "folder", "device"])
+def test_a_csv_path_that_is_no_file_is_refused_without_reading(csv_inputs, tmp_path, capsys,
+                                                                which, kind):
+    import os
+
+    path = tmp_path / "input.csv"
+    if kind == "fifo":
+        os.mkfifo(path)  # reading it would wait for a writer forever
+    elif kind == "folder":
+        path.mkdir()
+    else:
+        path = Path("/dev/zero")  # reading it never ends
+    code = main(_detect(csv_inputs, tmp_path / "out", **{which: path}))
+    assert code == EXIT_INPUT
+    one_error(capsys, str(path))
+
+
+@pytest.mark.parametrize(("row", "expected"), [
+    ("1,0,0.000000,0,221.895,328.935,0", "row 3: a row with detected 0 must leave u_px"),
+    ("1,0,0.000000,1,221.895,328.935,1.7", "area_px must be a whole number of pixels"),
+])
+def test_a_detections_row_read_two_ways_is_refused(csv_inputs, tmp_path, capsys, row,
+                                                   expected):
+    lines = csv_inputs["det"].read_text().splitlines()
+    lines[2] = row
+    det = tmp_path / "det.csv"
+    det.write_text("\n".join(lines) + "\n")
+    assert main(_detect(csv_inputs, tmp_path, det=det)) == EXIT_INPUT
+    one_error(capsys, "det.csv", expected)
+
+
+@pytest.mark.parametrize(("extra", "expected"), [
+    (["--fps", "5"], "--fps does not apply to --from-csv"),
+    (["--history", "7"], "--history does not apply to --from-csv"),
+    (["--out", "never.csv"], "--out does not apply to --from-csv"),
+    (["--warmup", "3"], "--warmup does not apply to --from-csv"),
+    (["--start", "1e300,0,0"], "start pose (1e+300, 0) m lies outside"),
+    (["--start=-1,2,0"], "outside the rig's 6 x 5 m room"),
+])
+def test_detect_refuses_an_option_it_would_ignore_or_cannot_use(csv_inputs, tmp_path, capsys,
+                                                                extra, expected):
+    assert main(_detect(csv_inputs, tmp_path, *extra)) == EXIT_INPUT
+    one_error(capsys, expected)
+    assert not (tmp_path / "rec").exists()
+
+
+@pytest.mark.parametrize(("args", "expected"), [
+    (["--from-csv", "det.csv"], "give --recording DIR"),
+    (["--simulate", "tiny-2cam", "--recording", "r", "--odometry", "o.csv"],
+     "--odometry does not apply to --simulate"),
+    (["--simulate", "tiny-2cam", "--recording", "r", "--out", "d.csv"],
+     "--out does not apply to --simulate"),
+    (["video.avi", "--out", "d.csv", "--seed", "3"], "--seed does not apply to VIDEO files"),
+    (["video.avi", "--out", "d.csv", "--height-offset", "0.02"], "give --recording DIR"),
+])
+def test_detect_refuses_options_of_another_mode(tmp_path, capsys, monkeypatch, args, expected):
+    monkeypatch.chdir(tmp_path)
+    assert main(["detect", *args]) == EXIT_INPUT
+    one_error(capsys, expected)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_detect_simulate_takes_a_non_negative_seed(tmp_path, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["detect", "--simulate", "tiny-2cam", "--seed", "-1", "--recording",
+              str(tmp_path / "r")])
+    assert info.value.code == EXIT_INPUT
+    assert "--seed: expected a non-negative integer" in capsys.readouterr().err
