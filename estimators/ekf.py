@@ -89,21 +89,25 @@ from slacbench.core.models import (
 )
 from slacbench.core.recording import Recording
 from slacbench.core.settings import setting
-from slacbench.estimators.base import ConfigError, EstimatorConfig, OnlineEstimator, Snapshot
+from slacbench.estimators.base import OnlineEstimator, Snapshot
+from slacbench.estimators.fault_settings import FaultSettings
 from slacbench.estimators.range_init import range_initial_guess
 
 FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
-class EKFConfig(EstimatorConfig):
+class EKFConfig(FaultSettings):
     """Settings of :class:`SLACExtendedKalmanFilter`, each field declared with its unit,
     bounds and doc. The fault settings' priors are the recording's
     (``Prior.odometry_scale_std``, ``Prior.camera_time_offset_std``).
 
-    change_detection re-opens a moved camera: its covariance goes back to its prior's around
-    its current mean, its cross-covariances to zero, and its window restarts (a detection the
-    gate rejected counts as an outlier).
+    The fault settings are :class:`~slacbench.estimators.fault_settings.FaultSettings`.
+    associate takes as the robot each camera's blob nearest its predicted pixel (Mahalanobis),
+    within gate_chi2 when there is a gate; change_detection re-opens a moved camera: its
+    covariance goes back to its prior's around its current mean, its cross-covariances to zero,
+    and its window restarts (a detection the gate rejected counts as an outlier);
+    calibrate_odometry works with planar cameras only.
     """
 
     iterations: int = setting(
@@ -123,30 +127,6 @@ class EKFConfig(EstimatorConfig):
     use_range_initializer: bool = setting(
         True, doc="with range data, start the beacons from the range-only initializer "
         "instead of the broad prior")
-    associate: bool = setting(
-        True, doc="where the rig has a blob table, take as the robot each camera's blob "
-        "nearest its predicted pixel (Mahalanobis), within gate_chi2 when there is a gate")
-    change_detection: bool = setting(
-        False, doc="re-open a camera with change_count of its last change_window detections "
-        "above change_chi2")
-    change_window: int = setting(10, low=1, high=1000,
-                                 doc="detections per camera change detection looks at")
-    change_count: int = setting(
-        6, low=1, doc="outliers among the window that mean the camera moved, <= change_window")
-    change_chi2: float = setting(
-        13.8, unit="1", low=0, low_open=True,
-        doc="normalized innovation squared (2 dof) above which a detection is an outlier")
-    calibrate_odometry: bool = setting(
-        False, doc="the wheels' scale [s_t, s_r] in the state, prior N(1, odometry_scale_std^2); "
-        "planar cameras only")
-    estimate_time_offset: bool = setting(
-        False, doc="each camera's clock offset (s, camera minus odometry) in the state, prior "
-        "N(0, camera_time_offset_std^2)")
-
-    def _check(self) -> None:
-        if self.change_count > self.change_window:
-            raise ConfigError(f"change_count must be between 1 and change_window "
-                              f"({self.change_window}), got {self.change_count}")
 
 
 @dataclass(frozen=True)

@@ -90,10 +90,10 @@ from slacbench.estimators.base import (
     ConfigError,
     Estimate,
     Estimator,
-    EstimatorConfig,
     OnlineEstimator,
     Snapshot,
 )
+from slacbench.estimators.fault_settings import FaultSettings
 from slacbench.estimators.gtsam_builtin import BuiltinCamera6Factors, BuiltinCameraFactors, lens_refusal
 from slacbench.estimators.gtsam_factors import (
     ROBUST_DEFAULT_K,
@@ -135,11 +135,13 @@ ROBUST_KERNELS = ("none", *ROBUST_DEFAULT_K)
 
 
 @dataclass(frozen=True)
-class SmootherConfig(EstimatorConfig):
+class SmootherConfig(FaultSettings):
     """Settings shared by both smoothers, each declared with its unit, bounds and doc.
 
-    The fault settings (:mod:`this module's doc <slacbench.estimators.gtsam_smoothers>`) leave
-    a recording without a blob table exactly as before. With change detection a gated-out
+    The fault settings (:class:`~slacbench.estimators.fault_settings.FaultSettings`, and this
+    module's doc) leave a recording without a blob table exactly as before. associate takes per
+    camera and frame the blob nearest the projection of the current estimate;
+    estimate_time_offset needs formulation=custom. With change detection a gated-out
     detection counts as an outlier, and a moved camera's variable is split at the first of
     the outliers.
     """
@@ -154,31 +156,13 @@ class SmootherConfig(EstimatorConfig):
         0.0, unit="1", low=0,
         doc="kernel threshold in whitened units (0: the 95 %-efficiency default)")
     covariances: bool = setting(True, doc="compute marginal covariances")
-    associate: bool = setting(
-        True, doc="with a blob table, take per camera and frame the blob nearest the "
-        "projection of the current estimate")
     # inf is allowed: no gate, as 0
     gate_chi2: float = setting(
         0.0, unit="1", low=0, allow_inf=True,
         doc="gate of association on the squared Mahalanobis distance under the innovation "
         "covariance (0: none, the nearest blob always, judged by robust)")
-    change_detection: bool = setting(
-        False, doc="split a camera with change_count of its last change_window detections "
-        "above change_chi2")
-    change_window: int = setting(10, low=1, doc="detections per camera change detection looks at")
-    change_count: int = setting(
-        6, low=1, doc="outliers among the window that mean the camera moved, <= change_window")
-    change_chi2: float = setting(
-        13.8, unit="1", low=0, low_open=True,
-        doc="normalized innovation squared above which a detection is an outlier")
-    calibrate_odometry: bool = setting(False, doc="a wheel scale [s_t, s_r] variable")
-    estimate_time_offset: bool = setting(
-        False, doc="one clock offset variable per camera (s); formulation=custom only")
-
     def _check(self) -> None:
-        if self.change_count > self.change_window:
-            raise ConfigError(f"change_count must be in 1..change_window ({self.change_window}), "
-                              f"got {self.change_count}")
+        super()._check()
         if self.formulation == "builtin" and self.estimate_time_offset:
             raise ConfigError("estimate_time_offset needs formulation=custom (GTSAM's built-in "
                               "camera factors cannot shift the robot pose by a clock offset)")

@@ -85,7 +85,8 @@ from scipy import stats
 from slacbench.core import models
 from slacbench.core.recording import Recording
 from slacbench.core.settings import setting
-from slacbench.estimators.base import ConfigError, EstimatorConfig, OnlineEstimator, Snapshot
+from slacbench.estimators.base import OnlineEstimator, Snapshot
+from slacbench.estimators.fault_settings import FaultSettings
 from slacbench.estimators.particles import (
     deviations,
     normalize_log_weights,
@@ -103,7 +104,7 @@ BoolArray = NDArray[np.bool_]
 
 
 @dataclass(frozen=True)
-class RBPFConfig(EstimatorConfig):
+class RBPFConfig(FaultSettings):
     """Settings of :class:`RaoBlackwellizedParticleFilter`, each field declared with its unit,
     bounds and doc; the defaults are the ``default`` preset, :meth:`presets` holds it and
     ``fast`` as complete configs.
@@ -138,39 +139,17 @@ class RBPFConfig(EstimatorConfig):
         0.9997, unit="1", low=0.5, high=1,
         doc="a particle ignores a measurement outside this probability of its predictive "
         "Gaussian, taking the density at the gate as its likelihood (1: no gate)")
-    associate: bool = setting(
-        True, doc="where the rig has a blob table, measure the blob nearest the cloud's "
-        "predicted pixel and weigh every blob of the camera (models.blob_log_likelihood)")
     outlier_probability: float = setting(
         0.0, unit="1", low=0, high=1, high_open=True,
         doc="chance w that what a camera detected is clutter (0: none; above 0 also applies "
         "to the single detection of a rig without a blob table)")
-    change_detection: bool = setting(
-        False, doc="reset a camera with change_count outliers among its last change_window "
-        "detections")
-    change_window: int = setting(10, low=1, high=1000,
-                                 doc="detections per camera change detection looks at")
-    change_count: int = setting(
-        6, low=1, doc="outliers among the window that mean the camera moved, <= change_window")
-    change_chi2: float = setting(
-        13.8, unit="1", low=0, low_open=True,
-        doc="normalized innovation squared (2 dof) above which a detection is an outlier")
-    calibrate_odometry: bool = setting(
-        False, doc="each particle carries a Gaussian over the wheels' scale [s_t, s_r], prior "
-        "N(1, odometry_scale_std^2)")
-    estimate_time_offset: bool = setting(
-        False, doc="each camera's Gaussian gains its clock offset (s), prior "
-        "N(0, camera_time_offset_std^2)")
-
     @classmethod
     def presets(cls) -> Mapping[str, RBPFConfig]:
         """``default`` (these defaults) and ``fast`` (fewer particles, one linearization)."""
         return PRESETS
 
     def _check(self) -> None:
-        if self.change_count > self.change_window:
-            raise ConfigError(f"rbpf change_count must be between 1 and change_window "
-                              f"({self.change_window}), got {self.change_count}")
+        super()._check()
 
 
 PRESETS: Mapping[str, RBPFConfig] = MappingProxyType({

@@ -90,10 +90,10 @@ from slacbench.core.settings import setting
 from slacbench.estimators.base import (
     ConfigError,
     Estimate,
-    EstimatorConfig,
     OnlineEstimator,
     Snapshot,
 )
+from slacbench.estimators.fault_settings import FaultSettings
 from slacbench.estimators.particles import (
     deviations,
     kld_count,
@@ -119,11 +119,13 @@ _RESAMPLER_NAMES = tuple(sorted(RESAMPLERS))
 
 
 @dataclass(frozen=True)
-class SIRConfig(EstimatorConfig):
+class SIRConfig(FaultSettings):
     """Settings of :class:`SIRParticleFilter`, each field declared with its unit, bounds and
     doc. The defaults are the ``default`` preset; :meth:`presets` holds it and ``paper`` as
-    complete configs (``--set preset=paper``). The fault settings' priors are the recording's
-    (``Prior.odometry_scale_std``, ``Prior.camera_time_offset_std``).
+    complete configs (``--set preset=paper``). The fault settings are
+    :class:`~slacbench.estimators.fault_settings.FaultSettings`: associate weighs every blob of
+    a camera (:func:`models.blob_log_likelihood`), and change detection re-spreads a camera
+    that has moved.
     """
 
     # Ours, from the 10-seed runs documented in the README: gentle tempering (every stage keeps
@@ -190,24 +192,9 @@ class SIRConfig(EstimatorConfig):
     use_range_initializer: bool = setting(
         True, doc="with range data, draw the beacons from the range-only initializer instead "
         "of the recording's broad prior")
-    associate: bool = setting(
-        True, doc="where the rig has a blob table, weigh every blob of a camera "
-        "(models.blob_log_likelihood)")
     outlier_probability: float = setting(
         0.0, unit="1", low=0, high=1, high_open=True,
         doc="clutter weight w of the blob likelihood (0: the plain Gaussian)")
-    change_detection: bool = setting(
-        False, doc="re-spread a camera that has moved (change_count of its last change_window "
-        "detections above change_chi2)")
-    change_window: int = setting(10, low=1, doc="detections per camera change detection looks at")
-    change_count: int = setting(
-        6, low=1, doc="outliers among the window that mean the camera moved, <= change_window")
-    change_chi2: float = setting(
-        13.8, unit="1", low=0, low_open=True,
-        doc="normalized innovation squared (2 dof) above which a detection is an outlier")
-    calibrate_odometry: bool = setting(False, doc="estimate the wheel scale [s_t, s_r]")
-    estimate_time_offset: bool = setting(False, doc="estimate one clock offset per camera (s)")
-
     @classmethod
     def presets(cls) -> Mapping[str, SIRConfig]:
         """``default`` (these defaults) and ``paper`` (the paper's sampling)."""
@@ -217,9 +204,7 @@ class SIRConfig(EstimatorConfig):
         if self.particles_max < self.particles_min:
             raise ConfigError(f"sir needs 2 <= particles_min <= particles_max, got "
                               f"{self.particles_min} > {self.particles_max}")
-        if self.change_count > self.change_window:
-            raise ConfigError(f"change_count must be <= change_window ({self.change_window}), "
-                              f"got {self.change_count}")
+        super()._check()
 
 
 #: The presets as complete configs. ``paper``: 20k..200k adaptive particles, resampling after
