@@ -144,6 +144,9 @@ def name_list(value: Any) -> tuple[str, ...]:
     if isinstance(value, str):
         return (value,)
     if isinstance(value, list) and all(isinstance(v, str) for v in value):
+        twice = next((v for i, v in enumerate(value) if v in value[:i]), None)
+        if twice is not None:
+            raise ValueError(f"lists {twice!r} twice")
         return tuple(value)
     raise ValueError(f"expected a name or a list of names, got {value_kind(value)}")
 
@@ -158,6 +161,8 @@ def _camera_counts(value: Any) -> tuple[int, ...]:
     counts = value if isinstance(value, list) else [value]
     if not all(isinstance(n, int) and not isinstance(n, bool) for n in counts):
         raise ValueError(f"expected a camera count or a list of counts, got {value_kind(value)}")
+    if len(set(counts)) != len(counts):
+        raise ValueError("lists a camera count twice")
     return tuple(counts)
 
 
@@ -198,7 +203,11 @@ def _grids(value: Any) -> Grids:
             vals = v if isinstance(v, list) else [v]
             if not vals:
                 raise SweepError(f"params.{est}.{k} is an empty list")
-            entries.append((str(k), tuple(_param_value(x, f"params.{est}.{k}") for x in vals)))
+            texts = tuple(_param_value(x, f"params.{est}.{k}") for x in vals)
+            twice = next((t for i, t in enumerate(texts) if t in texts[:i]), None)
+            if twice is not None:
+                raise SweepError(f"params.{est}.{k} lists the value {twice} twice")
+            entries.append((str(k), texts))
         params.append((str(est), tuple(entries)))
     return tuple(params)
 
@@ -348,6 +357,11 @@ class Study(Settings):
             raise SweepError("a study needs a name")
         if not self.sources:
             raise SweepError(f"study {self.name!r} has no sources")
+        twice = next((s for i, s in enumerate(self.sources) if s in self.sources[:i]), None)
+        if twice is not None:
+            raise SweepError(f"study {self.name!r} lists the source {twice.label!r} twice")
+        if not self.estimators:
+            raise SweepError(f"study {self.name!r} has no estimators")
         if not self.seeds:
             raise SweepError(f"study {self.name!r} has no seeds")
         stray = [x for x in self.save_estimates if x not in self.seeds]
@@ -368,6 +382,8 @@ class Study(Settings):
                              f"which the study does not run; it runs: "
                              f"{', '.join(listed) or 'none'}")
         names = [n for n in listed if n not in self.exclude]
+        if not names:
+            raise SweepError(f"study {self.name!r}: exclude leaves no estimator to run")
         unknown = [n for n in names if n not in available]
         if unknown:
             raise SweepError(f"study {self.name!r}: unknown estimator(s) {', '.join(unknown)}; "

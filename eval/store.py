@@ -293,6 +293,8 @@ class ResultsStore:
             self._create()
         elif self.path.is_dir():
             raise ResultsError(f"results store {self.path} is a directory")
+        elif not self.path.is_file():  # a FIFO or a device: SQLite would block or fail on it
+            raise ResultsError(f"results store {self.path} is not a regular file")
         elif self.path.stat().st_size == 0:
             raise ResultsError(f"results store {self.path} is an empty file, not a results "
                                "store; delete it and rerun the sweep")
@@ -626,6 +628,9 @@ def import_csv(source: str | Path, store: str | Path) -> int:
     missing column, a non-numeric metric or a key the store already has is a
     :class:`ResultsError` naming the line, and nothing is added."""
     src = Path(source)
+    if src.exists() and not src.is_dir() and not src.is_file():
+        # a FIFO would wait for a writer and a device never end: refused before reading
+        raise ResultsError(f"cannot read {src}: not a regular file")
     try:
         with src.open(newline="") as fh:
             reader = csv.reader(fh)

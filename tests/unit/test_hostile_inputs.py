@@ -242,3 +242,75 @@ def test_detect_simulate_takes_a_non_negative_seed(tmp_path, capsys):
               str(tmp_path / "r")])
     assert info.value.code == EXIT_INPUT
     assert "--seed: expected a non-negative integer" in capsys.readouterr().err
+
+
+# -- results stores and CSVs that are no regular file ------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["fifo", "device"])
+def test_results_import_refuses_a_csv_that_is_no_file(tmp_path, capsys, kind):
+    import os
+
+    csv = tmp_path / "in.csv"
+    if kind == "fifo":
+        os.mkfifo(csv)  # reading it would wait for a writer forever
+    else:
+        csv = Path("/dev/zero")  # reading it never ends
+    code = main(["results", "import", str(tmp_path / "store.sqlite"), "--csv", str(csv)])
+    assert code == EXIT_INPUT
+    one_error(capsys, str(csv), "not a regular file")
+    assert not (tmp_path / "store.sqlite").exists()
+
+
+@pytest.mark.parametrize("kind", ["fifo", "device"])
+def test_a_results_store_that_is_no_file_is_refused(tmp_path, capsys, kind):
+    import os
+
+    store = tmp_path / "store.sqlite"
+    if kind == "fifo":
+        os.mkfifo(store)
+    else:
+        store = Path("/dev/null")  # not "an empty file to delete and rerun"
+    code = main(["results", "export", str(store), "--csv", str(tmp_path / "out.csv")])
+    assert code == EXIT_INPUT
+    line = one_error(capsys, str(store), "not a regular file")
+    assert "delete it" not in line
+
+
+# -- sweep files: a list naming one thing twice, a study that runs nothing ---------------------
+
+HEAD = 'name = "p"\nresults = "res.sqlite"\nseeds = 1\n'
+
+
+def _study(sources='[{ source = "tiny-2cam", set = { "robot.duration" = 3.0 } }]',
+           estimators='["dead-reckoning"]', extra=""):
+    return (f'[[study]]\nname = "a"\nsources = {sources}\nestimators = {estimators}\n'
+            f"bound = false\n{extra}\n")
+
+
+@pytest.mark.parametrize(("study", "expected"), [
+    (_study(estimators="[]"), "study 'a' has no estimators"),
+    (_study(estimators='["ekf", "dead-reckoning", "ekf"]'), "lists 'ekf' twice"),
+    (_study(estimators='["ekf"]', extra='exclude = ["ekf"]'), "exclude leaves no estimator"),
+    (_study(sources='["tiny-2cam", "paper-3cam", "tiny-2cam"]'),
+     "lists the source 'tiny-2cam' twice"),
+    (_study(sources='[{ source = "tiny-2cam", n_cameras = [1, 2, 1] }]'),
+     "lists a camera count twice"),
+    (_study(estimators='["ekf"]', extra="[study.params.ekf]\niterations = [2, 3, 2]\n"),
+     "params.ekf.iterations lists the value 2 twice"),
+])
+def test_a_sweep_naming_a_run_twice_or_running_nothing_is_refused(tmp_path, capsys, study,
+                                                                  expected):
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(HEAD + study)
+    assert main(["sweep", str(sweep), "--dry-run", "--no-progress"]) == EXIT_INPUT
+    one_error(capsys, expected)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep.toml"]
+
+
+def test_a_sweep_naming_each_run_once_plans(tmp_path, capsys):
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(HEAD + _study(estimators='["ekf", "dead-reckoning"]',
+                                   extra="[study.params.ekf]\niterations = [2, 3]\n"))
+    assert main(["sweep", str(sweep), "--dry-run", "--no-progress"]) == 0
+    assert "3 runs" in capsys.readouterr().out
