@@ -6,8 +6,9 @@ where a target compares with it, on the same seed's recording without the fault 
 settings), for every seed; scores each run against the Cramér-Rao bound (which includes the
 wheel-scale and clock-offset states when the estimate has them) and prints one row per target:
 
-- people (20 % false detections): the worst camera's gauge-aligned RMSE over the seeds / RMS
-  bound (largest over cameras of position and yaw -- rotation for 6-DOF cameras);
+- people (20 % false detections): the worst camera's closeness to the bound
+  (:func:`slacbench.eval.closeness.closeness`: the largest over cameras of the RMS over the
+  seeds of its gauge-aligned error / bound, position and yaw -- rotation for 6-DOF cameras);
 - bump (10 cm, 5 deg at 20 s): the share of seeds whose bumped camera is back within twice
   its aligned bound for good, and the median number of updates that took; the worst ratio of
   another camera's aligned RMSE to the same camera's without the bump;
@@ -31,12 +32,14 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from slacbench.core.errors import InputError
 from slacbench.datasets.sources import SourceSpec
 from slacbench.estimators.registry import create
+from slacbench.eval.closeness import closeness
 from slacbench.eval.pipeline import run_estimator
-from slacbench.eval.score import aggregate, worst_ratio
+from slacbench.eval.score import aggregate
 
 #: The scenario edits of each fault, as the issue states them.
 FAULTS: dict[str, dict[str, Any]] = {
@@ -100,13 +103,6 @@ class TargetRow:
     @property
     def met(self) -> bool:
         return bool(np.isfinite(self.value) and self.value <= self.limit)
-
-
-def _worst_ratio(agg: Mapping[str, float], n_cameras: int, skip: Sequence[int] = ()) -> float:
-    """Largest over cameras of the aligned RMSE / RMS bound of position and yaw (or rotation)."""
-    return worst_ratio(agg.get(f"camera{k}_{q}_err_aligned_rms_over_bound", math.nan)
-                       for k in range(n_cameras) if k not in skip
-                       for q in ("trans", "yaw", "rot"))
 
 
 def _camera_rmse(agg: Mapping[str, float], k: int) -> tuple[float, float]:
@@ -175,7 +171,8 @@ def measure(scenario: str, estimator: str, fault: str, seeds: Sequence[int],
 
     if fault == "people":
         limit = PEOPLE_SMOOTHER_LIMIT if estimator in SMOOTHERS else PEOPLE_FILTER_LIMIT
-        return [row("worst camera aligned RMSE / bound", _worst_ratio(agg, n_cam), limit)]
+        return [row("worst camera: RMS over seeds of aligned error / bound",
+                    closeness(pd.DataFrame(faulted)).worst, limit)]
     clean = aggregate(_rows(_spec(scenario, {}, duration, scenario), estimator, overrides,
                             seeds))
     if fault == "bump":

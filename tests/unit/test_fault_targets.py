@@ -10,14 +10,17 @@ from slacbench.core.errors import InputError
 from slacbench.eval.experiments import fault_targets as ft
 
 
-def test_worst_ratio_takes_the_largest_camera_quantity_and_skips():
-    agg = {"camera0_trans_err_aligned_rms_over_bound": 0.9,
-           "camera0_yaw_err_aligned_rms_over_bound": 1.4,
-           "camera1_trans_err_aligned_rms_over_bound": 3.0,
-           "camera1_yaw_err_aligned_rms_over_bound": math.nan}
-    assert ft._worst_ratio(agg, 2) == 3.0
-    assert ft._worst_ratio(agg, 2, skip=[1]) == 1.4
-    assert math.isnan(ft._worst_ratio({}, 2))
+def test_the_people_target_is_the_worst_closeness_figure(monkeypatch):
+    # camera 1's position: RMS over the two finished seeds of 3.0 and 1.0; the diverged
+    # seed's 100 is left out and counted
+    runs = [{"n_cameras": 2.0, "diverged": d, "camera0_trans_err_aligned_over_bound": 0.9,
+             "camera0_yaw_err_aligned_over_bound": 1.4, "camera1_trans_err_aligned_over_bound": v,
+             "camera1_yaw_err_aligned_over_bound": math.nan}
+            for v, d in ((3.0, 0.0), (1.0, 0.0), (100.0, 1.0))]
+    monkeypatch.setattr(ft, "_rows", lambda *args, **kwargs: runs)
+    [row] = ft.measure("paper-3cam", "ekf", "people", [0, 1, 2], {})
+    assert row.value == pytest.approx(math.sqrt(5.0))
+    assert (row.runs, row.diverged) == (3, 1)
 
 
 def test_worst_against_compares_each_camera_with_itself():
