@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numba
 import numpy as np
@@ -21,6 +21,7 @@ from slacbench.core.errors import InputError
 from slacbench.core.models import se2_compose
 from slacbench.core.occupancy import OCCUPIED, OccupancyGrid, scenario_map
 from slacbench.core.recording import LaserScans
+from slacbench.core.settings import Settings, setting
 
 
 class LaserConfigError(InputError):
@@ -28,55 +29,39 @@ class LaserConfigError(InputError):
 
 
 @dataclass(frozen=True)
-class LaserConfig:
+class LaserConfig(Settings):
     """The simulated laser (a scenario TOML's ``[laser]`` table). Defaults follow the Pioneer's
-    SICK LMS-200: 181 beams over 180 deg, 8 m range, 1 cm noise.
+    SICK LMS-200: 181 beams over 180 deg, 8 m range, 1 cm noise. The true ranges are cast on a
+    grid finer than the estimator's map, so the map is an approximation of the world, as in
+    reality."""
 
-    n_beams over fov_deg (deg) centred on the robot's heading; max_range (m); sigma (m) of
-    Gaussian range noise; p_short: rate of unexpected short readings (uniform between 0 and
-    the true range, e.g. people or dust); p_max: rate of spurious max-range readings;
-    mount_x, mount_y (m), mount_yaw_deg (deg): the laser's pose on the robot;
-    raycast_resolution (m): cell size of the fine grid the true ranges are cast on (finer
-    than the estimator's map, so the map is an approximation of the world, as in reality).
-    """
+    settings_error: ClassVar[type[InputError]] = LaserConfigError
+    section: ClassVar[str] = "laser"
 
-    enabled: bool = True
-    n_beams: int = 181
-    fov_deg: float = 180.0
-    max_range: float = 8.0
-    sigma: float = 0.01
-    p_short: float = 0.01
-    p_max: float = 0.01
-    mount_x: float = 0.1
-    mount_y: float = 0.0
-    mount_yaw_deg: float = 0.0
-    raycast_resolution: float = 0.01
+    enabled: bool = setting(True, doc="simulate laser scans")
+    n_beams: int = setting(181, low=2, high=100_000, doc="beams over fov_deg")
+    fov_deg: float = setting(180.0, unit="deg", low=0, high=360, low_open=True,
+                             doc="field of view, centred on the robot's heading")
+    max_range: float = setting(8.0, unit="m", low=0, high=1000, low_open=True,
+                               doc="the longest range the laser reads")
+    sigma: float = setting(0.01, unit="m", low=0, high=10, doc="std of Gaussian range noise")
+    p_short: float = setting(0.01, unit="1", low=0, high=1, high_open=True,
+                             doc="rate of unexpected short readings (uniform up to the true "
+                             "range: people, dust)")
+    p_max: float = setting(0.01, unit="1", low=0, high=1, high_open=True,
+                           doc="rate of spurious max-range readings")
+    mount_x: float = setting(0.1, unit="m", low=-10, high=10,
+                             doc="the laser's position on the robot, forward")
+    mount_y: float = setting(0.0, unit="m", low=-10, high=10,
+                             doc="the laser's position on the robot, left")
+    mount_yaw_deg: float = setting(0.0, unit="deg", low=-360, high=360,
+                                   doc="the laser's heading on the robot")
+    raycast_resolution: float = setting(0.01, unit="m", low=0, high=1, low_open=True,
+                                        doc="cell size of the grid the true ranges are cast on")
 
-    def __post_init__(self) -> None:
-        if not isinstance(self.enabled, bool):
-            raise LaserConfigError("laser 'enabled' must be true or false")
-        n = self.n_beams
-        if (isinstance(n, bool) or not isinstance(n, int | float) or not math.isfinite(n)
-                or int(n) != n or n < 2):
-            raise LaserConfigError(f"laser n_beams must be an integer >= 2, got {n!r}")
-        # A TOML 181.0 is the integer 181 (numpy needs an int beam count).
-        object.__setattr__(self, "n_beams", int(n))
-        if not 0 < self.fov_deg <= 360:
-            raise LaserConfigError(f"laser fov_deg must be in (0, 360], got {self.fov_deg}")
-        for name in ("max_range", "raycast_resolution"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise LaserConfigError(f"laser {name} must be positive, got {v}")
-        if not (math.isfinite(self.sigma) and self.sigma >= 0):
-            raise LaserConfigError("laser sigma must be non-negative")
-        for name in ("p_short", "p_max"):
-            v = getattr(self, name)
-            if not 0.0 <= v < 1.0:
-                raise LaserConfigError(f"laser {name} must be in [0, 1), got {v}")
+    def _check(self) -> None:
         if self.p_short + self.p_max >= 1.0:
-            raise LaserConfigError("laser p_short + p_max must be below 1")
-        if not all(math.isfinite(v) for v in (self.mount_x, self.mount_y, self.mount_yaw_deg)):
-            raise LaserConfigError("laser mount must be finite")
+            raise LaserConfigError("[laser] p_short + p_max must be below 1")
 
     @classmethod
     def from_section(cls, table: dict[str, Any]) -> LaserConfig:

@@ -49,8 +49,10 @@ def _scenario_sections() -> list[tuple[str, type]]:
     """The scenario file's tables (``datasets/scenario.py``, ``[building]``, ``[render]``,
     ``[detection]``) and the bag import's topics (``slac import-bag``)."""
     from slacbench.datasets import scenario as sc
+    from slacbench.core.occupancy import Doorway, MapConfig
     from slacbench.datasets.building import BuildingConfig
     from slacbench.datasets.detector import DetectorConfig
+    from slacbench.datasets.laser import LaserConfig
     from slacbench.datasets.render import RenderConfig
     from slacbench.datasets.rosbag_import import BagTopics
 
@@ -61,6 +63,8 @@ def _scenario_sections() -> list[tuple[str, type]]:
               ("[people]", sc.PeopleConfig), ("[bump]", sc.BumpConfig),
               ("[clocks]", sc.ClocksConfig), ("[wheels]", sc.WheelsConfig),
               ("[kidnap]", sc.KidnapConfig), ("[building]", BuildingConfig),
+              ("[laser]", LaserConfig), ("[map]", MapConfig),
+              ("[map] doorways (each gap)", Doorway),
               ("[render]", RenderConfig), ("[detection]", DetectorConfig)]
     return [(f"scenario `{title}`", cls) for title, cls in tables] + [
         ("`slac import-bag` topics (BagTopics)", BagTopics)]

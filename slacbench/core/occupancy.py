@@ -18,7 +18,7 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,6 +26,7 @@ from scipy import ndimage
 
 from slacbench.core.config import build_section
 from slacbench.core.errors import InputError
+from slacbench.core.settings import Settings, setting
 
 FREE = 0
 OCCUPIED = 100
@@ -138,52 +139,42 @@ class OccupancyGrid:
 
 
 @dataclass(frozen=True)
-class Doorway:
-    """A gap in one wall: ``wall`` in {south (y=0), north (y=depth), west (x=0), east (x=width)},
-    ``start`` (m along the wall from its lower coordinate) and ``width`` (m)."""
+class Doorway(Settings):
+    """A gap in one wall of the room."""
 
-    wall: str
-    start: float
-    width: float = 0.9
+    settings_error: ClassVar[type[InputError]] = MapError
+    section: ClassVar[str] = "map.doorways"
 
-    def __post_init__(self) -> None:
-        if self.wall not in ("south", "north", "west", "east"):
-            raise MapError(f"doorway wall must be south, north, west or east, not {self.wall!r}")
-        if not (math.isfinite(self.start) and self.start >= 0):
-            raise MapError("doorway start must be non-negative (m)")
-        if not (math.isfinite(self.width) and self.width > 0):
-            raise MapError("doorway width must be positive (m)")
+    wall: str = setting(choices=("south", "north", "west", "east"),
+                        doc="the wall: south (y=0), north (y=depth), west (x=0), east (x=width)")
+    start: float = setting(unit="m", low=0, doc="where the gap starts, along the wall from "
+                           "its lower coordinate")
+    width: float = setting(0.9, unit="m", low=0, low_open=True, doc="width of the gap")
 
 
 @dataclass(frozen=True)
-class MapConfig:
+class MapConfig(Settings):
     """How a scenario's room becomes a map (the scenario TOML's ``[map]`` table).
 
-    resolution: cell size (m); wall_thickness (m, at least one cell) of the walls outside
-    ``[0, width] x [0, depth]``; margin (m) of unknown space around the walls; doorways: gaps
-    in the walls; min_obstacle_height (m): furniture lower than this (the laser's scan plane)
-    is left out.
     Walls are one default cell thick, like the lines of a laser-built map: the likelihood field
     gives end points anywhere inside an obstacle the best score, so thick walls let the
     estimate slide into them (0.1 m walls cost MCL about 2 cm of ATE when tuned).
     """
 
-    resolution: float = 0.05
-    wall_thickness: float = 0.05
-    margin: float = 0.2
-    doorways: tuple[Doorway, ...] = ()
-    min_obstacle_height: float = 0.3
+    settings_error: ClassVar[type[InputError]] = MapError
+    section: ClassVar[str] = "map"
 
-    def __post_init__(self) -> None:
-        for name in ("resolution", "wall_thickness"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise MapError(f"map {name} must be positive, got {v}")
-        if not (math.isfinite(self.margin) and self.margin >= 0):
-            raise MapError("map margin must be non-negative")
-        if not math.isfinite(self.min_obstacle_height):
-            raise MapError("min_obstacle_height must be finite")
-        object.__setattr__(self, "doorways", tuple(self.doorways))
+    resolution: float = setting(0.05, unit="m", low=0, high=10, low_open=True,
+                                doc="cell size of the map")
+    wall_thickness: float = setting(0.05, unit="m", low=0, high=10, low_open=True,
+                                    doc="thickness of the walls outside [0, width] x [0, depth] "
+                                    "(at least one cell)")
+    margin: float = setting(0.2, unit="m", low=0, high=100,
+                            doc="unknown space around the walls")
+    doorways: tuple[Doorway, ...] = setting((), doc="gaps in the walls: {wall, start, width}")
+    min_obstacle_height: float = setting(0.3, unit="m", low=-1000, high=1000,
+                                         doc="furniture lower than this (the laser's scan "
+                                         "plane) is left out of the map")
 
     @classmethod
     def from_section(cls, table: dict[str, Any]) -> MapConfig:

@@ -142,3 +142,24 @@ def test_laser_range_jacobians_match_finite_differences() -> None:
             far = np.abs(ranges_at(poses[i] + 100 * step) - ranges_at(poses[i] - 100 * step)
                          - 200 * h * fd) < 1e-6
             np.testing.assert_allclose(jac[i, far, k], fd[far], atol=1e-5)
+
+
+def test_laser_and_map_tables_are_declared_once() -> None:
+    """[laser] and [map] come from their declarations: the message names the table and the
+    bound; a doorway's wall and start are required."""
+    from slacbench.core.occupancy import MapConfig, MapError
+
+    with pytest.raises(LaserConfigError, match=r"^\[laser\] mount_x must be finite"):
+        LaserConfig.from_section({"mount_x": float("nan")})
+    with pytest.raises(LaserConfigError, match=r"^\[laser\] max_range must be in \(0, 1000\]"):
+        LaserConfig.from_section({"max_range": 5000.0})
+    with pytest.raises(LaserConfigError, match="p_short \\+ p_max"):
+        LaserConfig.from_section({"p_short": 0.6, "p_max": 0.5})
+    with pytest.raises(MapError, match=r"\[map\] resolution must be in \(0, 10\]"):
+        MapConfig.from_section({"resolution": 0.0})
+    with pytest.raises(MapError, match="wall"):
+        MapConfig.from_section({"doorways": [{"start": 1.0}]})
+    with pytest.raises(MapError, match=r"wall must be one of south, north, west, east"):
+        MapConfig.from_section({"doorways": [{"wall": "up", "start": 1.0}]})
+    door = MapConfig.from_section({"doorways": [{"wall": "east", "start": 1.0}]}).doorways[0]
+    assert (door.wall, door.start, door.width) == ("east", 1.0, 0.9)
