@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from slacbench.core.errors import InputError
+from slacbench.core.layout import StateLayout as StateLayout
 
 FloatArray = NDArray[np.float64]
 
@@ -645,85 +646,10 @@ def range_log_likelihood(predicted: ArrayLike, measured: float, sigma: float) ->
 # ----------------------------------------------------------------------------------------------
 # Joint state layout
 # ----------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class StateLayout:
-    """Index map of the joint SLAC state ``[robot(3), camera_1(d) .. camera_n(d),
-    beacon_1(2) .. beacon_m(2), range_calibration(2 per group)]``.
-
-    ``camera_dim`` d is 3 for the planar camera ``[x, y, yaw]`` (m, rad) and 6 for the 6-DOF one
-    ``[x, y, z, roll, pitch, yaw]`` (m, rad). ``range_calibration_groups`` is 0 (no range
-    calibration estimated), 1 (one scale/offset shared by all beacons) or m (one per beacon).
-    """
-
-    n_cameras: int = 0
-    n_beacons: int = 0
-    range_calibration_groups: int = 0
-    camera_dim: int = 3
-
-    def __post_init__(self) -> None:
-        if self.n_cameras < 0 or self.n_beacons < 0:
-            raise InputError("sensor counts must be non-negative")
-        if self.range_calibration_groups not in (0, 1, self.n_beacons):
-            raise InputError("range_calibration_groups must be 0, 1 or the number of beacons")
-        if isinstance(self.camera_dim, bool) or self.camera_dim not in (3, 6):
-            raise InputError(f"camera_dim must be 3 (planar camera) or 6 (6-DOF camera), got "
-                             f"{self.camera_dim!r}")
-
-    @property
-    def dim(self) -> int:
-        """Total state dimension."""
-        return (3 + self.camera_dim * self.n_cameras + 2 * self.n_beacons
-                + 2 * self.range_calibration_groups)
-
-    @property
-    def robot(self) -> slice:
-        return slice(0, 3)
-
-    def camera(self, k: int) -> slice:
-        """Slice of camera k's ``[x, y, yaw]`` (or ``[x, y, z, roll, pitch, yaw]``)."""
-        if not 0 <= k < self.n_cameras:
-            raise IndexError(f"camera index {k} out of range")
-        start = 3 + self.camera_dim * k
-        return slice(start, start + self.camera_dim)
-
-    @property
-    def cameras(self) -> slice:
-        return slice(3, 3 + self.camera_dim * self.n_cameras)
-
-    @property
-    def _beacons_start(self) -> int:
-        return 3 + self.camera_dim * self.n_cameras
-
-    def beacon(self, j: int) -> slice:
-        """Slice of beacon j's ``[x, y]``."""
-        if not 0 <= j < self.n_beacons:
-            raise IndexError(f"beacon index {j} out of range")
-        start = self._beacons_start + 2 * j
-        return slice(start, start + 2)
-
-    @property
-    def beacons(self) -> slice:
-        start = self._beacons_start
-        return slice(start, start + 2 * self.n_beacons)
-
-    def range_calibration(self, j: int) -> slice:
-        """Slice of the (scale, offset) pair that applies to beacon j."""
-        if self.range_calibration_groups == 0:
-            raise IndexError("this layout estimates no range calibration")
-        g = 0 if self.range_calibration_groups == 1 else j
-        start = self._beacons_start + 2 * self.n_beacons + 2 * g
-        return slice(start, start + 2)
-
-    @property
-    def angle_indices(self) -> tuple[int, ...]:
-        """Indices of the state entries that are angles (need wrapping and circular means): the
-        robot's yaw and each camera's yaw, or its roll, pitch and yaw. A 6-DOF camera's pitch
-        stays within [-pi/2, pi/2], where wrapping leaves it unchanged."""
-        own = (2,) if self.camera_dim == 3 else (3, 4, 5)
-        return (2, *(3 + self.camera_dim * k + i for k in range(self.n_cameras) for i in own))
-
+#
+# The layout (robot, cameras, beacons, range calibration, the calibration states and the
+# bound's bump segments) is declared once in :mod:`slacbench.core.layout`; it is re-exported
+# here, where the models that fill its blocks live.
 
 # ----------------------------------------------------------------------------------------------
 # 6-DOF cameras with lens distortion
