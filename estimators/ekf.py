@@ -165,18 +165,11 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
     P: FloatArray
 
     def __init__(self, recording: Recording, config: EKFConfig) -> None:
-        self.layout: StateLayout = recording.layout
-        # The wheels' scale and the cameras' clock offsets follow the layout's states.
-        end = self.layout.dim
-        self.scale_slice: slice | None = None
-        self.offset_slice: slice | None = None
-        if config.calibrate_odometry:
-            self.scale_slice = slice(end, end + 2)
-            end += 2
-        if config.estimate_time_offset:
-            self.offset_slice = slice(end, end + self.layout.n_cameras)
-            end += self.layout.n_cameras
-        self.dim = end
+        #: The joint state, with the wheels' scale and the cameras' clock offsets after the
+        #: sensors where they are estimated.
+        self.layout: StateLayout = recording.layout.with_calibration(
+            wheel_scale=config.calibrate_odometry, clock_offsets=config.estimate_time_offset)
+        self.dim = self.layout.dim
         super().__init__(dim_x=self.dim, dim_z=2)
         self.recording = recording
         self.config = config
@@ -192,6 +185,16 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
         self.outlier_history: tuple[tuple[bool, ...], ...] = ((),) * self.layout.n_cameras
         #: How many times a camera was found moved and re-opened so far.
         self.camera_changes = 0
+
+    @property
+    def scale_slice(self) -> slice | None:
+        """The wheels' scale ``[s_t, s_r]`` in the state (:attr:`StateLayout.scale_slice`)."""
+        return self.layout.scale_slice
+
+    @property
+    def offset_slice(self) -> slice | None:
+        """The clock offsets ``(n,)`` s in the state (:attr:`StateLayout.offset_slice`)."""
+        return self.layout.offset_slice
 
     def _static_process_noise(self) -> FloatArray:
         q = np.zeros(self.dim)
@@ -324,7 +327,7 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
                                                         meas.velocity, offsets)
                 for i, k in enumerate(meas.cameras):
                     rows = slice(2 * i, 2 * i + 2)
-                    H[rows, self.offset_slice.start + k] = j_robot[i] @ j_offset[i]
+                    H[rows, self.layout.clock_offset(k)] = j_robot[i] @ j_offset[i]
                     H[rows, :3] = j_robot[i] @ j_pose[i]
         ranges = self.recording.ranges
         for j, _ in meas.ranges:
