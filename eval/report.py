@@ -58,6 +58,12 @@ metric (a recovery) is ``✓`` when it is 1 in every run that knows it, ``✗`` 
 in k of n, and nothing where no run knows it (a fault that moves no camera), e.g. ``0.95 ✓``,
 ``22.5 ✗``, ``17.1 ✗ †1/2``. A legend under the table says so.
 
+A column may give a ``figure`` instead of a metric (``{ figure = "worst" }``: ``pooled`` or
+``worst``, :mod:`slacbench.eval.closeness`): one number per table row, that closeness figure of
+the cameras' gauge-aligned error / bound over the row's seeds that finished and did not diverge
+("-" in a diverged row and where no camera has a bound); a matrix section's ``figure`` makes it
+its cells' value instead of ``metric``'s mean.
+
 A section's ``title`` and ``text`` may say ``{seeds}`` ("5 seeds"), ``{seed_list}`` ("0, 1, 2")
 and ``{duration}`` ("60 s", the recordings' length), filled in from the plan actually rendered
 (its quick variant too) and its finished runs. Every section also states the seeds and
@@ -103,6 +109,7 @@ from slacbench.core.config import read_table
 from slacbench.core.errors import InputError
 from slacbench.core.settings import Settings, setting
 from slacbench.eval import metric_catalogue, plots
+from slacbench.eval.closeness import FIGURES, closeness
 from slacbench.eval.divergence import DIVERGED_RESIDUAL
 from slacbench.eval.plan import SweepError, SweepPlan, name_list
 from slacbench.eval.run_record import RunRecord, RunRecordError
@@ -136,6 +143,11 @@ def _check_metric(name: str, key: str) -> str:
     return name
 
 
+def _check_figure(name: str) -> None:
+    if name not in ("", *FIGURES):
+        raise ReportError(f"figure {name!r} is no closeness figure; one of {', '.join(FIGURES)}")
+
+
 def _names(value: Any) -> tuple[str, ...]:
     """A name or a list of names (an empty string is none)."""
     return () if value == "" else name_list(value)
@@ -166,23 +178,46 @@ def _names_setting(doc: str) -> Any:
 
 @dataclass(frozen=True)
 class Column(Settings):
-    """A metric column of a table: results column, header label, format spec, multiplier."""
+    """A column of a table: a metric's mean +- std over seeds (``metric``), or a closeness
+    figure of the row's seeds (``figure``: :mod:`slacbench.eval.closeness`); header label,
+    format spec, multiplier."""
 
     settings_error: ClassVar[type[InputError]] = ReportError
-    metric: str = setting(doc="a metric of the catalogue (or wall_seconds, duration_s, n_frames)")
-    label: str = setting("", doc="its header (default: the metric)")
+    metric: str = setting("", doc="a metric of the catalogue (or wall_seconds, duration_s, "
+                                  "n_frames); or give a figure")
+    label: str = setting("", doc="its header (default: the metric, or '<figure> / bound')")
     format: str = setting(".3f", doc="its number format (.3f, .2e, .3g)")
     scale: float = setting(1.0, doc="multiplies every value (1000: m as mm)")
+    figure: str = setting("",
+                          doc="instead of a metric, a closeness figure of the row's seeds: "
+                              "pooled (RMS over cameras, quantities and seeds of the aligned "
+                              "error / bound) or worst (the largest over cameras of the RMS "
+                              "over seeds)")
 
     def __post_init__(self) -> None:
-        if self.label == "" and isinstance(self.metric, str):
-            object.__setattr__(self, "label", self.metric)
+        if self.label == "" and isinstance(self.metric, str) and isinstance(self.figure, str):
+            object.__setattr__(self, "label", self.metric or f"{self.figure} / bound")
         super().__post_init__()
 
     def _check(self) -> None:
-        _check_metric(self.metric, "metric")
+        _check_figure(self.figure)
+        if not self.metric and not self.figure:
+            raise ReportError("metric is required (or a figure: pooled, worst)")
+        if self.metric and self.figure:
+            raise ReportError("a column has a metric or a figure (pooled, worst), not both")
+        if self.metric:
+            _check_metric(self.metric, "metric")
         _check_format(self.format)
 
+
+#: What a closeness figure is, as the notes and legends under a table say it.
+FIGURE_TEXT = {
+    "pooled": "closeness to the bound, pooled: the RMS of the cameras' gauge-aligned error / "
+              "bound over every camera, position and rotation (yaw for planar cameras) and seed",
+    "worst": "closeness to the bound, worst camera: the largest over cameras (position or "
+             "rotation) of the RMS over seeds of its gauge-aligned error / bound (with 5 seeds "
+             "an efficient estimator's reads 1.3-1.5 by chance)",
+}
 
 #: Used when the sweep file's [report] lists no columns: the metric catalogue's report columns.
 DEFAULT_COLUMNS: tuple[Column, ...] = tuple(
@@ -234,7 +269,11 @@ class Section(Settings):
     cols: str = setting("estimator", doc="matrix: the results column giving its columns "
                                          "(estimator, variant, param:<name>)")
     order: tuple[str, ...] = _names_setting("matrix: rows first in this order, the rest sorted")
-    metric: str = setting("", doc="matrix: the metric of its cells (required there)")
+    metric: str = setting("", doc="matrix: the metric of its cells (it or figure required "
+                                  "there)")
+    figure: str = setting("",
+                          doc="matrix: a closeness figure of each cell's seeds as its value "
+                              "instead of a metric's mean: pooled or worst")
     format: str = setting(".2f", doc="matrix: the cells' number format")
     beside: tuple[str, ...] = _names_setting("matrix: metrics shown after a cell's value (0/1 "
                                              "ones such as a recovery)")
@@ -247,8 +286,10 @@ class Section(Settings):
     def _check(self) -> None:
         if self.beside_label and len(self.beside_label) != len(self.beside):
             raise ReportError("beside_label needs one label per beside metric")
-        if self.kind == "matrix" and not self.metric:
-            raise ReportError("a matrix section needs a 'metric'")
+        _check_figure(self.figure)
+        if self.kind == "matrix" and bool(self.metric) == bool(self.figure):
+            raise ReportError("a matrix section needs a 'metric' or a 'figure' (pooled, "
+                              "worst), not both")
         for key in ("metric", "panels", "box_metrics", "logy", "beside"):
             value = getattr(self, key)
             for name in (value,) if isinstance(value, str) else value:
@@ -418,15 +459,45 @@ def divergence_note(df: Any) -> list[str]:
             "the diverged ones are in their own *(diverged)* row, never averaged with them.", ""]
 
 
+def _figure(runs: Any, name: str) -> float:
+    """Closeness figure ``name`` of ``runs`` (finished runs, diverged ones included: they are
+    left out there); NaN when no camera has a bound."""
+    c = closeness(runs)
+    return c.figure(name) if c.seeds else float("nan")
+
+
+def _column_cell(finished: Any, good: Any, col: Column) -> str:
+    """A table cell: the mean +- std of ``col.metric`` over ``good`` (the finished runs that did
+    not diverge), or ``col.figure`` of ``finished`` (which leaves the diverged ones out
+    itself)."""
+    if col.figure:
+        value = _figure(finished, col.figure) * col.scale
+        return _fmt(value, col.format) if np.isfinite(value) else "-"
+    return _cell(_column(good, col.metric), col)
+
+
+def _has_values(finished: Any, col: Column, rows: str) -> bool:
+    """Whether column ``col`` has a value in some finished run (a figure: in some group of
+    ``rows``, e.g. a variant)."""
+    if col.figure:
+        return any(np.isfinite(_figure(part, col.figure))
+                   for _, part in finished.groupby(rows)) if rows in finished else False
+    return col.metric in finished.columns and \
+        bool(np.isfinite(finished[col.metric].to_numpy(float)).any())
+
+
 def comparison_table(df: Any, columns: Sequence[Column], rows: str = "variant") -> str:
     """Markdown: one row per ``rows`` value, mean +- std over seeds of each column.
 
     Only finished runs count; ``runs`` gives ok / total. With the ``diverged`` metric in the
     results, ``diverged`` gives diverged / ok, the row's cells are over the runs that did not
-    diverge, and the diverged runs get a row of their own below it.
+    diverge, and the diverged runs get a row of their own below it (with "-" for a closeness
+    figure: a diverged run's numbers mean nothing). A ``figure`` column is the closeness figure
+    of the row's runs (:mod:`slacbench.eval.closeness`; pool one source: group the table by
+    ``label``).
     """
-    present = [c for c in columns if c.metric in df.columns
-               and np.isfinite(df.loc[df["status"] == "ok", c.metric].to_numpy(float)).any()]
+    finished = df[df["status"] == "ok"]
+    present = [c for c in columns if _has_values(finished, c, rows)]
     flagged = "diverged" in df.columns
     head = ["estimator", "runs"] + (["diverged"] if flagged else []) + [c.label for c in present]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -440,11 +511,12 @@ def comparison_table(df: Any, columns: Sequence[Column], rows: str = "variant") 
         if flagged:
             cells.append(f"{int(bad.sum())}/{len(ok)}")
         lines.append("| " + " | ".join(
-            cells + [_cell(ok[~bad][c.metric].to_numpy(float), c) for c in present]) + " |")
-        if bad.any():
+            cells + [_column_cell(ok, ok[~bad], c) for c in present]) + " |")
+        if bad.any():  # a closeness figure of diverged runs means nothing: "-"
             cells = [f"`{name}` (diverged)", f"{int(bad.sum())}/{len(part)}", "-"]
             lines.append("| " + " | ".join(
-                cells + [_cell(ok[bad][c.metric].to_numpy(float), c) for c in present]) + " |")
+                cells + [_column_cell(ok[bad], ok[bad], c) if c.metric else "-"
+                         for c in present]) + " |")
     return "\n".join(lines)
 
 
@@ -477,7 +549,8 @@ def _beside_text(values: np.ndarray, spec: str, label: str) -> str:
 def matrix_table(df: Any, sec: Section) -> str:
     """Markdown: one row per value of ``sec.rows`` (those of ``sec.order`` first, in that order),
     one column per value of ``sec.cols``; each cell the mean over the finished, not diverged runs
-    of ``sec.metric`` (format ``sec.format``), each of ``sec.beside`` after it (see the module
+    of ``sec.metric`` or closeness figure ``sec.figure`` of those runs (format ``sec.format``),
+    each of ``sec.beside`` after it (see the module
     docstring), and ``†k/n`` for k diverged of n finished runs; "-" where the combination has no
     finished run."""
     for name in (sec.rows, sec.cols):
@@ -489,7 +562,6 @@ def matrix_table(df: Any, sec: Section) -> str:
     col_values = sorted(df[sec.cols].unique())
     head = [sec.rows.removeprefix("param:"), *(f"`{c}`" for c in col_values)]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    fmt = Column(sec.metric, sec.metric, sec.format)
     for row in row_values:
         cells = [f"`{row}`"]
         for col in col_values:
@@ -504,9 +576,13 @@ def matrix_table(df: Any, sec: Section) -> str:
             if good.empty:
                 cells.append(diverged)
                 continue
-            v = _column(good, sec.metric)
-            v = v[np.isfinite(v)]
-            text = _fmt(float(v.mean()), fmt.format) if v.size else "-"
+            if sec.figure:
+                value = _figure(ok, sec.figure)
+                text = _fmt(value, sec.format) if np.isfinite(value) else "-"
+            else:
+                v = _column(good, sec.metric)
+                v = v[np.isfinite(v)]
+                text = _fmt(float(v.mean()), sec.format) if v.size else "-"
             labels = sec.beside_label or tuple(f"`{b}`" for b in sec.beside)
             # One beside metric needs no name beside its mark; the legend gives it.
             named = len(sec.beside) > 1 or sec.beside_format != "mark"
@@ -528,7 +604,9 @@ def _column(df: Any, name: str) -> np.ndarray:
 def matrix_legend(sec: Section) -> str:
     """The line under a matrix table saying what its cells hold."""
     labels = sec.beside_label or sec.beside
-    parts = [f"Cells: `{sec.metric}`, the mean over the seeds that finished and did not diverge"]
+    parts = [f"Cells: `{sec.metric}`, the mean over the seeds that finished and did not diverge"
+             if sec.metric else f"Cells: {FIGURE_TEXT[sec.figure]} over the seeds that finished "
+             "and did not diverge"]
     if sec.beside and sec.beside_format == "mark":
         what = ", ".join(f"{label} (`{name}`)" if label != name else f"`{name}`"
                          for name, label in zip(sec.beside, labels, strict=True))
@@ -614,8 +692,8 @@ def _comparison(doc: _Doc, sec: Section, rows: Any, settings: ReportSettings) ->
         bullets = problems(part)
         if bullets:
             doc.add("Not in the table:", "", *bullets, "")
-        box = [c for c in columns
-               if not sec.box_metrics or c.metric in sec.box_metrics]
+        box = [c for c in columns  # a figure is one number per row: no spread to draw
+               if c.metric and (not sec.box_metrics or c.metric in sec.box_metrics)]
         ok = part[part["status"] == "ok"]
         diverged = diverged_runs(ok)
         ok = ok[~diverged]
@@ -646,8 +724,8 @@ def _lines(doc: _Doc, sec: Section, rows: Any, settings: ReportSettings) -> None
         raise ReportError(f"section {sec.study!r}: no column {sec.x!r} in the results")
     ok[sec.x] = ok[sec.x].astype(float)
     labels = {c.metric: c.label for c in settings.columns}
-    panels = [(m, labels.get(m, m)) for m in (sec.panels or (settings.columns[0].metric,
-                                                             "ms_per_update"))]
+    first = next(c.metric for c in (*settings.columns, *DEFAULT_COLUMNS) if c.metric)
+    panels = [(m, labels.get(m, m)) for m in (sec.panels or (first, "ms_per_update"))]
     logy = [metric_catalogue.is_timing(m) or m in sec.logy for m, _ in panels]
     name = f"{_slug(sec.study)}-lines.png"
     if not ok.empty:
@@ -671,8 +749,8 @@ def _lines(doc: _Doc, sec: Section, rows: Any, settings: ReportSettings) -> None
         cells = [f"`{series}`", f"{x:g}", f"{len(finished)}/{len(part)}"]
         if flagged:
             cells.append(f"{int(bad.sum())}/{len(finished)}")
-        cells += [_cell(good[c.metric].to_numpy(float), c) if c.metric in good.columns else "-"
-                  for c in cols]
+        cells += [_column_cell(finished, good, c) if c.figure or c.metric in good.columns
+                  else "-" for c in cols]
         lines.append("| " + " | ".join(cells) + " |")
     doc.add(*lines, "", *divergence_note(rows))
     bullets = problems(rows)
@@ -918,8 +996,8 @@ def _render(plan: SweepPlan, results: Path, df: Any, settings: ReportSettings, o
             _matrix(doc, sec, rows)
         else:
             _paper_figures(doc, sec, rows, results)
-    shown = [c for c in settings.columns if c.metric in df.columns
-             and np.isfinite(df[c.metric].to_numpy(float)).any()]
+    shown = [c for c in settings.columns if c.figure or (
+        c.metric in df.columns and np.isfinite(df[c.metric].to_numpy(float)).any())]
     doc.add("## Metrics", "", *_metric_notes(shown), "")
     if timing is not None or started is not None:
         t = dict(timing or {})
@@ -995,8 +1073,8 @@ def _rel(path: Path, base: Path) -> str:
 
 
 def _metric_notes(columns: Sequence[Column]) -> list[str]:
-    return [f"- **{c.label}**: `{c.metric}`" + (f" x {c.scale:g}" if c.scale != 1 else "")
-            for c in columns] + [
+    return [f"- **{c.label}**: " + (f"`{c.metric}`" if c.metric else FIGURE_TEXT[c.figure])
+            + (f" x {c.scale:g}" if c.scale != 1 else "") for c in columns] + [
         "- Cells are mean ± sample std over the seeds that finished and did not diverge; "
         "`runs` is finished / planned, `diverged` diverged / finished (`diverged`, "
         "`residual_p75`: see the metric table of the project's README). Timing columns are "

@@ -10,7 +10,10 @@ from typing import TYPE_CHECKING
 from slacbench.eval.commands import EXIT_FAILED, EXIT_OK
 
 if TYPE_CHECKING:
+    from collections.abc import Sequence
+
     from slacbench.eval.orchestration import SweepSummary
+    from slacbench.eval.plan import RunSpec
 
 
 def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
@@ -100,5 +103,18 @@ def run(args: argparse.Namespace) -> int:
         summary = run_sweep(runs, results, executor, retry_failed=args.retry_failed,
                             progress=not args.no_progress)
     code = report_outcome(summary, args.allow_failures)
+    print_closeness(results, runs)
     print(f"results: {results}")
     return code
+
+
+def print_closeness(results: Path, runs: Sequence[RunSpec]) -> None:
+    """The closeness table (:func:`slacbench.eval.closeness.closeness_lines`) of the plan's
+    runs as the store holds them after the sweep (earlier sweeps' runs of the plan included);
+    nothing when no group has cameras and a bound."""
+    from slacbench.eval.closeness import closeness_lines
+    from slacbench.eval.store import read_results, select
+
+    lines = closeness_lines(select(read_results(results), runs))
+    if lines:
+        print("\n".join(lines))
