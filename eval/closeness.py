@@ -129,8 +129,9 @@ def closeness(rows: Any) -> Closeness:
 def closeness_by_group(df: Any, by: Sequence[str] = GROUP_COLUMNS
                        ) -> list[tuple[dict[str, Any], Closeness]]:
     """:func:`closeness` of every group of ``df`` (by default estimator x source x parameter
-    set: the run identity without the seed) that has cameras with a bound (a finite ratio),
-    sorted by the group's values."""
+    set: the run identity without the seed) that has cameras with a bound (a finite ratio in a
+    finished run, diverged ones included: a group whose every run diverged is listed with NaN
+    figures), sorted by the group's values."""
     keys = [c for c in by if c in df.columns]
     if df.empty:
         return []
@@ -138,9 +139,8 @@ def closeness_by_group(df: Any, by: Sequence[str] = GROUP_COLUMNS
     groups = df.groupby(keys, sort=True, dropna=False) if keys else [((), df)]
     for values, part in groups:
         values = values if isinstance(values, tuple) else (values,)
-        c = closeness(part)
-        if c.seeds:
-            out.append((dict(zip(keys, values, strict=True)), c))
+        if _long(_finished(part)):
+            out.append((dict(zip(keys, values, strict=True)), closeness(part)))
     return out
 
 
@@ -148,6 +148,10 @@ def closeness_by_group(df: Any, by: Sequence[str] = GROUP_COLUMNS
 TABLE_HEAD = ("Closeness to the bound (cameras' gauge-aligned error / bound; pooled: RMS over "
               "cameras, position and rotation, and seeds; worst: the largest over cameras of "
               "the RMS over seeds; diverged runs left out):")
+
+
+def _number(x: float) -> str:
+    return f"{x:.2f}" if math.isfinite(x) else "-"
 
 
 def closeness_lines(df: Any) -> list[str]:
@@ -162,8 +166,8 @@ def closeness_lines(df: Any) -> list[str]:
         where = f" (camera {c.worst_camera} {c.worst_quantity})" if c.worst_camera >= 0 else ""
         rows.append((str(g.get("estimator", "")), str(g.get("label", "")),
                      str(g.get("params", "")) or "-", str(c.cameras), str(c.seeds),
-                     f"{c.diverged}/{c.seeds + c.diverged}", f"{c.pooled:.2f}",
-                     f"{c.worst:.2f}{where}"))
+                     f"{c.diverged}/{c.seeds + c.diverged}", _number(c.pooled),
+                     _number(c.worst) + where))
     widths = [max(len(r[i]) for r in rows) for i in range(len(head) - 1)]
     return [TABLE_HEAD] + ["  " + "  ".join(cell.ljust(w) for cell, w in zip(r, widths,
                                                                             strict=False))
