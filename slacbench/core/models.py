@@ -1084,7 +1084,9 @@ def so3_log(rotation: ArrayLike) -> FloatArray:
         1.0 - np.minimum(cos, 0.0))[..., None, None]
     i = np.argmax(np.diagonal(outer, axis1=-2, axis2=-1), axis=-1)
     column = np.take_along_axis(outer, i[..., None, None], axis=-1)[..., 0]
-    axis = column / np.linalg.norm(column, axis=-1, keepdims=True)
+    # the symmetric part's axis is only used near pi; elsewhere its column may be zero
+    norm = np.linalg.norm(column, axis=-1, keepdims=True)
+    axis = column / np.where(norm > 0.0, norm, 1.0)
     axis = np.where(np.sum(axis * w, axis=-1, keepdims=True) < 0, -axis, axis)
     return np.where((cos < -0.9)[..., None], axis * theta[..., None], general)
 
