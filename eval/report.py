@@ -605,7 +605,7 @@ def matrix_legend(sec: Section) -> str:
     """The line under a matrix table saying what its cells hold."""
     labels = sec.beside_label or sec.beside
     parts = [f"Cells: `{sec.metric}`, the mean over the seeds that finished and did not diverge"
-             if sec.metric else f"Cells: {FIGURE_TEXT[sec.figure]} over the seeds that finished "
+             if sec.metric else f"Cells: {FIGURE_TEXT[sec.figure]}, of the seeds that finished "
              "and did not diverge"]
     if sec.beside and sec.beside_format == "mark":
         what = ", ".join(f"{label} (`{name}`)" if label != name else f"`{name}`"
