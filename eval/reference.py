@@ -48,8 +48,8 @@ SECTIONS: list[tuple[str, type]] = []
 def _scenario_sections() -> list[tuple[str, type]]:
     """The scenario file's tables (``datasets/scenario.py``, ``[building]``, ``[render]``,
     ``[detection]``) and the bag import's topics (``slac import-bag``)."""
-    from slacbench.datasets import scenario as sc
     from slacbench.core.occupancy import Doorway, MapConfig
+    from slacbench.datasets import scenario as sc
     from slacbench.datasets.building import BuildingConfig
     from slacbench.datasets.detector import DetectorConfig
     from slacbench.datasets.laser import LaserConfig
