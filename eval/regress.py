@@ -47,6 +47,7 @@ from typing import Any, Literal
 import numpy as np
 
 from slacbench.core.errors import InputError
+from slacbench.core.output import FileKind, write_text
 from slacbench.datasets.sources import SourceError, SourceSpec
 from slacbench.eval import metric_catalogue
 from slacbench.eval.orchestration import git_commit, run_sweep
@@ -245,6 +246,25 @@ def _float(v: Any) -> float:
     return float(v)
 
 
+def _is_baseline(path: Path) -> bool:
+    """Whether an existing file is a baseline a ``slac baseline`` wrote: a JSON object with
+    ``format`` and ``entries`` (any other file is not replaced by one)."""
+    try:
+        if path.stat().st_size > _BASELINE_MAX_BYTES:
+            return False
+        doc = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError):
+        return False
+    return isinstance(doc, dict) and "format" in doc and "entries" in doc
+
+
+#: Larger than any baseline: a bigger file is not read to see whether it is one.
+_BASELINE_MAX_BYTES = 64 << 20
+#: What ``slac baseline`` may replace: a baseline file (or nothing).
+BASELINE_FILE = FileKind("slacbench baseline (a JSON object with format and entries)",
+                         _is_baseline)
+
+
 @dataclass(frozen=True)
 class Baseline:
     entries: tuple[BaselineEntry, ...]
@@ -260,11 +280,9 @@ class Baseline:
                "sweep": self.sweep, "environments": list(self.environments),
                "note": "written by `make baseline`; compared by `slac regress`",
                "entries": [e.to_json() for e in self.entries]}
-        p.parent.mkdir(parents=True, exist_ok=True)
-        tmp = p.with_name(p.name + ".tmp")
-        tmp.write_text(json.dumps(doc, indent=1, sort_keys=False) + "\n")
-        tmp.replace(p)
-        return p
+        # whole or not at all, over nothing but an earlier baseline (a full disk names p)
+        return write_text(p, json.dumps(doc, indent=1, sort_keys=False) + "\n",
+                          kind=BASELINE_FILE)
 
     @classmethod
     def load(cls, path: str | Path) -> Baseline:

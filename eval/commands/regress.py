@@ -56,9 +56,15 @@ def run_regress(args: argparse.Namespace) -> int:
 
 
 def run_baseline(args: argparse.Namespace) -> int:
+    from slacbench.core.output import check_apart, check_file
     from slacbench.eval.orchestration import make_executor
     from slacbench.eval.plan import load_sweep
-    from slacbench.eval.regress import DEFAULT_ENVIRONMENTS, Environment, make_baseline
+    from slacbench.eval.regress import (
+        BASELINE_FILE,
+        DEFAULT_ENVIRONMENTS,
+        Environment,
+        make_baseline,
+    )
 
     if args.no_environments:
         environments: tuple[Environment, ...] = ()
@@ -66,6 +72,9 @@ def run_baseline(args: argparse.Namespace) -> int:
         environments = tuple(Environment.parse(t) for t in args.environment)
     else:
         environments = DEFAULT_ENVIRONMENTS
+    # the output refused before minutes of runs, not after them
+    check_file(args.baseline, BASELINE_FILE)
+    check_apart(args.baseline, [args.subset])
     plan = load_sweep(args.subset)
     plan.validate()  # every run checked before the first starts
     with make_executor(args.workers, args.scheduler) as executor:

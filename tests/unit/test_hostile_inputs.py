@@ -314,3 +314,40 @@ def test_a_sweep_naming_each_run_once_plans(tmp_path, capsys):
                                    extra="[study.params.ekf]\niterations = [2, 3]\n"))
     assert main(["sweep", str(sweep), "--dry-run", "--no-progress"]) == 0
     assert "3 runs" in capsys.readouterr().out
+
+
+# -- slac baseline: an output that is not a baseline -------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["folder", "text"])
+def test_slac_baseline_refuses_an_output_that_is_no_baseline_before_running(tmp_path, capsys,
+                                                                             kind):
+    sweep = tmp_path / "subset.toml"
+    sweep.write_text(HEAD + _study())
+    out = tmp_path / "out"
+    if kind == "folder":
+        out.mkdir()
+    else:
+        out.write_text("notes nobody else has\n")
+    code = main(["baseline", str(sweep), "--baseline", str(out), "--no-environments",
+                 "--no-progress"])
+    assert code == EXIT_INPUT
+    one_error(capsys, str(out))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "subset.toml"]  # nothing run
+    if kind == "text":
+        assert out.read_text() == "notes nobody else has\n"
+
+
+def test_a_baseline_is_saved_whole_over_an_earlier_one(tmp_path):
+    from slacbench.eval.regress import Baseline
+
+    path = Baseline(entries=()).save(tmp_path / "baseline.json")
+    Baseline(entries=(), commit="abc").save(path)
+    assert Baseline.load(path).commit == "abc"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["baseline.json"]
+    (tmp_path / "other.json").write_text('{"name": "mine"}\n')
+    from slacbench.core.output import OutputError
+
+    with pytest.raises(OutputError, match="not a slacbench baseline"):
+        Baseline(entries=()).save(tmp_path / "other.json")
+    assert (tmp_path / "other.json").read_text() == '{"name": "mine"}\n'
