@@ -60,11 +60,12 @@ Faults (all off by default, so a run without them is the paper's filter bit for 
   :func:`models.shift_pose` of the particle's pose by the odometry's body velocity
   (:func:`models.body_velocity`).
 
-Those columns (:class:`FaultColumns`) go through resampling and the shrinkage move with the
-rest of the state. The weighted means are ``Estimate.odometry_scale`` and
-``Estimate.camera_time_offset``; ``diagnostics["camera_changes"]`` counts the re-spread cameras
-so far and ``diagnostics["camera_outliers"]`` the outlier detections (left out of the
-weighting).
+Those columns (the calibration states of the particles'
+:class:`~slacbench.core.models.StateLayout`, :meth:`SIRParticleFilter.state_layout`) go
+through resampling and the shrinkage move with the rest of the state. The weighted means are
+``Estimate.odometry_scale`` and ``Estimate.camera_time_offset``; ``diagnostics["camera_changes"]``
+counts the re-spread cameras so far and ``diagnostics["camera_outliers"]`` the outlier
+detections (left out of the weighting).
 
 ``cloud_updates`` selects updates at which a weighted subsample of ``cloud_size`` particles is
 kept; they come back in ``Estimate.diagnostics["clouds"]`` ``(C, cloud_size, D)`` with
@@ -220,35 +221,6 @@ PRESETS: Mapping[str, SIRConfig] = MappingProxyType({
 
 
 @dataclass(frozen=True)
-class FaultColumns:
-    """Where the fault states sit in a particle row, after the joint SLAC state's ``slac``
-    columns: ``scale`` the wheel scale ``[s_t, s_r]`` (measured over true translation and
-    rotation), ``offsets`` one clock offset per camera (s, camera minus odometry); None when
-    not estimated."""
-
-    slac: int
-    scale: slice | None = None
-    offsets: slice | None = None
-
-    @classmethod
-    def of(cls, layout: models.StateLayout, calibrate_odometry: bool,
-           estimate_time_offset: bool) -> FaultColumns:
-        stop = layout.dim
-        scale = offsets = None
-        if calibrate_odometry:
-            scale, stop = slice(stop, stop + 2), stop + 2
-        if estimate_time_offset and layout.n_cameras:
-            offsets, stop = slice(stop, stop + layout.n_cameras), stop + layout.n_cameras
-        return cls(layout.dim, scale, offsets)
-
-    @property
-    def dim(self) -> int:
-        """Columns of a particle row."""
-        ends = [self.slac] + [sl.stop for sl in (self.scale, self.offsets) if sl is not None]
-        return max(ends)
-
-
-@dataclass(frozen=True)
 class ChangeWatch:
     """Change detection's memory: per camera, whether each of its last detections was an
     outlier (oldest first, at most ``change_window``); the cameras re-spread and the outlier
@@ -262,9 +234,10 @@ class ChangeWatch:
 @dataclass
 class SIRState:
     """Particles ``(N, D)`` and normalized log-weights ``(N,)`` (logsumexp 0), plus what the
-    last update did and the clouds kept so far. columns: where the fault states sit (D is
-    ``columns.dim``); velocity ``(T, 3)``: the odometry's body velocity (m/s, rad/s) where
-    clock offsets are estimated; watch: change detection's memory, where it is on."""
+    last update did and the clouds kept so far. layout: the particles' columns, the joint state
+    and the calibration states the filter estimates (D is ``layout.dim``); velocity ``(T, 3)``:
+    the odometry's body velocity (m/s, rad/s) where clock offsets are estimated; watch: change
+    detection's memory, where it is on."""
 
     particles: FloatArray
     log_weights: FloatArray
@@ -273,7 +246,6 @@ class SIRState:
     resampled: bool = False
     stages: int = 0
     clouds: dict[int, FloatArray] = field(default_factory=dict)
-    columns: FaultColumns | None = None
     velocity: FloatArray | None = None
     watch: ChangeWatch | None = None
 
@@ -299,7 +271,7 @@ def state_bins(particles: FloatArray, layout: models.StateLayout, bin_xy: float,
     if layout.range_calibration_groups:
         # Scale is unitless: one bin per 1 % of scale; the offset bins like a position.
         for g in range(layout.range_calibration_groups):
-            sizes[layout.beacons.stop + 2 * g] = 0.01
+            sizes[layout.range_calibration_group(g).start] = 0.01
     q = np.floor(particles / sizes).astype(np.int64).view(np.uint64)
     h = np.zeros(particles.shape[0], dtype=np.uint64)
     for j in range(d):
@@ -310,22 +282,23 @@ def state_bins(particles: FloatArray, layout: models.StateLayout, bin_xy: float,
 
 def static_columns(layout: models.StateLayout) -> slice:
     """Columns of the static sensor parameters (everything after the robot)."""
-    return slice(3, layout.dim)
+    return layout.static
 
 
 def walk_std(layout: models.StateLayout, s: SIRConfig) -> FloatArray:
     """Random-walk std per update of every static column ``(D - 3,)`` (m, rad, 1): ``walk_xy``
     on camera and beacon positions (a 6-DOF camera's height too), ``walk_yaw_deg`` on camera
-    angles (a 6-DOF camera's roll, pitch and yaw)."""
-    std = np.empty(layout.dim - 3)
-    std[layout.cameras.start - 3: layout.cameras.stop - 3] = s.walk_xy
+    angles (a 6-DOF camera's roll, pitch and yaw), ``walk_scale`` and ``walk_offset`` on the
+    range calibration; none on the calibration states (their spread is the prior's, kept by
+    resampling)."""
+    std = np.zeros(layout.dim - 3)
+    std[layout.in_static(layout.cameras)] = s.walk_xy
     std[[j - 3 for j in layout.angle_indices[1:]]] = math.radians(s.walk_yaw_deg)
-    off = layout.beacons.start - 3
-    std[off: off + 2 * layout.n_beacons] = s.walk_xy
-    off += 2 * layout.n_beacons
+    std[layout.in_static(layout.beacons)] = s.walk_xy
     for g in range(layout.range_calibration_groups):
-        std[off + 2 * g] = s.walk_scale
-        std[off + 2 * g + 1] = s.walk_offset
+        scale = layout.in_static(layout.range_calibration_group(g)).start
+        std[scale] = s.walk_scale
+        std[scale + 1] = s.walk_offset
     return std
 
 
@@ -366,45 +339,41 @@ def fold_pitch(particles: FloatArray, layout: models.StateLayout,
 
 def sample_prior(recording: Recording, n: int, rng: np.random.Generator,
                  beacon_prior: tuple[FloatArray, FloatArray] | None = None,
-                 columns: FaultColumns | None = None) -> FloatArray:
+                 layout: models.StateLayout | None = None) -> FloatArray:
     """Draw n joint states ``(n, D)`` from the recording's Gaussian priors.
 
     beacon_prior: beacon means ``(m, 2)`` (m) and covariances ``(m, 2, 2)`` (m^2) replacing the
     recording's beacon prior, e.g. from :func:`slacbench.estimators.range_init.range_initial_guess`.
-    columns: fault states to append (D = ``columns.dim``): the wheel scale from
-    N(1, ``Prior.odometry_scale_std``^2), the clock offsets from
-    N(0, ``Prior.camera_time_offset_std``^2) s, drawn after the joint state so that its draws
-    are those of a run without them.
+    layout: the particles' columns (D = ``layout.dim``; default the recording's joint state):
+    its calibration states are drawn after the joint state, so that its draws are those of a
+    run without them: the wheel scale from N(1, ``Prior.odometry_scale_std``^2), the clock
+    offsets from N(0, ``Prior.camera_time_offset_std``^2) s.
     """
-    layout = recording.layout
+    joint = recording.layout
+    layout = joint if layout is None else layout
     p = recording.prior
     beacon_mean, beacon_cov = (p.beacon_mean, p.beacon_cov) if beacon_prior is None \
         else beacon_prior
-    blocks: list[tuple[slice, FloatArray, FloatArray]] = [(layout.robot, p.robot_mean, p.robot_cov)]
-    for k in range(layout.n_cameras):
-        blocks.append((layout.camera(k), p.camera_mean[k], p.camera_cov[k]))
-    for j in range(layout.n_beacons):
-        blocks.append((layout.beacon(j), beacon_mean[j], beacon_cov[j]))
-    for g in range(layout.range_calibration_groups):
-        start = layout.beacons.stop + 2 * g
-        blocks.append((slice(start, start + 2), p.range_calibration_mean[g],
+    blocks: list[tuple[slice, FloatArray, FloatArray]] = [(joint.robot, p.robot_mean, p.robot_cov)]
+    for k in range(joint.n_cameras):
+        blocks.append((joint.camera(k), p.camera_mean[k], p.camera_cov[k]))
+    for j in range(joint.n_beacons):
+        blocks.append((joint.beacon(j), beacon_mean[j], beacon_cov[j]))
+    for g in range(joint.range_calibration_groups):
+        blocks.append((joint.range_calibration_group(g), p.range_calibration_mean[g],
                        p.range_calibration_cov[g]))
-    z = rng.standard_normal((n, layout.dim))
+    z = rng.standard_normal((n, joint.dim))
     out = np.empty((n, layout.dim))
     for sl, mean, cov in blocks:
         chol = np.linalg.cholesky(cov)
         out[:, sl] = mean + np.einsum("nj,ij->ni", z[:, sl], chol)
-    out = wrap_state(out, layout)
-    if columns is None or columns.dim == layout.dim:
-        return out
-    extra = np.empty((n, columns.dim - layout.dim))
-    if columns.scale is not None:
-        extra[:, columns.scale.start - layout.dim: columns.scale.stop - layout.dim] = \
-            1.0 + rng.standard_normal((n, 2)) * p.odometry_scale_std
-    if columns.offsets is not None:
-        extra[:, columns.offsets.start - layout.dim: columns.offsets.stop - layout.dim] = \
-            rng.standard_normal((n, layout.n_cameras)) * p.camera_time_offset_std
-    return np.concatenate([out, extra], axis=1)
+    out[:, :joint.dim] = wrap_state(out[:, :joint.dim], joint)
+    if layout.scale_slice is not None:
+        out[:, layout.scale_slice] = 1.0 + rng.standard_normal((n, 2)) * p.odometry_scale_std
+    if layout.offset_slice is not None:
+        out[:, layout.offset_slice] = (rng.standard_normal((n, layout.n_cameras))
+                                       * p.camera_time_offset_std)
+    return out
 
 
 def frame_log_likelihood(particles: FloatArray, k: int, recording: Recording,
@@ -531,20 +500,20 @@ def camera_measurements(recording: Recording, k: int,
 
 
 def camera_pixels(particles: FloatArray, k: int, c: int, recording: Recording,
-                  columns: FaultColumns, velocity: FloatArray | None
+                  layout: models.StateLayout, velocity: FloatArray | None
                   ) -> tuple[FloatArray, FloatArray]:
     """Each particle's pixel of the robot in camera c at frame k ``(N, 2)`` px, and the depth
     ``(N,)`` m to score it with (<= ``models.MIN_DEPTH`` where the camera does not image the
     point: behind it, or a 6-DOF lens's direction beyond its fold, whose pixel is a ghost).
-    With clock offsets (``columns.offsets`` and the body velocity ``(T, 3)``) the camera sees
-    the robot at :func:`models.shift_pose` of the particle's pose by its offset."""
+    layout: the particles' columns. With clock offsets (``layout.offset_slice`` and the body
+    velocity ``(T, 3)``) the camera sees the robot at :func:`models.shift_pose` of the
+    particle's pose by its offset."""
     rig = recording.cameras
     assert rig is not None
-    layout = recording.layout
-    robot = particles[:, :3]
-    if columns.offsets is not None:
+    robot = particles[:, layout.robot]
+    if layout.offset_slice is not None:
         assert velocity is not None
-        robot = models.shift_pose(robot, velocity[k], particles[:, columns.offsets.start + c])
+        robot = models.shift_pose(robot, velocity[k], particles[:, layout.clock_offset(c)])
     camera = particles[:, layout.camera(c)]
     if rig.camera_dim == 6:
         assert rig.point_height is not None  # a validated 6-DOF rig has it
@@ -560,7 +529,7 @@ def camera_pixels(particles: FloatArray, k: int, c: int, recording: Recording,
 
 
 def fault_frame_log_likelihood(particles: FloatArray, k: int, recording: Recording,
-                               columns: FaultColumns, velocity: FloatArray | None,
+                               layout: models.StateLayout, velocity: FloatArray | None,
                                associate: bool, outlier_probability: float,
                                ignored: frozenset[int] = frozenset()) -> FloatArray | None:
     """:func:`frame_log_likelihood` with the faults' camera models: each camera's measurements
@@ -575,7 +544,7 @@ def fault_frame_log_likelihood(particles: FloatArray, k: int, recording: Recordi
         for c, blobs in enumerate(camera_measurements(recording, k, associate)):
             if not blobs.shape[0] or c in ignored:
                 continue
-            px, depth = camera_pixels(particles, k, c, recording, columns, velocity)
+            px, depth = camera_pixels(particles, k, c, recording, layout, velocity)
             image = images[c]
             ll = models.blob_log_likelihood(px, blobs, rig.pixel_cov[c], outlier_probability,
                                             float(image.width * image.height), depth=depth,
@@ -585,7 +554,7 @@ def fault_frame_log_likelihood(particles: FloatArray, k: int, recording: Recordi
 
 
 def innovation_nis(particles: FloatArray, weights: FloatArray, k: int, c: int,
-                   blobs: FloatArray, recording: Recording, columns: FaultColumns,
+                   blobs: FloatArray, recording: Recording, layout: models.StateLayout,
                    velocity: FloatArray | None) -> float:
     """Normalized innovation squared of camera c's measurement at frame k under the cloud's
     predictive: the weighted mean and covariance of the particles' predicted pixels (those the
@@ -593,7 +562,7 @@ def innovation_nis(particles: FloatArray, weights: FloatArray, k: int, c: int,
     inf when no particle predicts an imaged pixel."""
     rig = recording.cameras
     assert rig is not None
-    px, depth = camera_pixels(particles, k, c, recording, columns, velocity)
+    px, depth = camera_pixels(particles, k, c, recording, layout, velocity)
     w = np.where(depth > models.MIN_DEPTH, weights, 0.0)
     if not w.sum() > 0:
         return math.inf
@@ -658,23 +627,13 @@ def angle_mask(layout: models.StateLayout, dim: int | None = None) -> NDArray[np
     return mask
 
 
-def block_ends(layout: models.StateLayout,
-               columns: FaultColumns | None = None) -> NDArray[np.int64]:
-    """``(D,)`` end column of each column's block: robot, each camera, each beacon, each
-    calibration group (the blocks whose covariances a snapshot reports), and the wheel scale
-    and the clock offsets of ``columns`` (D its ``dim``)."""
-    ends = np.empty(layout.dim if columns is None else columns.dim, dtype=np.int64)
-    ends[:3] = 3
-    for k in range(layout.n_cameras):
-        ends[layout.camera(k)] = layout.camera(k).stop
-    for j in range(layout.n_beacons):
-        ends[layout.beacon(j)] = layout.beacon(j).stop
-    start = layout.beacons.stop
-    for g in range(layout.range_calibration_groups):
-        ends[start + 2 * g: start + 2 * g + 2] = start + 2 * g + 2
-    for sl in (() if columns is None else (columns.scale, columns.offsets)):
-        if sl is not None:
-            ends[sl] = sl.stop
+def block_ends(layout: models.StateLayout) -> NDArray[np.int64]:
+    """``(D,)`` end column of each column's block (:meth:`StateLayout.blocks`): robot, each
+    camera, each beacon, each calibration group (the blocks whose covariances a snapshot
+    reports), the wheel scale and the clock offsets."""
+    ends = np.empty(layout.dim, dtype=np.int64)
+    for sl in layout.blocks():
+        ends[sl] = sl.stop
     return ends
 
 
@@ -695,7 +654,7 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         """Adds the particle arrays: sampling from the prior and the shrinkage move hold
         about six ``(N, D)`` float64 arrays at once, plus the kept clouds."""
         cfg = self.config
-        d = self._columns(recording).dim
+        d = self.state_layout(recording).dim
         needs = super().memory_needs(recording)
         needs[f"particles_max={cfg.particles_max} particles x {d} states"] = \
             8.0 * d * (6.0 * cfg.particles_max + len(cfg.cloud_updates) * cfg.cloud_size)
@@ -703,9 +662,13 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
 
     # -- the public online interface ---------------------------------------------------------
 
-    def _columns(self, recording: Recording) -> FaultColumns:
-        return FaultColumns.of(recording.layout, self.config.calibrate_odometry,
-                               self.config.estimate_time_offset)
+    def state_layout(self, recording: Recording) -> models.StateLayout:
+        """The particles' columns: the recording's joint state with the wheel scale
+        (``calibrate_odometry``) and, where there are cameras, their clock offsets
+        (``estimate_time_offset``)."""
+        return recording.layout.with_calibration(
+            wheel_scale=self.config.calibrate_odometry,
+            clock_offsets=self.config.estimate_time_offset and recording.n_cameras > 0)
 
     def initialize(self, recording: Recording, rng: np.random.Generator) -> SIRState:
         cfg = self.config
@@ -713,14 +676,14 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         # A beacon heard from a wide prior is multimodal in range-only data; a particle cloud
         # that size cannot cover it, so start from the range-only initializer's fit.
         guess = range_initial_guess(recording) if cfg.use_range_initializer else None
-        columns = self._columns(recording)
-        particles = sample_prior(recording, n, rng, guess, columns)
+        layout = self.state_layout(recording)
+        particles = sample_prior(recording, n, rng, guess, layout)
         velocity = (models.body_velocity(recording.odometry, recording.timestamps)
-                    if columns.offsets is not None else None)
+                    if layout.offset_slice is not None else None)
         watch = (ChangeWatch(tuple(() for _ in range(recording.n_cameras)))
                  if cfg.change_detection else None)
-        state = SIRState(particles, np.full(n, -math.log(n)), recording.layout, ess=float(n),
-                         columns=columns, velocity=velocity, watch=watch)
+        state = SIRState(particles, np.full(n, -math.log(n)), layout, ess=float(n),
+                         velocity=velocity, watch=watch)
         return self._update(state, 0, recording, rng,
                             self._frame_log_likelihood(state, particles, 0, recording))
 
@@ -728,19 +691,19 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
              rng: np.random.Generator) -> SIRState:
         cfg = self.config
         layout = state.layout
-        columns = state.columns or self._columns(recording)
         walk = None
-        if cfg.static_noise == "random-walk" and columns.dim > 3:
-            # the fault columns take no walk: their spread is the prior's, kept by resampling
-            walk = np.r_[walk_std(layout, cfg), np.zeros(columns.dim - layout.dim)]
+        if cfg.static_noise == "random-walk" and layout.dim > 3:
+            # the calibration states take no walk: their spread is the prior's, kept by
+            # resampling
+            walk = walk_std(layout, cfg)
         ll: FloatArray | None
-        if columns.scale is None and not self._fault_likelihood(state, recording):
+        if layout.scale_slice is None and not self._fault_likelihood(state, recording):
             particles, ll = predict_and_weigh(state.particles, k, recording, walk, rng,
                                               cfg.kernel, cfg.threads)
         else:
             particles = predict_particles(state.particles, recording.odometry[k],
                                           recording.odometry_noise, layout, walk, rng,
-                                          cfg.kernel, cfg.threads, scale=columns.scale)
+                                          cfg.kernel, cfg.threads, scale=layout.scale_slice)
             ll = self._frame_log_likelihood(state, particles, k, recording)
         watch = state.watch
         ignored: frozenset[int] = frozenset()
@@ -750,8 +713,7 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
             if watch.changes != moved_before or ignored:
                 ll = self._frame_log_likelihood(state, particles, k, recording, ignored)
         moved = SIRState(particles, state.log_weights, layout, ess=state.ess,
-                         clouds=state.clouds, columns=state.columns, velocity=state.velocity,
-                         watch=watch)
+                         clouds=state.clouds, velocity=state.velocity, watch=watch)
         return self._update(moved, k, recording, rng, ll, ignored)
 
     def _fault_likelihood(self, state: SIRState, recording: Recording) -> bool:
@@ -760,7 +722,7 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         rig = recording.cameras
         return rig is not None and (
             (self.config.associate and rig.blobs is not None)
-            or (state.columns is not None and state.columns.offsets is not None))
+            or state.layout.offset_slice is not None)
 
     def _frame_log_likelihood(self, state: SIRState, particles: FloatArray, k: int,
                               recording: Recording, ignored: frozenset[int] = frozenset()
@@ -769,8 +731,7 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         ``ignored`` (None: nothing measured)."""
         cfg = self.config
         if self._fault_likelihood(state, recording):
-            assert state.columns is not None
-            return fault_frame_log_likelihood(particles, k, recording, state.columns,
+            return fault_frame_log_likelihood(particles, k, recording, state.layout,
                                               state.velocity, cfg.associate,
                                               cfg.outlier_probability, ignored)
         return frame_log_likelihood(particles, k, recording, cfg.kernel, cfg.threads, ignored)
@@ -787,7 +748,7 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         cameras toward its new pose before it is re-spread."""
         cfg = self.config
         watch = state.watch
-        assert watch is not None and state.columns is not None
+        assert watch is not None
         weights = normalized_weights(state.log_weights)
         recent = list(watch.recent)
         changes, outliers = watch.changes, watch.outliers
@@ -795,7 +756,7 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         for c, blobs in enumerate(camera_measurements(recording, k, cfg.associate)):
             if not blobs.shape[0]:
                 continue
-            nis = innovation_nis(particles, weights, k, c, blobs, recording, state.columns,
+            nis = innovation_nis(particles, weights, k, c, blobs, recording, state.layout,
                                  state.velocity)
             outlier = nis > cfg.change_chi2
             outliers += int(outlier)
@@ -814,14 +775,13 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         layout = state.layout
         w = normalized_weights(state.log_weights)
         angles = layout.angle_indices
-        columns = state.columns
         if self.config.kernel == "numba":
             from slacbench.estimators import _sir_kernels as kernels
 
             dim = state.particles.shape[1]
             mean, full_cov = kernels.weighted_moments(np.ascontiguousarray(state.particles), w,
                                                       angle_mask(layout, dim),
-                                                      block_ends(layout, columns),
+                                                      block_ends(layout),
                                                       self.config.threads)
 
             def block_cov(sl: slice) -> FloatArray:
@@ -842,8 +802,7 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
             beacons = mean[layout.beacons].reshape(m, 2)
             beacons_cov = np.stack([block_cov(layout.beacon(j)) for j in range(m)])
         if g:
-            start = layout.beacons.stop
-            calibration = mean[start:start + 2 * g].reshape(g, 2)
+            calibration = mean[layout.range_calibrations].reshape(g, 2)
         diagnostics = {"particles": float(state.particles.shape[0]), "ess": state.ess,
                        "resampled": float(state.resampled),
                        "tempering_stages": float(state.stages)}
@@ -851,10 +810,10 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
             diagnostics["camera_changes"] = float(state.watch.changes)
             diagnostics["camera_outliers"] = float(state.watch.outliers)
         scale = offsets = None
-        if columns is not None and columns.scale is not None:
-            scale = np.array(mean[columns.scale])
-        if columns is not None and columns.offsets is not None:
-            offsets = np.array(mean[columns.offsets])
+        if layout.scale_slice is not None:
+            scale = np.array(mean[layout.scale_slice])
+        if layout.offset_slice is not None:
+            offsets = np.array(mean[layout.offset_slice])
         return Snapshot(
             robot=mean[:3], robot_cov=block_cov(layout.robot), cameras=cameras,
             cameras_cov=cameras_cov, beacons=beacons, beacons_cov=beacons_cov,
@@ -870,7 +829,7 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
         diagnostics["cloud_updates"] = np.array(kept, dtype=float)
         diagnostics["clouds"] = (np.stack([state.clouds[u] for u in kept]) if kept
                                  else np.zeros((0, self.config.cloud_size,
-                                                self._columns(recording).dim)))
+                                                self.state_layout(recording).dim)))
         return dataclasses.replace(estimate, diagnostics=diagnostics)
 
     # -- one measurement update --------------------------------------------------------------
@@ -923,8 +882,7 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
             clouds = dict(clouds)
             clouds[k] = _cloud(particles, log_w, cfg.cloud_size, k)
         return SIRState(particles, log_w, state.layout, ess=ess, resampled=resampled,
-                        stages=stages, clouds=clouds, columns=state.columns,
-                        velocity=state.velocity, watch=state.watch)
+                        stages=stages, clouds=clouds, velocity=state.velocity, watch=state.watch)
 
     def _resample(self, particles: FloatArray, log_w: FloatArray, layout: models.StateLayout,
                   rng: np.random.Generator, adapt: bool) -> tuple[FloatArray, FloatArray]:
@@ -937,8 +895,8 @@ class SIRParticleFilter(OnlineEstimator[SIRConfig, SIRState]):
             candidates = resample(w, cfg.particles_max, rng)
             # Candidates in random order so every prefix is a fair sample of the posterior.
             candidates = candidates[rng.permutation(candidates.shape[0])]
-            # bins over the joint SLAC state only: the fault columns do not raise the count
-            bins = state_bins(particles[candidates, :layout.dim], layout, cfg.kld_bin_xy,
+            # bins over the joint SLAC state only: the calibration states do not raise the count
+            bins = state_bins(particles[candidates, :layout.slac_dim], layout, cfg.kld_bin_xy,
                               math.radians(cfg.kld_bin_yaw_deg))
             m = kld_count(bins, cfg.particles_min, cfg.particles_max, cfg.kld_epsilon,
                           cfg.kld_delta)

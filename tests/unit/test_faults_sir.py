@@ -15,7 +15,6 @@ from slacbench.core.recording import Recording
 from slacbench.datasets.sources import SourceSpec
 from slacbench.estimators.base import ConfigError
 from slacbench.estimators.sir import (
-    FaultColumns,
     SIRConfig,
     SIRParticleFilter,
     fault_frame_log_likelihood,
@@ -77,14 +76,13 @@ def test_one_detection_without_clutter_or_offset_is_the_plain_likelihood(name):
     rec = faulted(name, 1).window(0, 30)
     rng = np.random.default_rng(2)
     particles = sample_prior(rec, 300, rng)
-    offsets = FaultColumns.of(rec.layout, False, True)
+    offsets = rec.layout.with_calibration(clock_offsets=True)
     zero_offsets = np.concatenate([particles, np.zeros((300, rec.n_cameras))], axis=1)
     velocity = models.body_velocity(rec.odometry, rec.timestamps)
     checked = 0
     for k in range(rec.n_frames):
         plain = frame_log_likelihood(particles, k, rec)
-        blob = fault_frame_log_likelihood(particles, k, rec, FaultColumns(rec.layout.dim), None,
-                                          True, 0.0)
+        blob = fault_frame_log_likelihood(particles, k, rec, rec.layout, None, True, 0.0)
         shifted = fault_frame_log_likelihood(zero_offsets, k, rec, offsets, velocity, True, 0.0)
         if plain is None:
             assert blob is None and shifted is None
@@ -99,7 +97,7 @@ def test_clutter_weight_floors_the_likelihood_of_a_wrong_blob():
     rec = faulted("tiny-2cam", 1).window(0, 30)
     k = int(np.flatnonzero(rec.cameras.detected[:, 0])[0])
     particles = sample_prior(rec, 200, np.random.default_rng(3))
-    columns = FaultColumns(rec.layout.dim)
+    columns = rec.layout
     one = dataclasses.replace(rec.cameras, detected=rec.cameras.detected & (np.arange(2) == 0))
     rec1 = dataclasses.replace(rec, cameras=one)
     plain = fault_frame_log_likelihood(particles, k, rec1, columns, None, True, 0.0)
@@ -115,7 +113,7 @@ def test_innovation_nis_of_a_cloud_at_the_truth_is_the_pixel_noise_distance():
     k = int(np.flatnonzero(rec.cameras.detected[:, 1])[0])
     truth = np.r_[rec.ground_truth.robot[k], rec.ground_truth.cameras.ravel()]
     particles = np.repeat(truth[None], 50, axis=0)
-    columns = FaultColumns(rec.layout.dim)
+    columns = rec.layout
     px, _, _ = models.project(truth[None, :3], truth[6:9], rec.cameras.intrinsics[1],
                               rec.cameras.heights[1])
     r = np.array([3.0, -1.0])
@@ -201,7 +199,7 @@ def test_wheel_scale_is_estimated_from_a_10_percent_long_odometry():
 def test_the_clock_offset_likelihood_of_the_true_state_peaks_at_the_true_offset():
     rec = faulted("tiny-2cam", 0, ("clocks.offset_s", 0.2)).window(0, 50)
     truth = rec.ground_truth
-    columns = FaultColumns.of(rec.layout, False, True)
+    columns = rec.layout.with_calibration(clock_offsets=True)
     velocity = models.body_velocity(rec.odometry, rec.timestamps)
     grid = np.linspace(0.0, 0.4, 9)
     total = np.zeros(grid.size)
