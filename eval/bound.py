@@ -98,6 +98,7 @@ from numpy.typing import NDArray
 
 from slacbench.core import models
 from slacbench.core.errors import InputError
+from slacbench.core.layout import StateLayout
 from slacbench.core.models import relative_increments
 from slacbench.eval.score import bump_frames
 
@@ -508,84 +509,52 @@ def centred_recording(recording: Recording) -> tuple[Recording, tuple[str, ...]]
     return centred, at_prior
 
 
-@dataclass(frozen=True)
-class _StaticLayout:
-    """Offsets inside the static state: cameras (``camera_dim`` entries each: ``[x, y, yaw]``
-    or ``[x, y, z, roll, pitch, yaw]``), then beacons ``[x, y]``, then range calibration groups
-    ``[scale, offset]``, then the calibration states of :class:`BoundStates`: the odometry
-    scale ``[s_t, s_r]`` (n_scale 2, or 0) and one clock offset per camera (n_offsets n, or
-    0), then one block per bumped camera for its pose before the bump (``camera_dim`` entries
-    each): camera ``split_cameras[i]`` moved at frame ``split_frames[i]``; its frames before
-    that measure the block from :attr:`split0` + d i, the later ones its usual block."""
+def _bound_layout(recording: Recording, states: BoundStates) -> StateLayout:
+    """The bound's joint state: the recording's layout with the calibration states ``states``
+    and one bump segment per bumped camera (:func:`_bumps`), its pose before the bump. Its
+    static state (everything after the robot, :attr:`StateLayout.static`) is what the bound
+    keeps beside the robot's poses, indexed from 0 (:meth:`StateLayout.in_static`)."""
+    split = _bumps(recording)
+    return replace(recording.layout.with_calibration(wheel_scale=states.odometry_scale,
+                                                     clock_offsets=states.time_offsets),
+                   split_cameras=tuple(split), split_frames=tuple(split.values()))
 
-    n_cameras: int
-    n_beacons: int
-    n_groups: int
-    camera_dim: int = 3
-    n_scale: int = 0
-    n_offsets: int = 0
-    split_cameras: tuple[int, ...] = ()
-    split_frames: tuple[int, ...] = ()
 
-    def __post_init__(self) -> None:
-        if min(self.n_cameras, self.n_beacons, self.n_groups) < 0:
-            raise ValueError("sensor counts must be non-negative")
-        if self.camera_dim not in _CAMERA_AXES:
-            raise ValueError(f"camera_dim must be 3 or 6, got {self.camera_dim!r}")
-        if self.n_scale not in (0, 2) or self.n_offsets not in (0, self.n_cameras):
-            raise ValueError("the odometry scale has 2 entries and the offsets one per camera")
-        if (len(self.split_cameras) != len(self.split_frames)
-                or len(set(self.split_cameras)) != len(self.split_cameras)
-                or any(not 0 <= j < self.n_cameras for j in self.split_cameras)
-                or any(b < 1 for b in self.split_frames)):
-            raise ValueError("split cameras must be distinct cameras, each with a bump frame "
-                             "after the first")
+def _static_dim(layout: StateLayout) -> int:
+    """Entries of the static state."""
+    return layout.dim - layout.static.start
 
-    @classmethod
-    def of(cls, recording: Recording, states: BoundStates) -> _StaticLayout:
-        n = recording.n_cameras
-        split = _bumps(recording)
-        return cls(n, recording.n_beacons, recording.prior.range_calibration_mean.shape[0],
-                   recording.camera_dim, 2 if states.odometry_scale else 0,
-                   n if states.time_offsets else 0,
-                   tuple(int(j) for j in split), tuple(int(b) for b in split.values()))
 
-    @property
-    def beacon0(self) -> int:
-        return self.camera_dim * self.n_cameras
+def _scale_dim(layout: StateLayout) -> int:
+    """Entries of the odometry scale: 2, or 0 without it."""
+    sl = layout.scale_slice
+    return 0 if sl is None else sl.stop - sl.start
 
-    @property
-    def calibration0(self) -> int:
-        return self.beacon0 + 2 * self.n_beacons
 
-    @property
-    def scale0(self) -> int:
-        return self.calibration0 + 2 * self.n_groups
+def _static_indices(layout: StateLayout, block: slice | None) -> NDArray[np.intp]:
+    """``block``'s indices in the static state (none for None)."""
+    if block is None:
+        return np.zeros(0, dtype=np.intp)
+    sl = layout.in_static(block)
+    return np.arange(sl.start, sl.stop, dtype=np.intp)
 
-    @property
-    def offset0(self) -> int:
-        return self.scale0 + self.n_scale
 
-    @property
-    def split0(self) -> int:
-        return self.offset0 + self.n_offsets
+def _row_width(layout: StateLayout) -> int:
+    """Static entries a measurement row can touch: a camera's block (and its clock offset),
+    or a beacon and its calibration group (4)."""
+    return max(layout.camera_dim + (1 if layout.offset_slice is not None else 0), 4)
 
-    @property
-    def dim(self) -> int:
-        return self.split0 + self.camera_dim * len(self.split_cameras)
 
-    @property
-    def row_width(self) -> int:
-        """Static entries a measurement row can touch: a camera's block (and its clock offset),
-        or a beacon and its calibration group (4)."""
-        return max(self.camera_dim + (1 if self.n_offsets else 0), 4)
-
-    def split(self, static: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Diagonal blocks of ``(..., s, s)``: cameras ``(..., n, d, d)``, beacons
-        ``(..., m, 2, 2)``, calibration groups ``(..., g, 2, 2)``."""
-        return (_diagonal_blocks(static, 0, self.n_cameras, self.camera_dim),
-                _diagonal_blocks(static, self.beacon0, self.n_beacons, 2),
-                _diagonal_blocks(static, self.calibration0, self.n_groups, 2))
+def _sensor_blocks(layout: StateLayout, static: FloatArray
+                   ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Diagonal blocks of the static state's ``(..., s, s)``: cameras ``(..., n, d, d)``,
+    beacons ``(..., m, 2, 2)``, calibration groups ``(..., g, 2, 2)``."""
+    st = layout.in_static
+    return (_diagonal_blocks(static, st(layout.cameras).start, layout.n_cameras,
+                             layout.camera_dim),
+            _diagonal_blocks(static, st(layout.beacons).start, layout.n_beacons, 2),
+            _diagonal_blocks(static, st(layout.range_calibrations).start,
+                             layout.range_calibration_groups, 2))
 
 
 def _bumps(recording: Recording) -> dict[int, int]:
@@ -611,18 +580,19 @@ def _diagonal_blocks(cov: FloatArray, start: int, count: int, d: int) -> FloatAr
 class _LinearModel:
     """The SLAC problem linearized at the truth, in additive world coordinates.
 
-    State: robot poses ``[x m, y m, yaw rad]`` per frame and the static state of
-    :class:`_StaticLayout`. Odometry: ``dx_k = transition[k-1] dx_{k-1} + w``, ``w`` of
+    State: robot poses ``[x m, y m, yaw rad]`` per frame and the static state of the bound's
+    :class:`~slacbench.core.layout.StateLayout` (:func:`_bound_layout`; everything after its
+    robot, indexed from 0). Odometry: ``dx_k = transition[k-1] dx_{k-1} + w``, ``w`` of
     covariance ``process_cov[k-1]`` (the increment noise pushed through the pose composition).
     Measurements (pixels and ranges): whitened Jacobian rows, sorted by frame; row i involves
     the robot at ``row_frame[i]`` through ``row_robot[i] (3,)`` and static entries
     ``row_cols[i] (w,)`` with values ``row_vals[i] (w,)`` (unused slots hold value 0), ``w``
-    the layout's :attr:`~_StaticLayout.row_width`. With the odometry scale in the state,
+    the layout's :func:`_row_width`. With the odometry scale in the state,
     ``dx_k = transition[k-1] dx_{k-1} + scale_map[k-1] ds + w`` (``scale_map`` ``(T-1, 3,
     n_scale)``, empty without it).
     """
 
-    layout: _StaticLayout
+    layout: StateLayout
     robot_prior_cov: FloatArray  # (3, 3)
     static_prior_cov: FloatArray  # (s, s), block diagonal
     transition: FloatArray  # (T-1, 3, 3)
@@ -634,11 +604,11 @@ class _LinearModel:
     scale_map: FloatArray  # (T-1, 3, n_scale)
 
     def __post_init__(self) -> None:
-        t1, r, s = self.transition.shape[0], self.row_frame.shape[0], self.layout.dim
-        w = self.layout.row_width
+        t1, r, s = self.transition.shape[0], self.row_frame.shape[0], _static_dim(self.layout)
+        w = _row_width(self.layout)
         if (self.robot_prior_cov.shape != (3, 3) or self.static_prior_cov.shape != (s, s)
                 or self.transition.shape != (t1, 3, 3) or self.process_cov.shape != (t1, 3, 3)
-                or self.scale_map.shape != (t1, 3, self.layout.n_scale)
+                or self.scale_map.shape != (t1, 3, _scale_dim(self.layout))
                 or self.row_robot.shape != (r, 3) or self.row_cols.shape != (r, w)
                 or self.row_vals.shape != (r, w)):
             raise ValueError("inconsistent shapes in the linearized model")
@@ -668,15 +638,16 @@ def _linearize(recording: Recording, states: BoundStates) -> _LinearModel:
     assert gt is not None and gt.robot is not None
     robot = np.asarray(gt.robot, dtype=float)
     p = recording.prior
-    layout = _StaticLayout.of(recording, states)
-    width = layout.row_width
+    layout = _bound_layout(recording, states)
+    st = layout.in_static
+    width = _row_width(layout)
     # x_k = x_{k-1} (+) (u_k + w_k): the composition's Jacobians carry state and noise.
     u = np.asarray(recording.odometry, dtype=float)[1:]
     transition, noise_map = models.se2_compose_jacobians(robot[:-1], u)
     q = models.odometry_covariance(u, recording.odometry_noise)
     process = noise_map @ q @ np.swapaxes(noise_map, -1, -2)
-    scale_map = np.zeros((u.shape[0], 3, layout.n_scale))
-    if layout.n_scale:
+    scale_map = np.zeros((u.shape[0], 3, _scale_dim(layout)))
+    if layout.scale_slice is not None:
         # The wheels read u_meas = [s_t ux, s_t uy, s_r uyaw] of the true increment u, and the
         # motion model applies calibrate_increments(u_meas, s) = u.
         s_true = (np.ones(2) if gt.odometry_scale is None
@@ -684,21 +655,23 @@ def _linearize(recording: Recording, states: BoundStates) -> _LinearModel:
         measured = u * s_true[[0, 0, 1]]
         scale_map = noise_map @ models.calibrate_increments_jacobian(measured, s_true)
 
-    static_prior = np.zeros((layout.dim, layout.dim))
-    for start, covs in ((0, p.camera_cov), (layout.beacon0, p.beacon_cov),
-                        (layout.calibration0, p.range_calibration_cov)):
-        for j, c in enumerate(np.asarray(covs, dtype=float)):
-            d = c.shape[0]
-            static_prior[start + d * j:start + d * j + d, start + d * j:start + d * j + d] = c
-    if layout.n_scale:
-        i_scale = layout.scale0 + np.arange(2)
+    s_dim = _static_dim(layout)
+    static_prior = np.zeros((s_dim, s_dim))
+    blocks = ([(layout.camera(k), p.camera_cov[k]) for k in range(layout.n_cameras)]
+              + [(layout.beacon(j), p.beacon_cov[j]) for j in range(layout.n_beacons)]
+              + [(layout.range_calibration_group(g), p.range_calibration_cov[g])
+                 for g in range(layout.range_calibration_groups)]
+              # The pose before a bump is a camera of its own, as loose as the recording's
+              # prior.
+              + [(layout.camera_before(j), p.camera_cov[j]) for j in layout.split_cameras])
+    for block, cov in blocks:
+        at = st(block)
+        static_prior[at, at] = np.asarray(cov, dtype=float)
+    i_scale = _static_indices(layout, layout.scale_slice)
+    if i_scale.size:
         static_prior[i_scale, i_scale] = np.asarray(p.odometry_scale_std, dtype=float) ** 2
-    i_offset = layout.offset0 + np.arange(layout.n_offsets)
+    i_offset = _static_indices(layout, layout.offset_slice)
     static_prior[i_offset, i_offset] = p.camera_time_offset_std ** 2
-    for i, j in enumerate(layout.split_cameras):
-        # The pose before a bump is a camera of its own, as loose as the recording's prior.
-        at = layout.split0 + layout.camera_dim * i + np.arange(layout.camera_dim)
-        static_prior[np.ix_(at, at)] = np.asarray(p.camera_cov[j], dtype=float)
 
     frames, robot_rows, cols, vals = [], [], [], []
     rig = recording.cameras
@@ -706,7 +679,7 @@ def _linearize(recording: Recording, states: BoundStates) -> _LinearModel:
         cams = np.asarray(gt.cameras, dtype=float)
         d = layout.camera_dim
         offsets = np.zeros(recording.n_cameras)
-        if layout.n_offsets:
+        if layout.offset_slice is not None:
             velocity = models.body_velocity(recording.odometry, recording.timestamps)
             if gt.camera_time_offset is not None:
                 offsets = np.asarray(gt.camera_time_offset, dtype=float)
@@ -718,20 +691,20 @@ def _linearize(recording: Recording, states: BoundStates) -> _LinearModel:
             seen_all = np.flatnonzero(robot_seen[:, j])
             # (frames, true camera pose, first column of its block): a bumped camera's frames
             # before the bump measure its earlier pose, a parameter block of its own.
-            parts = [(seen_all, cams[j], d * j)]
+            base_j = st(layout.camera(j)).start
+            parts = [(seen_all, cams[j], base_j)]
             if j in split:
                 assert gt.camera_track is not None
                 before = seen_all < split[j]
-                i = layout.split_cameras.index(j)
                 parts = [(seen_all[before], np.asarray(gt.camera_track[0, j], dtype=float),
-                          layout.split0 + d * i), (seen_all[~before], cams[j], d * j)]
+                          st(layout.camera_before(j)).start), (seen_all[~before], cams[j], base_j)]
             w = _whitener(np.asarray(rig.pixel_cov[j], dtype=float))
             for seen, cam, base in parts:
                 if not seen.size:
                     continue
                 frames.append(np.repeat(seen, 2))
                 val = np.zeros((2 * seen.size, width))
-                if layout.n_offsets:
+                if layout.offset_slice is not None:
                     # The camera saw the robot at shift_pose(x_k, v_k, delta_j): project that
                     # pose and chain its Jacobians onto the pose at k and the offset.
                     delta = np.full(seen.size, offsets[j])
@@ -740,7 +713,7 @@ def _linearize(recording: Recording, states: BoundStates) -> _LinearModel:
                                                                     delta)
                     j_r, j_c = _camera_jacobians(shifted, cam, rig, j)
                     robot_rows.append((w @ j_r @ j_shift).reshape(-1, 3))
-                    col = np.r_[base + np.arange(d), layout.offset0 + j]
+                    col = np.r_[base + np.arange(d), layout.clock_offset(j) - layout.static.start]
                     val[:, d] = (w @ (j_r @ j_offset[..., None])).reshape(-1)
                 else:
                     j_r, j_c = _camera_jacobians(robot[seen], cam, rig, j)
@@ -759,8 +732,8 @@ def _linearize(recording: Recording, states: BoundStates) -> _LinearModel:
                else np.array([1.0, 0.0]))
         j_r, j_b, j_cal = models.range_jacobians(robot[r.frame], np.asarray(gt.beacons)[beacon],
                                                  cal, r.antenna)
-        b0 = layout.beacon0 + 2 * beacon
-        g0 = layout.calibration0 + 2 * group
+        b0 = st(layout.beacons).start + 2 * beacon
+        g0 = st(layout.range_calibrations).start + 2 * group
         frames.append(np.asarray(r.frame, dtype=np.intp))
         robot_rows.append(j_r / r.sigma)
         slots = [b0, b0 + 1, g0, g0 + 1] if r.calibration_groups else [b0, b0 + 1, b0, b0]
@@ -886,10 +859,10 @@ def compute_bound(recording: Recording, states: BoundStates = BoundStates()) -> 
                   else np.zeros((0, 3, 3)))
 
     smooth = _smooth(model, truth_robot)
-    camera_cov, beacon_cov, cal_cov = layout.split(smooth.static_cov)
-    cams_joint = smooth.static_cov[:d * n, :d * n]
-    beacons_joint = smooth.static_cov[layout.beacon0:layout.calibration0,
-                                      layout.beacon0:layout.calibration0]
+    camera_cov, beacon_cov, cal_cov = _sensor_blocks(layout, smooth.static_cov)
+    st_cams, st_beacons = layout.in_static(layout.cameras), layout.in_static(layout.beacons)
+    cams_joint = smooth.static_cov[st_cams, st_cams]
+    beacons_joint = smooth.static_cov[st_beacons, st_beacons]
     trace_xy = smooth.robot_cov[:, 0, 0] + smooth.robot_cov[:, 1, 1]
 
     robot_filter, cam_t, beacon_t, f_cam_t = _filter(model, cam_align)
@@ -909,22 +882,23 @@ def compute_bound(recording: Recording, states: BoundStates = BoundStates()) -> 
         robot_heading_rad=float(np.sqrt(np.mean(smooth.robot_cov[:, 2, 2]))),
         linearized_at_prior=at_prior,
         camera_euler_rate=euler_rate,
-        odometry_scale_cov=_block(smooth.static_cov, layout.scale0, layout.n_scale),
-        camera_time_offset_cov=_block(smooth.static_cov, layout.offset0, layout.n_offsets),
+        odometry_scale_cov=_block(smooth.static_cov, _static_indices(layout, layout.scale_slice)),
+        camera_time_offset_cov=_block(smooth.static_cov,
+                                      _static_indices(layout, layout.offset_slice)),
     )
 
 
-def _block(cov: FloatArray, start: int, size: int) -> FloatArray:
-    """The ``(size, size)`` diagonal block of ``cov`` from ``start`` (a copy; ``(0, 0)`` for
-    size 0)."""
-    return cov[start:start + size, start:start + size].copy()
+def _block(cov: FloatArray, at: NDArray[np.intp]) -> FloatArray:
+    """The ``(size, size)`` diagonal block of ``cov`` at the indices ``at (size,)`` (a copy;
+    ``(0, 0)`` for none)."""
+    return cov[np.ix_(at, at)].copy()
 
 
 def _information(model: _LinearModel) -> sp.csr_matrix:
     """Sparse Fisher information ``(3T + s, 3T + s)`` of the whole problem: ``A^T A`` over the
     whitened Jacobian ``A`` of priors, odometry and measurements; robot poses first (time
     order), then the static state."""
-    t, s = model.n_frames, model.layout.dim
+    t, s = model.n_frames, _static_dim(model.layout)
     rows, cols, vals = [], [], []
     row = 0
 
@@ -955,8 +929,9 @@ def _information(model: _LinearModel) -> sp.csr_matrix:
         k = np.arange(1, t)
         block(-w @ model.transition, 3 * (k - 1))
         block(w, 3 * k)
-        if model.layout.n_scale:
-            block(-w @ model.scale_map, np.full(t - 1, 3 * t + model.layout.scale0))
+        scale = _static_indices(model.layout, model.layout.scale_slice)
+        if scale.size:
+            block(-w @ model.scale_map, np.full(t - 1, 3 * t + scale[0]))
         advance(3 * (t - 1))
     # Measurements: one whitened row each.
     r = model.row_frame.shape[0]
@@ -990,7 +965,7 @@ def _smooth(model: _LinearModel, truth_robot: FloatArray) -> _Smoothing:
     ``S_ss = (A_ss - A_sr W)^-1`` (s x s, dense: every camera is coupled to every other
     through the trajectory) and the robot blocks are ``(A_rr^-1)_kk + W_k S_ss W_k^T``.
     """
-    t, s = model.n_frames, model.layout.dim
+    t, s = model.n_frames, _static_dim(model.layout)
     info = _information(model)
     # Block-tridiagonal entries of the robot chain, read from the sparse matrix.
     i, j = np.meshgrid(np.arange(3), np.arange(3), indexing="ij")
@@ -1055,7 +1030,7 @@ def _filter(model: _LinearModel, cam_align: _Alignment
     (:meth:`_Alignment.project`).
     """
     layout, t = model.layout, model.n_frames
-    n, m, dim = layout.n_cameras, layout.n_beacons, 3 + layout.dim
+    n, m, dim = layout.n_cameras, layout.n_beacons, layout.dim
     d = layout.camera_dim
     robot_out = np.empty((t, 3, 3))
     cam_out = np.empty((t, n, d, d))
@@ -1063,9 +1038,10 @@ def _filter(model: _LinearModel, cam_align: _Alignment
     f_cam_out = np.empty((t, 3, d * n))
     p = np.zeros((dim, dim))
     p[:3, :3] = model.robot_prior_cov
-    p[3:, 3:] = model.static_prior_cov
+    p[layout.static, layout.static] = model.static_prior_cov
     bounds = model.frame_rows()
-    scale = 3 + layout.scale0 + np.arange(layout.n_scale)  # the scale's rows in the state
+    scale = (np.zeros(0, dtype=np.intp) if layout.scale_slice is None  # its rows in the state
+             else np.arange(layout.scale_slice.start, layout.scale_slice.stop))
     for k in range(t):
         if k:
             a = model.transition[k - 1]
@@ -1083,9 +1059,9 @@ def _filter(model: _LinearModel, cam_align: _Alignment
             p = _measurement_update(p, model.row_robot[lo:hi], model.row_cols[lo:hi],
                                     model.row_vals[lo:hi])
         robot_out[k] = p[:3, :3]
-        cams = p[3:3 + d * n, 3:3 + d * n]
+        cams = p[layout.cameras, layout.cameras]
         cam_out[k] = _diagonal_blocks(cams, 0, n, d)
-        beacon_out[k] = _diagonal_blocks(p, 3 + layout.beacon0, m, 2)
+        beacon_out[k] = _diagonal_blocks(p, layout.beacons.start, m, 2)
         f_cam_out[k] = cam_align.project(cams)
     return robot_out, cam_out, beacon_out, f_cam_out
 

@@ -16,6 +16,7 @@ import pytest
 from test_bound_faults import _assert_cov_close, _blocks, _camera_map
 
 from slacbench.core import models
+from slacbench.core.layout import StateLayout
 from slacbench.core.recording import Recording
 from slacbench.datasets.sources import SourceSpec
 from slacbench.eval import bound as bd
@@ -239,6 +240,6 @@ def test_a_still_world_keeps_its_bound_and_digest(source: str) -> None:
 
 def test_split_layout_is_validated() -> None:
     with pytest.raises(ValueError, match="split cameras"):
-        bd._StaticLayout(2, 0, 0, split_cameras=(2,), split_frames=(5,))
+        StateLayout(2, 0, 0, split_cameras=(2,), split_frames=(5,))
     with pytest.raises(ValueError, match="split cameras"):
-        bd._StaticLayout(2, 0, 0, split_cameras=(1,), split_frames=(0,))
+        StateLayout(2, 0, 0, split_cameras=(1,), split_frames=(0,))
