@@ -518,6 +518,13 @@ class BeaconsConfig(SectionSettings):
 MAX_PERSON_SPEED = 10.0
 
 
+
+#: The most people a scenario may hold (``[people] count``).
+MAX_PEOPLE = 200
+#: The longest step a bumped camera may take (m): a knock moves a camera by centimetres to
+#: decimetres; metres is a camera taken down and mounted elsewhere.
+MAX_BUMP_M = 5.0
+
 @dataclass(frozen=True)
 class PeopleConfig(SectionSettings):
     """Pedestrians walking through the room (off with count 0): ``count`` people, each at its
@@ -529,7 +536,8 @@ class PeopleConfig(SectionSettings):
 
     section: ClassVar[str] = "people"
 
-    count: int = setting(0, low=0, doc="people in the room (0: none)")
+    # a crowd of 200 already fills a large hall; beyond it the per-person arrays run to GiB
+    count: int = setting(0, low=0, high=MAX_PEOPLE, doc="people in the room (0: none)")
     speed: float = setting(1.0, unit="m/s", low=0, low_open=True, high=MAX_PERSON_SPEED,
                            doc="mean walking speed")
     speed_spread: float = setting(0.3, unit="m/s", low=0,
@@ -569,16 +577,23 @@ class BumpConfig(SectionSettings):
     camera: int = setting(0, low=0, doc="index of the bumped camera")
     time_s: float | None = setting(None, unit="s", low=0, low_open=True,
                                    doc="when (none: halfway through the drive)")
-    translation_m: float = setting(0.0, unit="m", low=0, doc="a random step of this length")
+    translation_m: float = setting(0.0, unit="m", low=0, high=MAX_BUMP_M,
+                                   doc="a random step of this length")
     rotation_deg: float = setting(0.0, unit="deg", low=0, high=180,
                                   doc="a random turn of this angle")
     knock: bool = setting(False, doc="a large bump: 0.3 m and 20 deg")
-    dx: float | None = setting(None, unit="m", doc="explicit step along x")
-    dy: float | None = setting(None, unit="m", doc="explicit step along y")
-    dz: float | None = setting(None, unit="m", doc="explicit step along z (6-DOF)")
-    droll_deg: float | None = setting(None, unit="deg", doc="explicit roll step (6-DOF)")
-    dpitch_deg: float | None = setting(None, unit="deg", doc="explicit pitch step (6-DOF)")
-    dyaw_deg: float | None = setting(None, unit="deg", doc="explicit yaw step")
+    dx: float | None = setting(None, unit="m", low=-MAX_BUMP_M, high=MAX_BUMP_M,
+                                  doc="explicit step along x")
+    dy: float | None = setting(None, unit="m", low=-MAX_BUMP_M, high=MAX_BUMP_M,
+                                  doc="explicit step along y")
+    dz: float | None = setting(None, unit="m", low=-MAX_BUMP_M, high=MAX_BUMP_M,
+                                  doc="explicit step along z (6-DOF)")
+    droll_deg: float | None = setting(None, unit="deg", low=-180, high=180,
+                                      doc="explicit roll step (6-DOF)")
+    dpitch_deg: float | None = setting(None, unit="deg", low=-180, high=180,
+                                      doc="explicit pitch step (6-DOF)")
+    dyaw_deg: float | None = setting(None, unit="deg", low=-180, high=180,
+                                      doc="explicit yaw step")
 
     def _check(self) -> None:
         random_size = self.translation_m > 0 or self.rotation_deg > 0
@@ -780,6 +795,8 @@ class Scenario:
         # one camera's sight lines against every box at a time: a few (T, boxes) float arrays
         per_frame += len(self.room.furniture) * (64.0 if self.cameras.mounts else 0.0)
         per_frame += len(self.beacons.positions) * 32.0
+        # each person's path and presence, and per camera their blobs and sight lines
+        per_frame += self.people.count * (24.0 + len(self.cameras.mounts) * 48.0)
         total = 0.0
         try:
             laser = LaserConfig.from_section(self.section("laser"))
@@ -999,4 +1016,9 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         raise ScenarioError(
             f"no scenario {str(name_or_path)!r}; built-in: {', '.join(builtin_scenarios())}")
     data = read_toml(path, "scenario", ScenarioError)
+    if not any(isinstance(v, dict) for v in data.values()):
+        # every section has defaults, so an empty file would simulate the default room:
+        # almost certainly the wrong file
+        raise ScenarioError(f"scenario file {str(path)!r} has no table ([room], [robot], "
+                            "[cameras], [beacons], ...): nothing to simulate")
     return scenario_from_dict(data, default_name=path.stem)

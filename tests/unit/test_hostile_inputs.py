@@ -351,3 +351,31 @@ def test_a_baseline_is_saved_whole_over_an_earlier_one(tmp_path):
     with pytest.raises(OutputError, match="not a slacbench baseline"):
         Baseline(entries=()).save(tmp_path / "other.json")
     assert (tmp_path / "other.json").read_text() == '{"name": "mine"}\n'
+
+
+@pytest.mark.parametrize(("edit", "words"), [
+    ("people.count=1000000000", "[people] count"),
+    ("bump.translation_m=1e6", "[bump] translation_m"),
+    ("bump.dx=-1e6", "[bump] dx"),
+    ("bump.dyaw_deg=720", "[bump] dyaw_deg"),
+])
+def test_a_crowd_or_a_bump_no_site_could_have_is_one_line(tmp_path, capsys, edit, words) -> None:
+    """A billion people ran out of memory with a traceback; a camera knocked 1000 km was
+    scored as normal."""
+    from slacbench.eval.cli import main
+
+    assert main(["run", "tiny-2cam", "-e", "dead-reckoning", "--scenario", edit,
+                 "--out", str(tmp_path / "o"), "-q"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and words in err and "Traceback" not in err
+
+
+def test_an_empty_scenario_file_is_refused(tmp_path, capsys) -> None:
+    from slacbench.eval.cli import main
+
+    for text in ("", 'name = "x"\n'):
+        path = tmp_path / "empty.toml"
+        path.write_text(text)
+        assert main(["simulate", str(path), "--out", str(tmp_path / "o")]) == 2
+        assert "has no table" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
