@@ -374,7 +374,6 @@ def range_measurement(recording: Recording, k: int) -> SensorMeasurement | None:
     layout = recording.layout
     values = np.array(rm.value[sl], dtype=float)
     antenna = np.asarray(rm.antenna, dtype=float)
-    offset = layout.beacons.start  # the block's columns in the joint layout
     dim = beacon_block_dim(layout)
 
     def predict(poses: FloatArray, block: FloatArray) -> Prediction:
@@ -383,12 +382,10 @@ def range_measurement(recording: Recording, k: int) -> SensorMeasurement | None:
         a = np.zeros((n, rows, 3))
         jac = np.zeros((n, rows, dim))
         for i, j in enumerate(beacons.tolist()):
-            b = layout.beacon(j)
-            bcols = slice(b.start - offset, b.stop - offset)
+            bcols = beacon_block_columns(layout, layout.beacon(j))
             cal: FloatArray | tuple[float, float] = (1.0, 0.0)
             if layout.range_calibration_groups:
-                g = layout.range_calibration(j)
-                gcols = slice(g.start - offset, g.stop - offset)
+                gcols = beacon_block_columns(layout, layout.range_calibration(j))
                 cal = block[:, gcols]
             h[:, i] = models.predict_range(poses, block[:, bcols], cal, antenna)
             j_r, j_b, j_cal = models.range_jacobians(poses, block[:, bcols], cal, antenna)
@@ -402,8 +399,16 @@ def range_measurement(recording: Recording, k: int) -> SensorMeasurement | None:
 
 
 def beacon_block_dim(layout: models.StateLayout) -> int:
-    """Dimension of the beacon block: 2 per beacon and per calibration group."""
-    return 2 * layout.n_beacons + 2 * layout.range_calibration_groups
+    """Dimension of the beacon block: 2 per beacon and per calibration group, the joint
+    layout's beacons and range calibration (contiguous there)."""
+    return layout.range_calibrations.stop - layout.beacons.start
+
+
+def beacon_block_columns(layout: models.StateLayout, block: slice) -> slice:
+    """``block``, a beacon's or a calibration group's slice of the joint layout, as columns
+    of the beacon block."""
+    start = layout.beacons.start
+    return slice(block.start - start, block.stop - start)
 
 
 def frame_measurements(recording: Recording, k: int, candidates: str | None = None,
@@ -846,10 +851,12 @@ class RaoBlackwellizedParticleFilter(OnlineEstimator[RBPFConfig, RBPFState]):
             mean, cov = mixture_moments(pool.means, pool.covs, table, w, (),
                                         state.shared["beacons"])
             m, g = layout.n_beacons, layout.range_calibration_groups
-            beacons = mean[0, :2 * m].reshape(m, 2)
-            beacons_cov = np.stack([cov[0, 2 * j:2 * j + 2, 2 * j:2 * j + 2] for j in range(m)])
+            beacons = mean[0, beacon_block_columns(layout, layout.beacons)].reshape(m, 2)
+            cols = [beacon_block_columns(layout, layout.beacon(j)) for j in range(m)]
+            beacons_cov = np.stack([cov[0, c, c] for c in cols])
             if g:
-                calibration = mean[0, 2 * m:].reshape(g, 2)
+                calibration = mean[0, beacon_block_columns(
+                    layout, layout.range_calibrations)].reshape(g, 2)
         gauge = state.gauge
         shift, missing = gauge.fit(start, start_cov, cameras, beacons)
         robot, robot_cov = gauge.apply(robot[None], robot_cov[None], shift, missing)
@@ -1379,11 +1386,11 @@ def _beacon_block_prior(recording: Recording, use_initializer: bool
     mean = np.zeros(dim)
     cov = np.zeros((dim, dim))
     for j in range(layout.n_beacons):
-        mean[2 * j:2 * j + 2] = beacon_mean[j]
-        cov[2 * j:2 * j + 2, 2 * j:2 * j + 2] = beacon_cov[j]
-    start = 2 * layout.n_beacons
+        sl = beacon_block_columns(layout, layout.beacon(j))
+        mean[sl] = beacon_mean[j]
+        cov[sl, sl] = beacon_cov[j]
     for g in range(layout.range_calibration_groups):
-        sl = slice(start + 2 * g, start + 2 * g + 2)
+        sl = beacon_block_columns(layout, layout.range_calibration_group(g))
         mean[sl] = prior.range_calibration_mean[g]
         cov[sl, sl] = prior.range_calibration_cov[g]
     return mean, cov
