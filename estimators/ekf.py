@@ -620,20 +620,22 @@ class SLACKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
                                ) -> tuple[FloatArray, FloatArray]:
         """The layout's mean ``x`` and covariance ``P`` (:func:`initial_state`) with the
         wheels' scale N(1, ``Prior.odometry_scale_std``^2) and the clock offsets
-        N(0, ``Prior.camera_time_offset_std``^2) appended where they are estimated."""
-        prior = self.recording.prior
-        means, variances = [x], [np.diag(P)]
-        if self.scale_slice is not None:
-            means.append(np.ones(2))
-            variances.append(np.asarray(prior.odometry_scale_std, dtype=float) ** 2)
-        if self.offset_slice is not None:
-            means.append(np.zeros(self.layout.n_cameras))
-            variances.append(np.full(self.layout.n_cameras, prior.camera_time_offset_std**2))
-        if len(means) == 1:
+        N(0, ``Prior.camera_time_offset_std``^2) at their blocks where they are estimated."""
+        lay = self.layout
+        if lay.dim == P.shape[0]:
             return x, P
-        full = np.diag(np.concatenate(variances))
-        full[:P.shape[0], :P.shape[0]] = P
-        return np.concatenate(means), full
+        prior = self.recording.prior
+        joint = slice(0, lay.slac_dim)
+        mean, cov = np.zeros(lay.dim), np.zeros((lay.dim, lay.dim))
+        mean[joint], cov[joint, joint] = x, P
+        if lay.scale_slice is not None:
+            mean[lay.scale_slice] = 1.0
+            cov[lay.scale_slice, lay.scale_slice] = np.diag(
+                np.asarray(prior.odometry_scale_std, dtype=float) ** 2)
+        if lay.offset_slice is not None:
+            cov[lay.offset_slice, lay.offset_slice] = np.diag(
+                np.full(lay.n_cameras, prior.camera_time_offset_std**2))
+        return mean, cov
 
     def gauge_basis(self, x: FloatArray) -> FloatArray:
         """``(dim, 3)``: how the planar gauge -- a world translation ``[tx, ty]`` (m) and a turn

@@ -3,12 +3,19 @@
 from __future__ import annotations
 
 import itertools
+from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from slacbench.core import models
 from slacbench.core.errors import InputError
 from slacbench.core.layout import StateLayout
+from slacbench.core.recording import Recording
+from slacbench.datasets.sources import SourceSpec
+from slacbench.estimators.ekf import EKFConfig, SLACKalmanFilter
+from slacbench.estimators.sir import SIRConfig, SIRParticleFilter
+from slacbench.eval import bound as bd
 
 
 def _layouts() -> list[StateLayout]:
@@ -124,3 +131,41 @@ def test_bad_layouts_are_refused_in_one_line(kwargs: dict[str, object], message:
     with pytest.raises(InputError, match=message) as err:
         StateLayout(**kwargs)  # type: ignore[arg-type]
     assert "\n" not in str(err.value)
+
+
+# -- every estimator and the bound take their blocks from it ----------------------------------
+
+
+@pytest.fixture(scope="module")
+def bumped() -> Recording:
+    edits = (("bump.camera", 1), ("bump.time_s", 2.0), ("bump.translation_m", 0.1),
+             ("clocks.offset_s", 0.1))
+    return SourceSpec("tiny-2cam", scenario_set=edits).load(0).window(0, 30)
+
+
+def test_the_ekf_and_the_sir_state_is_the_recordings_layout_with_its_calibration_states(
+        bumped: Recording) -> None:
+    want = bumped.layout.with_calibration(wheel_scale=True, clock_offsets=True)
+    kf = SLACKalmanFilter(bumped, EKFConfig(calibrate_odometry=True, estimate_time_offset=True))
+    assert kf.layout == want and kf.dim == want.dim == bumped.layout.dim + 2 + 2
+    assert (kf.scale_slice, kf.offset_slice) == (want.scale_slice, want.offset_slice)
+    sir = SIRParticleFilter(SIRConfig(particles_min=50, particles_max=50,
+                                      calibrate_odometry=True, estimate_time_offset=True))
+    assert sir.state_layout(bumped) == want
+    state = sir.initialize(bumped, np.random.default_rng(0))
+    assert state.layout == want and state.particles.shape == (50, want.dim)
+
+
+def test_the_bound_splits_a_bumped_camera_into_a_segment_of_the_layout(
+        bumped: Recording) -> None:
+    states = bd.BoundStates(odometry_scale=True, time_offsets=True)
+    lay = bd._bound_layout(bumped, states)
+    assert lay.split_cameras == (1,) and lay.split_frames[0] >= 1
+    assert lay == replace(bumped.layout.with_calibration(True, True), split_cameras=(1,),
+                          split_frames=lay.split_frames)
+    model = bd._linearize(bd.centred_recording(bumped)[0], states)
+    s = lay.dim - 3
+    assert model.static_prior_cov.shape == (s, s)
+    before = lay.in_static(lay.camera_before(1))
+    np.testing.assert_array_equal(model.static_prior_cov[before, before],
+                                  bumped.prior.camera_cov[1])
