@@ -36,7 +36,7 @@ class LaserConfig(Settings):
     reality."""
 
     settings_error: ClassVar[type[InputError]] = LaserConfigError
-    section: ClassVar[str] = "laser"
+    toml_table: ClassVar[str] = "laser"
 
     enabled: bool = setting(True, doc="simulate laser scans")
     n_beams: int = setting(181, low=2, high=100_000, doc="beams over fov_deg")

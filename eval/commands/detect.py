@@ -103,6 +103,7 @@ def _detector_defaults() -> dict[str, object]:
 def check_mode_options(args: argparse.Namespace) -> None:
     """Refuse an option the chosen mode would ignore (``--fps`` with ``--from-csv``, ``--out``
     with ``--simulate``, ``--warmup`` on videos), naming it: nothing given is dropped unread."""
+    unused: dict[str, object]
     if args.simulate:
         unused = {**_VIDEO_OPTIONS, **_FILE_RECORDING_OPTIONS, "out": None}
         mode = "--simulate"

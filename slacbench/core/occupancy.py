@@ -143,7 +143,7 @@ class Doorway(Settings):
     """A gap in one wall of the room."""
 
     settings_error: ClassVar[type[InputError]] = MapError
-    section: ClassVar[str] = "map.doorways"
+    toml_table: ClassVar[str] = "map.doorways"
 
     wall: str = setting(choices=("south", "north", "west", "east"),
                         doc="the wall: south (y=0), north (y=depth), west (x=0), east (x=width)")
@@ -162,7 +162,7 @@ class MapConfig(Settings):
     """
 
     settings_error: ClassVar[type[InputError]] = MapError
-    section: ClassVar[str] = "map"
+    toml_table: ClassVar[str] = "map"
 
     resolution: float = setting(0.05, unit="m", low=0, high=10, low_open=True,
                                 doc="cell size of the map")

@@ -303,8 +303,8 @@ def _check_images(images: Sequence[CameraIntrinsics | LensIntrinsics]) -> None:
             if getattr(i, side) > MAX_IMAGE_SIDE:
                 raise RecordingError(f"camera {k} image {side} {getattr(i, side)} px is above "
                                      f"{MAX_IMAGE_SIDE} px")
-        for name, c, side in (("cx", i.cx, i.width), ("cy", i.cy, i.height)):
-            if not 0.0 <= c <= side:
+        for name, c, extent in (("cx", i.cx, i.width), ("cy", i.cy, i.height)):
+            if not 0.0 <= c <= extent:
                 raise RecordingError(f"camera {k} {name} {c:g} px puts the principal point "
                                      f"outside its {i.width}x{i.height} image")
 

@@ -210,23 +210,23 @@ class Settings:
 
     ``__post_init__`` validates every field from its declaration (:func:`validate`), then calls
     :meth:`_check` for the rules between fields. A subclass sets ``settings_error`` to raise its
-    own :class:`~slacbench.core.errors.InputError` subclass, and ``section`` to name the TOML
+    own :class:`~slacbench.core.errors.InputError` subclass, and ``toml_table`` to name the TOML
     table in messages (``[laser] max_range must be > 0 (m), got -8.0``).
     """
 
     settings_error: ClassVar[type[InputError]] = SettingError
     #: The TOML table these settings come from, for messages; empty: no prefix.
-    section: ClassVar[str] = ""
+    toml_table: ClassVar[str] = ""
 
     def __post_init__(self) -> None:
-        if not self.section:
+        if not self.toml_table:
             validate(self)
         else:
             error = _error_class(self, None)
             try:
                 validate(self, error)
             except error as exc:
-                raise error(f"[{self.section}] {exc}") from None
+                raise error(f"[{self.toml_table}] {exc}") from None
         self._check()
 
     def _check(self) -> None:
