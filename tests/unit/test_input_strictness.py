@@ -55,7 +55,7 @@ def test_a_toml_file_with_a_byte_order_mark_loads(tmp_path: Path) -> None:
     assert read_toml(path, "sweep file")["name"] == "strict"
     assert load_sweep(path).name == "strict"
     scenario = tmp_path / "scenario.toml"
-    scenario.write_bytes(b"\xef\xbb\xbfname = \"mine\"\n")
+    scenario.write_bytes(b"\xef\xbb\xbfname = \"mine\"\n[robot]\nduration = 5.0\n")
     assert load_scenario(str(scenario)).name == "mine"
 
 
