@@ -110,11 +110,14 @@ class EKFConfig(FaultSettings):
     calibrate_odometry works with planar cameras only.
     """
 
+    # The iterated, gated update: best or tied on every built-in scenario over seeds 0-4 and
+    # the only setting that never diverged on a clean one (the plain EKF diverged on 1-2 of 5
+    # on paper-3cam, hall-5cam, mixed-6cam and sparse-overlap; README, EKF and GTSAM smoothers).
     iterations: int = setting(
-        1, low=1, high=50,
+        5, low=1, high=50,
         doc="Gauss-Newton iterations of the update (1: the plain EKF, more: iterated EKF)")
     gate_chi2: float = setting(
-        0.0, unit="1", low=0,
+        13.8, unit="1", low=0,
         doc="reject a camera's (2 dof) or a range's (1 dof) measurement whose normalized "
         "innovation squared exceeds this (0: no gate; 13.8 is the 99.9 % point for 2 dof)")
     camera_process_std: float = setting(

@@ -38,9 +38,11 @@ def test_iterated_ekf_converges_on_tiny_scenario(tiny: Recording) -> None:
 
 
 def test_plain_ekf_improves_on_a_good_prior_seed() -> None:
-    # Seed 7's prior is close enough for a single linearization per frame.
+    # Seed 7's prior is close enough for a single linearization per frame (the plain EKF, no
+    # longer the default).
     rec = simulate(load_scenario("tiny-2cam"), 7)
-    est = SLACExtendedKalmanFilter().run(rec, np.random.default_rng(0))
+    est = SLACExtendedKalmanFilter(EKFConfig(iterations=1, gate_chi2=0.0)).run(
+        rec, np.random.default_rng(0))
     pos0, _ = _camera_errors(rec, rec.prior.camera_mean)
     pos, _ = _camera_errors(rec, est.cameras[-1])
     assert pos.max() < 0.5 * pos0.max()
