@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from assertions import one_line  # noqa: E402  (tests/unit is on the path)
 
 from slacbench.core.errors import InputError
 from slacbench.core.recording import (
@@ -40,14 +41,6 @@ from slacbench.datasets.scenario import (
 )
 from slacbench.datasets.simulator import simulate
 from slacbench.eval.cli import main
-
-
-def one_line(exc: pytest.ExceptionInfo[BaseException], *words: str) -> str:
-    text = str(exc.value)
-    assert "\n" not in text, text
-    for w in words:
-        assert w in text, f"{w!r} not in {text!r}"
-    return text
 
 
 @pytest.fixture(scope="module")

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from assertions import one_line  # noqa: E402  (tests/unit is on the path)
 
 from slacbench.datasets.scenario import (
     SCENARIO_DIR,
@@ -37,14 +38,6 @@ from slacbench.datasets.simulator import (
     simulate_trajectory,
 )
 from slacbench.eval.cli import main
-
-
-def one_line(exc: pytest.ExceptionInfo[BaseException], *words: str) -> str:
-    text = str(exc.value)
-    assert "\n" not in text, text
-    for w in words:
-        assert w in text, f"{w!r} not in {text!r}"
-    return text
 
 
 def builtin(name: str) -> dict[str, Any]:
