@@ -33,7 +33,7 @@ def test_a_run_with_a_fault_scores_it(tmp_path, capsys):
 
 @pytest.mark.parametrize("edit, message", [
     ("people.cont=1", "has no 'cont'"),
-    ("people.count=-1", "must not be negative"),
+    ("people.count=-1", "[people] count -1 must lie within [0, 200]"),
 ])
 def test_bad_edits_are_one_line_errors(edit, message, tmp_path, capsys):
     code = main(["run", "tiny-2cam", "-e", "ekf", "--out", str(tmp_path / "r"), "-q",
