@@ -143,6 +143,7 @@ class RBPFConfig(FaultSettings):
         0.0, unit="1", low=0, high=1, high_open=True,
         doc="chance w that what a camera detected is clutter (0: none; above 0 also applies "
         "to the single detection of a rig without a blob table)")
+
     @classmethod
     def presets(cls) -> Mapping[str, RBPFConfig]:
         """``default`` (these defaults) and ``fast`` (fewer particles, one linearization)."""
