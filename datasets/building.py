@@ -96,7 +96,7 @@ class BuildingConfig(SectionSettings):
     once, a longer duration goes on around it; layout_seed: the seed of the layout.
     """
 
-    section: ClassVar[str] = "building"
+    toml_table: ClassVar[str] = "building"
 
     # The layout's size limits (_MAX_FLOOR_SIDE, _MAX_COUNTS) bound its run time, not what a
     # building can be: they are checked in _check.

@@ -63,7 +63,7 @@ class DetectorConfig(SectionSettings):
     less discriminative).
     """
 
-    section: ClassVar[str] = "detection"
+    toml_table: ClassVar[str] = "detection"
     settings_error: ClassVar[type[InputError]] = DetectionError
 
     # OpenCV takes the int fields as C ints: a whole float (a TOML 200.0) is the int, anything

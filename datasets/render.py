@@ -104,7 +104,7 @@ class RenderConfig(SectionSettings):
     person_top_color: the top of their heads.
     """
 
-    section: ClassVar[str] = "render"
+    toml_table: ClassVar[str] = "render"
     settings_error: ClassVar[type[InputError]] = RenderError
 
     floor_tile: float = setting(0.5, unit="m", low=0, low_open=True,

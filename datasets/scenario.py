@@ -20,7 +20,7 @@ from slacbench.core.config import Config, build_section
 from slacbench.core.errors import InputError
 from slacbench.core.models import LensIntrinsics
 from slacbench.core.resources import check_memory
-from slacbench.core.settings import SettingError, Settings, field_specs, setting, validate
+from slacbench.core.settings import Settings, field_specs, setting
 from slacbench.core.tomlfile import read_toml
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
@@ -32,26 +32,14 @@ class ScenarioError(InputError):
 class SectionSettings(Settings):
     """A config section whose fields are declared once (:func:`~slacbench.core.settings.setting`:
     type, unit, default, bounds, doc). A value that breaks its declaration raises the class's
-    ``settings_error`` in one line naming the section (``[robot] speed must be in (0, 10], got
-    20.0``); :meth:`_check` holds the rules between fields."""
+    ``settings_error`` in one line naming the section (its ``toml_table``: ``[robot] speed must
+    be in (0, 10], got 20.0``), said as :func:`_breach` says it; :meth:`_check` holds the rules
+    between fields."""
 
-    #: The section's name in messages (``robot``, ``cameras.mounts``); empty: no prefix.
-    section: ClassVar[str] = ""
     settings_error: ClassVar[type[InputError]] = ScenarioError
 
-    def __post_init__(self) -> None:
-        where = f"[{self.section}] " if self.section else ""
-        try:
-            validate(self, SettingError)
-        except SettingError as exc:
-            raise self.settings_error(f"{where}{_breach(self, str(exc))}") from None
-        except OverflowError:  # an integer past float's range, given to a float field
-            name = next(s.name for s in field_specs(type(self))
-                        if isinstance(getattr(self, s.name), int) and s.kind == "float"
-                        and abs(getattr(self, s.name)) > 1e308)
-            raise self.settings_error(f"{where}{name} is too large: "
-                                      f"{getattr(self, name)}") from None
-        self._check()
+    def _reworded(self, message: str) -> str:
+        return _breach(self, message)
 
 
 def _breach(config: Any, message: str) -> str:
@@ -62,9 +50,9 @@ def _breach(config: Any, message: str) -> str:
     spec = next((s for s in field_specs(type(config)) if s.name == name), None)
     value = getattr(config, name, None)
     if (spec is None or spec.sequence or isinstance(value, bool)
-            or not isinstance(value, int | float) or not math.isfinite(value)
+            or not isinstance(value, int | float) or not -1e308 < value < 1e308
             or (spec.kind == "int" and not float(value).is_integer())):
-        return message  # not a number of the field's type
+        return message  # not a finite number of the field's type
     d = spec.setting
     unit = f" {d.unit}" if d.unit not in ("", "1") else ""
     if d.low == 0 and d.high is None:
@@ -86,7 +74,7 @@ _ON_WALL = 1e-9
 class Box(SectionSettings):
     """An axis-aligned obstacle (furniture) on the floor: corners in m, and its height (m)."""
 
-    section: ClassVar[str] = "room.furniture"
+    toml_table: ClassVar[str] = "room.furniture"
 
     x0: float = setting(unit="m", doc="west edge")
     y0: float = setting(unit="m", doc="south edge")
@@ -103,7 +91,7 @@ class Box(SectionSettings):
 class RoomConfig(SectionSettings):
     """Rectangular room ``[0, width] x [0, depth]`` (m) with optional furniture."""
 
-    section: ClassVar[str] = "room"
+    toml_table: ClassVar[str] = "room"
 
     width: float = setting(8.0, unit="m", low=0, low_open=True, doc="extent along x")
     depth: float = setting(6.0, unit="m", low=0, low_open=True, doc="extent along y")
@@ -156,7 +144,7 @@ class RobotConfig(SectionSettings):
     (:data:`PATH_KEYS`) is refused unless it keeps its default.
     """
 
-    section: ClassVar[str] = "robot"
+    toml_table: ClassVar[str] = "robot"
 
     path: str = setting("loop", choices=ALL_PATHS, doc="the drive's shape")
     speed: float = setting(0.4, unit="m/s", low=0, low_open=True, high=MAX_ROBOT_SPEED,
@@ -212,7 +200,7 @@ class OdometryConfig(SectionSettings):
     """True odometry noise of the simulated robot (std grows with motion, see OdometryNoise),
     plus a systematic wheel-scale error (fraction; 0.02 = odometry reads 2 % long)."""
 
-    section: ClassVar[str] = "odometry"
+    toml_table: ClassVar[str] = "odometry"
 
     trans_floor: float = setting(0.002, unit="m", low=0, low_open=True,
                                  doc="translation std of a step of no motion")
@@ -259,7 +247,7 @@ class CameraMount(SectionSettings):
     (placement checks, sight lines) sees the camera's height.
     """
 
-    section: ClassVar[str] = "cameras.mounts"
+    toml_table: ClassVar[str] = "cameras.mounts"
 
     x: float = setting(unit="m", doc="position on the floor plan")
     y: float = setting(unit="m", doc="position on the floor plan")
@@ -337,7 +325,7 @@ class CamerasConfig(SectionSettings):
     A mount's own lens keys override these for that camera (:meth:`lens`).
     """
 
-    section: ClassVar[str] = "cameras"
+    toml_table: ClassVar[str] = "cameras"
 
     f: float = setting(400.0, unit="px", low=0, low_open=True, doc="focal length (fx and fy)")
     skew: float = setting(0.0, unit="px", doc="skew of the pixel axes (K[0, 1])")
@@ -455,7 +443,7 @@ class PriorConfig(SectionSettings):
     rotation may be from 1; time_offset_sigma_s (s): how far a camera's clock may be from the
     odometry's. Estimators that calibrate the wheels or the clocks start from these."""
 
-    section: ClassVar[str] = "prior"
+    toml_table: ClassVar[str] = "prior"
 
     robot_sigma_xy: float = setting(0.05, unit="m", low=0, low_open=True,
                                     doc="the robot's start, x and y")
@@ -487,7 +475,7 @@ class BeaconsConfig(SectionSettings):
     calibrate: 0 nothing, 1 one (scale, offset) shared by all beacons, or one per beacon.
     """
 
-    section: ClassVar[str] = "beacons"
+    toml_table: ClassVar[str] = "beacons"
 
     positions: tuple[tuple[float, float], ...] = setting((), unit="m",
                                                           doc="the beacons, [x, y] pairs")
@@ -534,7 +522,7 @@ class PeopleConfig(SectionSettings):
     the room on visits of ``visit_s`` s, each taken with probability ``presence`` (1: always
     there); away, they are seen by no camera."""
 
-    section: ClassVar[str] = "people"
+    toml_table: ClassVar[str] = "people"
 
     # a crowd of 200 already fills a large hall; beyond it the per-person arrays run to GiB
     count: int = setting(0, low=0, high=MAX_PEOPLE, doc="people in the room (0: none)")
@@ -572,7 +560,7 @@ class BumpConfig(SectionSettings):
     yaw), or ``knock`` (a large bump: 0.3 m and 20 deg), or explicit per-axis steps dx, dy, dz
     (m) and droll_deg, dpitch_deg, dyaw_deg (deg; a planar camera takes dx, dy, dyaw_deg)."""
 
-    section: ClassVar[str] = "bump"
+    toml_table: ClassVar[str] = "bump"
 
     camera: int = setting(0, low=0, doc="index of the bumped camera")
     time_s: float | None = setting(None, unit="s", low=0, low_open=True,
@@ -622,7 +610,7 @@ class ClocksConfig(SectionSettings):
     value for every camera or a list, one per camera), jitter_s (s, std of each frame's stamp
     error) and drop_probability (each camera frame lost independently)."""
 
-    section: ClassVar[str] = "clocks"
+    toml_table: ClassVar[str] = "clocks"
 
     offset_s: float | tuple[float, ...] = setting(
         0.0, unit="s", doc="camera minus odometry clock, one for all or one per camera (|.| <= 5)")
@@ -668,7 +656,7 @@ class WheelsConfig(SectionSettings):
     reads a fraction drawn uniformly in [slip_translation_min, slip_translation_max] of the
     truth and rotation gains N(0, slip_rotation_sigma_deg^2) deg per frame."""
 
-    section: ClassVar[str] = "wheels"
+    toml_table: ClassVar[str] = "wheels"
 
     scale_error: float = _fraction_error("translation reads 1 + this of the truth")
     wheelbase_error: float = _fraction_error("rotation reads the truth / (1 + this)")
@@ -699,7 +687,7 @@ class KidnapConfig(SectionSettings):
     nothing of it; it lands at x, y (m), yaw_deg (deg), or, when none is given, at a random
     free pose drawn from the seed, and drives on toward its next waypoint."""
 
-    section: ClassVar[str] = "kidnap"
+    toml_table: ClassVar[str] = "kidnap"
 
     time_s: float | None = setting(None, unit="s", low=0, low_open=True,
                                    doc="when (none: no kidnapping)")

@@ -219,18 +219,20 @@ class Settings:
     toml_table: ClassVar[str] = ""
 
     def __post_init__(self) -> None:
-        if not self.toml_table:
-            validate(self)
-        else:
-            error = _error_class(self, None)
-            try:
-                validate(self, error)
-            except error as exc:
-                raise error(f"[{self.toml_table}] {exc}") from None
+        error = _error_class(self, None)
+        try:
+            validate(self, error)
+        except error as exc:
+            where = f"[{self.toml_table}] " if self.toml_table else ""
+            raise error(f"{where}{self._reworded(str(exc))}") from None
         self._check()
 
     def _check(self) -> None:
         """Rules between fields (raise ``settings_error``); none by default."""
+
+    def _reworded(self, message: str) -> str:
+        """A field's error message as this class says it (as it is by default)."""
+        return message
 
 
 # ----------------------------------------------------------------------------------------------
@@ -347,7 +349,10 @@ class _TypeMismatch(Exception):
 
 def _checked_scalar(spec: FieldSpec, label: str, value: Any, err: type[Exception],
                     type_error: bool = False) -> Any:
-    typed = _typed(spec.kind, value)
+    try:
+        typed = _typed(spec.kind, value)
+    except OverflowError:  # an integer past float's range, given to a float field
+        raise err(f"{label} is too large: {value}") from None
     if typed is None:
         if type_error:
             raise _TypeMismatch

@@ -580,3 +580,19 @@ def test_a_section_registered_for_the_sweep_file_page_joins_it(monkeypatch):
     assert reference.render_sweep_file().index("## `[[study]]`") < \
         reference.render_sweep_file().index("## Demo table")
     assert "## Demo table" not in reference.render()
+
+
+def test_an_integer_past_floats_range_is_refused_for_any_config() -> None:
+    """Handled once in the framework (it was the scenario sections' own case)."""
+    from slacbench.datasets.laser import LaserConfig, LaserConfigError
+    from slacbench.estimators.base import ConfigError
+    from slacbench.estimators.sir import SIRConfig
+
+    with pytest.raises(ConfigError, match=r"^walk_xy is too large: 1000"):
+        SIRConfig(walk_xy=10**400)
+    with pytest.raises(LaserConfigError, match=r"^\[laser\] sigma is too large: 1000"):
+        LaserConfig(sigma=10**400)
+    from slacbench.datasets.scenario import RobotConfig, ScenarioError
+
+    with pytest.raises(ScenarioError, match=r"^\[robot\] speed is too large: 1000"):
+        RobotConfig(speed=10**400)
