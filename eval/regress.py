@@ -498,17 +498,20 @@ def with_spreads(reference: Sequence[BaselineEntry],
                 seeds = [s for s in ref.per_seed.get(name, {}) if s in other.per_seed.get(name, {})]
                 a = _seed_mean(ref.per_seed.get(name, {}), seeds)
                 b = _seed_mean(other.per_seed.get(name, {}), seeds)
-                if math.isfinite(a) and (math.isfinite(b) or not math.isnan(b)):
-                    d = _distance(a, b, ref.better[name])
-                    spreads[name] = max(spreads[name], d if math.isfinite(b) else math.inf)
+                if math.isfinite(a) and not math.isnan(b):  # an infinite b: an infinite spread
+                    spreads[name] = max(spreads[name], _distance(a, b, ref.better[name]))
         metrics, tols, unrepro = dict(ref.metrics), {}, {}
         for name, value in ref.metrics.items():
             rule = rule_for(name, rules) or MetricRule(name, ref.better[name])
-            tol = max(SPREAD_MARGIN * spreads[name], rule.floor(value))
-            limit = (math.log1p(DETECTABLE_CHANGE) if ref.better[name] == "ideal"
-                     else DETECTABLE_CHANGE * abs(value))
-            if name == DIVERGED and math.isinf(spreads[name]) or \
-                    name != DIVERGED and tol > 0.5 * limit and tol > rule.floor(value):
+            floor = rule.floor(value)
+            tol = max(SPREAD_MARGIN * spreads[name], floor)
+            if name == DIVERGED:  # the environments disagree on which seeds diverge
+                hidden = math.isinf(spreads[name])
+            else:
+                limit = (math.log1p(DETECTABLE_CHANGE) if ref.better[name] == "ideal"
+                         else DETECTABLE_CHANGE * abs(value))
+                hidden = tol > floor and tol > 0.5 * limit
+            if hidden:
                 unrepro[name] = spreads[name]
                 del metrics[name]
                 continue
